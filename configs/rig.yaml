@@ -1,0 +1,11 @@
+# The motor-pendulum rig: Table 1 of the paper (SI units), used by the rig's model
+# (feed-forward, gain design) and by the simulated device's physics.
+plant:
+  m: 0.125      # pendulum mass, kg
+  l: 0.33       # pendulum length, m
+  g: 9.807      # gravitational acceleration, m/s^2
+  J: 0.0042     # rotational inertia, kg m^2
+  Ra: 3.4       # armature resistance, Ohm
+  Kb: 0.0592    # back-emf constant, V s/rad
+  Ki: 0.0592    # torque constant, N m/A
+  b: 0.0045     # torsional damping, N m s/rad

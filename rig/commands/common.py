@@ -1,0 +1,43 @@
+"""Options shared by the sub-commands that run the rig."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..config import RigConfig, load_config
+from ..sensing import SCHEMES
+
+
+def add_config_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, default=None, metavar="DIR",
+                   help="config directory with control.yaml, rig.yaml, can.yaml, sim.yaml "
+                        "(default: the repository's configs/)")
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    add_config_arguments(p)
+    p.add_argument("--iface", default=None, metavar="IFACE",
+                   help="CAN bus: vcan0/can0/any SocketCAN name, virtual[:CHANNEL], or INTERFACE:CHANNEL "
+                        "(python-can); default: the embedded simulated device on an in-process bus")
+    p.add_argument("--sensing", choices=SCHEMES, default=None, help="sensing scheme (default: control.yaml)")
+    p.add_argument("--clock", choices=("real", "sim"), default=None,
+                   help="real: wall-clock 1 kHz; sim: lockstep, each SYNC advances exactly T (default: control.yaml)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control")
+
+
+def resolve_config(args: argparse.Namespace) -> RigConfig:
+    from ..cli import UserError
+    cfg = load_config(args.config)
+    loop: dict = {}
+    sensing: dict = {}
+    if getattr(args, "clock", None):
+        loop["clock"] = args.clock
+    if getattr(args, "duration", None) is not None:
+        loop["duration"] = args.duration
+    if getattr(args, "sensing", None):
+        sensing["scheme"] = args.sensing
+    changes = {k: v for k, v in (("loop", loop), ("sensing", sensing)) if v}
+    try:
+        return cfg.replace(**changes) if changes else cfg
+    except ValueError as exc:
+        raise UserError(f"command line: {exc}") from None

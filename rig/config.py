@@ -1,0 +1,162 @@
+"""The rig's configuration: dataclasses loaded strictly from the YAML files under configs/.
+
+``configs/control.yaml`` holds the loop, controller, sensing, trajectory and safety
+sections; ``configs/rig.yaml`` the plant (Table 1); ``configs/can.yaml`` the CAN layout;
+``configs/sim.yaml`` the simulated device. A directory of these four files is a complete,
+self-describing rig configuration and is what a session records.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from drivers.protocol import CanLayout, load_layout
+from drivers.strict_config import ConfigError, load_dataclass, read_yaml
+from sim_device.device import SimConfig
+from sim_device.plant import PendulumParams
+from sim_device.runner import load_params, load_sim_config
+
+from .model import Trajectory
+from .sensing import SCHEMES, SensingConfig, VelocityConfig
+
+DEFAULT_CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+CONFIG_FILES = ("control.yaml", "rig.yaml", "can.yaml", "sim.yaml")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    period: float = 0.001            # s, the 1 kHz tick
+    duration: float = 10.0           # s of control
+    clock: Literal["real", "sim"] = "real"
+    encoder_timeout: float = 0.0006  # s to wait after SYNC for the encoder's answer (real clock)
+    lockstep_timeout: float = 2.0    # s of wall time to wait for an answer in lockstep
+    max_missed_in_row: int = 10      # consecutive ticks without an encoder sample before a safe stop
+    settle_time: float = 2.0         # s skipped before the steady-state window
+    spin_us: float = 200.0           # final part of each wait spent spinning instead of sleeping
+
+    def validate(self) -> None:
+        if not 1e-5 <= self.period <= 0.1:
+            raise ValueError("period: must be between 1e-5 and 0.1 s")
+        if not self.duration > 0:
+            raise ValueError("duration: must be positive")
+        if not 0 < self.encoder_timeout < self.period:
+            raise ValueError("encoder_timeout: must be positive and shorter than period")
+        if not self.lockstep_timeout > 0:
+            raise ValueError("lockstep_timeout: must be positive")
+        if self.max_missed_in_row < 1:
+            raise ValueError("max_missed_in_row: must be at least 1")
+        if not 0 <= self.settle_time:
+            raise ValueError("settle_time: must not be negative")
+        if not 0 <= self.spin_us <= self.period * 1e6:
+            raise ValueError("spin_us: must be between 0 and the period")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    gains: tuple[float, float] = (0.0, 0.0)   # K = (V/rad, V·s/rad) for u = −K·e
+    feedforward: bool = True
+    feedback: bool = True
+    feedforward_at: Literal["sample", "mid"] = "mid"   # evaluate V_d at the tick or mid-hold
+    # LQR weights used by `rig gains` (Bryson's rule: 1/max²)
+    max_angle_error: float = 0.003
+    max_velocity_error: float = 0.3
+    max_feedback_voltage: float = 3.0
+
+    def validate(self) -> None:
+        if any(k < 0 for k in self.gains):
+            raise ValueError("gains: must not be negative")
+        for name in ("max_angle_error", "max_velocity_error", "max_feedback_voltage"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be positive")
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    voltage_limit: float = 10.0      # V, the rig never commands more
+    angle_limit: float = 0.5         # rad, abort and disable past it
+
+    def validate(self) -> None:
+        if not self.voltage_limit > 0:
+            raise ValueError("voltage_limit: must be positive")
+        if not self.angle_limit > 0:
+            raise ValueError("angle_limit: must be positive")
+
+
+@dataclass(frozen=True)
+class SensingSection:
+    scheme: str = "foh"
+    filter_cutoff_hz: float = 50.0
+    filter_damping: float = 0.7071
+    foh_lead: float = 0.5
+    velocity_cutoff_hz: float = 40.0
+
+    def validate(self) -> None:
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"scheme: unknown sensing scheme {self.scheme!r} (choose from {', '.join(SCHEMES)})")
+        if not self.filter_cutoff_hz > 0:
+            raise ValueError("filter_cutoff_hz: must be positive")
+        if not self.filter_damping > 0:
+            raise ValueError("filter_damping: must be positive")
+        if not 0 <= self.foh_lead <= 1:
+            raise ValueError("foh_lead: must be between 0 and 1")
+        if not self.velocity_cutoff_hz > 0:
+            raise ValueError("velocity_cutoff_hz: must be positive")
+
+    def sensing_config(self) -> SensingConfig:
+        return SensingConfig(filter_cutoff_hz=self.filter_cutoff_hz, filter_damping=self.filter_damping,
+                             foh_lead=self.foh_lead)
+
+    def velocity_config(self) -> VelocityConfig:
+        return VelocityConfig(cutoff_hz=self.velocity_cutoff_hz)
+
+
+@dataclass(frozen=True)
+class ControlFile:
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    sensing: SensingSection = field(default_factory=SensingSection)
+    trajectory: Trajectory = field(default_factory=Trajectory)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """Everything a run needs, resolved."""
+
+    control: ControlFile
+    plant: PendulumParams
+    layout: CanLayout
+    sim: SimConfig
+    config_dir: Path
+    files: dict[str, str]        # file name → text, as loaded (for the session record)
+
+    def replace(self, **sections: Any) -> "RigConfig":
+        """A copy with some control sections or their fields replaced (CLI overrides)."""
+        control = self.control
+        for section, changes in sections.items():
+            control = dataclasses.replace(control, **{section: dataclasses.replace(getattr(control, section),
+                                                                                   **changes)})
+            # re-validate the changed section the same way a file would be
+            getattr(control, section).validate()
+        return dataclasses.replace(self, control=control)
+
+    def resolved(self) -> dict[str, Any]:
+        """Plain-data view of the whole resolved configuration."""
+        return {"control": dataclasses.asdict(self.control), "plant": dataclasses.asdict(self.plant),
+                "sim": dataclasses.asdict(self.sim), "can": dataclasses.asdict(self.layout.spec)}
+
+
+def load_config(config_dir: Path | str | None = None) -> RigConfig:
+    """Load the four config files of a directory; every error names its file and field."""
+    d = Path(config_dir) if config_dir is not None else DEFAULT_CONFIG_DIR
+    if not d.is_dir():
+        raise ConfigError(str(d), "", "config directory not found")
+    control_path = d / "control.yaml"
+    control = load_dataclass(ControlFile, read_yaml(control_path), str(control_path))
+    plant = load_params(d / "rig.yaml")
+    layout = load_layout(d / "can.yaml")
+    sim = load_sim_config(d / "sim.yaml")
+    files = {name: (d / name).read_text(encoding="utf-8") for name in CONFIG_FILES}
+    return RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=files)

@@ -1,0 +1,55 @@
+"""Where a run's frames, ticks and events go besides the in-memory records.
+
+The loop calls these from the 1 kHz path, so an implementation must only enqueue and
+return (the MCAP session writer does its I/O on its own thread).
+"""
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import can
+
+
+class SessionSink(Protocol):
+    def frame(self, msg: can.Message, tx: bool) -> None: ...
+    def tick(self, k: int) -> None: ...
+    def event(self, t: float, kind: str, **data: Any) -> None: ...
+    def close(self) -> None: ...
+
+
+class NullSink:
+    """Keeps nothing: used when logging is off."""
+
+    def frame(self, msg: can.Message, tx: bool) -> None:
+        pass
+
+    def tick(self, k: int) -> None:
+        pass
+
+    def event(self, t: float, kind: str, **data: Any) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class TappedBus:
+    """Forwards send/recv to a python-can bus and shows every frame to a sink."""
+
+    def __init__(self, bus: can.BusABC, sink: SessionSink) -> None:
+        self.bus = bus
+        self.sink = sink
+        self.channel_info = getattr(bus, "channel_info", "")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+        self.sink.frame(msg, True)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        msg = self.bus.recv(timeout)
+        if msg is not None:
+            self.sink.frame(msg, False)
+        return msg
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()

@@ -1,0 +1,63 @@
+"""Figures of merit of a run, computed from its tick records only (so logged sessions
+reproduce them exactly).
+
+Steady-state window: the run's last whole number of reference periods that start at or
+after ``settle_time`` (default 2 s, several closed-loop time constants). Peak-to-peak error
+in % of the reference's peak-to-peak is the paper's measure (Tables 2–4).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ErrorStats:
+    pp_percent: float        # (max e − min e) / (2·amplitude) · 100 over the window
+    rms: float               # rad
+    samples: int
+
+
+@dataclass(frozen=True)
+class TimingStats:
+    lateness_p50_us: float
+    lateness_p99_us: float
+    lateness_max_us: float
+    latency_p50_us: float
+    latency_p99_us: float
+    latency_max_us: float
+
+
+def steady_state_slice(t: np.ndarray, settle_time: float, frequency: float, period: float) -> slice:
+    """Indices of the last whole reference cycles after settle_time (empty if none fit)."""
+    n = len(t)
+    if n == 0:
+        return slice(0, 0)
+    t_end = t[-1] + period
+    cycles = math.floor((t_end - settle_time) * frequency + 1e-9)
+    if cycles < 1:
+        return slice(0, 0)
+    per_cycle = round(1.0 / (frequency * period))
+    start = n - cycles * per_cycle
+    return slice(max(start, 0), n)
+
+
+def error_stats(error: np.ndarray, window: slice, amplitude: float) -> ErrorStats | None:
+    e = error[window]
+    e = e[np.isfinite(e)]
+    if len(e) == 0:
+        return None
+    return ErrorStats(pp_percent=float((e.max() - e.min()) / (2.0 * amplitude) * 100.0),
+                      rms=float(np.sqrt(np.mean(e * e))), samples=int(len(e)))
+
+
+def timing_stats(lateness: np.ndarray, latency: np.ndarray) -> TimingStats | None:
+    late = lateness[np.isfinite(lateness)] * 1e6
+    lat = latency[np.isfinite(latency)] * 1e6
+    if len(late) == 0 or len(lat) == 0:
+        return None
+    p = np.percentile
+    return TimingStats(float(p(late, 50)), float(p(late, 99)), float(late.max()),
+                       float(p(lat, 50)), float(p(lat, 99)), float(lat.max()))

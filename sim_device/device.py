@@ -1,0 +1,253 @@
+"""The simulated encoder and servo amplifier, playing their CANopen roles on a bus.
+
+The device is event driven: every received frame (and a periodic poll) first advances
+the plant to the event's time under the voltage held so far, then acts. In ``sim``
+(lockstep) clock mode each SYNC advances simulated time by exactly one period, so a run
+is deterministic whatever the machine's speed; in ``real`` clock mode the plant
+integrates the wall-clock time that really passed between events.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Literal
+
+import can
+
+from drivers.protocol import (CW_ENABLE_OPERATION, CW_FAULT_RESET, EMCY_MASTER_LOST, EMCY_NO_ERROR,
+                              ENC_READY, NMT_PRE_OPERATIONAL, NMT_RESET_COMM, NMT_RESET_NODE, NMT_START,
+                              NMT_STOP, STATE_BOOTUP, STATE_OPERATIONAL, STATE_PRE_OPERATIONAL,
+                              STATE_STOPPED, SW_FAULT, SW_OPERATION_ENABLED, SW_READY, SW_VOLTAGE_LIMIT,
+                              CanLayout)
+
+from .plant import PendulumParams, make_plant
+
+ClockMode = Literal["sim", "real"]
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Options of the simulated device (configs/sim.yaml)."""
+
+    nonlinear: bool = False              # use sin θ instead of θ in the gravity term
+    quantiser: Literal["floor", "round"] = "floor"
+    voltage_limit: float = 12.0          # amplifier output rail, V
+    initial_angle: float = 0.0           # rad
+    initial_velocity: float = 0.0        # rad/s
+    truth_output: bool = True            # send the sim_truth frame (unquantised angle) after each sample
+    master_timeout_ms: float | None = None   # None: the layout's amplifier_master_timeout_ms
+
+    def validate(self) -> None:
+        if not self.voltage_limit > 0:
+            raise ValueError("voltage_limit: must be positive")
+        if self.master_timeout_ms is not None and not self.master_timeout_ms > 0:
+            raise ValueError("master_timeout_ms: must be positive")
+
+
+class NodeState:
+    """NMT state of one simulated node."""
+
+    def __init__(self, node_id: int) -> None:
+        self.node_id = node_id
+        self.state = STATE_PRE_OPERATIONAL
+
+    def apply(self, command: int, target: int) -> bool:
+        if target not in (0, self.node_id):
+            return False
+        if command == NMT_START:
+            self.state = STATE_OPERATIONAL
+        elif command == NMT_STOP:
+            self.state = STATE_STOPPED
+        elif command in (NMT_PRE_OPERATIONAL, NMT_RESET_NODE, NMT_RESET_COMM):
+            self.state = STATE_PRE_OPERATIONAL
+        else:
+            return False
+        return True
+
+    @property
+    def operational(self) -> bool:
+        return self.state == STATE_OPERATIONAL
+
+
+class SimDevice:
+    """Encoder + amplifier + motor-pendulum. ``send`` is called with every outgoing frame."""
+
+    def __init__(self, layout: CanLayout, params: PendulumParams, cfg: SimConfig, clock: ClockMode,
+                 period: float, send: Callable[[can.Message], None]) -> None:
+        self.layout, self.cfg, self.clock, self.period, self._send = layout, cfg, clock, period, send
+        self.plant = make_plant(params, cfg.nonlinear)
+        self.params = params
+        self.theta, self.omega = cfg.initial_angle, cfg.initial_velocity
+        self.t = 0.0                      # time of the plant state, s (device clock)
+        self.voltage_cmd = 0.0            # last commanded voltage, V
+        self.applied = 0.0                # voltage the amplifier drives now, V
+        self.amp_enabled = False
+        self.amp_fault = 0                # EMCY code of an active fault, 0 = none
+        self.syncs = 0
+        self.last_master = None           # device time of the last SYNC / master heartbeat
+        self.encoder = NodeState(layout.nodes.encoder)
+        self.amplifier = NodeState(layout.nodes.amplifier)
+        self.rad_per_count = layout.rad_per_count
+        self._round = cfg.quantiser == "round"
+        timeout = cfg.master_timeout_ms if cfg.master_timeout_ms is not None else \
+            layout.spec.amplifier_master_timeout_ms
+        self.master_timeout = timeout / 1000.0
+        self.hb_period = layout.spec.heartbeat_period_ms / 1000.0
+        self._next_hb = 0.0
+        self.unknown_frames = 0
+        self.malformed_frames = 0
+        self.master_lost_events = 0
+
+        def msg(name: str) -> can.Message:
+            codec = layout.codecs[name]
+            return can.Message(arbitration_id=codec.cob_id, is_extended_id=False, data=bytearray(codec.dlc))
+
+        self._enc_msg, self._amp_msg, self._truth_msg = msg("encoder_position"), msg("amplifier_status"), \
+            msg("sim_truth")
+        self._enc_hb, self._amp_hb = msg("encoder_heartbeat"), msg("amplifier_heartbeat")
+        self._amp_emcy = msg("amplifier_emcy")
+        self._enc_codec, self._amp_codec, self._truth_codec = layout.encoder_position, \
+            layout.amplifier_status, layout.sim_truth
+        self._emcy_codec = layout.amplifier_emcy
+        c = layout.codecs
+        self._handlers: dict[int, Callable[[can.Message, float], None]] = {
+            c["sync"].cob_id: self._on_sync,
+            c["amplifier_command"].cob_id: self._on_command,
+            c["nmt"].cob_id: self._on_nmt,
+            c["master_heartbeat"].cob_id: self._on_master_heartbeat,
+        }
+
+    # -- ids this device listens to (for kernel filters) --
+    @property
+    def listen_ids(self) -> list[int]:
+        return list(self._handlers)
+
+    # -- physics --
+    def advance(self, now: float) -> None:
+        """Integrate the plant from its state time to ``now`` under the applied voltage."""
+        dt = now - self.t
+        if dt > 0.0:
+            self.theta, self.omega = self.plant.step(self.theta, self.omega, self.applied, dt)
+            self.t = now
+
+    def counts(self) -> int:
+        q = self.theta / self.rad_per_count
+        return round(q) if self._round else math.floor(q)
+
+    def _update_applied(self) -> None:
+        if self.amp_enabled and not self.amp_fault and self.amplifier.operational:
+            lim = self.cfg.voltage_limit
+            v = self.voltage_cmd
+            self.applied = lim if v > lim else -lim if v < -lim else v
+        else:
+            self.applied = 0.0
+
+    # -- frame handling --
+    def boot(self, now: float) -> None:
+        """Boot-up heartbeats (CANopen state 0x00), as a node sends on power-up."""
+        self.t = now
+        self._next_hb = now + self.hb_period
+        for m in (self._enc_hb, self._amp_hb):
+            m.data[0] = STATE_BOOTUP
+            self._send(m)
+
+    def handle(self, msg: can.Message, now: float) -> None:
+        handler = self._handlers.get(msg.arbitration_id)
+        if handler is None:
+            self.unknown_frames += 1
+            return
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        handler(msg, now)
+
+    def _on_sync(self, msg: can.Message, now: float) -> None:
+        if len(msg.data) != 1:
+            self.malformed_frames += 1
+            return
+        if self.clock == "sim":
+            now = self.syncs * self.period if self.syncs else self.t
+        self.syncs += 1
+        self.advance(now)
+        self.last_master = now
+        counter = msg.data[0]
+        if self.encoder.operational:
+            self._enc_codec.struct.pack_into(self._enc_msg.data, 0, self.counts(), counter, ENC_READY)
+            self._send(self._enc_msg)
+            if self.cfg.truth_output:
+                self._truth_codec.struct.pack_into(self._truth_msg.data, 0, self.theta, self.omega)
+                self._send(self._truth_msg)
+        if self.amplifier.operational:
+            sw = SW_READY
+            if self.amp_enabled and not self.amp_fault:
+                sw |= SW_OPERATION_ENABLED
+            if self.amp_fault:
+                sw |= SW_FAULT
+            if self.applied != self.voltage_cmd and self.amp_enabled and not self.amp_fault:
+                sw |= SW_VOLTAGE_LIMIT
+            current = self.params.current(self.applied, self.omega)
+            self._amp_codec.struct.pack_into(self._amp_msg.data, 0, sw, _sat16(current * 1000.0),
+                                             _sat16(self.applied * 1000.0))
+            self._send(self._amp_msg)
+        self.poll(now)
+
+    def _on_command(self, msg: can.Message, now: float) -> None:
+        codec = self.layout.amplifier_command
+        if len(msg.data) != codec.dlc:
+            self.malformed_frames += 1
+            return
+        if self.clock == "real":
+            self.advance(now)
+        cw, raw_v = codec.unpack(msg.data)
+        if cw & CW_FAULT_RESET:
+            if self.amp_fault:
+                self.amp_fault = 0
+                self._emcy(EMCY_NO_ERROR)
+            self.amp_enabled = False
+        else:
+            self.amp_enabled = (cw & CW_ENABLE_OPERATION) == CW_ENABLE_OPERATION
+        self.voltage_cmd = raw_v * codec.scales[1]
+        self._update_applied()
+
+    def _on_nmt(self, msg: can.Message, now: float) -> None:
+        if len(msg.data) != 2:
+            self.malformed_frames += 1
+            return
+        if self.clock == "real":
+            self.advance(now)
+        command, target = msg.data[0], msg.data[1]
+        self.encoder.apply(command, target)
+        self.amplifier.apply(command, target)
+        if not self.amplifier.operational:
+            self.amp_enabled = False
+        self._update_applied()
+
+    def _on_master_heartbeat(self, msg: can.Message, now: float) -> None:
+        if self.clock == "sim":
+            return   # lockstep time only moves with SYNC
+        self.last_master = now
+
+    def poll(self, now: float) -> None:
+        """Timers: heartbeats and, in real time, the amplifier's master watchdog."""
+        if self.clock == "real":
+            if (self.amp_enabled and not self.amp_fault and self.last_master is not None
+                    and now - self.last_master > self.master_timeout):
+                self.advance(now)
+                self.amp_fault = EMCY_MASTER_LOST
+                self.master_lost_events += 1
+                self._update_applied()
+                self._emcy(EMCY_MASTER_LOST)
+        if now >= self._next_hb:
+            self._next_hb = now + self.hb_period
+            self._enc_hb.data[0] = self.encoder.state
+            self._amp_hb.data[0] = self.amplifier.state
+            self._send(self._enc_hb)
+            self._send(self._amp_hb)
+
+    def _emcy(self, code: int) -> None:
+        self._emcy_codec.struct.pack_into(self._amp_emcy.data, 0, code, 0x01 if code else 0x00, b"\0" * 5)
+        self._send(self._amp_emcy)
+
+
+def _sat16(x: float) -> int:
+    n = round(x)
+    return 32767 if n > 32767 else -32768 if n < -32768 else n

@@ -1,0 +1,73 @@
+"""Runs a SimDevice on a bus: in a background thread (embedded default) or a process's main loop."""
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import can
+
+from drivers.bus import id_filters
+from drivers.protocol import CanLayout
+from drivers.strict_config import ConfigError, load_dataclass, read_yaml
+
+from .device import ClockMode, SimConfig, SimDevice
+from .plant import PendulumParams
+
+POLL_S = 0.001   # wake-up for timers (heartbeats, master watchdog) when no frame arrives
+
+
+def load_sim_config(path: Path | str) -> SimConfig:
+    return load_dataclass(SimConfig, read_yaml(path), str(path))
+
+
+def load_params(path: Path | str) -> PendulumParams:
+    data = read_yaml(path)
+    if "plant" not in data or not isinstance(data["plant"], dict):
+        raise ConfigError(str(path), "plant", "missing required section")
+    return load_dataclass(PendulumParams, data["plant"], str(path), "plant")
+
+
+class DeviceRunner:
+    """Feeds received frames to the device with the device clock's notion of now."""
+
+    def __init__(self, bus: can.BusABC, layout: CanLayout, params: PendulumParams, cfg: SimConfig,
+                 clock: ClockMode, period: float) -> None:
+        self.bus = bus
+        self.device = SimDevice(layout, params, cfg, clock, period, bus.send)
+        self.clock = clock
+        self._t0 = time.perf_counter()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+
+    def now(self) -> float:
+        return time.perf_counter() - self._t0 if self.clock == "real" else self.device.t
+
+    def run(self) -> None:
+        """Serve until stop(); a bus error ends the loop and is kept in ``error``."""
+        dev, recv, now = self.device, self.bus.recv, self.now
+        dev.boot(now())
+        try:
+            while not self._stop.is_set():
+                msg = recv(POLL_S)
+                t = now()
+                if msg is not None:
+                    dev.handle(msg, t)
+                dev.poll(t)
+        except (can.CanError, OSError) as exc:
+            self.error = exc
+
+    def start(self) -> "DeviceRunner":
+        self._thread = threading.Thread(target=self.run, name="sim-device", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+
+def device_filters(layout: CanLayout) -> list[dict]:
+    return id_filters(layout.ids("sync", "amplifier_command", "nmt", "master_heartbeat"))

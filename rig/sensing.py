@@ -1,0 +1,385 @@
+"""Sensing stage of the 1 kHz control loop: ZOH / FOH reconstruction, optional low-pass.
+
+The paper (sections 2-3, Fig. 3, Fig. 6-7, Table 2) compares four ways of turning the
+quantised encoder sample ``theta_A/D`` into the angle used by the control law:
+
+* ``zoh``         - use the latest sample as is (held over the period: lag ~ T/2);
+* ``foh``         - causal first-order hold: extrapolate the slope of the last two samples,
+                    which cancels most of the ZOH phase lag at low frequency;
+* ``zoh+filter``, ``foh+filter`` - the hold output through a 2nd-order low-pass that
+                    smooths the encoder's count-quantisation steps.
+
+Every stage runs sample by sample on plain Python floats (no per-tick numpy allocation) so
+it can sit inside a hard-real-time loop.  Coefficients are designed once, with scipy, at
+construction.  ``hold_frequency_response`` *measures* the holds' frequency response (the
+Fig. 3 numbers) by running the real objects; the closed form is kept only as a cross-check.
+
+A ``VelocityEstimator`` (Tustin-discretised dirty derivative) supplies the ``theta_dot``
+part of the state feedback.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from fractions import Fraction
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from scipy import signal
+
+__all__ = [
+    "SCHEMES",
+    "SensingConfig",
+    "Sensing",
+    "ZeroOrderHold",
+    "FirstOrderHold",
+    "SecondOrderLowPass",
+    "FilteredSensing",
+    "make_sensing",
+    "hold_frequency_response",
+    "hold_frequency_response_analytic",
+    "VelocityConfig",
+    "VelocityEstimator",
+]
+
+SCHEMES: tuple[str, ...] = ("zoh", "foh", "zoh+filter", "foh+filter")
+
+
+@dataclass(frozen=True)
+class SensingConfig:
+    """Tunables of the sensing stage.
+
+    ``filter_cutoff_hz = 50``: 25x the 2 Hz reference (eq. 7), so its gain there is
+    1 - 1.2e-6 (phase lag ~2*zeta*f/fc = 0.056 rad, the price of the smoothing); 10x below
+    the 500 Hz Nyquist limit, so the Tustin design is barely warped; and it rolls off at
+    -40 dB/decade (gain 0.025 at 250 Hz, a zero at Nyquist) to smooth the sharp edges of
+    the 0.09 deg count steps and of the FOH's extrapolated jumps.
+    ``filter_damping = 0.7071``: Butterworth, maximally flat pass band, no overshoot peak.
+    ``foh_lead = 0.5``: the command computed this tick is applied over the next hold
+    interval, so evaluating the extrapolation at its centre best matches what the plant sees
+    on average (0 = sample instant = ZOH value, 1 = predict the next sample).
+    """
+
+    filter_cutoff_hz: float = 50.0
+    filter_damping: float = 0.7071
+    foh_lead: float = 0.5
+
+
+@runtime_checkable
+class Sensing(Protocol):
+    """One sensing scheme: one encoder sample in per tick, one sensed angle out."""
+
+    name: str
+
+    def reset(self, angle: float) -> None:
+        """Start from rest at ``angle`` (filters at steady state, FOH previous sample = angle)."""
+        ...
+
+    def update(self, angle: float) -> float:
+        """Consume this tick's sample, return the sensed angle for this tick."""
+        ...
+
+
+def _check_period(period: float) -> float:
+    period = float(period)
+    if not (period > 0.0 and math.isfinite(period)):
+        raise ValueError(f"period must be a positive finite number of seconds, got {period!r}")
+    return period
+
+
+def _check_cutoff(cutoff_hz: float, period: float, name: str) -> float:
+    """Reject cutoffs the bilinear design cannot realise (<= 0 or >= Nyquist)."""
+    nyquist = 0.5 / period
+    cutoff_hz = float(cutoff_hz)
+    if not (0.0 < cutoff_hz < nyquist):  # also rejects NaN
+        raise ValueError(
+            f"{name} must be > 0 and < the Nyquist frequency {nyquist:g} Hz "
+            f"(period {period:g} s), got {cutoff_hz!r}"
+        )
+    return cutoff_hz
+
+
+class ZeroOrderHold:
+    """ZOH: the sample is held for the whole period (eq. 5); adds ~T/2 of delay."""
+
+    name = "zoh"
+
+    def __init__(self, period: float) -> None:
+        self.period = _check_period(period)
+        self._x = 0.0
+        self._primed = False
+
+    def reset(self, angle: float) -> None:
+        self._x = float(angle)
+        self._primed = True
+
+    def update(self, angle: float) -> float:
+        self._x = float(angle)
+        self._primed = True
+        return self._x
+
+    def reconstruct(self, tau: float) -> float:
+        """Continuous reconstruction ``tau`` in [0, T) after the latest sample: x[k]."""
+        return self._x
+
+
+class FirstOrderHold:
+    """Causal (extrapolating) FOH: x[k] + (x[k] - x[k-1]) * tau / T.
+
+    This is the paper's implementation (Fig. 6): the slope of the previous ZOH step is used
+    to estimate the signal during the current step, which removes the first-order part of
+    the ZOH lag at the cost of a gain peak near Nyquist.  The first update after
+    construction (without ``reset``) primes the hold so no spurious slope from 0 appears.
+    """
+
+    name = "foh"
+
+    def __init__(self, period: float, lead: float = 0.5) -> None:
+        self.period = _check_period(period)
+        lead = float(lead)
+        if not (0.0 <= lead <= 1.0):
+            raise ValueError(f"foh_lead must be in [0, 1] (fraction of the period), got {lead!r}")
+        self.lead = lead
+        self._inv_period = 1.0 / self.period
+        self._tau_out = lead * self.period
+        self._x = 0.0
+        self._x_prev = 0.0
+        self._primed = False
+
+    def reset(self, angle: float) -> None:
+        self._x = self._x_prev = float(angle)
+        self._primed = True
+
+    def update(self, angle: float) -> float:
+        if not self._primed:
+            self.reset(angle)
+        self._x_prev = self._x
+        self._x = float(angle)
+        return self.reconstruct(self._tau_out)
+
+    def reconstruct(self, tau: float) -> float:
+        """Continuous reconstruction ``tau`` in [0, T) after the latest sample."""
+        return self._x + (self._x - self._x_prev) * (tau * self._inv_period)
+
+
+class SecondOrderLowPass:
+    """wn^2 / (s^2 + 2 zeta wn s + wn^2), wn = 2 pi cutoff, Tustin with prewarping at wn.
+
+    Prewarping makes the discrete filter hit the analogue response exactly at the cutoff
+    (-3 dB there for zeta = 1/sqrt(2), i.e. identical to ``scipy.signal.butter(2, fc, fs)``).
+    Runs as direct form II transposed on plain floats.
+    """
+
+    name = "lowpass2"
+
+    def __init__(self, period: float, cutoff_hz: float, damping: float = 0.7071) -> None:
+        self.period = _check_period(period)
+        self.cutoff_hz = _check_cutoff(cutoff_hz, self.period, "filter_cutoff_hz")
+        damping = float(damping)
+        if not (damping > 0.0 and math.isfinite(damping)):
+            raise ValueError(f"filter_damping must be > 0, got {damping!r}")
+        self.damping = damping
+        fs = 1.0 / self.period
+        # analogue natural frequency that the bilinear map sends onto 2*pi*cutoff
+        wa = 2.0 * fs * math.tan(math.pi * self.cutoff_hz * self.period)
+        b, a = signal.bilinear([wa * wa], [1.0, 2.0 * damping * wa, wa * wa], fs=fs)
+        b = np.asarray(b, dtype=float) / a[0]
+        a = np.asarray(a, dtype=float) / a[0]
+        self.b: tuple[float, float, float] = (float(b[0]), float(b[1]), float(b[2]))
+        self.a: tuple[float, float, float] = (1.0, float(a[1]), float(a[2]))
+        self._b0, self._b1, self._b2 = self.b
+        self._a1, self._a2 = self.a[1], self.a[2]
+        self._dc_gain = sum(self.b) / sum(self.a)
+        self._s1 = 0.0
+        self._s2 = 0.0
+        self._primed = False
+
+    def reset(self, value: float) -> None:
+        """Set the states to the steady state for a constant input ``value``."""
+        u = float(value)
+        y = self._dc_gain * u
+        self._s2 = self._b2 * u - self._a2 * y
+        self._s1 = self._b1 * u - self._a1 * y + self._s2
+        self._primed = True
+
+    def update(self, value: float) -> float:
+        u = float(value)
+        if not self._primed:
+            self.reset(u)
+        y = self._b0 * u + self._s1
+        self._s1 = self._b1 * u - self._a1 * y + self._s2
+        self._s2 = self._b2 * u - self._a2 * y
+        return y
+
+
+class FilteredSensing:
+    """A hold followed by the low-pass: the paper's "ZOH+Filter" / "FOH+Filter" (Fig. 7)."""
+
+    def __init__(self, hold: ZeroOrderHold | FirstOrderHold, lowpass: SecondOrderLowPass) -> None:
+        self.hold = hold
+        self.lowpass = lowpass
+        self.name = f"{hold.name}+filter"
+
+    def reset(self, angle: float) -> None:
+        self.hold.reset(angle)
+        self.lowpass.reset(angle)
+
+    def update(self, angle: float) -> float:
+        return self.lowpass.update(self.hold.update(angle))
+
+
+def make_sensing(scheme: str, period: float, cfg: SensingConfig = SensingConfig()) -> Sensing:
+    """Build one of ``SCHEMES``.
+
+    The filter settings are validated for every scheme, not only the filtered ones: one
+    config is normally swept over all four schemes (Table 2), so a bad cutoff is a bug
+    even when the current scheme would not use it.
+    """
+    if scheme not in SCHEMES:
+        raise ValueError(f"unknown sensing scheme {scheme!r} (choose from {', '.join(SCHEMES)})")
+    period = _check_period(period)
+    _check_cutoff(cfg.filter_cutoff_hz, period, "filter_cutoff_hz")
+    base = scheme.split("+")[0]
+    hold: ZeroOrderHold | FirstOrderHold = (
+        ZeroOrderHold(period) if base == "zoh" else FirstOrderHold(period, cfg.foh_lead)
+    )
+    if not scheme.endswith("+filter"):
+        return hold
+    return FilteredSensing(
+        hold, SecondOrderLowPass(period, cfg.filter_cutoff_hz, cfg.filter_damping)
+    )
+
+
+def _make_hold(kind: str, period: float) -> ZeroOrderHold | FirstOrderHold:
+    if kind == "zoh":
+        return ZeroOrderHold(period)
+    if kind == "foh":
+        return FirstOrderHold(period)
+    raise ValueError(f"unknown hold kind {kind!r} (choose from zoh, foh)")
+
+
+def _record_periods(f_hz: float, period: float, cycles: int, max_periods: int) -> int:
+    """Whole periods to record: a whole number of input cycles when f*T is rational enough.
+
+    Over such a record both the sampled input and the hold output are exactly periodic, so
+    the images of the hold (at m/T +- f) are orthogonal to the fundamental and do not leak.
+    """
+    ft = f_hz * period
+    frac = Fraction(ft).limit_denominator(max_periods)
+    if frac.numerator > 0 and abs(float(frac) - ft) <= 1e-12 * ft:
+        per_block = frac.denominator  # periods holding frac.numerator whole cycles
+        blocks = max(1, min(math.ceil(cycles / frac.numerator), max_periods // per_block))
+        return per_block * blocks
+    return max(1, round(cycles / ft))  # fallback: nearest whole cycles, slight leakage
+
+
+def hold_frequency_response(
+    kind: str, f_hz: float, period: float, oversample: int = 1000, cycles: int = 4
+) -> complex:
+    """Measured complex gain of the hold's continuous reconstruction at ``f_hz``.
+
+    Samples of sin(2 pi f t) go through the real hold object, whose ``reconstruct`` is
+    evaluated at ``oversample`` midpoints inside every period (one vectorised call per
+    period), and the fundamental of that continuous signal is divided by that of the input
+    on the same grid (least-squares sin/cos fit, which is a DFT here).  The record is at
+    least ``cycles`` input cycles of whole periods, extended so it holds a whole number of
+    cycles when f*T is a fraction with denominator <= 10000 (e.g. any integer Hz at 1 kHz);
+    then the result is exact up to the midpoint quadrature error O((w T / oversample)^2),
+    ~7e-12 at 2 Hz.  Otherwise leakage from the hold's images limits it to ~1e-5.
+    The hold starts in its periodic steady state (previous sample = x(-T)).
+    """
+    hold = _make_hold(kind, period)
+    period = hold.period
+    f_hz = float(f_hz)
+    if not (f_hz > 0.0 and math.isfinite(f_hz)):
+        raise ValueError(f"f_hz must be > 0, got {f_hz!r}")
+    oversample = int(oversample)
+    if oversample < 2:
+        raise ValueError(f"oversample must be >= 2, got {oversample}")
+    cycles = int(cycles)
+    if cycles < 1:
+        raise ValueError(f"cycles must be >= 1, got {cycles}")
+    n_periods = _record_periods(f_hz, period, cycles, max_periods=10_000)
+    w = 2.0 * math.pi * f_hz
+    taus = (np.arange(oversample) + 0.5) * (period / oversample)
+
+    hold.reset(math.sin(-w * period))
+    recon = np.empty((n_periods, oversample))
+    for k in range(n_periods):
+        hold.update(math.sin(w * k * period))
+        recon[k, :] = hold.reconstruct(taus)  # type: ignore[arg-type]  # ndarray of taus
+
+    t = (np.arange(n_periods)[:, None] * period + taus[None, :]).ravel()
+    s, c = np.sin(w * t), np.cos(w * t)
+    gram = np.array([[s @ s, s @ c], [s @ c, c @ c]])
+    # a*sin + b*cos = Im{(a + j b) e^{jwt}}: phasor a + j b, relative to sin
+    a_out, b_out = np.linalg.solve(gram, np.array([s @ recon.ravel(), c @ recon.ravel()]))
+    a_ref, b_ref = np.linalg.solve(gram, np.array([s @ s, c @ s]))
+    return complex(a_out, b_out) / complex(a_ref, b_ref)
+
+
+def hold_frequency_response_analytic(kind: str, f_hz: float, period: float) -> complex:
+    """Closed form, for cross-checking the measurement only.
+
+    ZOH: (1 - e^{-jwT}) / (jwT).  Causal extrapolating FOH: (1 + jwT) ((1 - e^{-jwT}) / (jwT))^2.
+    """
+    if kind not in ("zoh", "foh"):
+        raise ValueError(f"unknown hold kind {kind!r} (choose from zoh, foh)")
+    x = 2.0 * math.pi * float(f_hz) * _check_period(period)
+    if x == 0.0:
+        return 1.0 + 0.0j
+    zoh = (1.0 - complex(math.cos(x), -math.sin(x))) / complex(0.0, x)
+    return zoh if kind == "zoh" else complex(1.0, x) * zoh * zoh
+
+
+@dataclass(frozen=True)
+class VelocityConfig:
+    """Velocity-estimator tunables.
+
+    ``cutoff_hz = 40``: a backward difference of a 4000-count encoder at 1 kHz moves in
+    steps of (2 pi / 4000) / 1 ms = 1.57 rad/s, about the size of the 2 Hz reference's
+    peak velocity (1.26 rad/s), so it must be low-passed.  40 Hz is 20x the reference
+    (phase lag atan(2/40) = 0.05 rad) and 12.5x below Nyquist.
+    """
+
+    cutoff_hz: float = 40.0
+
+
+class VelocityEstimator:
+    """Dirty derivative wc s / (s + wc) of the sensed angle, Tustin with prewarping at wc.
+
+    Tustin keeps the differentiator free of the half-sample delay a backward difference has,
+    and the prewarp puts the discrete -45 deg point exactly at the cutoff.  A ramp of slope
+    v gives exactly v in steady state.  Plain float state.
+    """
+
+    def __init__(self, period: float, cfg: VelocityConfig = VelocityConfig()) -> None:
+        self.period = _check_period(period)
+        self.cutoff_hz = _check_cutoff(cfg.cutoff_hz, self.period, "cutoff_hz")
+        fs = 1.0 / self.period
+        wa = 2.0 * fs * math.tan(math.pi * self.cutoff_hz * self.period)
+        b, a = signal.bilinear([wa, 0.0], [1.0, wa], fs=fs)
+        b = np.asarray(b, dtype=float) / a[0]
+        a = np.asarray(a, dtype=float) / a[0]
+        # v[k] = -a1 v[k-1] + b0 x[k] + b1 x[k-1], with b1 = -b0 (pure derivative numerator)
+        self.b: tuple[float, float] = (float(b[0]), float(b[1]))
+        self.a: tuple[float, float] = (1.0, float(a[1]))
+        self._b0 = self.b[0]
+        self._a1 = self.a[1]
+        self._x_prev = 0.0
+        self._v = 0.0
+        self._primed = False
+
+    def reset(self, angle: float, velocity: float = 0.0) -> None:
+        """Steady state for a ramp through ``angle`` with slope ``velocity``."""
+        self._x_prev = float(angle)
+        self._v = float(velocity)
+        self._primed = True
+
+    def update(self, angle: float) -> float:
+        x = float(angle)
+        if not self._primed:
+            self.reset(x)
+        self._v = self._b0 * (x - self._x_prev) - self._a1 * self._v
+        self._x_prev = x
+        return self._v

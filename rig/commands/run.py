@@ -1,0 +1,87 @@
+"""``rig run``: one control session, live status line, summary at the end."""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from ..config import RigConfig
+from ..loop import ControlLoop, RunResult
+from ..runner import rig_bus
+from ..summary import format_summary
+from .common import add_run_arguments, resolve_config
+
+STATUS_PERIOD_S = 0.25
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_run_arguments(p)
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+
+
+class StatusLine:
+    """Prints the loop's progress from its own thread, so the 1 kHz path does no terminal I/O."""
+
+    def __init__(self, loop: ControlLoop, cfg: RigConfig, stream=sys.stderr) -> None:
+        self.loop, self.cfg, self.stream = loop, cfg, stream
+        self.tty = stream.isatty()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="status", daemon=True)
+
+    def line(self) -> str:
+        lp, c = self.loop, self.loop.counters
+        k = lp.k
+        recs = lp.records.columns
+        late = recs["lateness"][max(0, k - 250):k]
+        late_max = float(late.max() * 1e6) if len(late) and late.max() == late.max() else 0.0
+        err_pct = lp.last_error / self.cfg.control.trajectory.peak_to_peak * 100.0
+        return (f"{lp.scheme:>10} {k * lp.period:7.2f}/{lp.n_ticks * lp.period:.2f} s  "
+                f"e {err_pct:+6.2f} %  late max {late_max:6.0f} µs  "
+                f"missed {c.missed_deadlines}  lost {c.missed_samples}")
+
+    def _run(self) -> None:
+        every = 1 if self.tty else round(2.0 / STATUS_PERIOD_S)
+        n = 0
+        while not self._stop.wait(STATUS_PERIOD_S):
+            n += 1
+            if n % every == 0:
+                self.stream.write(("\r" + self.line()) if self.tty else self.line() + "\n")
+                self.stream.flush()
+
+    def __enter__(self) -> "StatusLine":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        if self.tty:
+            self.stream.write("\r" + self.line() + "\n")
+            self.stream.flush()
+
+
+def _sigterm_as_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None) -> RunResult:
+    previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt) \
+        if threading.current_thread() is threading.main_thread() else None
+    try:
+        with rig_bus(cfg, iface) as bus:
+            loop = ControlLoop(cfg, bus, sink)
+            if quiet:
+                return loop.run()
+            with StatusLine(loop, cfg):
+                return loop.run()
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg = resolve_config(args)
+    result = execute(cfg, args.iface, args.quiet)
+    print(format_summary(result, cfg))
+    return result.exit_code

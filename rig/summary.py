@@ -1,0 +1,46 @@
+"""The end-of-run summary a user reads: tracking error (the paper's measure) and loop timing."""
+from __future__ import annotations
+
+import numpy as np
+
+from .config import RigConfig
+from .loop import RunResult
+from .stats import error_stats, steady_state_slice, timing_stats
+
+
+def format_summary(result: RunResult, cfg: RigConfig) -> str:
+    c = cfg.control
+    rec = result.records
+    n = rec.n
+    lines = [f"rig run: sensing {result.scheme}, clock {result.clock}, {n} ticks "
+             f"({n * result.period:.3f} s of {c.loop.duration:.3f} s) in {result.wall_time:.2f} s wall — "
+             f"{result.reason}"]
+    window = steady_state_slice(rec["t"], c.loop.settle_time, c.trajectory.frequency, result.period)
+    if window.stop > window.start:
+        t = rec["t"]
+        cycles = (window.stop - window.start) * result.period * c.trajectory.frequency
+        lines.append(f"steady state: last {cycles:.0f} whole reference cycles, "
+                     f"t = {t[window.start]:.3f}–{t[window.stop - 1] + result.period:.3f} s "
+                     f"(after settle_time {c.loop.settle_time:g} s)")
+        amp = c.trajectory.amplitude
+        for label, err in (("encoder θ", rec["error"]), ("true θ   ", rec["theta_d"] - rec["theta_true"])):
+            s = error_stats(err, window, amp)
+            if s is not None:
+                lines.append(f"  tracking error vs {label}: peak-to-peak {s.pp_percent:.4f} % of "
+                             f"{2 * amp:g} rad, RMS {s.rms:.3e} rad")
+    else:
+        lines.append(f"steady state: none (run shorter than settle_time {c.loop.settle_time:g} s "
+                     f"+ one reference period)")
+    ts = timing_stats(rec["lateness"], rec["latency"])
+    cnt = result.counters
+    if ts is not None and result.clock == "real":
+        lines.append(f"timing: period jitter p50 {ts.lateness_p50_us:.1f} µs, p99 {ts.lateness_p99_us:.1f} µs, "
+                     f"max {ts.lateness_max_us:.1f} µs | SYNC→command p50 {ts.latency_p50_us:.1f} µs, "
+                     f"p99 {ts.latency_p99_us:.1f} µs, max {ts.latency_max_us:.1f} µs")
+    elif ts is not None:
+        lines.append(f"timing: lockstep (no deadlines); SYNC→command wall p50 {ts.latency_p50_us:.1f} µs, "
+                     f"p99 {ts.latency_p99_us:.1f} µs")
+    lines.append(f"missed deadlines {cnt.missed_deadlines} | frames lost {cnt.missed_samples} "
+                 f"(stale {cnt.stale_samples}) | malformed {cnt.malformed_frames} | unknown {cnt.unknown_frames} "
+                 f"| voltage clamped {cnt.voltage_clamped} ticks")
+    return "\n".join(lines)

@@ -1,0 +1,34 @@
+"""Shared test helpers: a config copy in a temp dir, with overrides."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import yaml
+
+from rig.config import DEFAULT_CONFIG_DIR, RigConfig, load_config
+
+
+def config_dir_copy(tmp_path: Path, **edits: dict) -> Path:
+    """Copy configs/ to tmp_path/configs; ``edits`` maps file stem → nested dict merged into it."""
+    d = tmp_path / "configs"
+    shutil.copytree(DEFAULT_CONFIG_DIR, d)
+    for stem, changes in edits.items():
+        path = d / f"{stem}.yaml"
+        data = yaml.safe_load(path.read_text())
+        _merge(data, changes)
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return d
+
+
+def _merge(base: dict, changes: dict) -> None:
+    for k, v in changes.items():
+        if isinstance(v, dict) and isinstance(base.get(k), dict):
+            _merge(base[k], v)
+        else:
+            base[k] = v
+
+
+def lockstep_config(duration: float = 3.0, scheme: str = "foh", **loop: object) -> RigConfig:
+    cfg = load_config()
+    return cfg.replace(loop={"clock": "sim", "duration": duration, **loop}, sensing={"scheme": scheme})

@@ -1,0 +1,61 @@
+"""The command line: a lockstep run end to end, and bad config as a one-line error, exit 2."""
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from rig.cli import main
+from tests.helpers import config_dir_copy
+
+
+def test_rig_run_lockstep_prints_summary(capsys) -> None:
+    code = main(["run", "--clock", "sim", "--duration", "3", "--sensing", "zoh", "--quiet"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "sensing zoh, clock sim, 3000 ticks" in out and "completed" in out
+    m = re.search(r"tracking error vs encoder θ: peak-to-peak ([0-9.]+) %", out)
+    assert m and 0.5 < float(m.group(1)) < 20
+
+
+@pytest.mark.parametrize("edit, expect", [
+    ({"control": {"loop": {"perod": 0.001}}}, r"control\.yaml: loop\.perod: unknown key"),
+    ({"control": {"loop": {"period": "fast"}}}, r"control\.yaml: loop\.period: expected a number"),
+    ({"control": {"controller": {"gains": [1.0]}}}, r"control\.yaml: controller\.gains: expected 2 items"),
+    ({"control": {"safety": {"voltage_limit": -1}}}, r"control\.yaml: safety\.voltage_limit: must be positive"),
+    ({"control": {"sensing": {"scheme": "cubic"}}}, r"control\.yaml: sensing\.scheme: unknown sensing scheme"),
+    ({"rig": {"plant": {"J": 0}}}, r"rig\.yaml: plant\.J: must be positive"),
+    ({"sim": {"quantiser": "ceil"}}, r"sim\.yaml: quantiser: must be one of"),
+])
+def test_bad_config_is_one_line_exit_2(tmp_path, capsys, edit, expect) -> None:
+    d = config_dir_copy(tmp_path, **edit)
+    code = main(["run", "--config", str(d), "--clock", "sim", "--duration", "0.1", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and re.search(expect, err), err
+
+
+def test_yaml_syntax_error_names_file_and_line(tmp_path, capsys) -> None:
+    d = config_dir_copy(tmp_path)
+    (d / "sim.yaml").write_text("nonlinear: [\n")
+    assert main(["gains", "--config", str(d)]) == 2
+    err = capsys.readouterr().err
+    assert "sim.yaml: line" in err and "invalid YAML" in err and err.count("\n") == 1
+
+
+def test_yaml_cannot_run_code(tmp_path, capsys) -> None:
+    d = config_dir_copy(tmp_path)
+    (d / "sim.yaml").write_text("nonlinear: !!python/object/apply:os.system ['echo pwned']\n")
+    assert main(["gains", "--config", str(d)]) == 2
+    assert "invalid YAML" in capsys.readouterr().err
+
+
+def test_bad_duration_on_command_line(capsys) -> None:
+    assert main(["run", "--clock", "sim", "--duration", "-1", "--quiet"]) == 2
+    assert "duration: must be positive" in capsys.readouterr().err
+
+
+def test_gains_command_prints_lqr(capsys) -> None:
+    assert main(["gains"]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"K = \[\d+\.\d+, \d+\.\d+\]", out)

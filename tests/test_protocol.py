@@ -1,0 +1,85 @@
+"""The CAN layout: every frame round-trips, scaling and saturation, strict loading."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from drivers.protocol import REQUIRED_FRAMES, load_layout
+from drivers.strict_config import ConfigError
+from tests.helpers import config_dir_copy
+
+LAYOUT = load_layout()
+
+
+def sample_value(ftype: str, scale: float, i: int) -> object:
+    if ftype.startswith("bytes"):
+        return bytes(range(i, i + int(ftype[5:])))
+    if ftype == "f32":
+        return 0.125 * (i + 1)
+    signed = ftype.startswith("i")
+    bits = int(ftype[1:])
+    raw = (-(2 ** (bits - 1)) + 3 + i) if signed else (2 ** bits - 2 - i)
+    return raw * scale
+
+
+@pytest.mark.parametrize("name", sorted(LAYOUT.codecs))
+def test_every_frame_round_trips(name: str) -> None:
+    codec = LAYOUT.codecs[name]
+    values = [sample_value(f.type, f.scale, i) for i, f in enumerate(codec.spec.fields)]
+    data = codec.encode(*values)
+    assert len(data) == codec.dlc <= 8
+    decoded = codec.decode(data)
+    for f, v in zip(codec.spec.fields, values):
+        got = decoded[f.name]
+        if isinstance(v, float):
+            assert math.isclose(got, v, rel_tol=1e-9, abs_tol=1e-12), (name, f.name)
+        else:
+            assert got == v, (name, f.name)
+
+
+def test_voltage_scaling_and_saturation() -> None:
+    cmd = LAYOUT.amplifier_command
+    assert cmd.encode(0x000F, 1.2346) == bytes([0x0F, 0x00]) + (1235).to_bytes(2, "little", signed=True)
+    assert cmd.decode(cmd.encode(0x000F, 99.0))["voltage"] == pytest.approx(32.767)
+    assert cmd.decode(cmd.encode(0x000F, -99.0))["voltage"] == pytest.approx(-32.768)
+
+
+def test_encoder_layout_is_little_endian_counts() -> None:
+    pos = LAYOUT.encoder_position
+    assert pos.pack(-2, 7, 1) == bytes([0xFE, 0xFF, 0xFF, 0xFF, 7, 1])
+    assert LAYOUT.rad_per_count == pytest.approx(math.radians(0.09))
+
+
+def test_canopen_ids_follow_node_ids() -> None:
+    n = LAYOUT.nodes
+    assert LAYOUT.encoder_position.cob_id == 0x180 + n.encoder
+    assert LAYOUT.amplifier_status.cob_id == 0x180 + n.amplifier
+    assert LAYOUT.amplifier_command.cob_id == 0x200 + n.amplifier
+    assert LAYOUT.amplifier_emcy.cob_id == 0x080 + n.amplifier
+    assert LAYOUT.encoder_heartbeat.cob_id == 0x700 + n.encoder
+    assert LAYOUT.master_heartbeat.cob_id == 0x700 + n.master
+    assert set(REQUIRED_FRAMES) <= set(LAYOUT.codecs)
+
+
+def test_decode_rejects_wrong_dlc_naming_the_frame() -> None:
+    with pytest.raises(ValueError, match=r"encoder_position \(0x190\): DLC 5, expected 6"):
+        LAYOUT.encoder_position.decode(b"\0" * 5)
+
+
+@pytest.mark.parametrize("edit, field, problem", [
+    ({"bitrat": 5}, "bitrat", "unknown key"),
+    ({"nodes": {"encoder": "sixteen"}}, "nodes.encoder", "expected an integer"),
+    ({"nodes": {"encoder": 200}}, "nodes.encoder", "node id must be 1..127"),
+    ({"frames": {"sync": {"cob_id": 0x190}}}, "frames", "share cob_id 0x190"),
+    ({"frames": {"sync": {"fields": [{"name": "counter", "type": "u9"}]}}}, "frames.sync.fields[0].type",
+     "unknown field type"),
+])
+def test_bad_layout_is_one_line_naming_file_and_field(tmp_path, edit, field, problem) -> None:
+    d = config_dir_copy(tmp_path, can=edit)
+    with pytest.raises(ConfigError) as exc:
+        load_layout(d / "can.yaml")
+    msg = str(exc.value)
+    assert "\n" not in msg
+    assert msg.startswith(str(d / "can.yaml"))
+    assert f": {field}: " in msg and problem in msg

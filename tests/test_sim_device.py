@@ -1,0 +1,118 @@
+"""The simulated devices obey the CANopen frames (driven directly, no threads, no clock)."""
+from __future__ import annotations
+
+import math
+
+import can
+import pytest
+
+from drivers.amplifier import AmplifierDriver
+from drivers.encoder import EncoderDriver
+from drivers.master import Master
+from drivers.protocol import EMCY_MASTER_LOST, NMT_START, NMT_STOP, load_layout
+from sim_device.device import SimConfig, SimDevice
+from sim_device.plant import LinearPlant, PendulumParams
+
+LAYOUT = load_layout()
+T = 1e-3
+
+
+class Wire:
+    """A bus stand-in that hands the rig's frames straight to the device, in order."""
+
+    def __init__(self, device_cfg: SimConfig = SimConfig(), clock: str = "sim") -> None:
+        self.out: list[can.Message] = []
+        self.now = 0.0
+        self.dev = SimDevice(LAYOUT, PendulumParams(), device_cfg, clock, T,
+                             lambda m: self.out.append(can.Message(arbitration_id=m.arbitration_id,
+                                                                   data=bytes(m.data))))
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.dev.handle(can.Message(arbitration_id=msg.arbitration_id, data=bytes(msg.data)), self.now)
+
+    def take(self, name: str) -> list[can.Message]:
+        cob = LAYOUT.codecs[name].cob_id
+        got = [m for m in self.out if m.arbitration_id == cob]
+        self.out = [m for m in self.out if m.arbitration_id != cob]
+        return got
+
+
+def started(cfg: SimConfig = SimConfig(), clock: str = "sim"):
+    wire = Wire(cfg, clock)
+    master, amp, enc = Master(LAYOUT, wire), AmplifierDriver(LAYOUT, wire), EncoderDriver(LAYOUT)
+    master.nmt(NMT_START)
+    return wire, master, amp, enc
+
+
+def test_no_pdo_before_nmt_start() -> None:
+    wire = Wire()
+    Master(LAYOUT, wire).sync()
+    assert wire.take("encoder_position") == [] and wire.take("amplifier_status") == []
+
+
+def test_sync_answered_with_counter_echo_and_quantised_angle() -> None:
+    wire, master, amp, enc = started(SimConfig(initial_angle=0.01))
+    counter = master.sync()
+    (pos,) = wire.take("encoder_position")
+    r = enc.handle_position(pos.data, 0.0)
+    assert r.sync_counter == counter == 1
+    assert r.counts == math.floor(0.01 / LAYOUT.rad_per_count)      # floor quantiser, 6 counts
+    assert r.counts == 6 and r.valid
+
+
+def test_round_quantiser() -> None:
+    wire, master, amp, enc = started(SimConfig(initial_angle=6.6 * LAYOUT.rad_per_count, quantiser="round"))
+    master.sync()
+    assert enc.handle_position(wire.take("encoder_position")[0].data, 0.0).counts == 7
+
+
+def test_amplifier_applies_clamps_and_disables() -> None:
+    wire, master, amp, enc = started(SimConfig(voltage_limit=12.0))
+    amp.enable(3.0)
+    master.sync()
+    st = amp.handle_status(wire.take("amplifier_status")[0].data, 0.0)
+    assert st.enabled and st.voltage == pytest.approx(3.0)
+    amp.send(20.0)
+    master.sync()
+    st = amp.handle_status(wire.take("amplifier_status")[0].data, 0.0)
+    assert st.voltage == pytest.approx(12.0) and st.limiting
+    amp.disable()
+    master.sync()
+    st = amp.handle_status(wire.take("amplifier_status")[0].data, 0.0)
+    assert not st.enabled and st.voltage == 0.0
+
+
+def test_lockstep_advances_exactly_one_period_per_sync() -> None:
+    wire, master, amp, enc = started(SimConfig(truth_output=True))
+    amp.enable(2.0)
+    ref = LinearPlant(PendulumParams())
+    x = (0.0, 0.0)
+    truth = LAYOUT.sim_truth
+    for k in range(50):
+        master.sync()
+        (tr,) = wire.take("sim_truth")
+        th, om = truth.unpack(tr.data)
+        assert th == pytest.approx(x[0], abs=1e-6) and om == pytest.approx(x[1], abs=1e-5)
+        x = ref.step(*x, 2.0, T)
+    assert wire.dev.t == pytest.approx(49 * T)
+
+
+def test_nmt_stop_silences_pdos_and_cuts_voltage() -> None:
+    wire, master, amp, enc = started()
+    amp.enable(4.0)
+    master.nmt(NMT_STOP)
+    master.sync()
+    assert wire.take("encoder_position") == []
+    assert wire.dev.applied == 0.0
+
+
+def test_master_watchdog_real_clock() -> None:
+    wire, master, amp, enc = started(SimConfig(master_timeout_ms=20.0), clock="real")
+    amp.enable(4.0)
+    master.sync()
+    wire.dev.poll(0.019)
+    assert wire.dev.applied == pytest.approx(4.0)
+    wire.dev.poll(0.0211)
+    assert wire.dev.applied == 0.0
+    (emcy,) = wire.take("amplifier_emcy")
+    assert amp.handle_emcy(emcy.data, 0.0) == EMCY_MASTER_LOST

@@ -83,3 +83,13 @@ def test_bad_layout_is_one_line_naming_file_and_field(tmp_path, edit, field, pro
     assert "\n" not in msg
     assert msg.startswith(str(d / "can.yaml"))
     assert f": {field}: " in msg and problem in msg
+
+
+def test_protocol_doc_is_generated_from_the_layout() -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, str(root / "tools" / "gen_protocol_doc.py"), "--check"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr

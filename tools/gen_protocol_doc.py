@@ -13,6 +13,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import struct  # noqa: E402
+
 from drivers.protocol import load_layout  # noqa: E402
 
 HEADER = """# CAN protocol of the rig
@@ -55,7 +57,7 @@ def render() -> str:
         out.append("| bytes | field | type | scaling | unit | meaning |\n|---|---|---|---|---|---|")
         offset = 0
         for f in codec.spec.fields:
-            size = __import__("struct").calcsize("<" + f.struct_code)
+            size = struct.calcsize("<" + f.struct_code)
             rng = f"{offset}" if size == 1 else f"{offset}–{offset + size - 1}"
             scale = "raw" if f.scale == 1.0 else f"{f.scale:g} {f.unit}/bit"
             out.append(f"| {rng} | `{f.name}` | {f.type} | {scale} | {f.unit} | {f.doc} |")

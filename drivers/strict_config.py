@@ -2,11 +2,14 @@
 
 A lab config with a typo must fail loudly, naming the file and the field, before anything
 touches the bus; so unknown keys, missing required keys and wrong types are all errors.
-Only ``yaml.safe_load`` is used: nothing in a config can run code.
+Only ``yaml.safe_load`` is used: nothing in a config can run code. YAML's ``.nan``/``.inf``
+are rejected for every float field (a NaN gain or an infinite limit would pass ``x > 0``-style
+range checks and reach the bus).
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from pathlib import Path
@@ -95,6 +98,8 @@ def _convert(value: Any, tp: Any, source: str, field: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(source, field, f"expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(source, field, f"must be a finite number, got {value!r}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):

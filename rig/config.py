@@ -8,6 +8,7 @@ self-describing rig configuration and is what a session records.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -35,6 +36,7 @@ class LoopConfig:
     max_missed_in_row: int = 10      # consecutive ticks without an encoder sample before a safe stop
     settle_time: float = 2.0         # s skipped before the steady-state window
     spin_us: float = 200.0           # final part of each wait spent spinning instead of sleeping
+    overrun_budget: int | None = None  # overruns (command after the next tick's start) tolerated; None: no limit
 
     def validate(self) -> None:
         if not 1e-5 <= self.period <= 0.1:
@@ -51,6 +53,8 @@ class LoopConfig:
             raise ValueError("settle_time: must not be negative")
         if not 0 <= self.spin_us <= self.period * 1e6:
             raise ValueError("spin_us: must be between 0 and the period")
+        if self.overrun_budget is not None and self.overrun_budget < 0:
+            raise ValueError("overrun_budget: must not be negative (null: no limit)")
 
 
 @dataclass(frozen=True)
@@ -80,8 +84,8 @@ class SafetyConfig:
     def validate(self) -> None:
         if not self.voltage_limit > 0:
             raise ValueError("voltage_limit: must be positive")
-        if not self.angle_limit > 0:
-            raise ValueError("angle_limit: must be positive")
+        if not 0 < self.angle_limit <= math.pi:
+            raise ValueError("angle_limit: must be in (0, pi] rad")
 
 
 @dataclass(frozen=True)
@@ -138,14 +142,36 @@ class RigConfig:
         for section, changes in sections.items():
             control = dataclasses.replace(control, **{section: dataclasses.replace(getattr(control, section),
                                                                                    **changes)})
+            for name, value in changes.items():
+                if isinstance(value, float) and not math.isfinite(value):
+                    raise ValueError(f"{section}.{name}: must be a finite number")
             # re-validate the changed section the same way a file would be
             getattr(control, section).validate()
+        problem = cross_check(control, self.layout)
+        if problem:
+            raise ValueError(problem[0] + ": " + problem[1])
         return dataclasses.replace(self, control=control)
 
     def resolved(self) -> dict[str, Any]:
         """Plain-data view of the whole resolved configuration."""
         return {"control": dataclasses.asdict(self.control), "plant": dataclasses.asdict(self.plant),
                 "sim": dataclasses.asdict(self.sim), "can": dataclasses.asdict(self.layout.spec)}
+
+
+def cross_check(control: ControlFile, layout: CanLayout) -> tuple[str, str] | None:
+    """Ranges that depend on two sections: (field, problem), or None when all is well."""
+    nyquist = 0.5 / control.loop.period
+    for name, value in (("trajectory.frequency", control.trajectory.frequency),
+                        ("sensing.filter_cutoff_hz", control.sensing.filter_cutoff_hz),
+                        ("sensing.velocity_cutoff_hz", control.sensing.velocity_cutoff_hz)):
+        if not value < nyquist:
+            return name, f"{value:g} Hz must be below the Nyquist frequency {nyquist:g} Hz of loop.period"
+    cmd = layout.amplifier_command
+    v_max = 0x7FFF * cmd.scales[cmd.field_names.index("voltage")]
+    if control.safety.voltage_limit > v_max:
+        return "safety.voltage_limit", (f"{control.safety.voltage_limit:g} V exceeds the amplifier command's "
+                                        f"range ±{v_max:g} V (can.yaml)")
+    return None
 
 
 def load_config(config_dir: Path | str | None = None) -> RigConfig:
@@ -158,5 +184,8 @@ def load_config(config_dir: Path | str | None = None) -> RigConfig:
     plant = load_params(d / "rig.yaml")
     layout = load_layout(d / "can.yaml")
     sim = load_sim_config(d / "sim.yaml")
+    problem = cross_check(control, layout)
+    if problem:
+        raise ConfigError(str(control_path), *problem)
     files = {name: (d / name).read_text(encoding="utf-8") for name in CONFIG_FILES}
     return RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=files)

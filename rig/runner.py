@@ -8,6 +8,7 @@ from typing import Iterator
 import can
 
 from drivers.bus import BusOpenError, id_filters, open_bus
+from sim_device.direct import DirectBus
 from sim_device.runner import DeviceRunner, device_filters
 
 from .config import RigConfig
@@ -26,8 +27,18 @@ def rig_filters(cfg: RigConfig) -> list[dict]:
 
 @contextmanager
 def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
-    """The rig's bus; with ``iface`` None or 'embedded', a simulated device on an in-process bus."""
-    if iface in (None, EMBEDDED):
+    """The rig's bus; with ``iface`` None or 'embedded', a simulated device on an in-process bus.
+
+    Lockstep runs the device inside the bus (DirectBus: deterministic, a lost frame costs no
+    wall time); real time runs it in its own thread on a python-can virtual bus.
+    """
+    if iface in (None, EMBEDDED) and cfg.control.loop.clock == "sim":
+        bus = DirectBus(cfg.layout, cfg.plant, cfg.sim, cfg.control.loop.period, can_filters=rig_filters(cfg))
+        try:
+            yield bus
+        finally:
+            bus.shutdown()
+    elif iface in (None, EMBEDDED):
         channel = f"rig-embedded-{uuid.uuid4().hex[:8]}"
         sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
                           can_filters=device_filters(cfg.layout))

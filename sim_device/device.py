@@ -9,7 +9,7 @@ integrates the wall-clock time that really passed between events.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Literal
 
 import can
@@ -20,6 +20,7 @@ from drivers.protocol import (CW_ENABLE_OPERATION, CW_FAULT_RESET, EMCY_MASTER_L
                               STATE_STOPPED, SW_FAULT, SW_OPERATION_ENABLED, SW_READY, SW_VOLTAGE_LIMIT,
                               CanLayout)
 
+from .faults import FaultConfig, FaultInjector
 from .plant import PendulumParams, make_plant
 
 ClockMode = Literal["sim", "real"]
@@ -36,12 +37,13 @@ class SimConfig:
     initial_velocity: float = 0.0        # rad/s
     truth_output: bool = True            # send the sim_truth frame (unquantised angle) after each sample
     master_timeout_ms: float | None = None   # None: the layout's amplifier_master_timeout_ms
+    faults: FaultConfig = field(default_factory=FaultConfig)   # fault injection (sim_device/faults.py)
 
     def validate(self) -> None:
         if not self.voltage_limit > 0:
             raise ValueError("voltage_limit: must be positive")
-        if self.master_timeout_ms is not None and not self.master_timeout_ms > 0:
-            raise ValueError("master_timeout_ms: must be positive")
+        if self.master_timeout_ms is not None and not 0 < self.master_timeout_ms <= 10_000:
+            raise ValueError("master_timeout_ms: must be in (0, 10000] ms")
 
 
 class NodeState:
@@ -73,8 +75,15 @@ class SimDevice:
     """Encoder + amplifier + motor-pendulum. ``send`` is called with every outgoing frame."""
 
     def __init__(self, layout: CanLayout, params: PendulumParams, cfg: SimConfig, clock: ClockMode,
-                 period: float, send: Callable[[can.Message], None]) -> None:
-        self.layout, self.cfg, self.clock, self.period, self._send = layout, cfg, clock, period, send
+                 period: float, send: Callable[[can.Message], None],
+                 on_event: Callable[[str, float, dict], None] | None = None) -> None:
+        self.layout, self.cfg, self.clock, self.period = layout, cfg, clock, period
+        self.faults = FaultInjector(cfg.faults, layout, send) if cfg.faults.active else None
+        self._send = self.faults.send if self.faults is not None else send
+        self._amp_fault_at = cfg.faults.amp_fault_at_s
+        self.on_event = on_event
+        self.events: list[tuple[float, str, dict]] = []   # rare: faults raised, master lost
+        self.now = 0.0                    # device time of the event being handled
         self.plant = make_plant(params, cfg.nonlinear)
         self.params = params
         self.theta, self.omega = cfg.initial_angle, cfg.initial_velocity
@@ -84,7 +93,12 @@ class SimDevice:
         self.amp_enabled = False
         self.amp_fault = 0                # EMCY code of an active fault, 0 = none
         self.syncs = 0
+        self._tick = 0                    # lockstep: SYNC periods since the first SYNC (from counter deltas)
+        self._last_counter: int | None = None
+        self._t_first = 0.0
+        self._overflow = layout.spec.sync_counter_overflow
         self.last_master = None           # device time of the last SYNC / master heartbeat
+        self.master_lost_at: float | None = None   # device time the watchdog cut the output
         self.encoder = NodeState(layout.nodes.encoder)
         self.amplifier = NodeState(layout.nodes.amplifier)
         self.rad_per_count = layout.rad_per_count
@@ -153,23 +167,40 @@ class SimDevice:
 
     def handle(self, msg: can.Message, now: float) -> None:
         handler = self._handlers.get(msg.arbitration_id)
-        if handler is None:
+        if handler is None or msg.is_extended_id:
             self.unknown_frames += 1
             return
         if msg.is_error_frame or msg.is_remote_frame:
             return
+        faults = self.faults
+        if faults is not None:
+            if faults.drop_rx(msg):
+                return
+            if self.clock == "real":
+                self.now = faults.now = now
+                faults.release(now)
         handler(msg, now)
 
     def _on_sync(self, msg: can.Message, now: float) -> None:
         if len(msg.data) != 1:
             self.malformed_frames += 1
             return
+        counter = msg.data[0]
         if self.clock == "sim":
-            now = self.syncs * self.period if self.syncs else self.t
+            # lockstep time is SYNC time; the counter's step says how many SYNCs passed (some may be lost)
+            if self._last_counter is None:
+                self._t_first = self.t
+            else:
+                self._tick += (counter - self._last_counter) % self._overflow
+            self._last_counter = counter
+            now = self._t_first + self._tick * self.period
+            if self.faults is not None:
+                self.now = self.faults.now = now
+                self.faults.release(now)
+        self.now = now
         self.syncs += 1
         self.advance(now)
         self.last_master = now
-        counter = msg.data[0]
         if self.encoder.operational:
             self._enc_codec.struct.pack_into(self._enc_msg.data, 0, self.counts(), counter, ENC_READY)
             self._send(self._enc_msg)
@@ -226,22 +257,57 @@ class SimDevice:
             return   # lockstep time only moves with SYNC
         self.last_master = now
 
+    def _watchdog_armed(self) -> bool:
+        return self.amp_enabled and not self.amp_fault and self.last_master is not None
+
     def poll(self, now: float) -> None:
-        """Timers: heartbeats and, in real time, the amplifier's master watchdog."""
-        if self.clock == "real":
-            if (self.amp_enabled and not self.amp_fault and self.last_master is not None
-                    and now - self.last_master > self.master_timeout):
-                self.advance(now)
-                self.amp_fault = EMCY_MASTER_LOST
-                self.master_lost_events += 1
-                self._update_applied()
-                self._emcy(EMCY_MASTER_LOST)
+        """Timers: heartbeats, delayed frames, an injected amplifier fault and, in real time,
+        the amplifier's master watchdog (consumer-heartbeat style: no SYNC or master heartbeat
+        for master_timeout → output off, EMCY 0x8130)."""
+        self.now = now
+        if self.faults is not None:
+            self.faults.now = now
+            self.faults.release(now)
+        if self.clock == "real" and self._watchdog_armed() and now - self.last_master >= self.master_timeout:
+            self.master_lost_at = now
+            self.master_lost_events += 1
+            self._raise_fault(EMCY_MASTER_LOST, now, after_master_s=now - self.last_master)
+        if self._amp_fault_at is not None and now >= self._amp_fault_at:
+            self._amp_fault_at = None
+            self._raise_fault(self.cfg.faults.amp_fault_code, now, injected=True)
         if now >= self._next_hb:
             self._next_hb = now + self.hb_period
             self._enc_hb.data[0] = self.encoder.state
             self._amp_hb.data[0] = self.amplifier.state
             self._send(self._enc_hb)
             self._send(self._amp_hb)
+
+    def next_timer(self, now: float) -> float:
+        """Seconds until the next timer is due (heartbeat, watchdog, delayed frame, injected fault)."""
+        t = self._next_hb
+        if self.clock == "real" and self._watchdog_armed():
+            t = min(t, self.last_master + self.master_timeout)
+        if self.faults is not None:
+            due = self.faults.due()
+            if due is not None:
+                t = min(t, due)
+        if self._amp_fault_at is not None:
+            t = min(t, self._amp_fault_at)
+        return t - now if t > now else 0.0
+
+    def _raise_fault(self, code: int, now: float, **detail: object) -> None:
+        """Amplifier fault: output off at once, latched until a fault reset, EMCY sent."""
+        if self.clock == "real":
+            self.advance(now)
+        self.amp_fault = code
+        self._update_applied()
+        self._emcy(code)
+        self._event("amp_fault", now, code=code, **detail)
+
+    def _event(self, kind: str, now: float, **data: object) -> None:
+        self.events.append((now, kind, data))
+        if self.on_event is not None:
+            self.on_event(kind, now, data)
 
     def _emcy(self, code: int) -> None:
         self._emcy_codec.struct.pack_into(self._amp_emcy.data, 0, code, 0x01 if code else 0x00, b"\0" * 5)

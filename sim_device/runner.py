@@ -4,6 +4,7 @@ from __future__ import annotations
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 import can
 
@@ -14,7 +15,7 @@ from drivers.strict_config import ConfigError, load_dataclass, read_yaml
 from .device import ClockMode, SimConfig, SimDevice
 from .plant import PendulumParams
 
-POLL_S = 0.001   # wake-up for timers (heartbeats, master watchdog) when no frame arrives
+POLL_S = 0.001   # longest wait for a frame; the device's next timer (watchdog, delayed frame) may cut it
 
 
 def load_sim_config(path: Path | str) -> SimConfig:
@@ -32,14 +33,20 @@ class DeviceRunner:
     """Feeds received frames to the device with the device clock's notion of now."""
 
     def __init__(self, bus: can.BusABC, layout: CanLayout, params: PendulumParams, cfg: SimConfig,
-                 clock: ClockMode, period: float) -> None:
+                 clock: ClockMode, period: float,
+                 on_event: Callable[[str, float, dict], None] | None = None) -> None:
         self.bus = bus
-        self.device = SimDevice(layout, params, cfg, clock, period, bus.send)
+        self.device = SimDevice(layout, params, cfg, clock, period, bus.send, on_event)
         self.clock = clock
         self._t0 = time.perf_counter()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
+
+    @property
+    def t0(self) -> float:
+        """perf_counter() at device time 0 (real clock)."""
+        return self._t0
 
     def now(self) -> float:
         return time.perf_counter() - self._t0 if self.clock == "real" else self.device.t
@@ -50,7 +57,8 @@ class DeviceRunner:
         dev.boot(now())
         try:
             while not self._stop.is_set():
-                msg = recv(POLL_S)
+                wait = dev.next_timer(now())
+                msg = recv(wait if wait < POLL_S else POLL_S)
                 t = now()
                 if msg is not None:
                     dev.handle(msg, t)

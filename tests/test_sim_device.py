@@ -28,7 +28,8 @@ class Wire:
                                                                    data=bytes(m.data))))
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.dev.handle(can.Message(arbitration_id=msg.arbitration_id, data=bytes(msg.data)), self.now)
+        self.dev.handle(can.Message(arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                                    data=bytes(msg.data)), self.now)
 
     def take(self, name: str) -> list[can.Message]:
         cob = LAYOUT.codecs[name].cob_id

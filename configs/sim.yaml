@@ -6,3 +6,16 @@ initial_angle: 0.0      # rad, hanging at rest
 initial_velocity: 0.0   # rad/s
 truth_output: true      # also send the unquantised angle (sim_truth frame) for true-error figures
 master_timeout_ms: null # null: amplifier_master_timeout_ms of can.yaml
+faults:                 # fault injection (sim_device/faults.py, docs/faults.md); all off by default
+  seed: 0               # one seeded RNG: same seed, same faults (lockstep runs repeat exactly)
+  drop_rx_rate: 0.0     # fraction of the rig's frames (rx_frames) the device never sees
+  drop_tx_rate: 0.0     # fraction of the device's frames (tx_frames) lost on the way out
+  rx_frames: []         # frames drop_rx_rate applies to; []: sync, amplifier_command, nmt, master_heartbeat
+  tx_frames: []         # frames drop_tx_rate/corrupt_rate apply to; []: all the device sends but sim_truth
+  encoder_latency_s: 0.0  # added delay of every encoder answer, s (lockstep: late by ceil(delay/T) ticks)
+  encoder_jitter_s: 0.0   # plus a uniform random 0..jitter, s
+  stall_after_s: null   # device time after which the device transmits nothing more (null: never)
+  corrupt_rate: 0.0     # fraction of the device's frames (tx_frames) corrupted
+  corrupt_kind: dlc     # dlc: wrong length | payload: random bytes | id: unknown CAN id | mixed
+  amp_fault_at_s: null  # device time of an amplifier fault: output 0 V, EMCY amp_fault_code (null: never)
+  amp_fault_code: 0x2310  # CiA 301 error code (0x2310 over-current)

@@ -6,12 +6,16 @@ python-can configuration (``~/.canrc``, ``CAN_INTERFACE``...) decides, as ``can.
 """
 from __future__ import annotations
 
+import errno
+import os
 from dataclasses import dataclass
 from typing import Any
 
 import can
 
 VIRTUAL_DEFAULT_CHANNEL = "rig"
+# SocketCAN error-frame classes (linux/can/error.h), in the id of an error frame
+CAN_ERR_TX_TIMEOUT, CAN_ERR_CRTL, CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x001, 0x004, 0x040, 0x100
 
 
 class BusOpenError(RuntimeError):
@@ -61,6 +65,19 @@ def open_bus(iface: IfaceSpec | str | None, can_filters: list[dict[str, Any]] | 
         return can.Bus(interface=spec.interface, channel=spec.channel, **options)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         raise BusOpenError(f"cannot open CAN bus {spec}: {exc}") from None
+
+
+def bus_error_text(exc: BaseException) -> str:
+    """One line for a bus error, with its errno name when it has one (ENOBUFS, ENETDOWN...)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    code = getattr(exc, "error_code", None)
+    if code is None:
+        code = getattr(exc, "errno", None)
+    if isinstance(code, int) and code in errno.errorcode:
+        name = errno.errorcode[code]
+        if name not in text:
+            text += f" [{name}: {os.strerror(code)}]" if os.strerror(code) not in text else f" [{name}]"
+    return text
 
 
 def id_filters(ids: list[int]) -> list[dict[str, Any]]:

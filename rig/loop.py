@@ -3,8 +3,9 @@
 Each tick: SYNC → wait for the encoder's answer → sensing stage → θ_d, V_d, e → command
 V_a = V_d + K·e to the amplifier. The loop knows drivers and control, never frame bytes.
 Everything per tick is stored into preallocated arrays; logging goes to a sink that only
-enqueues. Safety: voltage clamp, angle limit, encoder-loss limit, amplifier faults, Ctrl-C
-— each ends the run with the amplifier disabled and NMT stop sent.
+enqueues. Safety: voltage clamp, angle limit, encoder-loss limit, amplifier faults, bus-off
+and bus errors, overrun budget, stop requests (SIGINT/SIGTERM), Ctrl-C — each ends the run
+with the amplifier disabled and NMT stop sent (docs/faults.md lists them with their tests).
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from dataclasses import dataclass, field
 import can
 
 from drivers.amplifier import AmplifierDriver
+from drivers.bus import CAN_ERR_BUSOFF, bus_error_text
 from drivers.encoder import EncoderDriver
 from drivers.master import Master
 from drivers.protocol import (EMCY_NO_ERROR, NMT_START, NMT_STOP, STATE_OPERATIONAL, STATE_STOPPED,
@@ -28,6 +30,7 @@ from .sensing import VelocityEstimator, make_sensing
 from .sink import NullSink, SessionSink, TappedBus
 
 EXIT_OK, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 130
+DISABLE_ATTEMPTS, DISABLE_RETRY_S = 3, 0.005   # the amplifier-off command is retried on a bus error
 
 
 class StopRun(Exception):
@@ -44,9 +47,13 @@ class Counters:
     missed_samples: int = 0        # ticks with no encoder answer in time
     stale_samples: int = 0         # encoder answers to an earlier SYNC
     missed_in_row: int = 0
-    missed_deadlines: int = 0      # ticks whose command went out after the next tick's deadline
-    unknown_frames: int = 0
-    malformed_frames: int = 0
+    missed_deadlines: int = 0      # overruns: ticks whose command went out after the next tick's deadline
+    max_overrun: float = 0.0       # s past the deadline, the largest overrun
+    unknown_frames: int = 0        # frames the rig has no use for (unknown id, extended, remote, error)
+    malformed_frames: int = 0      # known id, wrong length
+    error_frames: int = 0          # CAN error frames reported by the interface
+    malformed_by_frame: dict[str, int] = field(default_factory=dict)   # frame name → count
+    unknown_by_kind: dict[str, int] = field(default_factory=dict)      # "id 0x123", "error frame 0x040"... → count
     voltage_clamped: int = 0
     frames_rx: int = 0
     frames_tx: int = 0
@@ -63,6 +70,8 @@ class RunResult:
     period: float
     wall_time: float
     events: list[tuple[float, str, dict]] = field(default_factory=list)
+    shutdown: str = ""             # how the stop sequence went (amplifier disabled, NMT stop sent / failed)
+    shutdown_ok: bool = True
 
 
 class ControlLoop:
@@ -87,27 +96,28 @@ class ControlLoop:
             else LockstepPacer(self.period)
         self.k = 0                       # current tick, read by the status thread
         self.last_error = math.nan       # read by the status thread
-        self._truth_id = cfg.layout.sim_truth.cob_id
         self._truth = cfg.layout.sim_truth
-        self._last_sample_tick = -1
+        self._truth_tick = -1            # tick of the encoder answer the next sim_truth frame belongs to
+        self._status_tick = -1           # tick of the SYNC the next amplifier status answers
         lay = cfg.layout
-        self._dispatch = {
-            lay.amplifier_status.cob_id: self._on_amp_status,
-            lay.amplifier_emcy.cob_id: self._on_amp_emcy,
-            lay.encoder_emcy.cob_id: self._on_enc_emcy,
-            lay.amplifier_heartbeat.cob_id: self.amp.handle_heartbeat,
-            lay.encoder_heartbeat.cob_id: self.encoder.handle_heartbeat,
-            lay.sim_truth.cob_id: self._on_truth,
-        }
-        self._fault: StopRun | None = None
+        # id → (frame name, DLC, handler) for everything but the encoder position
+        self._dispatch = {lay.codecs[name].cob_id: (name, lay.codecs[name].dlc, handler) for name, handler in (
+            ("amplifier_status", self._on_amp_status),
+            ("amplifier_emcy", self._on_amp_emcy),
+            ("encoder_emcy", self._on_enc_emcy),
+            ("amplifier_heartbeat", self.amp.handle_heartbeat),
+            ("encoder_heartbeat", self.encoder.handle_heartbeat),
+            ("sim_truth", self._on_truth),
+        )}
+        self._fault: StopRun | None = None   # set by handlers or request_stop(); raised at the next tick
 
     # -- frame handlers (everything but the encoder position) --
     def _on_amp_status(self, data: bytes, ts: float) -> None:
         s = self.amp.handle_status(data, ts)
         if s is None:
             return
-        if self._last_sample_tick >= 0:
-            self.records.columns["v_applied"][self._last_sample_tick] = s.voltage
+        if self._status_tick >= 0:
+            self.records.columns["v_applied"][self._status_tick] = s.voltage
         if s.fault and self._fault is None:
             self._fault = StopRun(f"amplifier reports fault (statusword 0x{s.statusword:04X}, "
                                   f"last EMCY: {emcy_text(self.amp.emcy_code)})")
@@ -129,23 +139,70 @@ class ControlLoop:
             self._fault = StopRun(f"encoder EMCY 0x{code:04X}: {emcy_text(code)}")
 
     def _on_truth(self, data: bytes, ts: float) -> None:
-        if len(data) != self._truth.dlc:
-            self.counters.malformed_frames += 1
-            return
-        if self._last_sample_tick >= 0:
-            self.records.columns["theta_true"][self._last_sample_tick] = self._truth.unpack(data)[0]
+        # the simulator sends its truth right after the encoder answer it belongs to
+        tick, self._truth_tick = self._truth_tick, -1
+        if tick >= 0:
+            self.records.columns["theta_true"][tick] = self._truth.unpack(data)[0]
 
     def event(self, kind: str, **data: object) -> None:
         t = self.k * self.period
         self.events.append((t, kind, data))
         self.sink.event(t, kind, **data)
 
+    def request_stop(self, reason: str, exit_code: int = EXIT_INTERRUPTED) -> None:
+        """Stop at the next tick boundary (safe from a signal handler: it only sets a flag)."""
+        if self._fault is None:
+            self._fault = StopRun(reason, exit_code)
+
     def _handle_other(self, msg: can.Message) -> None:
-        handler = self._dispatch.get(msg.arbitration_id)
-        if handler is None or msg.is_error_frame or msg.is_remote_frame:
-            self.counters.unknown_frames += 1
+        entry = self._dispatch.get(msg.arbitration_id)
+        if entry is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self._odd_frame(msg)
+            return
+        name, dlc, handler = entry
+        if len(msg.data) != dlc:
+            self._malformed(name)
             return
         handler(msg.data, msg.timestamp)
+
+    def _late_encoder(self, msg: can.Message) -> None:
+        """An encoder frame outside its tick's wait: an answer to an earlier SYNC."""
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self._odd_frame(msg)
+        elif len(msg.data) != self.layout.encoder_position.dlc:
+            self._malformed("encoder_position")
+        else:
+            self.counters.stale_samples += 1
+            self._truth_tick = -1
+
+    # -- bad frames: counted per kind, the first of each kind logged; never fatal but bus-off --
+    def _malformed(self, name: str) -> None:
+        c = self.counters
+        c.malformed_frames += 1
+        n = c.malformed_by_frame.get(name, 0) + 1
+        c.malformed_by_frame[name] = n
+        if n == 1:
+            self.event("malformed_frame", frame=name)
+
+    def _odd_frame(self, msg: can.Message) -> None:
+        c = self.counters
+        cob = msg.arbitration_id
+        if msg.is_error_frame:
+            c.error_frames += 1
+            kind = f"error frame 0x{cob:03X}"
+            if cob & CAN_ERR_BUSOFF and self._fault is None:
+                self._fault = StopRun(f"CAN bus-off (error frame 0x{cob:03X}): the controller left the bus")
+        elif msg.is_remote_frame:
+            kind = f"remote frame 0x{cob:03X}"
+        elif msg.is_extended_id:
+            kind = f"extended id 0x{cob:08X}"
+        else:
+            kind = f"id 0x{cob:03X}"
+        c.unknown_frames += 1
+        n = c.unknown_by_kind.get(kind, 0) + 1
+        c.unknown_by_kind[kind] = n
+        if n == 1:
+            self.event("unknown_frame", kind=kind)
 
     # -- the run --
     def _start_devices(self) -> None:
@@ -154,13 +211,29 @@ class ControlLoop:
         self.amp.enable(0.0)
         self.event("start", scheme=self.scheme, clock=self.cfg.control.loop.clock)
 
-    def _stop_devices(self) -> None:
-        try:
-            self.amp.disable()
-            self.master.nmt(NMT_STOP, 0)
-            self.master.heartbeat(STATE_STOPPED)
-        except (can.CanError, OSError) as exc:
-            self.event("stop_failed", error=str(exc))
+    def _stop_devices(self) -> tuple[bool, str]:
+        """Amplifier off, NMT stop, stopped heartbeat; each step tried even if one before failed."""
+        failed = []
+        for attempt in range(DISABLE_ATTEMPTS):
+            try:
+                self.amp.disable()
+                break
+            except (can.CanError, OSError) as exc:
+                if attempt + 1 == DISABLE_ATTEMPTS:
+                    failed.append(f"amplifier disable not sent ({bus_error_text(exc)})")
+                else:
+                    time.sleep(DISABLE_RETRY_S)
+        for what, send in (("NMT stop", lambda: self.master.nmt(NMT_STOP, 0)),
+                           ("stopped heartbeat", lambda: self.master.heartbeat(STATE_STOPPED))):
+            try:
+                send()
+            except (can.CanError, OSError) as exc:
+                failed.append(f"{what} not sent ({bus_error_text(exc)})")
+        if failed:
+            text = "FAILED: " + "; ".join(failed) + " — the amplifier's master watchdog must cut the output"
+            self.event("stop_failed", error=text)
+            return False, text
+        return True, "amplifier disabled (0 V, controlword shutdown), NMT stop sent"
 
     def run(self) -> RunResult:
         c = self.cfg.control
@@ -174,12 +247,17 @@ class ControlLoop:
         except KeyboardInterrupt:
             reason, code = "interrupted (Ctrl-C)", EXIT_INTERRUPTED
         except (can.CanError, OSError) as exc:
-            reason, code = f"CAN bus error: {exc}", EXIT_FAULT
+            reason, code = f"CAN bus error: {bus_error_text(exc)}", EXIT_FAULT
+        except BaseException:
+            # a bug: make the hardware safe first, then let it surface with its traceback
+            self.records.n = self.counters.ticks
+            self._stop_devices()
+            raise
         self.records.n = self.counters.ticks
-        self._stop_devices()
-        self.event("stop", reason=reason)
+        ok, shutdown = self._stop_devices()
+        self.event("stop", reason=reason, shutdown=shutdown)
         return RunResult(self.records, self.counters, reason, code, self.scheme, c.loop.clock, self.period,
-                         time.perf_counter() - wall0, self.events)
+                         time.perf_counter() - wall0, self.events, shutdown, ok)
 
     def _loop(self) -> None:
         c = self.cfg.control
@@ -197,6 +275,7 @@ class ControlLoop:
         lockstep = c.loop.clock == "sim"
         wait_timeout = c.loop.lockstep_timeout if lockstep else c.loop.encoder_timeout
         max_missed = c.loop.max_missed_in_row
+        budget = c.loop.overrun_budget
         enc_id = self.encoder.position_id
         recv, pacer, master, amp, encoder = self.bus.recv, self.pacer, self.master, self.amp, self.encoder
         sensing, velocity, counters, sink = self.sensing, self.velocity, self.counters, self.sink
@@ -210,13 +289,14 @@ class ControlLoop:
             # leftovers of the previous tick (status, truth, heartbeats) first
             msg = recv(0.0)
             while msg is not None:
-                self._handle_other(msg) if msg.arbitration_id != enc_id else self._stale()
+                self._handle_other(msg) if msg.arbitration_id != enc_id else self._late_encoder(msg)
                 msg = recv(0.0)
             if self._fault is not None:
                 raise self._fault
             lateness = pacer.wait(k)
             t_sync = clock()
             counter = master.sync()
+            self._status_tick = k
             if k % hb_every == 0 and k:
                 master.heartbeat(STATE_OPERATIONAL)
             # wait for this SYNC's encoder answer
@@ -229,14 +309,18 @@ class ControlLoop:
                 msg = recv(remaining if remaining > 0.0 else 0.0)
                 if msg is None:
                     break
-                if msg.arbitration_id == enc_id:
+                if msg.arbitration_id == enc_id and not (msg.is_extended_id or msg.is_remote_frame
+                                                         or msg.is_error_frame):
                     r = encoder.handle_position(msg.data, msg.timestamp)
                     if r is None:
-                        continue          # malformed: counted by the driver
+                        self._malformed("encoder_position")
+                        continue
                     if r.sync_counter != counter:
                         counters.stale_samples += 1
+                        self._truth_tick = -1
                     else:
                         reading = r
+                        self._truth_tick = k
                         break
                 else:
                     self._handle_other(msg)
@@ -245,7 +329,6 @@ class ControlLoop:
             if reading is not None and reading.valid:
                 raw = reading.angle
                 counters.missed_in_row = 0
-                self._last_sample_tick = k
             else:
                 counters.missed_samples += 1
                 counters.missed_in_row += 1
@@ -298,11 +381,11 @@ class ControlLoop:
             col_va[k] = v_a
             col_late[k] = lateness
             col_lat[k] = latency
-            if not lockstep and lateness + latency > T:
-                counters.missed_deadlines += 1
             self.last_error = err
             counters.ticks = k + 1
             sink.tick(k)
+            if not lockstep and lateness + latency > T:
+                self._overrun(k, lateness + latency - T, budget)
         # collect the last tick's status/truth frames before stopping
         if lockstep:
             end = clock() + 0.05
@@ -315,5 +398,14 @@ class ControlLoop:
         if self._fault is not None:
             raise self._fault
 
-    def _stale(self) -> None:
-        self.counters.stale_samples += 1
+    def _overrun(self, k: int, over: float, budget: int | None) -> None:
+        """Tick k's command went out ``over`` s after tick k+1 was due: count, log, apply the budget."""
+        c = self.counters
+        c.missed_deadlines += 1
+        if over > c.max_overrun:
+            c.max_overrun = over
+        self.event("overrun", tick=k, overrun_us=round(over * 1e6, 1))
+        if budget is not None and c.missed_deadlines > budget:
+            raise StopRun(f"overrun budget exceeded: {c.missed_deadlines} ticks missed the "
+                          f"{self.period * 1e3:g} ms deadline (overrun_budget {budget}), "
+                          f"largest {c.max_overrun * 1e6:.0f} µs late")

@@ -40,7 +40,18 @@ def format_summary(result: RunResult, cfg: RigConfig) -> str:
     elif ts is not None:
         lines.append(f"timing: lockstep (no deadlines); SYNC→command wall p50 {ts.latency_p50_us:.1f} µs, "
                      f"p99 {ts.latency_p99_us:.1f} µs")
-    lines.append(f"missed deadlines {cnt.missed_deadlines} | frames lost {cnt.missed_samples} "
-                 f"(stale {cnt.stale_samples}) | malformed {cnt.malformed_frames} | unknown {cnt.unknown_frames} "
+    overrun = f" (largest {cnt.max_overrun * 1e6:.0f} µs late)" if cnt.missed_deadlines else ""
+    lines.append(f"missed deadlines {cnt.missed_deadlines}{overrun} | frames lost {cnt.missed_samples} "
+                 f"(stale {cnt.stale_samples}) | malformed {cnt.malformed_frames}{_kinds(cnt.malformed_by_frame)} "
+                 f"| unknown {cnt.unknown_frames}{_kinds(cnt.unknown_by_kind)} "
                  f"| voltage clamped {cnt.voltage_clamped} ticks")
+    if result.shutdown:
+        lines.append(f"shutdown: {result.shutdown}")
     return "\n".join(lines)
+
+
+def _kinds(counts: dict[str, int]) -> str:
+    """' (encoder_position 3, amplifier_status 1)' — the per-kind split of a bad-frame count."""
+    if not counts:
+        return ""
+    return " (" + ", ".join(f"{k} {n}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1])) + ")"

@@ -8,10 +8,19 @@ import sys
 from pathlib import Path
 
 from drivers.bus import BusOpenError, open_bus
-from drivers.protocol import load_layout
+from drivers.protocol import emcy_text, load_layout
 from drivers.strict_config import ConfigError
 
+from .faults import FaultConfig
 from .runner import DeviceRunner, device_filters, load_params, load_sim_config
+
+# --flag → FaultConfig field; each overrides the faults: section of sim.yaml
+FAULT_FLAGS = {
+    "drop_rx": "drop_rx_rate", "drop_tx": "drop_tx_rate", "encoder_latency": "encoder_latency_s",
+    "encoder_jitter": "encoder_jitter_s", "stall_after": "stall_after_s", "corrupt_rate": "corrupt_rate",
+    "corrupt_kind": "corrupt_kind", "amp_fault_at": "amp_fault_at_s", "amp_fault_code": "amp_fault_code",
+    "fault_seed": "seed",
+}
 
 DEFAULT_CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 
@@ -27,7 +36,56 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG_DIR, metavar="DIR",
                    help="directory with rig.yaml, can.yaml, sim.yaml")
     p.add_argument("--nonlinear", action="store_true", help="use the sin θ gravity term")
+    p.add_argument("--master-timeout", type=float, default=None, metavar="MS",
+                   help="amplifier master watchdog: 0 V and EMCY 0x8130 after this long without SYNC or "
+                        "master heartbeat (default: sim.yaml, else can.yaml's amplifier_master_timeout_ms)")
+    f = p.add_argument_group("fault injection (override the faults: section of sim.yaml)")
+    f.add_argument("--drop-rx", type=float, metavar="RATE", help="fraction of the rig's frames lost")
+    f.add_argument("--drop-tx", type=float, metavar="RATE", help="fraction of the device's frames lost")
+    f.add_argument("--encoder-latency", type=float, metavar="S", help="added delay of each encoder answer")
+    f.add_argument("--encoder-jitter", type=float, metavar="S", help="plus uniform random 0..S")
+    f.add_argument("--stall-after", type=float, metavar="S", help="transmit nothing after S s of device time")
+    f.add_argument("--corrupt-rate", type=float, metavar="RATE", help="fraction of the device's frames corrupted")
+    f.add_argument("--corrupt-kind", choices=("dlc", "payload", "id", "mixed"), help="how they are corrupted")
+    f.add_argument("--amp-fault-at", type=float, metavar="S", help="amplifier fault (EMCY, 0 V) at S s")
+    f.add_argument("--amp-fault-code", type=lambda x: int(x, 0), metavar="CODE",
+                   help="its EMCY error code (default 0x2310 over-current)")
+    f.add_argument("--fault-seed", type=int, metavar="N", help="seed of the fault RNG")
     return p
+
+
+def apply_flags(cfg, args: argparse.Namespace):
+    """sim.yaml's SimConfig with the command line's overrides, validated like the file."""
+    changes = {field: getattr(args, flag) for flag, field in FAULT_FLAGS.items() if getattr(args, flag) is not None}
+    faults = dataclasses.replace(cfg.faults, **changes)
+    try:
+        faults.validate()
+    except ValueError as exc:
+        field, _, problem = str(exc).partition(": ")
+        flag = next((fl for fl, fd in FAULT_FLAGS.items() if fd == field), field)
+        raise ConfigError("command line", "--" + flag.replace("_", "-"), problem) from None
+    cfg = dataclasses.replace(cfg, faults=faults)
+    if args.nonlinear:
+        cfg = dataclasses.replace(cfg, nonlinear=True)
+    if args.master_timeout is not None:
+        cfg = dataclasses.replace(cfg, master_timeout_ms=args.master_timeout)
+        try:
+            cfg.validate()
+        except ValueError as exc:
+            raise ConfigError("command line", "--master-timeout", str(exc).partition(": ")[2]) from None
+    return cfg
+
+
+def event_printer(runner_t0: list[float]):
+    """Prints the device's rare events (amplifier faults) with device and monotonic time."""
+    def on_event(kind: str, now: float, data: dict) -> None:
+        code = data.get("code", 0)
+        extra = ""
+        if "after_master_s" in data:
+            extra = f", {data['after_master_s'] * 1e3:.3f} ms after the last master frame"
+        print(f"sim-device: {kind} 0x{code:04X} ({emcy_text(code)}) at t={now:.6f} s "
+              f"(monotonic {runner_t0[0] + now:.6f}){extra}: output 0 V, EMCY sent", file=sys.stderr, flush=True)
+    return on_event
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,9 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         layout = load_layout(args.config / "can.yaml")
         params = load_params(args.config / "rig.yaml")
-        cfg = load_sim_config(args.config / "sim.yaml")
-        if args.nonlinear:
-            cfg = dataclasses.replace(cfg, nonlinear=True)
+        cfg = apply_flags(load_sim_config(args.config / "sim.yaml"), args)
         if not args.period > 0:
             raise ConfigError("command line", "--period", "must be positive")
         bus = open_bus(args.iface, can_filters=device_filters(layout), bitrate=layout.spec.bitrate)
@@ -47,7 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     except BusOpenError as exc:
         print(f"sim-device: {exc}", file=sys.stderr)
         return 1
-    runner = DeviceRunner(bus, layout, params, cfg, args.clock, args.period)
+    t0: list[float] = [0.0]
+    runner = DeviceRunner(bus, layout, params, cfg, args.clock, args.period, on_event=event_printer(t0))
+    t0[0] = runner.t0
 
     def stop(signum: int, frame: object) -> None:
         runner.stop()

@@ -61,23 +61,50 @@ class StatusLine:
             self.stream.flush()
 
 
-def _sigterm_as_interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
+class StopSignals:
+    """SIGINT/SIGTERM ask the loop to stop at the next tick; it then disables the amplifier,
+    sends NMT stop and returns normally, so the session is closed and the summary printed.
+
+    The handler only sets a flag (no exception can tear the stop sequence apart). A second
+    signal raises KeyboardInterrupt at once, for a loop that is stuck; the amplifier's master
+    watchdog is the backstop then. Exit status 128 + signal number (130 SIGINT, 143 SIGTERM).
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, loop: ControlLoop) -> None:
+        self.loop = loop
+        self.received: list[int] = []
+        self._previous: dict[int, object] = {}
+
+    def _handler(self, signum: int, frame: object) -> None:
+        self.received.append(signum)
+        if len(self.received) > 1:
+            raise KeyboardInterrupt
+        self.loop.request_stop(f"stopped by {signal.Signals(signum).name}", 128 + signum)
+
+    def __enter__(self) -> "StopSignals":
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
 
 
 def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None) -> RunResult:
-    previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt) \
-        if threading.current_thread() is threading.main_thread() else None
-    try:
-        with rig_bus(cfg, iface) as bus:
-            loop = ControlLoop(cfg, bus, sink)
+    with rig_bus(cfg, iface) as bus:
+        loop = ControlLoop(cfg, bus, sink)
+        with StopSignals(loop):
+            c = cfg.control
+            print(f"rig run: sensing {loop.scheme}, clock {c.loop.clock}, {c.loop.duration:g} s on "
+                  f"{iface or 'the embedded simulated device'}; Ctrl-C stops safely", file=sys.stderr, flush=True)
             if quiet:
                 return loop.run()
             with StatusLine(loop, cfg):
                 return loop.run()
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
 
 
 def main(args: argparse.Namespace) -> int:

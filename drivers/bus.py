@@ -75,8 +75,10 @@ def bus_error_text(exc: BaseException) -> str:
         code = getattr(exc, "errno", None)
     if isinstance(code, int) and code in errno.errorcode:
         name = errno.errorcode[code]
+        text = text.replace(f" [Error Code {code}]", "")      # python-can's own suffix
         if name not in text:
-            text += f" [{name}: {os.strerror(code)}]" if os.strerror(code) not in text else f" [{name}]"
+            strerror = os.strerror(code)
+            text += f" [{name}]" if strerror in text else f" [{name}: {strerror}]"
     return text
 
 

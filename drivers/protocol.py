@@ -36,8 +36,20 @@ EMCY_TEXT = {EMCY_NO_ERROR: "error reset / no error", EMCY_OVERCURRENT: "over-cu
              EMCY_HARDWARE: "device hardware fault"}
 
 
+# CiA 301 error-code classes (high nibble, or high byte for 0xFFxx), for codes not in EMCY_TEXT
+EMCY_CLASSES = {0x1: "generic error", 0x2: "current", 0x3: "voltage", 0x4: "temperature",
+                0x5: "device hardware", 0x6: "device software", 0x7: "additional modules",
+                0x8: "monitoring / communication", 0x9: "external error"}
+
+
 def emcy_text(code: int) -> str:
-    return EMCY_TEXT.get(code, f"error code 0x{code:04X}")
+    """Decoded CiA 301 emergency code: the exact meaning if known, else its class."""
+    if code in EMCY_TEXT:
+        return EMCY_TEXT[code]
+    if code >> 8 == 0xFF:
+        return f"device-specific error 0x{code:04X}"
+    cls = EMCY_CLASSES.get(code >> 12)
+    return f"{cls} error 0x{code:04X}" if cls else f"error code 0x{code:04X}"
 
 
 @dataclass(frozen=True)

@@ -120,7 +120,7 @@ class ControlLoop:
             self.records.columns["v_applied"][self._status_tick] = s.voltage
         if s.fault and self._fault is None:
             self._fault = StopRun(f"amplifier reports fault (statusword 0x{s.statusword:04X}, "
-                                  f"last EMCY: {emcy_text(self.amp.emcy_code)})")
+                                  f"last EMCY: {emcy_text(self.amp.emcy_code) if self.amp.emcy_code else 'none'})")
 
     def _on_amp_emcy(self, data: bytes, ts: float) -> None:
         code = self.amp.handle_emcy(data, ts)
@@ -202,7 +202,7 @@ class ControlLoop:
         n = c.unknown_by_kind.get(kind, 0) + 1
         c.unknown_by_kind[kind] = n
         if n == 1:
-            self.event("unknown_frame", kind=kind)
+            self.event("unknown_frame", frame=kind)
 
     # -- the run --
     def _start_devices(self) -> None:

@@ -87,6 +87,8 @@ class FaultInjector:
         self._rx_ids = frozenset(codecs[n].cob_id for n in (cfg.rx_frames or DEVICE_RX_FRAMES))
         delayed = cfg.encoder_latency_s > 0 or cfg.encoder_jitter_s > 0
         self._delay_ids = frozenset(codecs[n].cob_id for n in ENCODER_ANSWER) if delayed else frozenset()
+        self._truth_id = codecs["sim_truth"].cob_id
+        self._answer_delay = 0.0
         used = {c.cob_id for c in codecs.values()}
         self._free_ids = [i for i in range(0x001, 0x800) if i not in used]
         self._pending: list[tuple[float, int, can.Message]] = []
@@ -128,7 +130,11 @@ class FaultInjector:
                 self.corrupted[self.name(cob)] += 1
                 msg = self._corrupt(msg)
         if cob in self._delay_ids:
-            delay = cfg.encoder_latency_s + cfg.encoder_jitter_s * self.rng.random()
+            # one delay per answer: the truth frame follows its position frame
+            if cob == self._truth_id:
+                delay = self._answer_delay
+            else:
+                delay = self._answer_delay = cfg.encoder_latency_s + cfg.encoder_jitter_s * self.rng.random()
             if delay > 0.0:
                 self.delayed[self.name(cob)] += 1
                 self._seq += 1

@@ -56,4 +56,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m rig.cli`: run the package's module, not this __main__ copy, so that the
+    # UserError the sub-commands raise (imported from rig.cli) is the one caught above
+    from rig.cli import main as _main
+    sys.exit(_main())

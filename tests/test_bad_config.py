@@ -1,0 +1,74 @@
+"""Bad config: one line naming file and field, exit 2, nothing started (no bus, no summary)."""
+from __future__ import annotations
+
+import math
+import re
+
+import pytest
+
+from rig.cli import main
+from sim_device.cli import main as sim_main
+from tests.helpers import config_dir_copy
+
+
+@pytest.mark.parametrize("edit, expect", [
+    # out-of-range gains and limits
+    ({"control": {"controller": {"gains": [math.nan, 23.0]}}}, r"control\.yaml: controller\.gains\[0\]: must be a finite"),
+    ({"control": {"controller": {"gains": [-940.0, 23.0]}}}, r"control\.yaml: controller\.gains: must not be negative"),
+    ({"control": {"safety": {"voltage_limit": math.inf}}}, r"control\.yaml: safety\.voltage_limit: must be a finite"),
+    ({"control": {"safety": {"voltage_limit": 40.0}}}, r"control\.yaml: safety\.voltage_limit: 40 V exceeds the amplifier"),
+    ({"control": {"safety": {"angle_limit": 4.0}}}, r"control\.yaml: safety\.angle_limit: must be in \(0, pi\]"),
+    # rates and timing
+    ({"control": {"loop": {"period": 0.5}}}, r"control\.yaml: loop\.period: must be between"),
+    ({"control": {"loop": {"encoder_timeout": 0.002}}}, r"control\.yaml: loop\.encoder_timeout: must be positive and shorter"),
+    ({"control": {"loop": {"max_missed_in_row": 0}}}, r"control\.yaml: loop\.max_missed_in_row: must be at least 1"),
+    ({"control": {"loop": {"overrun_budget": -1}}}, r"control\.yaml: loop\.overrun_budget: must not be negative"),
+    ({"control": {"loop": {"overrun_budget": 2.5}}}, r"control\.yaml: loop\.overrun_budget: expected an integer"),
+    ({"control": {"trajectory": {"frequency": 600.0}}}, r"control\.yaml: trajectory\.frequency: 600 Hz must be below the Nyquist"),
+    ({"control": {"sensing": {"filter_cutoff_hz": 800.0}}}, r"control\.yaml: sensing\.filter_cutoff_hz: 800 Hz must be below"),
+    # the simulated device and its faults
+    ({"sim": {"master_timeout_ms": 0}}, r"sim\.yaml: master_timeout_ms: must be in \(0, 10000\] ms"),
+    ({"sim": {"faults": {"drop_tx_rate": 1.5}}}, r"sim\.yaml: faults\.drop_tx_rate: must be between 0 and 1"),
+    ({"sim": {"faults": {"drop_tx": 0.1}}}, r"sim\.yaml: faults\.drop_tx: unknown key"),
+    ({"sim": {"faults": {"corrupt_kind": "bits"}}}, r"sim\.yaml: faults\.corrupt_kind: must be one of"),
+    ({"sim": {"faults": {"encoder_jitter_s": "lots"}}}, r"sim\.yaml: faults\.encoder_jitter_s: expected a number"),
+    ({"sim": {"faults": {"tx_frames": ["sync"]}}}, r"sim\.yaml: faults\.tx_frames: unknown frame 'sync'"),
+    ({"can": {"amplifier_master_timeout_ms": 0}}, r"can\.yaml: heartbeat_period_ms: .*master timeout must be positive"),
+])
+def test_out_of_range_config_is_one_line_exit_2_nothing_started(tmp_path, capsys, edit, expect) -> None:
+    d = config_dir_copy(tmp_path, **edit)
+    code = main(["run", "--config", str(d), "--clock", "sim", "--duration", "0.1", "--quiet"])
+    captured = capsys.readouterr()
+    assert code == 2
+    assert captured.err.count("\n") == 1 and re.search(expect, captured.err), captured.err
+    assert captured.out == "" and "Ctrl-C stops" not in captured.err      # no run, no summary
+
+
+@pytest.mark.parametrize("value, expect", [("inf", "loop.duration: must be a finite number"),
+                                           ("nan", "loop.duration: must be a finite number"),
+                                           ("-1", "duration: must be positive")])
+def test_bad_duration_on_command_line_via_python_m(value: str, expect: str) -> None:
+    """`python -m rig.cli` too: one line, exit 2, no traceback."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, "-m", "rig.cli", "run", "--clock", "sim", "--duration", value, "--quiet"],
+                       cwd=root, env=dict(os.environ, PYTHONPATH=str(root)), capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 2 and p.stdout == ""
+    assert p.stderr.count("\n") == 1 and expect in p.stderr, p.stderr
+
+
+@pytest.mark.parametrize("flags, expect", [
+    (["--drop-rx", "2"], "command line: --drop-rx: must be between 0 and 1"),
+    (["--encoder-latency", "-0.001"], "command line: --encoder-latency: must be between 0 and 1 s"),
+    (["--amp-fault-code", "0"], "command line: --amp-fault-code: must be a 16-bit error code"),
+    (["--master-timeout", "0"], "command line: --master-timeout: must be in (0, 10000] ms"),
+])
+def test_sim_device_bad_fault_flags(capsys, flags: list[str], expect: str) -> None:
+    # exit 2 before any bus is opened (the iface given does not even exist)
+    assert sim_main(["--iface", "nosuchcan9", *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and expect in err, err

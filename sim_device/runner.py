@@ -16,6 +16,7 @@ from .device import ClockMode, SimConfig, SimDevice
 from .plant import PendulumParams
 
 POLL_S = 0.001   # longest wait for a frame; the device's next timer (watchdog, delayed frame) may cut it
+STAMP_WINDOW_S = 0.05   # a frame's bus timestamp is trusted if it is at most this much before "now"
 
 
 def load_sim_config(path: Path | str) -> SimConfig:
@@ -39,6 +40,7 @@ class DeviceRunner:
         self.device = SimDevice(layout, params, cfg, clock, period, bus.send, on_event)
         self.clock = clock
         self._t0 = time.perf_counter()
+        self._wall_offset = time.time() - self._t0     # bus timestamps (time.time() base) → device time
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
@@ -51,6 +53,15 @@ class DeviceRunner:
     def now(self) -> float:
         return time.perf_counter() - self._t0 if self.clock == "real" else self.device.t
 
+    def frame_time(self, msg: can.Message, now: float) -> float:
+        """Real clock: when the frame was on the bus (its receive timestamp), not when this thread
+        got round to it — a real node samples on SYNC reception and times its watchdog from the
+        last frame received. Lockstep, or a timestamp from another epoch: ``now``."""
+        if self.clock != "real":
+            return now
+        t = msg.timestamp - self._wall_offset - self._t0
+        return t if now - STAMP_WINDOW_S <= t <= now else now
+
     def run(self) -> None:
         """Serve until stop(); a bus error ends the loop and is kept in ``error``."""
         dev, recv, now = self.device, self.bus.recv, self.now
@@ -61,7 +72,7 @@ class DeviceRunner:
                 msg = recv(wait if wait < POLL_S else POLL_S)
                 t = now()
                 if msg is not None:
-                    dev.handle(msg, t)
+                    dev.handle(msg, self.frame_time(msg, t))
                 dev.poll(t)
         except (can.CanError, OSError) as exc:
             self.error = exc

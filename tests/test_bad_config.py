@@ -47,18 +47,24 @@ def test_out_of_range_config_is_one_line_exit_2_nothing_started(tmp_path, capsys
 @pytest.mark.parametrize("value, expect", [("inf", "loop.duration: must be a finite number"),
                                            ("nan", "loop.duration: must be a finite number"),
                                            ("-1", "duration: must be positive")])
-def test_bad_duration_on_command_line_via_python_m(value: str, expect: str) -> None:
-    """`python -m rig.cli` too: one line, exit 2, no traceback."""
+def test_bad_duration_on_command_line(capsys, value: str, expect: str) -> None:
+    assert main(["run", "--clock", "sim", "--duration", value, "--quiet"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.count("\n") == 1 and expect in captured.err
+
+
+def test_bad_value_via_python_m_is_one_line_no_traceback() -> None:
+    """`python -m rig.cli` runs the module as __main__: its error classes must still be caught."""
     import os
     import subprocess
     import sys
     from pathlib import Path
     root = Path(__file__).resolve().parents[1]
-    p = subprocess.run([sys.executable, "-m", "rig.cli", "run", "--clock", "sim", "--duration", value, "--quiet"],
+    p = subprocess.run([sys.executable, "-m", "rig.cli", "run", "--clock", "sim", "--duration", "inf", "--quiet"],
                        cwd=root, env=dict(os.environ, PYTHONPATH=str(root)), capture_output=True, text=True,
                        timeout=60)
     assert p.returncode == 2 and p.stdout == ""
-    assert p.stderr.count("\n") == 1 and expect in p.stderr, p.stderr
+    assert p.stderr == "rig: error: command line: loop.duration: must be a finite number\n", p.stderr
 
 
 @pytest.mark.parametrize("flags, expect", [

@@ -156,11 +156,12 @@ def test_signal_stops_at_next_tick_disables_and_prints_summary(sig: int, code: i
     sink = RecordingSink(on_tick=lambda k: os.kill(os.getpid(), sig) if k == 500 else None)
     result = execute(cfg, None, quiet=True, sink=sink)
     assert result.exit_code == code
-    assert result.reason == f"stopped by {signal.Signals(sig).name}"
+    reason = "interrupted (Ctrl-C)" if sig == signal.SIGINT else "stopped by SIGTERM"
+    assert result.reason == reason
     assert 501 <= result.counters.ticks <= 502
     assert_stopped_safely(cfg, sink, result)
     text = format_summary(result, cfg)
-    assert f"stopped by {signal.Signals(sig).name}" in text and "shutdown: amplifier disabled" in text
+    assert reason in text and "shutdown: amplifier disabled" in text
     assert signal.getsignal(sig) is not None and signal.getsignal(sig) != sink   # handlers restored
 
 

@@ -32,9 +32,9 @@ def test_signal_to_rig_process(sig: int, code: int) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    name = signal.Signals(sig).name
+    reason = "interrupted (Ctrl-C)" if sig == signal.SIGINT else "stopped by SIGTERM"
     assert proc.returncode == code, (out, err)
     lines = out.splitlines()
-    assert lines[0].startswith("rig run: sensing foh, clock sim,") and lines[0].endswith(f"stopped by {name}")
+    assert lines[0].startswith("rig run: sensing foh, clock sim,") and lines[0].endswith(reason)
     assert "shutdown: amplifier disabled (0 V, controlword shutdown), NMT stop sent" in lines
     assert "Traceback" not in err

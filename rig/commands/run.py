@@ -81,7 +81,8 @@ class StopSignals:
         self.received.append(signum)
         if len(self.received) > 1:
             raise KeyboardInterrupt
-        self.loop.request_stop(f"stopped by {signal.Signals(signum).name}", 128 + signum)
+        reason = "interrupted (Ctrl-C)" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"
+        self.loop.request_stop(reason, 128 + signum)
 
     def __enter__(self) -> "StopSignals":
         if threading.current_thread() is threading.main_thread():

@@ -12,6 +12,7 @@ from drivers.strict_config import ConfigError
 COMMANDS = {
     "run": "Run the 1 kHz control loop on the simulated device or a CAN bus.",
     "gains": "Design the state-feedback gains (discrete LQR) from the configs.",
+    "study": "Regenerate the paper's Fig. 3, Tables 2-3 and Fig. 8 (plus sweeps) from the model.",
 }
 
 

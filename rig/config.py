@@ -91,6 +91,12 @@ class SensingSection:
     filter_damping: float = 0.7071
     foh_lead: float = 0.5
     velocity_cutoff_hz: float = 40.0
+    filter_input: Literal["angle", "error"] = "angle"
+    velocity_source: Literal["angle", "error"] = "angle"
+    encoder_quantiser: Literal["floor", "round"] = "floor"
+    edge_spacing: float = 16.0
+    kalman_input_noise_v: float = 0.1
+    kalman_disturbance_rate_v: float = 1.0
 
     def validate(self) -> None:
         if self.scheme not in SCHEMES:
@@ -103,13 +109,22 @@ class SensingSection:
             raise ValueError("foh_lead: must be between 0 and 1")
         if not self.velocity_cutoff_hz > 0:
             raise ValueError("velocity_cutoff_hz: must be positive")
+        if not self.edge_spacing >= 0:
+            raise ValueError("edge_spacing: must not be negative")
+        if not self.kalman_input_noise_v > 0:
+            raise ValueError("kalman_input_noise_v: must be positive")
+        if not self.kalman_disturbance_rate_v >= 0:
+            raise ValueError("kalman_disturbance_rate_v: must not be negative")
 
     def sensing_config(self) -> SensingConfig:
         return SensingConfig(filter_cutoff_hz=self.filter_cutoff_hz, filter_damping=self.filter_damping,
-                             foh_lead=self.foh_lead)
+                             foh_lead=self.foh_lead, filter_input=self.filter_input,
+                             encoder_quantiser=self.encoder_quantiser, edge_spacing=self.edge_spacing,
+                             kalman_input_noise_v=self.kalman_input_noise_v,
+                             kalman_disturbance_rate_v=self.kalman_disturbance_rate_v)
 
     def velocity_config(self) -> VelocityConfig:
-        return VelocityConfig(cutoff_hz=self.velocity_cutoff_hz)
+        return VelocityConfig(cutoff_hz=self.velocity_cutoff_hz, source=self.velocity_source)
 
 
 @dataclass(frozen=True)

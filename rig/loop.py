@@ -24,7 +24,7 @@ from .config import RigConfig
 from .model import feedforward
 from .pacing import LockstepPacer, RealTimePacer
 from .records import TickRecords
-from .sensing import VelocityEstimator, make_sensing
+from .sensing import StateSensing, VelocityEstimator, make_sensing
 from .sink import NullSink, SessionSink, TappedBus
 
 EXIT_OK, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 130
@@ -81,7 +81,8 @@ class ControlLoop:
         self.counters = Counters()
         self.events: list[tuple[float, str, dict]] = []
         self.scheme = c.sensing.scheme
-        self.sensing = make_sensing(self.scheme, self.period, c.sensing.sensing_config())
+        self.sensing = make_sensing(self.scheme, self.period, c.sensing.sensing_config(),
+                                    resolution=cfg.layout.rad_per_count, plant=cfg.plant)
         self.velocity = VelocityEstimator(self.period, c.sensing.velocity_config())
         self.pacer = RealTimePacer(self.period, c.loop.spin_us) if c.loop.clock == "real" \
             else LockstepPacer(self.period)
@@ -200,6 +201,7 @@ class ControlLoop:
         enc_id = self.encoder.position_id
         recv, pacer, master, amp, encoder = self.bus.recv, self.pacer, self.master, self.amp, self.encoder
         sensing, velocity, counters, sink = self.sensing, self.velocity, self.counters, self.sink
+        observer = sensing if isinstance(sensing, StateSensing) else None   # estimates θ̇, wants V_a
         hb_every = max(1, round(self.layout.spec.heartbeat_period_ms / 1000.0 / T))
         clock = time.perf_counter
         raw_prev = raw_last = math.nan
@@ -262,19 +264,19 @@ class ControlLoop:
                 else:
                     raw = 2.0 * raw_last - raw_prev
                 sink.event(t, "encoder_missing", tick=k)
+            tr = t + t_ref_offset
+            th_r, thd_r, thdd_r = traj.at(tr) if t_ref_offset else (th_d, thd_d, _)
             if not started:
-                sensing.reset(raw)
-                velocity.reset(raw, 0.0)
+                sensing.reset(raw, th_r)
+                velocity.reset(raw, 0.0, th_r, thd_r)
                 started = True
             raw_prev, raw_last = raw_last, raw
             if abs(raw) > alim:
                 counters.ticks = k + 1
                 col_t[k], col_thd[k], col_raw[k] = t, th_d, raw
                 raise StopRun(f"angle limit: |θ| = {abs(raw):.4f} rad > angle_limit {alim} rad")
-            sensed = sensing.update(raw)
-            vel = velocity.update(sensed)
-            tr = t + t_ref_offset
-            th_r, thd_r, thdd_r = traj.at(tr) if t_ref_offset else (th_d, thd_d, _)
+            sensed = sensing.update(raw, th_r)
+            vel = velocity.update(sensed, th_r, thd_r) if observer is None else observer.velocity
             v_d = feedforward(params, th_r, thd_r, thdd_r) if ff_on else 0.0
             v_a = v_d + k1 * (th_r - sensed) + k2 * (thd_r - vel)
             if v_a > vlim:
@@ -284,6 +286,8 @@ class ControlLoop:
                 v_a = -vlim
                 counters.voltage_clamped += 1
             amp.send(v_a)
+            if observer is not None:
+                observer.command(v_a)
             t_cmd = clock()
             latency = t_cmd - t_sync
             col_t[k] = t

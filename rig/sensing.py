@@ -16,19 +16,33 @@ Fig. 3 numbers) by running the real objects; the closed form is kept only as a c
 
 A ``VelocityEstimator`` (Tustin-discretised dirty derivative) supplies the ``theta_dot``
 part of the state feedback.
+
+Beyond the paper, rig/estimators.py adds ``edge`` (count-transition timing) and ``kalman``
+(a model-based observer); both are built here by ``make_sensing`` like the other four.
+
+Where the low-pass and the differentiator sit is a choice (``filter_input``, velocity
+``source``): on the sensed angle (the paper's Fig. 5: their lag then acts on the whole 2 Hz
+motion) or on the tracking error reference - angle (their lag acts only on the small error;
+the reference itself is known exactly).  ``update`` therefore takes the reference at the
+output instant; with ``reference = 0`` both placements are the same filter.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Literal, Protocol, runtime_checkable
 
 import numpy as np
 from scipy import signal
 
+if TYPE_CHECKING:
+    from sim_device.plant import PendulumParams
+
 __all__ = [
     "SCHEMES",
+    "PAPER_SCHEMES",
+    "StateSensing",
     "SensingConfig",
     "Sensing",
     "ZeroOrderHold",
@@ -42,7 +56,9 @@ __all__ = [
     "VelocityEstimator",
 ]
 
-SCHEMES: tuple[str, ...] = ("zoh", "foh", "zoh+filter", "foh+filter")
+PAPER_SCHEMES: tuple[str, ...] = ("zoh", "foh", "zoh+filter", "foh+filter")
+SCHEMES: tuple[str, ...] = PAPER_SCHEMES + ("edge", "kalman")
+Placement = Literal["angle", "error"]
 
 
 @dataclass(frozen=True)
@@ -57,12 +73,23 @@ class SensingConfig:
     ``filter_damping = 0.7071``: Butterworth, maximally flat pass band, no overshoot peak.
     ``foh_lead = 0.5``: the command computed this tick is applied over the next hold
     interval, so evaluating the extrapolation at its centre best matches what the plant sees
-    on average (0 = sample instant = ZOH value, 1 = predict the next sample).
+    on average (0 = sample instant = ZOH value, 1 = predict the next sample); the ``edge``
+    and ``kalman`` estimators use the same lead.
+    ``filter_input``: ``angle`` filters the sensed angle (the paper's placement), ``error``
+    filters reference - angle, so the filter's lag does not act on the known reference.
+    ``encoder_quantiser``: the encoder's count convention (``edge``/``kalman`` need it).
+    ``kalman_*``: the noise model of the ``kalman`` scheme (rig/estimators.KalmanConfig).
+    ``edge_spacing``: minimum spacing (periods) of the crossings the ``edge`` scheme fits.
     """
 
     filter_cutoff_hz: float = 50.0
     filter_damping: float = 0.7071
     foh_lead: float = 0.5
+    filter_input: Placement = "angle"
+    encoder_quantiser: Literal["floor", "round"] = "floor"
+    kalman_input_noise_v: float = 0.1
+    kalman_disturbance_rate_v: float = 1.0
+    edge_spacing: float = 16.0
 
 
 @runtime_checkable
@@ -71,12 +98,27 @@ class Sensing(Protocol):
 
     name: str
 
-    def reset(self, angle: float) -> None:
+    def reset(self, angle: float, reference: float = 0.0) -> None:
         """Start from rest at ``angle`` (filters at steady state, FOH previous sample = angle)."""
         ...
 
-    def update(self, angle: float) -> float:
-        """Consume this tick's sample, return the sensed angle for this tick."""
+    def update(self, angle: float, reference: float = 0.0) -> float:
+        """Consume this tick's sample, return the sensed angle for this tick.
+
+        ``reference``: the reference angle at the output instant; only an error-placed
+        filter uses it.
+        """
+        ...
+
+
+@runtime_checkable
+class StateSensing(Sensing, Protocol):
+    """A model-based scheme: it estimates the velocity too and must be told the command."""
+
+    velocity: float
+
+    def command(self, voltage: float) -> None:
+        """The voltage sent this tick (after the clamp)."""
         ...
 
 
@@ -109,11 +151,11 @@ class ZeroOrderHold:
         self._x = 0.0
         self._primed = False
 
-    def reset(self, angle: float) -> None:
+    def reset(self, angle: float, reference: float = 0.0) -> None:
         self._x = float(angle)
         self._primed = True
 
-    def update(self, angle: float) -> float:
+    def update(self, angle: float, reference: float = 0.0) -> float:
         self._x = float(angle)
         self._primed = True
         return self._x
@@ -146,11 +188,11 @@ class FirstOrderHold:
         self._x_prev = 0.0
         self._primed = False
 
-    def reset(self, angle: float) -> None:
+    def reset(self, angle: float, reference: float = 0.0) -> None:
         self._x = self._x_prev = float(angle)
         self._primed = True
 
-    def update(self, angle: float) -> float:
+    def update(self, angle: float, reference: float = 0.0) -> float:
         if not self._primed:
             self.reset(angle)
         self._x_prev = self._x
@@ -213,32 +255,60 @@ class SecondOrderLowPass:
 
 
 class FilteredSensing:
-    """A hold followed by the low-pass: the paper's "ZOH+Filter" / "FOH+Filter" (Fig. 7)."""
+    """A hold followed by the low-pass: the paper's "ZOH+Filter" / "FOH+Filter" (Fig. 7).
 
-    def __init__(self, hold: ZeroOrderHold | FirstOrderHold, lowpass: SecondOrderLowPass) -> None:
+    ``placement = "error"`` filters reference - hold output instead and adds the reference
+    back (reference - F(reference - hold)): same smoothing of the count steps and same lag
+    on the tracking error, but no lag of the known reference motion.
+    """
+
+    def __init__(self, hold: ZeroOrderHold | FirstOrderHold, lowpass: SecondOrderLowPass,
+                 placement: Placement = "angle") -> None:
+        if placement not in ("angle", "error"):
+            raise ValueError(f"filter_input must be angle or error, got {placement!r}")
         self.hold = hold
         self.lowpass = lowpass
+        self.placement = placement
+        self._on_error = placement == "error"
         self.name = f"{hold.name}+filter"
 
-    def reset(self, angle: float) -> None:
+    def reset(self, angle: float, reference: float = 0.0) -> None:
         self.hold.reset(angle)
-        self.lowpass.reset(angle)
+        self.lowpass.reset(reference - angle if self._on_error else angle)
 
-    def update(self, angle: float) -> float:
-        return self.lowpass.update(self.hold.update(angle))
+    def update(self, angle: float, reference: float = 0.0) -> float:
+        h = self.hold.update(angle)
+        if self._on_error:
+            return reference - self.lowpass.update(reference - h)
+        return self.lowpass.update(h)
 
 
-def make_sensing(scheme: str, period: float, cfg: SensingConfig = SensingConfig()) -> Sensing:
+def make_sensing(scheme: str, period: float, cfg: SensingConfig = SensingConfig(), *,
+                 resolution: float | None = None, plant: "PendulumParams | None" = None) -> Sensing:
     """Build one of ``SCHEMES``.
 
     The filter settings are validated for every scheme, not only the filtered ones: one
-    config is normally swept over all four schemes (Table 2), so a bad cutoff is a bug
-    even when the current scheme would not use it.
+    config is normally swept over all schemes (Table 2), so a bad cutoff is a bug even when
+    the current scheme would not use it.  ``edge`` needs the encoder ``resolution`` (rad per
+    count); ``kalman`` needs it and the ``plant`` parameters of eq. 8.
     """
     if scheme not in SCHEMES:
         raise ValueError(f"unknown sensing scheme {scheme!r} (choose from {', '.join(SCHEMES)})")
     period = _check_period(period)
     _check_cutoff(cfg.filter_cutoff_hz, period, "filter_cutoff_hz")
+    if scheme in ("edge", "kalman"):
+        # lazy: estimators imports this module's checks
+        from .estimators import EdgeTimingSensing, EncoderModel, KalmanConfig, KalmanSensing
+        if resolution is None:
+            raise ValueError(f"sensing scheme {scheme!r} needs the encoder resolution (rad per count)")
+        encoder = EncoderModel(float(resolution), cfg.encoder_quantiser)
+        if scheme == "edge":
+            return EdgeTimingSensing(period, encoder, cfg.foh_lead, cfg.edge_spacing)
+        if plant is None:
+            raise ValueError("sensing scheme 'kalman' needs the plant parameters (rig.yaml)")
+        return KalmanSensing(period, plant, encoder,
+                             KalmanConfig(cfg.kalman_input_noise_v, cfg.kalman_disturbance_rate_v),
+                             cfg.foh_lead)
     base = scheme.split("+")[0]
     hold: ZeroOrderHold | FirstOrderHold = (
         ZeroOrderHold(period) if base == "zoh" else FirstOrderHold(period, cfg.foh_lead)
@@ -246,7 +316,7 @@ def make_sensing(scheme: str, period: float, cfg: SensingConfig = SensingConfig(
     if not scheme.endswith("+filter"):
         return hold
     return FilteredSensing(
-        hold, SecondOrderLowPass(period, cfg.filter_cutoff_hz, cfg.filter_damping)
+        hold, SecondOrderLowPass(period, cfg.filter_cutoff_hz, cfg.filter_damping), cfg.filter_input
     )
 
 
@@ -340,9 +410,13 @@ class VelocityConfig:
     steps of (2 pi / 4000) / 1 ms = 1.57 rad/s, about the size of the 2 Hz reference's
     peak velocity (1.26 rad/s), so it must be low-passed.  40 Hz is 20x the reference
     (phase lag atan(2/40) = 0.05 rad) and 12.5x below Nyquist.
+    ``source``: ``angle`` differentiates the sensed angle; ``error`` differentiates
+    angle - reference and adds the reference's exact velocity back, so the filter's lag
+    acts only on the tracking error, not on the 2 Hz motion (same count noise either way).
     """
 
     cutoff_hz: float = 40.0
+    source: Placement = "angle"
 
 
 class VelocityEstimator:
@@ -350,12 +424,17 @@ class VelocityEstimator:
 
     Tustin keeps the differentiator free of the half-sample delay a backward difference has,
     and the prewarp puts the discrete -45 deg point exactly at the cutoff.  A ramp of slope
-    v gives exactly v in steady state.  Plain float state.
+    v gives exactly v in steady state.  Plain float state.  With ``source = "error"`` the
+    filter runs on angle - reference and the reference velocity is added back.
     """
 
     def __init__(self, period: float, cfg: VelocityConfig = VelocityConfig()) -> None:
         self.period = _check_period(period)
         self.cutoff_hz = _check_cutoff(cfg.cutoff_hz, self.period, "cutoff_hz")
+        if cfg.source not in ("angle", "error"):
+            raise ValueError(f"velocity source must be angle or error, got {cfg.source!r}")
+        self.source = cfg.source
+        self._on_error = cfg.source == "error"
         fs = 1.0 / self.period
         wa = 2.0 * fs * math.tan(math.pi * self.cutoff_hz * self.period)
         b, a = signal.bilinear([wa, 0.0], [1.0, wa], fs=fs)
@@ -370,16 +449,27 @@ class VelocityEstimator:
         self._v = 0.0
         self._primed = False
 
-    def reset(self, angle: float, velocity: float = 0.0) -> None:
+    def reset(self, angle: float, velocity: float = 0.0, ref_angle: float = 0.0,
+              ref_velocity: float = 0.0) -> None:
         """Steady state for a ramp through ``angle`` with slope ``velocity``."""
-        self._x_prev = float(angle)
-        self._v = float(velocity)
+        if self._on_error:
+            self._x_prev = float(angle) - ref_angle
+            self._v = float(velocity) - ref_velocity
+        else:
+            self._x_prev = float(angle)
+            self._v = float(velocity)
         self._primed = True
 
-    def update(self, angle: float) -> float:
-        x = float(angle)
+    def update(self, angle: float, ref_angle: float = 0.0, ref_velocity: float = 0.0) -> float:
+        """Velocity estimate; the reference (angle, velocity) is used only with source error."""
         if not self._primed:
-            self.reset(x)
+            self.reset(angle, ref_velocity if self._on_error else 0.0, ref_angle, ref_velocity)
+        if self._on_error:
+            x = float(angle) - ref_angle
+            self._v = self._b0 * (x - self._x_prev) - self._a1 * self._v
+            self._x_prev = x
+            return ref_velocity + self._v
+        x = float(angle)
         self._v = self._b0 * (x - self._x_prev) - self._a1 * self._v
         self._x_prev = x
         return self._v

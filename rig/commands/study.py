@@ -1,0 +1,327 @@
+"""``rig study``: regenerate the paper's Fig. 3, Tables 2-3 and Fig. 8 from the model and configs.
+
+Prints every table (markdown) and writes them with the PNGs and a JSON of the numbers to
+``--out``.  Closed-loop numbers are lockstep runs of the full rig over CAN, two at a time.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+from ..config import RigConfig, load_config
+from ..sensing import SCHEMES
+from ..spectrum import compare_spectra
+from ..study import fig3, paper
+from ..study.closed_loop import RunOutcome, RunSpec, design_gains, run_specs
+from ..study.sensing_only import SensingOnlySetup, table2
+from .common import add_config_arguments
+
+FILTERED = ("zoh+filter", "foh+filter")
+FILTER_CUTOFFS = (25.0, 50.0, 100.0, 200.0, 400.0)
+VELOCITY_CUTOFFS = (10.0, 20.0, 40.0, 80.0, 160.0)
+ANGLE_ERRORS = (0.0015, 0.003, 0.006, 0.012)       # Bryson max angle error, rad
+ENCODER_COUNTS = (4000, 8000, 16000, 40000, None)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_config_arguments(p)
+    p.add_argument("--out", type=Path, default=Path("study"), metavar="DIR",
+                   help="where to write study.md, results.json and the PNGs (default: ./study)")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="parallel lockstep runs (default: the CPU count)")
+    p.add_argument("--sweep-duration", type=float, default=5.0, metavar="S",
+                   help="seconds per closed-loop sweep run (default 5: settle_time + 6 cycles); "
+                        "Table 3 runs use loop.duration")
+    p.add_argument("--no-sweeps", action="store_true", help="skip the closed-loop sweeps")
+
+
+def _table(headers: list[str], rows: list[list[str]]) -> str:
+    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _pct(x: float | None) -> str:
+    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.4f}"
+
+
+def _other(placement: str) -> str:
+    return "error" if placement == "angle" else "angle"
+
+
+class Report:
+    def __init__(self) -> None:
+        self.parts: list[str] = []
+        self.data: dict[str, object] = {}
+
+    def add(self, text: str) -> None:
+        self.parts.append(text)
+        print(text + "\n", flush=True)
+
+
+# ---------------------------------------------------------------- Fig. 3
+
+def section_fig3(cfg: RigConfig, rep: Report) -> list[fig3.HoldPoint]:
+    T = cfg.control.loop.period
+    f = cfg.control.trajectory.frequency
+    pts = fig3.measured_points(T, tuple(sorted(set(fig3.marker_freqs(T)) | {f})))
+    at = {p.kind: p for p in pts if p.f_hz == f}
+    rows = []
+    for kind in fig3.HOLDS:
+        p, (pm, pp) = at[kind], paper.FIG3_2HZ[kind]
+        rows.append([kind.upper(), f"{p.magnitude:.6g}", f"{p.magnitude:.9f}", f"{pm:g}",
+                     f"{p.phase:.6g}", f"{pp:g}"])
+    rep.add(f"## Fig. 3 — hold response at {f:g} Hz, T = {T * 1e3:g} ms (measured on rig.sensing's objects)\n\n"
+            + _table(["hold", "|H| (6 s.f.)", "|H| (9 d.p.)", "paper |H|", "phase rad (6 s.f.)", "paper phase"],
+                     rows)
+            + f"\n\nFOH/ZOH phase ratio: {at['zoh'].phase / at['foh'].phase:.4g} (paper: \"about 10^4\").")
+    rep.data["fig3"] = {k: {"magnitude": at[k].magnitude, "phase": at[k].phase} for k in fig3.HOLDS}
+    return pts
+
+
+# ---------------------------------------------------------------- Table 2
+
+def section_table2(cfg: RigConfig, rep: Report) -> dict[str, tuple[float, float]]:
+    s = SensingOnlySetup.from_config(cfg)
+    placement = s.sensing.filter_input
+    rows_main = table2(s, SCHEMES)
+    alt = s.replace(sensing=dataclasses.replace(s.sensing, filter_input=_other(placement)))
+    rows_alt = {r.scheme: r for r in table2(alt, FILTERED)}
+    rows = []
+    out: dict[str, tuple[float, float]] = {}
+    for r in rows_main:
+        ref = paper.TABLE2.get(r.scheme)
+        label = r.scheme + (f" (filter on {placement})" if r.scheme in FILTERED else "")
+        rows.append([label, _pct(r.discrete_pp), _pct(r.continuous_pp), _pct(ref)])
+        out[r.scheme] = (r.discrete_pp, r.continuous_pp)
+    for name in FILTERED:
+        a = rows_alt[name]
+        rows.append([f"{name} (filter on {_other(placement)})", _pct(a.discrete_pp), _pct(a.continuous_pp),
+                     _pct(paper.TABLE2[name])])
+    rep.add(f"## Table 2 — sensing only, peak-to-peak error in % of {2 * s.amplitude:g} rad\n\n"
+            f"Reference {s.amplitude:g}·sin(2π·{s.frequency:g}·t), {cfg.layout.counts_per_rev} counts/rev "
+            f"({s.quantiser} quantiser), filter {s.sensing.filter_cutoff_hz:g} Hz ζ = {s.sensing.filter_damping:g}, "
+            f"lead {s.sensing.foh_lead:g} T. *discrete*: the scheme's output at each tick against the reference at "
+            f"t_k + {s.ref_offset:g} T (what the controller compares); *continuous*: the continuous reconstruction "
+            f"(analogue filter) against the sine on a {20}-point grid per period (the paper's Fig. 7 reading).\n\n"
+            + _table(["scheme", "discrete", "continuous", "paper Table 2"], rows))
+    rep.data["table2"] = {k: {"discrete": v[0], "continuous": v[1]} for k, v in out.items()}
+    rep.data["table2_alt_placement"] = {k: {"discrete": v.discrete_pp, "continuous": v.continuous_pp}
+                                        for k, v in rows_alt.items()}
+
+    # where the FOH's advantage goes: encoder resolution
+    res_rows = []
+    for counts in ENCODER_COUNTS:
+        sr = s.replace(resolution=None if counts is None else 2.0 * math.pi / counts)
+        r = {x.scheme: x for x in table2(sr, ("zoh", "foh"))}
+        res_rows.append([("none (unquantised)" if counts is None else str(counts)),
+                         f"{(s.amplitude * 2 * math.pi * s.frequency * s.period) / (sr.resolution or math.inf):.2f}",
+                         _pct(r["zoh"].discrete_pp), _pct(r["foh"].discrete_pp),
+                         _pct(r["zoh"].continuous_pp), _pct(r["foh"].continuous_pp)])
+    rep.add("### Table 2 against encoder resolution (ZOH, FOH)\n\n"
+            + _table(["counts/rev", "peak motion per sample (counts)", "ZOH discrete", "FOH discrete",
+                      "ZOH continuous", "FOH continuous"], res_rows))
+
+    # filter cutoff, both placements
+    cut_rows = []
+    for fc in FILTER_CUTOFFS:
+        row = [f"{fc:g}"]
+        for pl in ("angle", "error"):
+            sp = s.replace(sensing=dataclasses.replace(s.sensing, filter_cutoff_hz=fc, filter_input=pl))
+            r = {x.scheme: x for x in table2(sp, FILTERED)}
+            row += [_pct(r["zoh+filter"].continuous_pp), _pct(r["foh+filter"].continuous_pp)]
+        cut_rows.append(row)
+    rep.add("### Table 2 against filter cutoff (continuous reading)\n\n"
+            + _table(["cutoff Hz", "ZOH+F on angle", "FOH+F on angle", "ZOH+F on error", "FOH+F on error"],
+                     cut_rows))
+    return out
+
+
+# ---------------------------------------------------------------- Table 3 and Fig. 8
+
+def _placement_overrides(cfg: RigConfig, placement: str) -> dict[str, dict[str, object]]:
+    return {"sensing": {"filter_input": placement, "velocity_source": placement}}
+
+
+def section_table3(cfg: RigConfig, outcomes: dict[str, RunOutcome], alt: dict[str, RunOutcome],
+                   rep: Report) -> None:
+    c = cfg.control
+    here = (c.sensing.filter_input, c.sensing.velocity_source)
+    other = _other(c.sensing.filter_input)
+    rows = []
+    for scheme in SCHEMES:
+        o, a = outcomes[scheme], alt[scheme]
+        rows.append([scheme, _pct(o.pp_true), _pct(o.pp_encoder), str(o.clamped_steady), f"{o.peak_feedback_v:.2f}",
+                     _pct(a.pp_true), _pct(a.pp_encoder), _pct(paper.TABLE3.get(scheme)),
+                     _pct(paper.TABLE4.get(scheme))])
+        if o.exit_code or a.exit_code:
+            rows[-1][0] += f" (run ended: {o.reason if o.exit_code else a.reason})"
+    o0 = outcomes[SCHEMES[0]]
+    rep.add(f"## Table 3 — closed loop, lockstep runs of the full rig over CAN, pp error in % of "
+            f"{2 * c.trajectory.amplitude:g} rad\n\n"
+            f"{c.loop.duration:g} s per run, steady state = last {o0.cycles} whole cycles after {c.loop.settle_time:g} s. "
+            f"K = [{c.controller.gains[0]:g}, {c.controller.gains[1]:g}], filter {c.sensing.filter_cutoff_hz:g} Hz, "
+            f"velocity {c.sensing.velocity_cutoff_hz:g} Hz. Columns 2-5: this config (filter on {here[0]}, "
+            f"velocity from {here[1]}); 6-7: filter and differentiator both on the {other}"
+            f"{' (the paper Fig. 5 placement)' if other == 'angle' else ''}. *clamp*: ticks at the "
+            f"{c.safety.voltage_limit:g} V limit in the window; *|u| max*: largest feedback voltage |V_a − V_d|.\n\n"
+            + _table(["scheme", "vs true θ", "vs encoder", "clamp", "|u| max V", f"vs true ({other})",
+                      f"vs encoder ({other})", "paper Table 3 (sim)", "paper Table 4 (exp)"], rows))
+    rep.data["table3"] = {s: dataclasses.asdict(outcomes[s]) | {"error_true": None} for s in SCHEMES}
+    rep.data["table3_alt_placement"] = {s: dataclasses.asdict(alt[s]) | {"error_true": None} for s in SCHEMES}
+
+
+def section_fig8(cfg: RigConfig, outcomes: dict[str, RunOutcome], rep: Report, out_dir: Path) -> None:
+    from ..study.figures import fig8_png
+    T, f = cfg.control.loop.period, cfg.control.trajectory.frequency
+    ref = outcomes["zoh"].error_true
+    if ref is None:
+        rep.add("## Fig. 8 — skipped: the ZOH run has no complete steady-state window")
+        return
+    comps = {s: compare_spectra(o.error_true, ref, T, f) for s, o in outcomes.items()
+             if s != "zoh" and o.error_true is not None and len(o.error_true) == len(ref)}
+    rows = []
+    zoh_2 = comps["foh"].reference_percent[int(round(f * len(ref) * T))] if "foh" in comps else float("nan")
+    rows.append(["zoh", f"{zoh_2:.1f}", "—", "—"])
+    for s, cmp_ in comps.items():
+        k = int(round(f * len(ref) * T))
+        rows.append([s, f"{cmp_.percent[k]:.1f}", f"{cmp_.suppression * 100:.1f}",
+                     f"{paper.FIG8_SUPPRESSION_2HZ * 100:.0f} (FOH)" if s == "foh" else "—"])
+    fig8_png(out_dir / "fig8.png", {s: comps[s] for s in ("foh", "kalman", "edge") if s in comps}, "zoh")
+    rep.add(f"## Fig. 8 — DFT of the steady-state closed-loop error (vs true θ), {len(ref)} samples = "
+            f"{len(ref) * T * f:.0f} whole cycles, mean removed, normalised to the ZOH maximum\n\n"
+            + _table(["scheme", f"{f:g} Hz component (% of ZOH max)", f"{f:g} Hz suppression vs ZOH (%)",
+                      "paper (%)"], rows)
+            + f"\n\nWritten: {out_dir / 'fig8.png'}")
+    rep.data["fig8"] = {s: {"suppression": c.suppression, "percent_at_f": float(c.percent[int(round(f * len(ref) * T))])}
+                        for s, c in comps.items()}
+
+
+# ---------------------------------------------------------------- sweeps
+
+def sweep_specs(cfg: RigConfig, duration: float) -> tuple[list[RunSpec], dict[str, object]]:
+    specs: list[RunSpec] = []
+    for fc in FILTER_CUTOFFS:
+        for s in FILTERED:
+            specs.append(RunSpec(f"fc={fc:g}", s, duration, {"sensing": {"filter_cutoff_hz": fc}}))
+    for vc in VELOCITY_CUTOFFS:
+        for pl in ("angle", "error"):
+            for s in ("zoh", "foh"):
+                specs.append(RunSpec(f"vc={vc:g}/{pl}", s, duration,
+                                     {"sensing": {"velocity_cutoff_hz": vc, "velocity_source": pl}}))
+    designs = [design_gains(cfg, a) for a in ANGLE_ERRORS]
+    for d in designs:
+        for s in ("zoh", "foh", "kalman"):
+            specs.append(RunSpec(f"K={d.gains}", s, duration, {"controller": {"gains": list(d.gains)}}))
+    return specs, {"designs": designs}
+
+
+def section_sweeps(cfg: RigConfig, specs: list[RunSpec], res: list[RunOutcome], meta: dict, duration: float,
+                   rep: Report) -> None:
+    by = {(s.label, s.scheme): o for s, o in zip(specs, res)}
+    cell = lambda o: f"{o.pp_true:.3f} / {o.clamped_steady}" if o.exit_code == 0 else f"stopped: {o.reason}"  # noqa: E731
+    c = cfg.control
+    note = (f"Each run {duration:g} s (steady state after {c.loop.settle_time:g} s); cells: pp error vs true θ (%) / "
+            f"ticks at the voltage limit in the window.")
+    rows = [[f"{fc:g}"] + [cell(by[(f"fc={fc:g}", s)]) for s in FILTERED] for fc in FILTER_CUTOFFS]
+    rep.add(f"## Sweep: filter cutoff (closed loop, filter on {c.sensing.filter_input})\n\n{note}\n\n"
+            + _table(["cutoff Hz", "ZOH+filter", "FOH+filter"], rows))
+    rows = [[f"{vc:g}"] + [cell(by[(f"vc={vc:g}/{pl}", s)]) for pl in ("angle", "error") for s in ("zoh", "foh")]
+            for vc in VELOCITY_CUTOFFS]
+    k2 = c.controller.gains[1]
+    rows_hdr = ["velocity cutoff Hz", "ZOH, from angle", "FOH, from angle", "ZOH, from error", "FOH, from error"]
+    rep.add(f"## Sweep: velocity estimate (dirty-derivative cutoff, and what it differentiates)\n\n{note} "
+            f"A single count step moves the estimate by b0·Δ ≈ (2ω_c/(2+ω_c T))·Δ; times K2 = {k2:g} V·s/rad that is "
+            + ", ".join(f"{_count_spike(cfg, vc):.1f} V at {vc:g} Hz" for vc in VELOCITY_CUTOFFS) + ".\n\n"
+            + _table(rows_hdr, rows))
+    rows = []
+    for d in meta["designs"]:
+        p = d.poles[0]
+        rows.append([f"{d.max_angle_error * 1e3:g}", f"[{d.gains[0]:g}, {d.gains[1]:g}]",
+                     f"{p.real:.1f} ± {abs(p.imag):.1f}j"]
+                    + [cell(by[(f"K={d.gains}", s)]) for s in ("zoh", "foh", "kalman")])
+    rep.add("## Sweep: gains (`rig gains` with another Bryson max angle error)\n\n" + note + "\n\n"
+            + _table(["max angle error mrad", "K", "poles 1/s", "ZOH", "FOH", "kalman"], rows))
+    rep.data["sweeps"] = [{"label": s.label, "scheme": s.scheme, "pp_true": o.pp_true, "clamped": o.clamped_steady,
+                           "exit_code": o.exit_code} for s, o in zip(specs, res)]
+
+
+def _count_spike(cfg: RigConfig, fc: float) -> float:
+    T = cfg.control.loop.period
+    wa = 2.0 / T * math.tan(math.pi * fc * T)
+    b0 = 2.0 * wa / (2.0 + wa * T)
+    return cfg.control.controller.gains[1] * b0 * cfg.layout.rad_per_count
+
+
+# ---------------------------------------------------------------- summary
+
+def section_summary(cfg: RigConfig, t2: dict[str, tuple[float, float]], t3: dict[str, RunOutcome],
+                    alt: dict[str, RunOutcome], rep: Report) -> None:
+    c = cfg.control
+    other = _other(c.sensing.filter_input)
+    rows = []
+    for s in SCHEMES:
+        rows.append([s, _pct(t2[s][1]), _pct(t2[s][0]), _pct(paper.TABLE2.get(s)), _pct(t3[s].pp_true),
+                     _pct(alt[s].pp_true), _pct(paper.TABLE3.get(s))])
+    rep.add("## Summary — Table 2 and Table 3 beside the paper's (pp error, % of reference pp)\n\n"
+            + _table(["scheme", "T2 continuous", "T2 discrete", "paper T2", "T3 vs true θ",
+                      f"T3 vs true θ ({other} placement)", "paper T3"], rows))
+
+
+def main(args: argparse.Namespace) -> int:
+    from ..cli import UserError
+    from ..study.figures import fig3_png
+    t_start = time.perf_counter()
+    cfg = load_config(args.config)
+    if args.sweep_duration <= cfg.control.loop.settle_time:
+        raise UserError(f"--sweep-duration must exceed loop.settle_time ({cfg.control.loop.settle_time:g} s)")
+    out_dir: Path = args.out
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rep = Report()
+    if cfg.control.sensing.encoder_quantiser != cfg.sim.quantiser:
+        rep.add(f"note: control.yaml sensing.encoder_quantiser ({cfg.control.sensing.encoder_quantiser}) differs from "
+                f"sim.yaml quantiser ({cfg.sim.quantiser}): edge/kalman assume the wrong count convention")
+
+    pts = section_fig3(cfg, rep)
+    fig3_png(out_dir / "fig3.png", cfg.control.loop.period, pts)
+    rep.add(f"Written: {out_dir / 'fig3.png'}")
+    t2 = section_table2(cfg, rep)
+
+    dur = cfg.control.loop.duration
+    here = cfg.control.sensing.filter_input
+    specs = [RunSpec(s, s, dur, keep_error=True) for s in SCHEMES]
+    alt_over = _placement_overrides(cfg, _other(here))
+    specs += [RunSpec(f"{s}/alt", s, dur, alt_over) for s in SCHEMES]
+    sweep, meta = ([], {}) if args.no_sweeps else sweep_specs(cfg, args.sweep_duration)
+    try:
+        res = run_specs(args.config, specs + sweep, args.jobs)
+    except ValueError as exc:
+        raise UserError(f"study: {exc}") from None
+    t3 = {s: o for s, o in zip(SCHEMES, res[:len(SCHEMES)])}
+    alt = {s: o for s, o in zip(SCHEMES, res[len(SCHEMES):2 * len(SCHEMES)])}
+    section_table3(cfg, t3, alt, rep)
+    section_fig8(cfg, t3, rep, out_dir)
+    if sweep:
+        section_sweeps(cfg, sweep, res[2 * len(SCHEMES):], meta, args.sweep_duration, rep)
+    section_summary(cfg, t2, t3, alt, rep)
+    n_runs = len(specs) + len(sweep)
+    rep.add(f"rig study: {n_runs} lockstep runs, {time.perf_counter() - t_start:.1f} s wall; "
+            f"written {out_dir / 'study.md'}, {out_dir / 'results.json'}")
+    (out_dir / "study.md").write_text("# rig study\n\n" + "\n\n".join(rep.parts) + "\n", encoding="utf-8")
+    (out_dir / "results.json").write_text(json.dumps(rep.data, indent=1, default=_json_default), encoding="utf-8")
+    return 0 if all(o.exit_code == 0 for o in res[:2 * len(SCHEMES)]) else 1
+
+
+def _json_default(o: object) -> object:
+    if isinstance(o, complex):
+        return [o.real, o.imag]
+    if dataclasses.is_dataclass(o):
+        return dataclasses.asdict(o)  # type: ignore[arg-type]
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    return str(o)
+

@@ -17,11 +17,27 @@ controller:
   max_velocity_error: 0.3     # rad/s }
   max_feedback_voltage: 3.0   # V     }
 sensing:
-  scheme: foh             # zoh | foh | zoh+filter | foh+filter
-  filter_cutoff_hz: 50.0  # 2nd-order low-pass of the +filter schemes
+  scheme: foh             # zoh | foh | zoh+filter | foh+filter | edge | kalman
+  # 2nd-order low-pass of the +filter schemes. It sits inside the feedback loop: every 100 Hz
+  # less costs phase margin at the ~17 Hz gain crossover (unfiltered 46 deg; 200 Hz: 40, 50 Hz: 18,
+  # 25 Hz: unstable). 200 Hz keeps the cost under 10 deg (`rig study`, docs/paper.md).
+  filter_cutoff_hz: 200.0
   filter_damping: 0.7071  # Butterworth
-  foh_lead: 0.5           # FOH extrapolation evaluated this fraction of T after the sample
-  velocity_cutoff_hz: 40.0  # dirty-derivative velocity estimate for the state feedback
+  # angle: filter the sensed angle (the paper's Fig. 5); error: filter reference - angle, so the
+  # filter's lag does not act on the known reference (at 50 Hz it lags the 2 Hz motion 0.057 rad,
+  # a 5.7 % peak-to-peak error by construction). Loop dynamics are the same either way.
+  filter_input: error
+  foh_lead: 0.5           # FOH/edge/kalman estimate evaluated this fraction of T after the sample
+  # Dirty-derivative velocity estimate. 40 Hz: phase margin 46 deg (20 Hz: 32, 10 Hz: 17); a count
+  # step gives a K2*b0*count = 8 V feedback spike (12 V after the FOH's 1.5x extrapolation).
+  velocity_cutoff_hz: 40.0
+  # angle: differentiate the sensed angle; error: differentiate angle - reference and add the exact
+  # reference velocity. Same count noise, same loop, but no K2*(w/wc)*w*A = 1.45 V of lag feedthrough.
+  velocity_source: error
+  encoder_quantiser: floor  # the encoder's count convention (edge, kalman); sim.yaml must agree
+  edge_spacing: 16.0        # edge: fit crossings >= 16 T apart (T/2 time uncertainty = 3 % of baseline)
+  kalman_input_noise_v: 0.1       # kalman: white input-voltage noise per sample (unmodelled torque)
+  kalman_disturbance_rate_v: 1.0  # kalman: drift of the input-disturbance state, V/sqrt(s)
 trajectory:
   amplitude: 0.1          # rad  } eq. 7: 0.1 sin(4 pi t)
   frequency: 2.0          # Hz   }

@@ -65,7 +65,8 @@ class EdgeTimingSensing:
     A count change says the angle crossed a known boundary during the last period.  Through
     three crossings (time, boundary) - the latest and two earlier ones at least ``spacing``
     periods apart - a parabola (constant acceleration) gives the angle between transitions,
-    clamped to the current count cell (the only thing the encoder guarantees).  The parabola
+    kept inside the count cell at each sample instant (the only thing the encoder guarantees;
+    a fit that would leave the cell without a count change is reflected back: it turned).  The parabola
     also predicts each new crossing's time, clipped into the period in which the count
     changed (its midpoint while fewer than two crossings are known), so at constant speed or
     acceleration the crossing times, and hence the estimate, become exact.  The spacing keeps
@@ -106,10 +107,12 @@ class EdgeTimingSensing:
         self._t2 = self._b2 = 0.0         # the latest crossing
         self._v = 0.0                     # model at the latest crossing: velocity,
         self._a = 0.0                     # acceleration
+        self._p = self._x + self._lo_off + 0.5 * self._res   # estimate at the sample instant
+        self._s = 0.0                     # and its slope
         self._primed = True
 
     def _model(self, t: float) -> float:
-        """The fitted motion at time ``t`` (unclamped)."""
+        """The fitted motion at time ``t`` (not bound to the cell)."""
         dt = t - self._t2
         return self._b2 + dt * (self._v + 0.5 * self._a * dt)
 
@@ -168,16 +171,36 @@ class EdgeTimingSensing:
                 self._crossing(lower + self._edge, t_prev, t, (j + 0.5) / n)
                 a += step
             self._x = x
-        return self.reconstruct(self.lead * self.period)
+        self._at_sample()
+        return self._p + self._s * (self.lead * self.period)
+
+    def _at_sample(self) -> None:
+        """Angle and slope at the sample instant, consistent with the count cell there."""
+        lo = self._x + self._lo_off
+        mid = lo + 0.5 * self._res
+        if self._events == 0:
+            self._p, self._s = mid, 0.0
+            return
+        dt = self._t - self._t2
+        est, slope = self._b2 + dt * (self._v + 0.5 * self._a * dt), self._v + self._a * dt
+        hi = lo + self._res
+        if lo <= est <= hi:
+            self._p, self._s = est, slope
+            return
+        # the fit says it should have left the cell, but no count came: it turned inside.
+        # Reflect the overshoot back from the edge (reversing the slope), no further than the centre.
+        r = 2.0 * hi - est if est > hi else 2.0 * lo - est
+        if (est > hi and r > mid) or (est < lo and r < mid):
+            self._p, self._s = r, -slope
+        else:
+            self._p, self._s = mid, 0.0
 
     def reconstruct(self, tau: float) -> float:
-        """Estimate ``tau`` after the latest sample, within the current count cell."""
-        lo = self._x + self._lo_off
-        if self._events == 0:
-            return lo + 0.5 * self._res
-        est = self._model(self._t + tau)
-        hi = lo + self._res
-        return lo if est < lo else hi if est > hi else est
+        """Estimate ``tau`` after the latest sample: the sample-instant estimate moved on by its slope.
+
+        Only the sample instant is bound to the count cell; in between the angle may leave it.
+        """
+        return self._p + self._s * tau
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,8 @@ from .common import add_config_arguments
 
 FILTERED = ("zoh+filter", "foh+filter")
 FILTER_CUTOFFS = (25.0, 50.0, 100.0, 200.0, 400.0)
-VELOCITY_CUTOFFS = (10.0, 20.0, 40.0, 80.0, 160.0)
+VELOCITY_CUTOFFS = (10.0, 20.0, 40.0, 80.0)
+MARGIN_FILTER_CUTOFFS = (25.0, 50.0, 100.0, 150.0, 200.0, 400.0)
 ANGLE_ERRORS = (0.0015, 0.003, 0.006, 0.012)       # Bryson max angle error, rad
 ENCODER_COUNTS = (4000, 8000, 16000, 40000, None)
 
@@ -33,8 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="where to write study.md, results.json and the PNGs (default: ./study)")
     p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="parallel lockstep runs (default: the CPU count)")
-    p.add_argument("--sweep-duration", type=float, default=5.0, metavar="S",
-                   help="seconds per closed-loop sweep run (default 5: settle_time + 6 cycles); "
+    p.add_argument("--sweep-duration", type=float, default=4.0, metavar="S",
+                   help="seconds per closed-loop sweep run (default 4: settle_time + 4 cycles); "
                         "Table 3 runs use loop.duration")
     p.add_argument("--no-sweeps", action="store_true", help="skip the closed-loop sweeps")
 
@@ -73,8 +74,8 @@ def section_fig3(cfg: RigConfig, rep: Report) -> list[fig3.HoldPoint]:
     rows = []
     for kind in fig3.HOLDS:
         p, (pm, pp) = at[kind], paper.FIG3_2HZ[kind]
-        rows.append([kind.upper(), f"{p.magnitude:.6g}", f"{p.magnitude:.9f}", f"{pm:g}",
-                     f"{p.phase:.6g}", f"{pp:g}"])
+        rows.append([kind.upper(), f"{p.magnitude:.6g}", f"{p.magnitude:.9f}", f"{pm!r}",
+                     f"{p.phase:.6g}", f"{pp!r}"])
     rep.add(f"## Fig. 3 — hold response at {f:g} Hz, T = {T * 1e3:g} ms (measured on rig.sensing's objects)\n\n"
             + _table(["hold", "|H| (6 s.f.)", "|H| (9 d.p.)", "paper |H|", "phase rad (6 s.f.)", "paper phase"],
                      rows)
@@ -175,30 +176,70 @@ def section_table3(cfg: RigConfig, outcomes: dict[str, RunOutcome], alt: dict[st
     rep.data["table3_alt_placement"] = {s: dataclasses.asdict(alt[s]) | {"error_true": None} for s in SCHEMES}
 
 
-def section_fig8(cfg: RigConfig, outcomes: dict[str, RunOutcome], rep: Report, out_dir: Path) -> None:
-    from ..study.figures import fig8_png
+def _fig8_rows(cfg: RigConfig, outcomes: dict[str, RunOutcome]) -> dict[str, "object"]:
     T, f = cfg.control.loop.period, cfg.control.trajectory.frequency
     ref = outcomes["zoh"].error_true
     if ref is None:
+        return {}
+    return {s: compare_spectra(o.error_true, ref, T, f) for s, o in outcomes.items()
+            if s != "zoh" and o.error_true is not None and len(o.error_true) == len(ref)}
+
+
+def section_fig8(cfg: RigConfig, outcomes: dict[str, RunOutcome], alt: dict[str, RunOutcome], rep: Report,
+                 out_dir: Path) -> None:
+    from ..study.figures import fig8_png
+    T, f = cfg.control.loop.period, cfg.control.trajectory.frequency
+    comps, comps_alt = _fig8_rows(cfg, outcomes), _fig8_rows(cfg, alt)
+    if not comps:
         rep.add("## Fig. 8 — skipped: the ZOH run has no complete steady-state window")
         return
-    comps = {s: compare_spectra(o.error_true, ref, T, f) for s, o in outcomes.items()
-             if s != "zoh" and o.error_true is not None and len(o.error_true) == len(ref)}
-    rows = []
-    zoh_2 = comps["foh"].reference_percent[int(round(f * len(ref) * T))] if "foh" in comps else float("nan")
-    rows.append(["zoh", f"{zoh_2:.1f}", "—", "—"])
-    for s, cmp_ in comps.items():
-        k = int(round(f * len(ref) * T))
-        rows.append([s, f"{cmp_.percent[k]:.1f}", f"{cmp_.suppression * 100:.1f}",
-                     f"{paper.FIG8_SUPPRESSION_2HZ * 100:.0f} (FOH)" if s == "foh" else "—"])
+    n = len(outcomes["zoh"].error_true)
+    k = int(round(f * n * T))
+    other = _other(cfg.control.sensing.filter_input)
+    rows = [["zoh", "100.0" if comps else "—", "—", "100.0" if comps_alt else "—", "—", "—"]]
+    rows[0][1] = f"{next(iter(comps.values())).reference_percent[k]:.1f}"
+    if comps_alt:
+        rows[0][3] = f"{next(iter(comps_alt.values())).reference_percent[k]:.1f}"
+    for s, c in comps.items():
+        a = comps_alt.get(s)
+        rows.append([s, f"{c.percent[k]:.1f}", f"{c.suppression * 100:.1f}",
+                     f"{a.percent[k]:.1f}" if a else "—", f"{a.suppression * 100:.1f}" if a else "—",
+                     f"{paper.FIG8_SUPPRESSION_2HZ * 100:.0f}" if s == "foh" else "—"])
     fig8_png(out_dir / "fig8.png", {s: comps[s] for s in ("foh", "kalman", "edge") if s in comps}, "zoh")
-    rep.add(f"## Fig. 8 — DFT of the steady-state closed-loop error (vs true θ), {len(ref)} samples = "
-            f"{len(ref) * T * f:.0f} whole cycles, mean removed, normalised to the ZOH maximum\n\n"
-            + _table(["scheme", f"{f:g} Hz component (% of ZOH max)", f"{f:g} Hz suppression vs ZOH (%)",
-                      "paper (%)"], rows)
-            + f"\n\nWritten: {out_dir / 'fig8.png'}")
-    rep.data["fig8"] = {s: {"suppression": c.suppression, "percent_at_f": float(c.percent[int(round(f * len(ref) * T))])}
-                        for s, c in comps.items()}
+    if comps_alt:
+        fig8_png(out_dir / f"fig8_{other}.png", {s: comps_alt[s] for s in ("foh",) if s in comps_alt}, "zoh")
+    rep.add(f"## Fig. 8 — DFT of the steady-state closed-loop error (vs true θ), {n} samples = "
+            f"{n * T * f:.0f} whole cycles, mean removed, normalised to the ZOH maximum\n\n"
+            + _table(["scheme", f"{f:g} Hz (% of ZOH max)", "suppression vs ZOH (%)",
+                      f"{f:g} Hz ({other} placement)", f"suppression ({other} placement)", "paper (%)"], rows)
+            + f"\n\nWritten: {out_dir / 'fig8.png'}" + (f", {out_dir / f'fig8_{other}.png'}" if comps_alt else ""))
+    rep.data["fig8"] = {s: {"suppression": c.suppression, "percent_at_f": float(c.percent[k])} for s, c in comps.items()}
+    rep.data["fig8_alt_placement"] = {s: {"suppression": c.suppression, "percent_at_f": float(c.percent[k])}
+                                      for s, c in comps_alt.items()}
+
+
+# ---------------------------------------------------------------- phase margins
+
+def section_margins(cfg: RigConfig, rep: Report) -> None:
+    from ..study.margins import loop_margin
+    c = cfg.control
+    sc = c.sensing
+
+    def pm(scheme: str, fc: float, vc: float, gains: tuple[float, float] = c.controller.gains) -> str:
+        m = loop_margin(cfg.plant, c.loop.period, tuple(gains), scheme, sc.foh_lead, fc, sc.filter_damping, vc)
+        return f"{m.phase_margin_deg:.1f}°" + (" (unstable)" if m.phase_margin_deg <= 0 else "")
+
+    rows = [[f"{vc:g}", pm("zoh", sc.filter_cutoff_hz, vc), pm("foh", sc.filter_cutoff_hz, vc),
+             f"{_count_spike(cfg, vc):.1f}"] for vc in VELOCITY_CUTOFFS]
+    rep.add("## Loop phase margin (sampled linear model of the rig's loop, `rig.study.margins`)\n\n"
+            f"K = [{c.controller.gains[0]:g}, {c.controller.gains[1]:g}]. Against the velocity cutoff (no filter), "
+            "with the feedback spike a single count step causes through K2:\n\n"
+            + _table(["velocity cutoff Hz", "ZOH", "FOH", "count-step spike V (FOH: ×1.5)"], rows))
+    rows = [[f"{fc:g}", pm("zoh+filter", fc, sc.velocity_cutoff_hz), pm("foh+filter", fc, sc.velocity_cutoff_hz)]
+            for fc in MARGIN_FILTER_CUTOFFS]
+    rep.add(f"Against the filter cutoff (velocity {sc.velocity_cutoff_hz:g} Hz; unfiltered: ZOH "
+            f"{pm('zoh', sc.filter_cutoff_hz, sc.velocity_cutoff_hz)}, FOH {pm('foh', sc.filter_cutoff_hz, sc.velocity_cutoff_hz)}):\n\n"
+            + _table(["filter cutoff Hz", "ZOH+filter", "FOH+filter"], rows))
 
 
 # ---------------------------------------------------------------- sweeps
@@ -238,14 +279,18 @@ def section_sweeps(cfg: RigConfig, specs: list[RunSpec], res: list[RunOutcome], 
             f"A single count step moves the estimate by b0·Δ ≈ (2ω_c/(2+ω_c T))·Δ; times K2 = {k2:g} V·s/rad that is "
             + ", ".join(f"{_count_spike(cfg, vc):.1f} V at {vc:g} Hz" for vc in VELOCITY_CUTOFFS) + ".\n\n"
             + _table(rows_hdr, rows))
+    from ..study.margins import loop_margin
     rows = []
+    sc = c.sensing
     for d in meta["designs"]:
         p = d.poles[0]
+        m = loop_margin(cfg.plant, c.loop.period, d.gains, "zoh", sc.foh_lead, sc.filter_cutoff_hz,
+                        sc.filter_damping, sc.velocity_cutoff_hz)
         rows.append([f"{d.max_angle_error * 1e3:g}", f"[{d.gains[0]:g}, {d.gains[1]:g}]",
-                     f"{p.real:.1f} ± {abs(p.imag):.1f}j"]
+                     f"{p.real:.1f} ± {abs(p.imag):.1f}j", f"{m.phase_margin_deg:.1f}°"]
                     + [cell(by[(f"K={d.gains}", s)]) for s in ("zoh", "foh", "kalman")])
     rep.add("## Sweep: gains (`rig gains` with another Bryson max angle error)\n\n" + note + "\n\n"
-            + _table(["max angle error mrad", "K", "poles 1/s", "ZOH", "FOH", "kalman"], rows))
+            + _table(["max angle error mrad", "K", "design poles 1/s", "ZOH loop PM", "ZOH", "FOH", "kalman"], rows))
     rep.data["sweeps"] = [{"label": s.label, "scheme": s.scheme, "pp_true": o.pp_true, "clamped": o.clamped_steady,
                            "exit_code": o.exit_code} for s, o in zip(specs, res)]
 
@@ -290,12 +335,13 @@ def main(args: argparse.Namespace) -> int:
     fig3_png(out_dir / "fig3.png", cfg.control.loop.period, pts)
     rep.add(f"Written: {out_dir / 'fig3.png'}")
     t2 = section_table2(cfg, rep)
+    section_margins(cfg, rep)
 
     dur = cfg.control.loop.duration
     here = cfg.control.sensing.filter_input
     specs = [RunSpec(s, s, dur, keep_error=True) for s in SCHEMES]
     alt_over = _placement_overrides(cfg, _other(here))
-    specs += [RunSpec(f"{s}/alt", s, dur, alt_over) for s in SCHEMES]
+    specs += [RunSpec(f"{s}/alt", s, dur, alt_over, keep_error=True) for s in SCHEMES]
     sweep, meta = ([], {}) if args.no_sweeps else sweep_specs(cfg, args.sweep_duration)
     try:
         res = run_specs(args.config, specs + sweep, args.jobs)
@@ -304,7 +350,7 @@ def main(args: argparse.Namespace) -> int:
     t3 = {s: o for s, o in zip(SCHEMES, res[:len(SCHEMES)])}
     alt = {s: o for s, o in zip(SCHEMES, res[len(SCHEMES):2 * len(SCHEMES)])}
     section_table3(cfg, t3, alt, rep)
-    section_fig8(cfg, t3, rep, out_dir)
+    section_fig8(cfg, t3, alt, rep, out_dir)
     if sweep:
         section_sweeps(cfg, sweep, res[2 * len(SCHEMES):], meta, args.sweep_duration, rep)
     section_summary(cfg, t2, t3, alt, rep)

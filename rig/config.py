@@ -87,12 +87,12 @@ class SafetyConfig:
 @dataclass(frozen=True)
 class SensingSection:
     scheme: str = "foh"
-    filter_cutoff_hz: float = 50.0
+    filter_cutoff_hz: float = 200.0
     filter_damping: float = 0.7071
     foh_lead: float = 0.5
     velocity_cutoff_hz: float = 40.0
-    filter_input: Literal["angle", "error"] = "angle"
-    velocity_source: Literal["angle", "error"] = "angle"
+    filter_input: Literal["angle", "error"] = "error"
+    velocity_source: Literal["angle", "error"] = "error"
     encoder_quantiser: Literal["floor", "round"] = "floor"
     edge_spacing: float = 16.0
     kalman_input_noise_v: float = 0.1

@@ -65,27 +65,28 @@ Placement = Literal["angle", "error"]
 class SensingConfig:
     """Tunables of the sensing stage.
 
-    ``filter_cutoff_hz = 50``: 25x the 2 Hz reference (eq. 7), so its gain there is
-    1 - 1.2e-6 (phase lag ~2*zeta*f/fc = 0.056 rad, the price of the smoothing); 10x below
-    the 500 Hz Nyquist limit, so the Tustin design is barely warped; and it rolls off at
-    -40 dB/decade (gain 0.025 at 250 Hz, a zero at Nyquist) to smooth the sharp edges of
-    the 0.09 deg count steps and of the FOH's extrapolated jumps.
+    ``filter_cutoff_hz = 200``: the filter sits inside the feedback loop, so its phase lag at
+    the loop's ~17 Hz gain crossover comes straight off the phase margin: 200 Hz costs 6 deg
+    of the unfiltered 46 deg (100 Hz: 14, 50 Hz: 28; 25 Hz makes the loop unstable - see
+    rig/study/margins.py).  It still rolls off at -40 dB/decade above 200 Hz (a zero at
+    Nyquist), rounding the 0.09 deg count steps and the FOH's extrapolated jumps over ~1 ms.
     ``filter_damping = 0.7071``: Butterworth, maximally flat pass band, no overshoot peak.
     ``foh_lead = 0.5``: the command computed this tick is applied over the next hold
     interval, so evaluating the extrapolation at its centre best matches what the plant sees
     on average (0 = sample instant = ZOH value, 1 = predict the next sample); the ``edge``
     and ``kalman`` estimators use the same lead.
-    ``filter_input``: ``angle`` filters the sensed angle (the paper's placement), ``error``
-    filters reference - angle, so the filter's lag does not act on the known reference.
+    ``filter_input = "error"``: filter reference - angle, so the filter's lag does not act on
+    the known reference (``angle``, the paper's placement, lags the 2 Hz motion by
+    ~2 zeta f/fc: 0.057 rad at 50 Hz, a 5.7 % peak-to-peak error by construction).
     ``encoder_quantiser``: the encoder's count convention (``edge``/``kalman`` need it).
     ``kalman_*``: the noise model of the ``kalman`` scheme (rig/estimators.KalmanConfig).
     ``edge_spacing``: minimum spacing (periods) of the crossings the ``edge`` scheme fits.
     """
 
-    filter_cutoff_hz: float = 50.0
+    filter_cutoff_hz: float = 200.0
     filter_damping: float = 0.7071
     foh_lead: float = 0.5
-    filter_input: Placement = "angle"
+    filter_input: Placement = "error"
     encoder_quantiser: Literal["floor", "round"] = "floor"
     kalman_input_noise_v: float = 0.1
     kalman_disturbance_rate_v: float = 1.0
@@ -410,13 +411,15 @@ class VelocityConfig:
     steps of (2 pi / 4000) / 1 ms = 1.57 rad/s, about the size of the 2 Hz reference's
     peak velocity (1.26 rad/s), so it must be low-passed.  40 Hz is 20x the reference
     (phase lag atan(2/40) = 0.05 rad) and 12.5x below Nyquist.
-    ``source``: ``angle`` differentiates the sensed angle; ``error`` differentiates
-    angle - reference and adds the reference's exact velocity back, so the filter's lag
-    acts only on the tracking error, not on the 2 Hz motion (same count noise either way).
+    It is also what keeps the loop's phase margin: 46 deg at 40 Hz, 32 at 20 Hz, 17 at 10 Hz.
+    ``source = "error"``: differentiate angle - reference and add the reference's exact
+    velocity back, so the filter's lag acts only on the tracking error; differentiating the
+    angle (``angle``) lags the 2 Hz velocity by atan(f/fc) and feeds K2 (w/wc) w A = 1.45 V
+    of spurious feedback at K2 = 23 V s/rad.  Same count noise either way.
     """
 
     cutoff_hz: float = 40.0
-    source: Placement = "angle"
+    source: Placement = "error"
 
 
 class VelocityEstimator:

@@ -9,12 +9,15 @@ import pytest
 from scipy import signal
 
 import rig.sensing as sensing
+from sim_device.plant import PendulumParams
 from rig.sensing import (
+    PAPER_SCHEMES,
     SCHEMES,
     FirstOrderHold,
     SecondOrderLowPass,
     Sensing,
     SensingConfig,
+    StateSensing,
     VelocityConfig,
     VelocityEstimator,
     ZeroOrderHold,
@@ -215,7 +218,7 @@ def test_lowpass_prewarped_natural_frequency_for_other_damping() -> None:
 
 
 def test_lowpass_default_passes_reference_and_cuts_high_frequency() -> None:
-    cfg = SensingConfig()
+    cfg = SensingConfig(filter_cutoff_hz=50.0)
     lp = SecondOrderLowPass(T, cfg.filter_cutoff_hz, cfg.filter_damping)
     g_ref = _steady_gain(lp.update, F_REF)
     assert 1.0 - 2e-6 < abs(g_ref) < 1.0  # 1/sqrt(1 + r^4), r = 0.04 (warped)
@@ -246,21 +249,76 @@ def test_cutoff_just_below_nyquist_accepted() -> None:
 
 
 def test_schemes_tuple() -> None:
-    assert SCHEMES == ("zoh", "foh", "zoh+filter", "foh+filter")
+    assert PAPER_SCHEMES == ("zoh", "foh", "zoh+filter", "foh+filter")
+    assert SCHEMES == PAPER_SCHEMES + ("edge", "kalman")
 
 
 @pytest.mark.parametrize("scheme", SCHEMES)
 def test_make_sensing_builds_each_scheme(scheme: str) -> None:
-    s = make_sensing(scheme, T)
+    s = make_sensing(scheme, T, resolution=COUNT, plant=PendulumParams())
     assert s.name == scheme
     assert isinstance(s, Sensing)
 
 
 @pytest.mark.parametrize("scheme", SCHEMES)
 def test_reset_gives_steady_state(scheme: str) -> None:
-    s = make_sensing(scheme, T)
-    s.reset(0.3)
-    assert [s.update(0.3) for _ in range(300)] == pytest.approx([0.3] * 300, abs=1e-14)
+    s = make_sensing(scheme, T, resolution=COUNT, plant=PendulumParams())
+    x = 75 * COUNT
+    s.reset(x)
+    # the encoder-aware schemes report the centre of the (floor) count cell
+    centre = x + COUNT / 2 if scheme in ("edge", "kalman") else x
+    out = []
+    p = PendulumParams()
+    hold_v = p.stiffness * centre / p.gain   # model based: at rest there needs this voltage
+    if isinstance(s, StateSensing):
+        s.command(hold_v)
+    for _ in range(300):
+        out.append(s.update(x))
+        if isinstance(s, StateSensing):
+            s.command(hold_v)
+    assert out == pytest.approx([centre] * 300, abs=1e-14)
+
+
+@pytest.mark.parametrize("scheme", ["edge", "kalman"])
+def test_encoder_aware_schemes_need_their_model(scheme: str) -> None:
+    with pytest.raises(ValueError, match="resolution"):
+        make_sensing(scheme, T, plant=PendulumParams())
+    if scheme == "kalman":
+        with pytest.raises(ValueError, match="plant"):
+            make_sensing(scheme, T, resolution=COUNT)
+
+
+@pytest.mark.parametrize("base", ["zoh", "foh"])
+def test_error_placed_filter_is_lag_free_on_the_reference(base: str) -> None:
+    # an exactly known reference seen exactly: the error-placed filter returns it unchanged,
+    # the angle-placed one lags it
+    cfg_e = SensingConfig(filter_cutoff_hz=50.0, filter_input="error", foh_lead=0.0)
+    cfg_a = SensingConfig(filter_cutoff_hz=50.0, filter_input="angle", foh_lead=0.0)
+    se, sa = make_sensing(f"{base}+filter", T, cfg_e), make_sensing(f"{base}+filter", T, cfg_a)
+    se.reset(0.0, 0.0), sa.reset(0.0)
+    w = 2 * math.pi * F_REF
+    worst_e = worst_a = 0.0
+    for k in range(1, 1000):
+        r = 0.1 * math.sin(w * k * T)
+        worst_e = max(worst_e, abs(se.update(r, r) - r))
+        worst_a = max(worst_a, abs(sa.update(r, r) - r))
+    assert worst_e < 1e-15
+    assert worst_a > 0.1 * 0.05  # ~A * 2 zeta f / fc = 5.7 mrad
+
+
+def test_error_sourced_velocity_adds_the_exact_reference_velocity() -> None:
+    w = 2 * math.pi * F_REF
+    ve = VelocityEstimator(T, VelocityConfig(source="error"))
+    va = VelocityEstimator(T, VelocityConfig(source="angle"))
+    ve.reset(0.0, 0.1 * w, 0.0, 0.1 * w), va.reset(0.0, 0.1 * w)
+    err_e = err_a = 0.0
+    for k in range(1, 1000):
+        t = k * T
+        th, thd = 0.1 * math.sin(w * t), 0.1 * w * math.cos(w * t)
+        err_e = max(err_e, abs(ve.update(th, th, thd) - thd))
+        err_a = max(err_a, abs(va.update(th, th, thd) - thd))
+    assert err_e < 1e-12
+    assert err_a > 0.5 * 0.1 * w * (F_REF / 40.0)  # lag of the dirty derivative, ~ w A f/fc
 
 
 @pytest.mark.parametrize("bad", ["x", "ZOH", "foh+", "filter", ""])
@@ -268,7 +326,7 @@ def test_make_sensing_rejects_unknown(bad: str) -> None:
     with pytest.raises(ValueError) as exc:
         make_sensing(bad, T)
     assert str(exc.value) == (
-        f"unknown sensing scheme {bad!r} (choose from zoh, foh, zoh+filter, foh+filter)"
+        f"unknown sensing scheme {bad!r} (choose from zoh, foh, zoh+filter, foh+filter, edge, kalman)"
     )
 
 
@@ -295,8 +353,8 @@ def test_filtered_scheme_is_hold_then_lowpass(base: str) -> None:
 def test_filter_smooths_quantisation_steps() -> None:
     xs = _quantised_reference(1000)
     rough = {}
-    for scheme in SCHEMES:
-        s = make_sensing(scheme, T)
+    for scheme in PAPER_SCHEMES:
+        s = make_sensing(scheme, T, SensingConfig(filter_cutoff_hz=50.0))
         s.reset(0.0)
         y = np.array([s.update(x) for x in xs])
         # biggest second difference: the signal's own is A w^2 T^2 = 1.6e-5 rad, a count step's is 1 count

@@ -35,7 +35,7 @@ sensing:
   # reference velocity. Same count noise, same loop, but no K2*(w/wc)*w*A = 1.45 V of lag feedthrough.
   velocity_source: error
   encoder_quantiser: floor  # the encoder's count convention (edge, kalman); sim.yaml must agree
-  edge_spacing: 16.0        # edge: fit crossings >= 16 T apart (T/2 time uncertainty = 3 % of baseline)
+  edge_window: 20.0         # edge: least-squares fit over the crossings of the last 20 T (at least 3)
   kalman_input_noise_v: 0.1       # kalman: white input-voltage noise per sample (unmodelled torque)
   kalman_disturbance_rate_v: 1.0  # kalman: drift of the input-disturbance state, V/sqrt(s)
 trajectory:

@@ -94,7 +94,7 @@ class SensingSection:
     filter_input: Literal["angle", "error"] = "error"
     velocity_source: Literal["angle", "error"] = "error"
     encoder_quantiser: Literal["floor", "round"] = "floor"
-    edge_spacing: float = 16.0
+    edge_window: float = 20.0
     kalman_input_noise_v: float = 0.1
     kalman_disturbance_rate_v: float = 1.0
 
@@ -109,8 +109,8 @@ class SensingSection:
             raise ValueError("foh_lead: must be between 0 and 1")
         if not self.velocity_cutoff_hz > 0:
             raise ValueError("velocity_cutoff_hz: must be positive")
-        if not self.edge_spacing >= 0:
-            raise ValueError("edge_spacing: must not be negative")
+        if not self.edge_window >= 0:
+            raise ValueError("edge_window: must not be negative")
         if not self.kalman_input_noise_v > 0:
             raise ValueError("kalman_input_noise_v: must be positive")
         if not self.kalman_disturbance_rate_v >= 0:
@@ -119,7 +119,7 @@ class SensingSection:
     def sensing_config(self) -> SensingConfig:
         return SensingConfig(filter_cutoff_hz=self.filter_cutoff_hz, filter_damping=self.filter_damping,
                              foh_lead=self.foh_lead, filter_input=self.filter_input,
-                             encoder_quantiser=self.encoder_quantiser, edge_spacing=self.edge_spacing,
+                             encoder_quantiser=self.encoder_quantiser, edge_window=self.edge_window,
                              kalman_input_noise_v=self.kalman_input_noise_v,
                              kalman_disturbance_rate_v=self.kalman_disturbance_rate_v)
 

@@ -1,9 +1,9 @@
 """Two sensing estimators beyond the paper's four schemes (selectable like them, ``--sensing``).
 
 * ``edge``   - count-transition timing.  A count change says the true angle crossed a known
-               cell boundary during the last period; the slope between the last two crossings
-               (their times refined with the previous slope) gives a sub-count angle estimate
-               between transitions, kept inside the current count cell.  Needs only the
+               cell boundary during the last period; a least-squares parabola through the
+               recent crossings gives a sub-count angle estimate between transitions, kept
+               inside the current count cell at the sample instants.  Needs only the
                encoder's resolution and quantiser convention, no plant model.
 * ``kalman`` - a steady-state Kalman filter on the ZOH-discretised plant of eq. 8, driven by
                the voltage actually commanded (the loop calls ``command``), measuring the count
@@ -62,33 +62,30 @@ def _lead(lead: float) -> float:
 class EdgeTimingSensing:
     """Angle from the times of encoder count transitions (a "T-method" estimator).
 
-    A count change says the angle crossed a known boundary during the last period.  Through
-    three crossings (time, boundary) - the latest and two earlier ones at least ``spacing``
-    periods apart - a parabola (constant acceleration) gives the angle between transitions,
-    kept inside the count cell at each sample instant (the only thing the encoder guarantees;
-    a fit that would leave the cell without a count change is reflected back: it turned).  The parabola
-    also predicts each new crossing's time, clipped into the period in which the count
-    changed (its midpoint while fewer than two crossings are known), so at constant speed or
-    acceleration the crossing times, and hence the estimate, become exact.  The spacing keeps
-    the half-period uncertainty of a crossing time small against the fit's baseline when
-    counts change every period.  A turning point shows as the same boundary crossed back, or
-    as the curvature of decelerating crossings, and the parabola turns with it.
+    A count change says the angle crossed a known boundary during the last period; its time
+    is taken as the middle of that period (uniform +-T/2 error; crossings in one period are
+    spread evenly over it).  A least-squares parabola (constant acceleration) through the
+    crossings of the last ``window`` periods - at least the last three - averages those time
+    errors and gives the angle between transitions.  At each sample instant the estimate is
+    kept inside the count cell (the only thing the encoder guarantees).  A fit that has left
+    the cell without a count change holds the edge while within half a count of it (fit
+    noise); further out the motion must have turned inside the cell, and the estimate comes
+    back from the edge as far as the cell centre.
     """
 
     name = "edge"
-
-    HISTORY = 64                          # crossings kept for choosing the fit points
+    HISTORY = 64                          # crossings kept
 
     def __init__(self, period: float, encoder: EncoderModel, lead: float = 0.5,
-                 spacing: float = 16.0) -> None:
+                 window: float = 20.0) -> None:
         self.period = float(period)
         self.encoder = encoder
         self.lead = _lead(lead)
-        spacing = float(spacing)
-        if not (spacing >= 0.0 and math.isfinite(spacing)):
-            raise ValueError(f"edge_spacing must be >= 0 periods, got {spacing!r}")
-        self.spacing = spacing
-        self._min_gap = spacing * self.period
+        window = float(window)
+        if not (window >= 0.0 and math.isfinite(window)):
+            raise ValueError(f"edge_window must be >= 0 periods, got {window!r}")
+        self.window = window
+        self._span = window * self.period
         self._res = encoder.resolution
         self._inv_res = 1.0 / encoder.resolution
         # boundary between the cells reported as a and a + res
@@ -104,55 +101,34 @@ class EdgeTimingSensing:
         self._tb = [0.0] * self.HISTORY   # crossing times, ring buffer
         self._bb = [0.0] * self.HISTORY   # their boundaries
         self._events = 0
-        self._t2 = self._b2 = 0.0         # the latest crossing
-        self._v = 0.0                     # model at the latest crossing: velocity,
-        self._a = 0.0                     # acceleration
+        self._t2 = self._b2 = 0.0         # the fit is written about the latest crossing time:
+        self._c0 = self._v = self._a = 0.0   # theta(t) = c0 + v dt + a dt^2 / 2, dt = t - t2
         self._p = self._x + self._lo_off + 0.5 * self._res   # estimate at the sample instant
         self._s = 0.0                     # and its slope
         self._primed = True
 
-    def _model(self, t: float) -> float:
-        """The fitted motion at time ``t`` (not bound to the cell)."""
-        dt = t - self._t2
-        return self._b2 + dt * (self._v + 0.5 * self._a * dt)
-
-    def _crossing(self, b: float, t_lo: float, t_hi: float, frac: float) -> None:
-        """Record a crossing of boundary ``b`` somewhere in (t_lo, t_hi]."""
-        tc = t_lo + frac * (t_hi - t_lo)
-        if self._events >= 2:
-            y_lo, y_hi = self._model(t_lo), self._model(t_hi)
-            if y_hi != y_lo:                       # secant root of the model, clipped
-                tc = t_lo + (b - y_lo) / (y_hi - y_lo) * (t_hi - t_lo)
-                tc = t_lo if tc < t_lo else t_hi if tc > t_hi else tc
+    def _fit(self) -> None:
+        """Least-squares parabola (or line, or point) through the recent crossings."""
         tb, bb, size = self._tb, self._bb, self.HISTORY
-        i2 = self._events % size
-        tb[i2], bb[i2] = tc, b
-        self._events += 1
-        self._t2, self._b2 = tc, b
-        # fit points: the latest crossing, then the newest ones min_gap further back each
-        gap = self._min_gap
-        i1 = i0 = -1
-        t_need = tc - gap
-        for back in range(1, min(self._events, size)):
-            j = (i2 - back) % size
-            if tb[j] <= t_need and tb[j] < tc:
-                if i1 < 0:
-                    i1, t_need = j, tb[j] - gap
-                elif tb[j] < tb[i1]:
-                    i0 = j
-                    break
-        if i1 < 0:                                      # no second crossing yet
-            self._v = self._a = 0.0
+        n_all = min(self._events, size)
+        last = (self._events - 1) % size
+        t2 = tb[last]
+        idx = []
+        for back in range(n_all):
+            j = (last - back) % size
+            if back >= 3 and tb[j] < t2 - self._span:
+                break
+            idx.append(j)
+        self._t2 = t2
+        if len(idx) == 1:
+            self._c0, self._v, self._a = bb[last], 0.0, 0.0
             return
-        t1, b1 = tb[i1], bb[i1]
-        d2 = (b - b1) / (tc - t1)
-        if i0 < 0:
-            self._v, self._a = d2, 0.0
-            return
-        t0, b0 = tb[i0], bb[i0]
-        d1 = (b1 - b0) / (t1 - t0)
-        self._a = 2.0 * (d2 - d1) / (tc - t0)
-        self._v = d2 + 0.5 * self._a * (tc - t1)
+        dts = np.array([tb[j] - t2 for j in idx])
+        ys = np.array([bb[j] for j in idx])
+        cols = [np.ones_like(dts), dts] + ([0.5 * dts * dts] if len(idx) >= 3 else [])
+        coef, *_ = np.linalg.lstsq(np.column_stack(cols), ys, rcond=None)
+        self._c0, self._v = float(coef[0]), float(coef[1])
+        self._a = float(coef[2]) if len(coef) > 2 else 0.0
 
     def update(self, angle: float, reference: float = 0.0) -> float:
         x = float(angle)
@@ -161,16 +137,20 @@ class EdgeTimingSensing:
         t_prev = self._t
         t = t_prev + self.period
         self._t = t
-        if x != self._x:
-            m = round((x - self._x) * self._inv_res)
+        m = round((x - self._x) * self._inv_res)
+        if m:
             n = abs(m)
             step = self._res if m > 0 else -self._res
             a = self._x
             for j in range(n):                           # each boundary crossed, in order
                 lower = a if step > 0.0 else a + step
-                self._crossing(lower + self._edge, t_prev, t, (j + 0.5) / n)
+                i = self._events % self.HISTORY
+                self._tb[i] = t_prev + (j + 0.5) / n * self.period
+                self._bb[i] = lower + self._edge
+                self._events += 1
                 a += step
-            self._x = x
+            self._fit()
+        self._x = x
         self._at_sample()
         return self._p + self._s * (self.lead * self.period)
 
@@ -182,16 +162,21 @@ class EdgeTimingSensing:
             self._p, self._s = mid, 0.0
             return
         dt = self._t - self._t2
-        est, slope = self._b2 + dt * (self._v + 0.5 * self._a * dt), self._v + self._a * dt
+        est, slope = self._c0 + dt * (self._v + 0.5 * self._a * dt), self._v + self._a * dt
         hi = lo + self._res
         if lo <= est <= hi:
             self._p, self._s = est, slope
             return
-        # the fit says it should have left the cell, but no count came: it turned inside.
-        # Reflect the overshoot back from the edge (reversing the slope), no further than the centre.
-        r = 2.0 * hi - est if est > hi else 2.0 * lo - est
-        if (est > hi and r > mid) or (est < lo and r < mid):
-            self._p, self._s = r, -slope
+        # The fit has left the cell but no count came.  Up to half a count beyond the edge
+        # that is fit noise: hold the edge, keep the slope.  Further out it is evidence that
+        # the motion turned inside the cell: come back from the edge, no further than the centre.
+        over = est - hi if est > hi else lo - est
+        half = 0.5 * self._res
+        edge, inward = (hi, -1.0) if est > hi else (lo, 1.0)
+        if over <= half:
+            self._p, self._s = edge, slope
+        elif over < self._res:
+            self._p, self._s = edge + inward * (over - half), -slope
         else:
             self._p, self._s = mid, 0.0
 

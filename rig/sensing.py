@@ -80,7 +80,7 @@ class SensingConfig:
     ~2 zeta f/fc: 0.057 rad at 50 Hz, a 5.7 % peak-to-peak error by construction).
     ``encoder_quantiser``: the encoder's count convention (``edge``/``kalman`` need it).
     ``kalman_*``: the noise model of the ``kalman`` scheme (rig/estimators.KalmanConfig).
-    ``edge_spacing``: minimum spacing (periods) of the crossings the ``edge`` scheme fits.
+    ``edge_window``: how far back (periods) the ``edge`` scheme fits crossings (at least 3).
     """
 
     filter_cutoff_hz: float = 200.0
@@ -90,7 +90,7 @@ class SensingConfig:
     encoder_quantiser: Literal["floor", "round"] = "floor"
     kalman_input_noise_v: float = 0.1
     kalman_disturbance_rate_v: float = 1.0
-    edge_spacing: float = 16.0
+    edge_window: float = 20.0
 
 
 @runtime_checkable
@@ -304,7 +304,7 @@ def make_sensing(scheme: str, period: float, cfg: SensingConfig = SensingConfig(
             raise ValueError(f"sensing scheme {scheme!r} needs the encoder resolution (rad per count)")
         encoder = EncoderModel(float(resolution), cfg.encoder_quantiser)
         if scheme == "edge":
-            return EdgeTimingSensing(period, encoder, cfg.foh_lead, cfg.edge_spacing)
+            return EdgeTimingSensing(period, encoder, cfg.foh_lead, cfg.edge_window)
         if plant is None:
             raise ValueError("sensing scheme 'kalman' needs the plant parameters (rig.yaml)")
         return KalmanSensing(period, plant, encoder,

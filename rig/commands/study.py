@@ -69,7 +69,7 @@ class Report:
 def section_fig3(cfg: RigConfig, rep: Report) -> list[fig3.HoldPoint]:
     T = cfg.control.loop.period
     f = cfg.control.trajectory.frequency
-    pts = fig3.measured_points(T, tuple(sorted(set(fig3.marker_freqs(T)) | {f})))
+    pts = fig3.measured_points(T, tuple(sorted(set(fig3.marker_freqs(T)) | {f})), f)
     at = {p.kind: p for p in pts if p.f_hz == f}
     rows = []
     for kind in fig3.HOLDS:

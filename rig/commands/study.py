@@ -92,24 +92,34 @@ def section_table2(cfg: RigConfig, rep: Report) -> dict[str, tuple[float, float]
     rows_main = table2(s, SCHEMES)
     alt = s.replace(sensing=dataclasses.replace(s.sensing, filter_input=_other(placement)))
     rows_alt = {r.scheme: r for r in table2(alt, FILTERED)}
+    other_q = "round" if s.quantiser == "floor" else "floor"
+    def flip(x: SensingOnlySetup) -> SensingOnlySetup:   # encoder and the rig's knowledge of it
+        return x.replace(quantiser=other_q, sensing=dataclasses.replace(x.sensing, encoder_quantiser=other_q))
+    rows_q = {r.scheme: r for r in table2(flip(s), SCHEMES)}
+    rows_q_alt = {r.scheme: r for r in table2(flip(alt), FILTERED)}
     rows = []
     out: dict[str, tuple[float, float]] = {}
     for r in rows_main:
         ref = paper.TABLE2.get(r.scheme)
         label = r.scheme + (f" (filter on {placement})" if r.scheme in FILTERED else "")
-        rows.append([label, _pct(r.discrete_pp), _pct(r.continuous_pp), _pct(ref)])
+        q = rows_q[r.scheme]
+        rows.append([label, _pct(r.discrete_pp), _pct(r.continuous_pp), _pct(q.discrete_pp), _pct(q.continuous_pp),
+                     _pct(ref)])
         out[r.scheme] = (r.discrete_pp, r.continuous_pp)
     for name in FILTERED:
-        a = rows_alt[name]
+        a, q = rows_alt[name], rows_q_alt[name]
         rows.append([f"{name} (filter on {_other(placement)})", _pct(a.discrete_pp), _pct(a.continuous_pp),
-                     _pct(paper.TABLE2[name])])
+                     _pct(q.discrete_pp), _pct(q.continuous_pp), _pct(paper.TABLE2[name])])
     rep.add(f"## Table 2 — sensing only, peak-to-peak error in % of {2 * s.amplitude:g} rad\n\n"
             f"Reference {s.amplitude:g}·sin(2π·{s.frequency:g}·t), {cfg.layout.counts_per_rev} counts/rev "
             f"({s.quantiser} quantiser), filter {s.sensing.filter_cutoff_hz:g} Hz ζ = {s.sensing.filter_damping:g}, "
             f"lead {s.sensing.foh_lead:g} T. *discrete*: the scheme's output at each tick against the reference at "
             f"t_k + {s.ref_offset:g} T (what the controller compares); *continuous*: the continuous reconstruction "
             f"(analogue filter) against the sine on a {20}-point grid per period (the paper's Fig. 7 reading).\n\n"
-            + _table(["scheme", "discrete", "continuous", "paper Table 2"], rows))
+            + _table(["scheme", "discrete", "continuous", f"discrete ({other_q})", f"continuous ({other_q})",
+                      "paper Table 2"], rows)
+            + f"\n\n(*{other_q}*: the encoder quantises the other way, edge/kalman told so; for them the convention "
+              f"is a constant half-count shift, invisible in a peak-to-peak figure.)")
     rep.data["table2"] = {k: {"discrete": v[0], "continuous": v[1]} for k, v in out.items()}
     rep.data["table2_alt_placement"] = {k: {"discrete": v.discrete_pp, "continuous": v.continuous_pp}
                                         for k, v in rows_alt.items()}

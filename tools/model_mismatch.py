@@ -1,0 +1,72 @@
+"""Closed loop with the simulated pendulum *different* from the rig's model (rig.yaml).
+
+The rig's feed-forward, gains and the ``kalman`` observer all use rig.yaml; the lockstep
+simulator normally uses the same numbers, which flatters every model-based part.  This
+runs the schemes with the simulator's J, b and Ki scaled, so the model is wrong:
+
+    python tools/model_mismatch.py [--scale-J 1.2] [--scale-b 2.0] [--scale-Ki 0.9] [--duration 6]
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import uuid
+from pathlib import Path
+
+import can
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from rig.config import load_config  # noqa: E402
+from rig.loop import ControlLoop  # noqa: E402
+from rig.runner import rig_filters  # noqa: E402
+from rig.sensing import SCHEMES  # noqa: E402
+from rig.stats import error_stats, steady_state_slice  # noqa: E402
+from sim_device.runner import DeviceRunner, device_filters  # noqa: E402
+
+
+def run_mismatched(cfg, sim_plant):
+    channel = f"mismatch-{uuid.uuid4().hex[:8]}"
+    sim_bus = can.Bus(interface="virtual", channel=channel, can_filters=device_filters(cfg.layout))
+    bus = can.Bus(interface="virtual", channel=channel, can_filters=rig_filters(cfg))
+    device = DeviceRunner(sim_bus, cfg.layout, sim_plant, cfg.sim, "sim", cfg.control.loop.period).start()
+    try:
+        return ControlLoop(cfg, bus).run()
+    finally:
+        device.stop()
+        bus.shutdown()
+        sim_bus.shutdown()
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scale-J", type=float, default=1.2)
+    p.add_argument("--scale-b", type=float, default=2.0)
+    p.add_argument("--scale-Ki", type=float, default=0.9, help="also scales Kb (same constant in SI)")
+    p.add_argument("--duration", type=float, default=6.0)
+    a = p.parse_args()
+    cfg = load_config().replace(loop={"clock": "sim", "duration": a.duration})
+    pl = cfg.plant
+    sim_plant = dataclasses.replace(pl, J=pl.J * a.scale_J, b=pl.b * a.scale_b, Ki=pl.Ki * a.scale_Ki,
+                                    Kb=pl.Kb * a.scale_Ki)
+    print(f"simulated plant: J x{a.scale_J:g}, b x{a.scale_b:g}, Ki = Kb x{a.scale_Ki:g} "
+          f"(the rig's model: rig.yaml); {a.duration:g} s lockstep runs")
+    print("| scheme | pp vs true θ (%) exact model | pp vs true θ (%) mismatched |")
+    print("|---|---|---|")
+    for scheme in SCHEMES:
+        c = cfg.replace(sensing={"scheme": scheme})
+        out = []
+        for plant in (pl, sim_plant):
+            r = run_mismatched(c, plant)
+            rec = r.records
+            w = steady_state_slice(rec["t"], c.control.loop.settle_time, c.control.trajectory.frequency,
+                                   c.control.loop.period)
+            s = error_stats(rec["theta_d"] - rec["theta_true"], w, c.control.trajectory.amplitude)
+            out.append(f"{s.pp_percent:.4f}" if s and r.exit_code == 0 else f"stopped: {r.reason}")
+        print(f"| {scheme} | {out[0]} | {out[1]} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -59,6 +59,12 @@ def _lead(lead: float) -> float:
     return lead
 
 
+def _det3(m: tuple[tuple[float, float, float], ...]) -> float:
+    return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+
+
 class EdgeTimingSensing:
     """Angle from the times of encoder count transitions (a "T-method" estimator).
 
@@ -120,15 +126,41 @@ class EdgeTimingSensing:
                 break
             idx.append(j)
         self._t2 = t2
-        if len(idx) == 1:
+        n = len(idx)
+        if n == 1:
             self._c0, self._v, self._a = bb[last], 0.0, 0.0
             return
-        dts = np.array([tb[j] - t2 for j in idx])
-        ys = np.array([bb[j] for j in idx])
-        cols = [np.ones_like(dts), dts] + ([0.5 * dts * dts] if len(idx) >= 3 else [])
-        coef, *_ = np.linalg.lstsq(np.column_stack(cols), ys, rcond=None)
-        self._c0, self._v = float(coef[0]), float(coef[1])
-        self._a = float(coef[2]) if len(coef) > 2 else 0.0
+        # normal equations in plain floats (no allocation on the 1 kHz path), u = dt^2 / 2
+        s1 = s2 = s3 = s4 = sy = syd = syu = 0.0
+        for j in idx:
+            d = tb[j] - t2
+            y = bb[j]
+            d2 = d * d
+            s1 += d
+            s2 += d2
+            s3 += d2 * d
+            s4 += d2 * d2
+            sy += y
+            syd += y * d
+            syu += y * d2
+        if n == 2:
+            det = n * s2 - s1 * s1
+            self._v = (n * syd - s1 * sy) / det
+            self._c0 = (sy - self._v * s1) / n
+            self._a = 0.0
+            return
+        # [[n, s1, s2/2], [s1, s2, s3/2], [s2/2, s3/2, s4/4]] (c0, v, a) = (sy, syd, syu/2)
+        m = ((float(n), s1, 0.5 * s2), (s1, s2, 0.5 * s3), (0.5 * s2, 0.5 * s3, 0.25 * s4))
+        r = (sy, syd, 0.5 * syu)
+        det = _det3(m)
+        if det == 0.0 or not math.isfinite(det):
+            self._c0, self._v, self._a = bb[last], 0.0, 0.0
+            return
+        sol = []
+        for col in range(3):
+            mc = tuple(tuple(r[i] if k == col else m[i][k] for k in range(3)) for i in range(3))
+            sol.append(_det3(mc) / det)
+        self._c0, self._v, self._a = sol
 
     def update(self, angle: float, reference: float = 0.0) -> float:
         x = float(angle)

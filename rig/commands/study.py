@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..config import RigConfig, load_config
 from ..sensing import SCHEMES
-from ..spectrum import compare_spectra
+from ..spectrum import SpectrumComparison, compare_spectra
 from ..study import fig3, paper
 from ..study.closed_loop import RunOutcome, RunSpec, design_gains, run_specs
 from ..study.sensing_only import SensingOnlySetup, table2
@@ -154,7 +154,7 @@ def section_table2(cfg: RigConfig, rep: Report) -> dict[str, tuple[float, float]
 
 # ---------------------------------------------------------------- Table 3 and Fig. 8
 
-def _placement_overrides(cfg: RigConfig, placement: str) -> dict[str, dict[str, object]]:
+def _placement_overrides(placement: str) -> dict[str, dict[str, object]]:
     return {"sensing": {"filter_input": placement, "velocity_source": placement}}
 
 
@@ -186,7 +186,7 @@ def section_table3(cfg: RigConfig, outcomes: dict[str, RunOutcome], alt: dict[st
     rep.data["table3_alt_placement"] = {s: dataclasses.asdict(alt[s]) | {"error_true": None} for s in SCHEMES}
 
 
-def _fig8_rows(cfg: RigConfig, outcomes: dict[str, RunOutcome]) -> dict[str, "object"]:
+def _fig8_rows(cfg: RigConfig, outcomes: dict[str, RunOutcome]) -> dict[str, SpectrumComparison]:
     T, f = cfg.control.loop.period, cfg.control.trajectory.frequency
     ref = outcomes["zoh"].error_true
     if ref is None:
@@ -206,10 +206,9 @@ def section_fig8(cfg: RigConfig, outcomes: dict[str, RunOutcome], alt: dict[str,
     n = len(outcomes["zoh"].error_true)
     k = int(round(f * n * T))
     other = _other(cfg.control.sensing.filter_input)
-    rows = [["zoh", "100.0" if comps else "—", "—", "100.0" if comps_alt else "—", "—", "—"]]
-    rows[0][1] = f"{next(iter(comps.values())).reference_percent[k]:.1f}"
-    if comps_alt:
-        rows[0][3] = f"{next(iter(comps_alt.values())).reference_percent[k]:.1f}"
+    ref_at = f"{next(iter(comps.values())).reference_percent[k]:.1f}"
+    ref_alt_at = f"{next(iter(comps_alt.values())).reference_percent[k]:.1f}" if comps_alt else "—"
+    rows = [["zoh", ref_at, "—", ref_alt_at, "—", "—"]]
     for s, c in comps.items():
         a = comps_alt.get(s)
         rows.append([s, f"{c.percent[k]:.1f}", f"{c.suppression * 100:.1f}",
@@ -350,7 +349,7 @@ def main(args: argparse.Namespace) -> int:
     dur = cfg.control.loop.duration
     here = cfg.control.sensing.filter_input
     specs = [RunSpec(s, s, dur, keep_error=True) for s in SCHEMES]
-    alt_over = _placement_overrides(cfg, _other(here))
+    alt_over = _placement_overrides(_other(here))
     specs += [RunSpec(f"{s}/alt", s, dur, alt_over, keep_error=True) for s in SCHEMES]
     sweep, meta = ([], {}) if args.no_sweeps else sweep_specs(cfg, args.sweep_duration)
     try:

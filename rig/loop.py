@@ -70,7 +70,8 @@ class ControlLoop:
         self.cfg = cfg
         c = cfg.control
         self.sink = sink or NullSink()
-        self.bus = TappedBus(bus, self.sink)
+        # without a sink, skip the tap: one call less per frame on the 1 kHz path
+        self.bus = bus if isinstance(self.sink, NullSink) else TappedBus(bus, self.sink)
         self.layout = cfg.layout
         self.encoder = EncoderDriver(cfg.layout)
         self.amp = AmplifierDriver(cfg.layout, self.bus)

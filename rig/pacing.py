@@ -1,8 +1,9 @@
 """Keeping the loop on an absolute 1 kHz schedule (real clock) or on simulated time (lockstep).
 
-Real time: a coarse ``time.sleep`` up to ``spin_us`` before the deadline, then a spin on
-``perf_counter_ns`` (yielding the GIL with ``sleep(0)``, so the in-process simulator thread
-can still run). Deadlines are absolute (t0 + k·T), so lateness never accumulates.
+Real time: a coarse ``time.sleep`` up to ``spin_us`` before the deadline, then a busy spin
+on ``perf_counter_ns``. The spin does not call ``sleep(0)``: with Linux's timer slack that
+alone can oversleep by 50 µs. Deadlines are absolute (t0 + k·T), so lateness never
+accumulates.
 """
 from __future__ import annotations
 
@@ -29,9 +30,10 @@ class RealTimePacer:
         remaining = deadline - clock()
         if remaining > self.spin_ns:
             sleep((remaining - self.spin_ns) * 1e-9)
-        while clock() < deadline:
-            sleep(0)
-        return (clock() - deadline) * 1e-9
+        now = clock()
+        while now < deadline:
+            now = clock()
+        return (now - deadline) * 1e-9
 
 
 class LockstepPacer:

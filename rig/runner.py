@@ -8,13 +8,15 @@ from typing import Iterator
 import can
 
 from drivers.bus import BusOpenError, id_filters, open_bus
-from sim_device.runner import DeviceRunner, device_filters
+from drivers.inproc import InProcessWire
+from sim_device.runner import DeviceRunner, InlineDevice, device_filters
 
 from .config import RigConfig
 from .loop import ControlLoop, RunResult
 from .sink import SessionSink
 
-EMBEDDED = "embedded"
+EMBEDDED = "embedded"                 # simulated device inline on an in-process wire (default)
+EMBEDDED_THREAD = "embedded:virtual"  # simulated device in a thread on python-can's virtual bus
 
 
 def rig_filters(cfg: RigConfig) -> list[dict]:
@@ -28,6 +30,14 @@ def rig_filters(cfg: RigConfig) -> list[dict]:
 def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
     """The rig's bus; with ``iface`` None or 'embedded', a simulated device on an in-process bus."""
     if iface in (None, EMBEDDED):
+        wire = InProcessWire("rig-embedded")
+        bus = wire.bus(can_filters=rig_filters(cfg))
+        InlineDevice(wire, cfg.layout, cfg.plant, cfg.sim, cfg.control.loop.clock, cfg.control.loop.period)
+        try:
+            yield bus
+        finally:
+            bus.shutdown()
+    elif iface == EMBEDDED_THREAD:
         channel = f"rig-embedded-{uuid.uuid4().hex[:8]}"
         sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
                           can_filters=device_filters(cfg.layout))
@@ -54,4 +64,4 @@ def run(cfg: RigConfig, iface: str | None = None, sink: SessionSink | None = Non
         return ControlLoop(cfg, bus, sink).run()
 
 
-__all__ = ["run", "rig_bus", "BusOpenError", "EMBEDDED"]
+__all__ = ["run", "rig_bus", "BusOpenError", "EMBEDDED", "EMBEDDED_THREAD"]

@@ -8,6 +8,7 @@ from pathlib import Path
 import can
 
 from drivers.bus import id_filters
+from drivers.inproc import InProcessWire
 from drivers.protocol import CanLayout
 from drivers.strict_config import ConfigError, load_dataclass, read_yaml
 
@@ -67,6 +68,31 @@ class DeviceRunner:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+
+
+class InlineDevice:
+    """A SimDevice on an in-process wire's port: it runs in the sender's thread, in bus order.
+
+    No thread hand-off and no GIL contention: lockstep runs as fast as the code goes and a
+    real-time run is not disturbed by a simulator thread. The clock semantics are those of
+    DeviceRunner (lockstep time per SYNC, or the wall time that really passed).
+    """
+
+    def __init__(self, wire: InProcessWire, layout: CanLayout, params: PendulumParams, cfg: SimConfig,
+                 clock: ClockMode, period: float) -> None:
+        self.clock = clock
+        self._t0 = time.perf_counter()
+        send = wire.attach(self._on_frame, device_filters(layout))
+        self.device = SimDevice(layout, params, cfg, clock, period, send)
+        self.device.boot(self.now())
+
+    def now(self) -> float:
+        return time.perf_counter() - self._t0 if self.clock == "real" else self.device.t
+
+    def _on_frame(self, msg: can.Message) -> None:
+        t = self.now()
+        self.device.handle(msg, t)
+        self.device.poll(t)
 
 
 def device_filters(layout: CanLayout) -> list[dict]:

@@ -1,0 +1,143 @@
+"""An in-process CAN wire: python-can ``BusABC`` ends plus synchronous device ports.
+
+python-can's ``virtual`` interface deep-copies each frame for every receiver and hands it
+to another thread (≈ 26 µs per frame here), too slow for a lockstep simulation at ≥ 100×
+real time or for a 1 kHz loop with a simulator thread fighting it for the GIL. On this
+wire a simulated device can be attached as a *port*: it handles each frame synchronously
+in the sender's thread, in bus order, and its answers are queued for the bus ends. The
+frames are still real ``can.Message`` objects with 8-byte payloads through the
+``BusABC.send``/``recv`` interface, with acceptance filters applied as a kernel would.
+
+The wire is an explicit object passed to both sides (no module-level channel registry).
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from typing import Any, Callable
+
+import can
+
+
+def _copy(msg: can.Message, timestamp: float, channel: str) -> can.Message:
+    return can.Message(timestamp=timestamp, arbitration_id=msg.arbitration_id,
+                       is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                       is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=bytes(msg.data),
+                       channel=channel, is_rx=True, check=False)
+
+
+class _Acceptance:
+    """Acceptance filter as the kernel applies it, with a fast path for exact 11-bit ids."""
+
+    def __init__(self, can_filters: list[dict[str, Any]] | None) -> None:
+        self.all = not can_filters
+        self.ids: set[int] | None = None
+        self.filters = can_filters or []
+        if can_filters and all(f.get("can_mask") == 0x7FF and not f.get("extended") for f in can_filters):
+            self.ids = {f["can_id"] for f in can_filters}
+
+    def __call__(self, msg: can.Message) -> bool:
+        if self.all:
+            return True
+        if self.ids is not None:
+            return not msg.is_extended_id and msg.arbitration_id in self.ids
+        for f in self.filters:
+            if "extended" in f and f["extended"] != msg.is_extended_id:
+                continue
+            if (f["can_id"] ^ msg.arbitration_id) & f["can_mask"] == 0:
+                return True
+        return False
+
+
+class InProcessWire:
+    """Connects bus ends and synchronous ports in one process."""
+
+    def __init__(self, channel: str = "inproc") -> None:
+        self.channel = channel
+        self._ends: list[InProcessBus] = []
+        self._ports: list[tuple[_Acceptance, Callable[[can.Message], None]]] = []
+        self.frames = 0
+
+    def bus(self, can_filters: list[dict[str, Any]] | None = None, **kwargs: Any) -> "InProcessBus":
+        return InProcessBus(self, can_filters=can_filters, **kwargs)
+
+    def attach(self, handler: Callable[[can.Message], None],
+               can_filters: list[dict[str, Any]] | None = None) -> Callable[[can.Message], None]:
+        """Attach a synchronous port; returns its ``send`` for frames the port transmits."""
+        self._ports.append((_Acceptance(can_filters), handler))
+        return lambda msg: self._deliver(None, msg)
+
+    def _deliver(self, sender: "InProcessBus | None", msg: can.Message) -> None:
+        self.frames += 1
+        ts = time.time()
+        for end in self._ends:
+            if (end is not sender or end.receive_own_messages) and end.accept(msg):
+                end._push(_copy(msg, ts, self.channel))
+        if sender is not None:
+            # ports get the sender's message itself: they read it synchronously and keep nothing
+            for accept, handler in self._ports:
+                if accept(msg):
+                    handler(msg)
+
+
+class InProcessBus(can.BusABC):
+    """One end of an :class:`InProcessWire`; behaves like any python-can bus."""
+
+    def __init__(self, wire: InProcessWire, channel: Any = None,
+                 can_filters: list[dict[str, Any]] | None = None,
+                 receive_own_messages: bool = False, **kwargs: Any) -> None:
+        self.wire = wire
+        self.receive_own_messages = receive_own_messages
+        self.channel_info = f"in-process wire {wire.channel}"
+        self._queue: deque[can.Message] = deque()
+        self._ready = threading.Condition(threading.Lock())
+        self._waiting = False
+        self._open = True
+        super().__init__(channel=wire.channel, can_filters=can_filters, **kwargs)
+        wire._ends.append(self)
+
+    def set_filters(self, filters: Any = None) -> None:
+        # applied at delivery, as kernel filters are; recv() then need not filter again
+        self.accept = _Acceptance(filters)
+        self._filters = None
+
+    def _push(self, msg: can.Message) -> None:
+        self._queue.append(msg)              # deque.append is atomic; wake a waiter only if any
+        if self._waiting:
+            with self._ready:
+                self._ready.notify()
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        q = self._queue
+        if q:
+            return q.popleft(), True
+        if timeout == 0.0:
+            return None, True
+        with self._ready:
+            self._waiting = True
+            try:
+                if not q:
+                    self._ready.wait(timeout)
+            finally:
+                self._waiting = False
+            return (q.popleft() if q else None), True
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """As BusABC.recv (filters were applied at delivery), without its per-frame logging call."""
+        q = self._queue
+        if q:
+            return q.popleft()
+        return self._recv_internal(timeout)[0]
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._open:
+            raise can.CanOperationError("in-process bus is shut down")
+        self.wire._deliver(self, msg)
+
+    def shutdown(self) -> None:
+        if self._open:
+            self._open = False
+            if self in self.wire._ends:
+                self.wire._ends.remove(self)
+        super().shutdown()

@@ -8,6 +8,8 @@ loop:
   max_missed_in_row: 10   # encoder samples missing in a row before a safe stop
   settle_time: 2.0        # s excluded from the steady-state window
   spin_us: 200.0          # last part of each wait spent spinning instead of sleeping
+  realtime_priority: 0    # SCHED_FIFO priority (1..99) if the OS grants it; 0 = normal scheduling
+  cpu: null               # pin the loop to this CPU, or null
 controller:
   gains: [940.51, 23.028] # K (V/rad, V s/rad) for u = -K e, from `rig gains` (poles -49.8 +- 40.8j /s)
   feedforward: true       # V_d of eq. 9

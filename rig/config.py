@@ -35,6 +35,8 @@ class LoopConfig:
     max_missed_in_row: int = 10      # consecutive ticks without an encoder sample before a safe stop
     settle_time: float = 2.0         # s skipped before the steady-state window
     spin_us: float = 200.0           # final part of each wait spent spinning instead of sleeping
+    realtime_priority: int = 0       # SCHED_FIFO priority for the run (0: normal scheduling)
+    cpu: int | None = None           # pin the run to this CPU (None: let the OS choose)
 
     def validate(self) -> None:
         if not 1e-5 <= self.period <= 0.1:
@@ -51,6 +53,10 @@ class LoopConfig:
             raise ValueError("settle_time: must not be negative")
         if not 0 <= self.spin_us <= self.period * 1e6:
             raise ValueError("spin_us: must be between 0 and the period")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ValueError("realtime_priority: must be 0..99")
+        if self.cpu is not None and self.cpu < 0:
+            raise ValueError("cpu: must not be negative")
 
 
 @dataclass(frozen=True)

@@ -63,6 +63,7 @@ class RunResult:
     period: float
     wall_time: float
     events: list[tuple[float, str, dict]] = field(default_factory=list)
+    realtime: str = ""          # what the OS granted for the run (rig.realtime), if set up
 
 
 class ControlLoop:
@@ -188,8 +189,8 @@ class ControlLoop:
         cols = self.records.columns
         col_t, col_thd, col_raw, col_sensed, col_vel, col_err = (cols[n] for n in (
             "t", "theta_d", "theta_raw", "sensed", "velocity", "error"))
-        col_vd, col_va, col_late, col_lat, col_missed = (cols[n] for n in (
-            "v_d", "v_a", "lateness", "latency", "missed"))
+        col_vd, col_va, col_late, col_lat, col_missed, col_cpu = (cols[n] for n in (
+            "v_d", "v_a", "lateness", "latency", "missed", "cpu"))
         traj, params = c.trajectory, self.cfg.plant
         k1, k2 = c.controller.gains if c.controller.feedback else (0.0, 0.0)
         ff_on = c.controller.feedforward
@@ -241,6 +242,7 @@ class ControlLoop:
                         break
                 else:
                     self._handle_other(msg)
+            t_sample = clock()
             t = k * T
             th_d, thd_d, _ = traj.at(t)
             if reading is not None and reading.valid:
@@ -284,6 +286,7 @@ class ControlLoop:
             elif v_a < -vlim:
                 v_a = -vlim
                 counters.voltage_clamped += 1
+            t_built = clock()
             amp.send(v_a)
             t_cmd = clock()
             latency = t_cmd - t_sync
@@ -304,6 +307,7 @@ class ControlLoop:
             self.last_error = err
             counters.ticks = k + 1
             sink.tick(k)
+            col_cpu[k] = (t_built - t_sample) + (clock() - t_cmd)
         # collect the last tick's status/truth frames before stopping
         if lockstep:
             end = clock() + 0.05

@@ -19,6 +19,7 @@ TICK_FIELDS: dict[str, str] = {
     "v_applied": "f8",     # voltage the amplifier reports applying (previous status), V
     "lateness": "f8",      # tick start − ideal tick start, s
     "latency": "f8",       # SYNC sent → command sent, s
+    "cpu": "f8",           # rig code time this tick: sample decoded → command built, plus logging, s
     "missed": "u1",        # 1: no encoder sample at this tick
 }
 

@@ -37,6 +37,8 @@ def format_summary(result: RunResult, cfg: RigConfig) -> str:
         lines.append(f"timing: period jitter p50 {ts.lateness_p50_us:.1f} µs, p99 {ts.lateness_p99_us:.1f} µs, "
                      f"max {ts.lateness_max_us:.1f} µs | SYNC→command p50 {ts.latency_p50_us:.1f} µs, "
                      f"p99 {ts.latency_p99_us:.1f} µs, max {ts.latency_max_us:.1f} µs")
+        if result.realtime:
+            lines.append(f"real-time aids: {result.realtime}")
     elif ts is not None:
         lines.append(f"timing: lockstep (no deadlines); SYNC→command wall p50 {ts.latency_p50_us:.1f} µs, "
                      f"p99 {ts.latency_p99_us:.1f} µs")

@@ -8,6 +8,7 @@ import threading
 
 from ..config import RigConfig
 from ..loop import ControlLoop, RunResult
+from ..realtime import RealtimeSetup
 from ..runner import rig_bus
 from ..summary import format_summary
 from .common import add_run_arguments, resolve_config
@@ -68,13 +69,18 @@ def _sigterm_as_interrupt(signum: int, frame: object) -> None:
 def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None) -> RunResult:
     previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt) \
         if threading.current_thread() is threading.main_thread() else None
+    lc = cfg.control.loop
     try:
         with rig_bus(cfg, iface) as bus:
             loop = ControlLoop(cfg, bus, sink)
-            if quiet:
-                return loop.run()
-            with StatusLine(loop, cfg):
-                return loop.run()
+            with RealtimeSetup(lc.realtime_priority if lc.clock == "real" else 0, lc.cpu) as rt:
+                if quiet:
+                    result = loop.run()
+                else:
+                    with StatusLine(loop, cfg):
+                        result = loop.run()
+            result.realtime = str(rt.report)
+            return result
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

@@ -11,32 +11,28 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-import uuid
 from pathlib import Path
-
-import can
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from drivers.inproc import InProcessWire  # noqa: E402
 from rig.config import load_config  # noqa: E402
 from rig.loop import ControlLoop  # noqa: E402
 from rig.runner import rig_filters  # noqa: E402
 from rig.sensing import SCHEMES  # noqa: E402
 from rig.stats import error_stats, steady_state_slice  # noqa: E402
-from sim_device.runner import DeviceRunner, device_filters  # noqa: E402
+from sim_device.runner import InlineDevice  # noqa: E402
 
 
 def run_mismatched(cfg, sim_plant):
-    channel = f"mismatch-{uuid.uuid4().hex[:8]}"
-    sim_bus = can.Bus(interface="virtual", channel=channel, can_filters=device_filters(cfg.layout))
-    bus = can.Bus(interface="virtual", channel=channel, can_filters=rig_filters(cfg))
-    device = DeviceRunner(sim_bus, cfg.layout, sim_plant, cfg.sim, "sim", cfg.control.loop.period).start()
+    """rig.runner's embedded lockstep set-up, but the simulated device gets ``sim_plant``."""
+    wire = InProcessWire("mismatch")
+    bus = wire.bus(can_filters=rig_filters(cfg))
+    InlineDevice(wire, cfg.layout, sim_plant, cfg.sim, "sim", cfg.control.loop.period)
     try:
         return ControlLoop(cfg, bus).run()
     finally:
-        device.stop()
         bus.shutdown()
-        sim_bus.shutdown()
 
 
 def main() -> int:

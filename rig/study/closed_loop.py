@@ -1,9 +1,9 @@
 """Table 3 and the sweeps: lockstep runs of the full rig (loop, CAN frames, simulated device).
 
 Each run is ``rig.runner.run`` on a config with some fields replaced, in lockstep so it is
-deterministic; runs go to a small process pool (each run is one Python thread pair bound by
-the GIL, so processes are what uses both cores).  Workers load the config directory
-themselves: a resolved RigConfig holds struct codecs that do not pickle.
+deterministic; runs go to a small process pool (a run is CPU-bound Python, so processes are
+what uses both cores).  Workers load the config directory themselves: a resolved RigConfig
+holds struct codecs that do not pickle.
 """
 from __future__ import annotations
 

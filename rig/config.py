@@ -37,6 +37,8 @@ class LoopConfig:
     settle_time: float = 2.0         # s skipped before the steady-state window
     spin_us: float = 200.0           # final part of each wait spent spinning instead of sleeping
     overrun_budget: int | None = None  # overruns (command after the next tick's start) tolerated; None: no limit
+    realtime_priority: int = 0       # SCHED_FIFO priority for the run (0: normal scheduling)
+    cpu: int | None = None           # pin the run to this CPU (None: let the OS choose)
 
     def validate(self) -> None:
         if not 1e-5 <= self.period <= 0.1:
@@ -55,6 +57,10 @@ class LoopConfig:
             raise ValueError("spin_us: must be between 0 and the period")
         if self.overrun_budget is not None and self.overrun_budget < 0:
             raise ValueError("overrun_budget: must not be negative (null: no limit)")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ValueError("realtime_priority: must be 0..99")
+        if self.cpu is not None and self.cpu < 0:
+            raise ValueError("cpu: must not be negative")
 
 
 @dataclass(frozen=True)
@@ -91,10 +97,16 @@ class SafetyConfig:
 @dataclass(frozen=True)
 class SensingSection:
     scheme: str = "foh"
-    filter_cutoff_hz: float = 50.0
+    filter_cutoff_hz: float = 200.0
     filter_damping: float = 0.7071
     foh_lead: float = 0.5
     velocity_cutoff_hz: float = 40.0
+    filter_input: Literal["angle", "error"] = "error"
+    velocity_source: Literal["angle", "error"] = "error"
+    encoder_quantiser: Literal["floor", "round"] = "floor"
+    edge_window: float = 20.0
+    kalman_input_noise_v: float = 0.1
+    kalman_disturbance_rate_v: float = 1.0
 
     def validate(self) -> None:
         if self.scheme not in SCHEMES:
@@ -107,13 +119,22 @@ class SensingSection:
             raise ValueError("foh_lead: must be between 0 and 1")
         if not self.velocity_cutoff_hz > 0:
             raise ValueError("velocity_cutoff_hz: must be positive")
+        if not self.edge_window >= 0:
+            raise ValueError("edge_window: must not be negative")
+        if not self.kalman_input_noise_v > 0:
+            raise ValueError("kalman_input_noise_v: must be positive")
+        if not self.kalman_disturbance_rate_v >= 0:
+            raise ValueError("kalman_disturbance_rate_v: must not be negative")
 
     def sensing_config(self) -> SensingConfig:
         return SensingConfig(filter_cutoff_hz=self.filter_cutoff_hz, filter_damping=self.filter_damping,
-                             foh_lead=self.foh_lead)
+                             foh_lead=self.foh_lead, filter_input=self.filter_input,
+                             encoder_quantiser=self.encoder_quantiser, edge_window=self.edge_window,
+                             kalman_input_noise_v=self.kalman_input_noise_v,
+                             kalman_disturbance_rate_v=self.kalman_disturbance_rate_v)
 
     def velocity_config(self) -> VelocityConfig:
-        return VelocityConfig(cutoff_hz=self.velocity_cutoff_hz)
+        return VelocityConfig(cutoff_hz=self.velocity_cutoff_hz, source=self.velocity_source)
 
 
 @dataclass(frozen=True)

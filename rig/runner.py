@@ -8,14 +8,15 @@ from typing import Iterator
 import can
 
 from drivers.bus import BusOpenError, id_filters, open_bus
-from sim_device.direct import DirectBus
-from sim_device.runner import DeviceRunner, device_filters
+from drivers.inproc import InProcessWire
+from sim_device.runner import DeviceRunner, InlineDevice, device_filters
 
 from .config import RigConfig
 from .loop import ControlLoop, RunResult
 from .sink import SessionSink
 
-EMBEDDED = "embedded"
+EMBEDDED = "embedded"                 # simulated device inline on an in-process wire (default)
+EMBEDDED_THREAD = "embedded:virtual"  # simulated device in a thread on python-can's virtual bus
 
 
 def rig_filters(cfg: RigConfig) -> list[dict]:
@@ -25,20 +26,31 @@ def rig_filters(cfg: RigConfig) -> list[dict]:
                                      "sim_truth"))
 
 
+def needs_device_thread(cfg: RigConfig) -> bool:
+    """Real clock with encoder latency/jitter injected: the delayed answers need the device's timer."""
+    f = cfg.sim.faults
+    return cfg.control.loop.clock == "real" and (f.encoder_latency_s > 0 or f.encoder_jitter_s > 0)
+
+
 @contextmanager
 def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
     """The rig's bus; with ``iface`` None or 'embedded', a simulated device on an in-process bus.
 
-    Lockstep runs the device inside the bus (DirectBus: deterministic, a lost frame costs no
-    wall time); real time runs it in its own thread on a python-can virtual bus.
+    Inline on a closed in-process wire (the device answers inside the rig's send, so an empty
+    queue is final: a lost frame costs no wall time, and a faulty lockstep run is as
+    deterministic as a clean one). Real-clock encoder latency needs a timer, which the inline
+    device has not (it acts only when a frame arrives): then, or with 'embedded:virtual', the
+    device runs in its own thread on python-can's virtual bus.
     """
-    if iface in (None, EMBEDDED) and cfg.control.loop.clock == "sim":
-        bus = DirectBus(cfg.layout, cfg.plant, cfg.sim, cfg.control.loop.period, can_filters=rig_filters(cfg))
+    if iface in (None, EMBEDDED) and not needs_device_thread(cfg):
+        wire = InProcessWire("rig-embedded", closed=True)
+        bus = wire.bus(can_filters=rig_filters(cfg))
+        InlineDevice(wire, cfg.layout, cfg.plant, cfg.sim, cfg.control.loop.clock, cfg.control.loop.period)
         try:
             yield bus
         finally:
             bus.shutdown()
-    elif iface in (None, EMBEDDED):
+    elif iface in (None, EMBEDDED, EMBEDDED_THREAD):
         channel = f"rig-embedded-{uuid.uuid4().hex[:8]}"
         sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
                           can_filters=device_filters(cfg.layout))
@@ -65,4 +77,4 @@ def run(cfg: RigConfig, iface: str | None = None, sink: SessionSink | None = Non
         return ControlLoop(cfg, bus, sink).run()
 
 
-__all__ = ["run", "rig_bus", "BusOpenError", "EMBEDDED"]
+__all__ = ["run", "rig_bus", "BusOpenError", "EMBEDDED", "EMBEDDED_THREAD"]

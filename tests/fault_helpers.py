@@ -1,4 +1,4 @@
-"""Test helpers for the fault rows: a lockstep loop on a DirectBus, a recording sink, bus wrappers."""
+"""Test helpers for the fault rows: a lockstep loop on a closed in-process wire, a recording sink, bus wrappers."""
 from __future__ import annotations
 
 import dataclasses
@@ -14,9 +14,9 @@ from rig import runner
 from rig.config import RigConfig, load_config
 from rig.loop import ControlLoop, RunResult
 from rig.runner import rig_filters
-from sim_device.direct import DirectBus
 from sim_device.faults import FaultConfig
-from sim_device.runner import DeviceRunner, device_filters
+from drivers.inproc import InProcessBus, InProcessWire
+from sim_device.runner import DeviceRunner, InlineDevice, device_filters
 
 
 def with_faults(cfg: RigConfig, **faults: Any) -> RigConfig:
@@ -26,9 +26,13 @@ def with_faults(cfg: RigConfig, **faults: Any) -> RigConfig:
     return dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, faults=fc))
 
 
-def direct_bus(cfg: RigConfig, filters: bool = True) -> DirectBus:
-    return DirectBus(cfg.layout, cfg.plant, cfg.sim, cfg.control.loop.period,
-                     can_filters=rig_filters(cfg) if filters else None)
+def direct_bus(cfg: RigConfig, filters: bool = True) -> InProcessBus:
+    """The embedded lockstep set-up (inline device on a closed wire); ``.device`` is the device."""
+    wire = InProcessWire("fault-test", closed=True)
+    bus = wire.bus(can_filters=rig_filters(cfg) if filters else None)
+    bus.device = InlineDevice(wire, cfg.layout, cfg.plant, cfg.sim, cfg.control.loop.clock,
+                              cfg.control.loop.period).device
+    return bus
 
 
 class RecordingSink:

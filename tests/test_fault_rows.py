@@ -1,6 +1,6 @@
 """Each row of docs/faults.md: the fault, and what the rig must do about it.
 
-Lockstep (DirectBus, deterministic) wherever the fault is not about time; real time for the
+Lockstep (inline device on a closed in-process wire, deterministic) wherever the fault is not about time; real time for the
 master watchdog, encoder latency/jitter and overruns.
 """
 from __future__ import annotations

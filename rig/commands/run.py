@@ -8,6 +8,7 @@ import threading
 
 from ..config import RigConfig
 from ..loop import ControlLoop, RunResult
+from ..realtime import RealtimeSetup
 from ..runner import rig_bus
 from ..summary import format_summary
 from .common import add_run_arguments, resolve_config
@@ -96,16 +97,19 @@ class StopSignals:
 
 
 def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None) -> RunResult:
+    lc = cfg.control.loop
     with rig_bus(cfg, iface) as bus:
         loop = ControlLoop(cfg, bus, sink)
-        with StopSignals(loop):
-            c = cfg.control
-            print(f"rig run: sensing {loop.scheme}, clock {c.loop.clock}, {c.loop.duration:g} s on "
+        with StopSignals(loop), RealtimeSetup(lc.realtime_priority if lc.clock == "real" else 0, lc.cpu) as rt:
+            print(f"rig run: sensing {loop.scheme}, clock {lc.clock}, {lc.duration:g} s on "
                   f"{iface or 'the embedded simulated device'}; Ctrl-C stops safely", file=sys.stderr, flush=True)
             if quiet:
-                return loop.run()
-            with StatusLine(loop, cfg):
-                return loop.run()
+                result = loop.run()
+            else:
+                with StatusLine(loop, cfg):
+                    result = loop.run()
+        result.realtime = str(rt.report)
+        return result
 
 
 def main(args: argparse.Namespace) -> int:

@@ -1,0 +1,320 @@
+"""Two sensing estimators beyond the paper's four schemes (selectable like them, ``--sensing``).
+
+* ``edge``   - count-transition timing.  A count change says the true angle crossed a known
+               cell boundary during the last period; a least-squares parabola through the
+               recent crossings gives a sub-count angle estimate between transitions, kept
+               inside the current count cell at the sample instants.  Needs only the
+               encoder's resolution and quantiser convention, no plant model.
+* ``kalman`` - a steady-state Kalman filter on the ZOH-discretised plant of eq. 8, driven by
+               the voltage actually commanded (the loop calls ``command``), measuring the count
+               cell centre with the uniform quantisation variance Delta^2/12.  It estimates the
+               angle *and* the velocity, so the loop uses its velocity instead of the dirty
+               derivative.  A third state, an input-voltage disturbance modelled as a random
+               walk, absorbs model error (friction, parameter error) without a bias.
+
+Both output their estimate ``lead`` of a period after the sample (the centre of the hold
+interval over which the command acts), like the FOH.  Per-tick work is plain floats.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import scipy.linalg
+
+from sim_device.plant import PendulumParams
+
+Quantiser = Literal["floor", "round"]
+
+
+@dataclass(frozen=True)
+class EncoderModel:
+    """What the rig knows of its encoder: rad per count and how counts relate to the angle.
+
+    ``floor``: count n means n*res <= theta < (n+1)*res (an incremental encoder counting edges);
+    ``round``: count n means |theta - n*res| <= res/2.
+    """
+
+    resolution: float
+    quantiser: Quantiser = "floor"
+
+    def __post_init__(self) -> None:
+        if not (self.resolution > 0.0 and math.isfinite(self.resolution)):
+            raise ValueError(f"encoder resolution must be > 0 rad, got {self.resolution!r}")
+        if self.quantiser not in ("floor", "round"):
+            raise ValueError(f"encoder_quantiser must be floor or round, got {self.quantiser!r}")
+
+    @property
+    def centre_offset(self) -> float:
+        """Cell centre minus the reported value (rad)."""
+        return 0.5 * self.resolution if self.quantiser == "floor" else 0.0
+
+
+def _lead(lead: float) -> float:
+    lead = float(lead)
+    if not (0.0 <= lead <= 1.0):
+        raise ValueError(f"foh_lead must be in [0, 1] (fraction of the period), got {lead!r}")
+    return lead
+
+
+def _det3(m: tuple[tuple[float, float, float], ...]) -> float:
+    return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+
+
+class EdgeTimingSensing:
+    """Angle from the times of encoder count transitions (a "T-method" estimator).
+
+    A count change says the angle crossed a known boundary during the last period; its time
+    is taken as the middle of that period (uniform +-T/2 error; crossings in one period are
+    spread evenly over it).  A least-squares parabola (constant acceleration) through the
+    crossings of the last ``window`` periods - at least the last three - averages those time
+    errors and gives the angle between transitions.  At each sample instant the estimate is
+    kept inside the count cell (the only thing the encoder guarantees).  A fit that has left
+    the cell without a count change holds the edge while within half a count of it (fit
+    noise); further out the motion must have turned inside the cell, and the estimate comes
+    back from the edge as far as the cell centre.
+    """
+
+    name = "edge"
+    HISTORY = 64                          # crossings kept
+
+    def __init__(self, period: float, encoder: EncoderModel, lead: float = 0.5,
+                 window: float = 20.0) -> None:
+        self.period = float(period)
+        self.encoder = encoder
+        self.lead = _lead(lead)
+        window = float(window)
+        if not (window >= 0.0 and math.isfinite(window)):
+            raise ValueError(f"edge_window must be >= 0 periods, got {window!r}")
+        self.window = window
+        self._span = window * self.period
+        self._res = encoder.resolution
+        self._inv_res = 1.0 / encoder.resolution
+        # boundary between the cells reported as a and a + res
+        self._edge = encoder.resolution if encoder.quantiser == "floor" else 0.5 * encoder.resolution
+        self._lo_off = 0.0 if encoder.quantiser == "floor" else -0.5 * encoder.resolution
+        self.reset(0.0)
+        self._primed = False
+
+    def reset(self, angle: float, reference: float = 0.0) -> None:
+        """At rest in the cell reported as ``angle``: no crossing seen yet."""
+        self._x = float(angle)
+        self._t = 0.0                     # time of the latest sample (s, own clock)
+        self._tb = [0.0] * self.HISTORY   # crossing times, ring buffer
+        self._bb = [0.0] * self.HISTORY   # their boundaries
+        self._events = 0
+        self._t2 = self._b2 = 0.0         # the fit is written about the latest crossing time:
+        self._c0 = self._v = self._a = 0.0   # theta(t) = c0 + v dt + a dt^2 / 2, dt = t - t2
+        self._p = self._x + self._lo_off + 0.5 * self._res   # estimate at the sample instant
+        self._s = 0.0                     # and its slope
+        self._primed = True
+
+    def _fit(self) -> None:
+        """Least-squares parabola (or line, or point) through the recent crossings."""
+        tb, bb, size = self._tb, self._bb, self.HISTORY
+        n_all = min(self._events, size)
+        last = (self._events - 1) % size
+        t2 = tb[last]
+        idx = []
+        for back in range(n_all):
+            j = (last - back) % size
+            if back >= 3 and tb[j] < t2 - self._span:
+                break
+            idx.append(j)
+        self._t2 = t2
+        n = len(idx)
+        if n == 1:
+            self._c0, self._v, self._a = bb[last], 0.0, 0.0
+            return
+        # normal equations in plain floats (no allocation on the 1 kHz path), u = dt^2 / 2
+        s1 = s2 = s3 = s4 = sy = syd = syu = 0.0
+        for j in idx:
+            d = tb[j] - t2
+            y = bb[j]
+            d2 = d * d
+            s1 += d
+            s2 += d2
+            s3 += d2 * d
+            s4 += d2 * d2
+            sy += y
+            syd += y * d
+            syu += y * d2
+        if n == 2:
+            det = n * s2 - s1 * s1
+            self._v = (n * syd - s1 * sy) / det
+            self._c0 = (sy - self._v * s1) / n
+            self._a = 0.0
+            return
+        # [[n, s1, s2/2], [s1, s2, s3/2], [s2/2, s3/2, s4/4]] (c0, v, a) = (sy, syd, syu/2)
+        m = ((float(n), s1, 0.5 * s2), (s1, s2, 0.5 * s3), (0.5 * s2, 0.5 * s3, 0.25 * s4))
+        r = (sy, syd, 0.5 * syu)
+        det = _det3(m)
+        if det == 0.0 or not math.isfinite(det):
+            self._c0, self._v, self._a = bb[last], 0.0, 0.0
+            return
+        sol = []
+        for col in range(3):
+            mc = tuple(tuple(r[i] if k == col else m[i][k] for k in range(3)) for i in range(3))
+            sol.append(_det3(mc) / det)
+        self._c0, self._v, self._a = sol
+
+    def update(self, angle: float, reference: float = 0.0) -> float:
+        x = float(angle)
+        if not self._primed:
+            self.reset(x)
+        t_prev = self._t
+        t = t_prev + self.period
+        self._t = t
+        m = round((x - self._x) * self._inv_res)
+        if m:
+            n = abs(m)
+            step = self._res if m > 0 else -self._res
+            a = self._x
+            for j in range(n):                           # each boundary crossed, in order
+                lower = a if step > 0.0 else a + step
+                i = self._events % self.HISTORY
+                self._tb[i] = t_prev + (j + 0.5) / n * self.period
+                self._bb[i] = lower + self._edge
+                self._events += 1
+                a += step
+            self._fit()
+        self._x = x
+        self._at_sample()
+        return self._p + self._s * (self.lead * self.period)
+
+    def _at_sample(self) -> None:
+        """Angle and slope at the sample instant, consistent with the count cell there."""
+        lo = self._x + self._lo_off
+        mid = lo + 0.5 * self._res
+        if self._events == 0:
+            self._p, self._s = mid, 0.0
+            return
+        dt = self._t - self._t2
+        est, slope = self._c0 + dt * (self._v + 0.5 * self._a * dt), self._v + self._a * dt
+        hi = lo + self._res
+        if lo <= est <= hi:
+            self._p, self._s = est, slope
+            return
+        # The fit has left the cell but no count came.  Up to half a count beyond the edge
+        # that is fit noise: hold the edge, keep the slope.  Further out it is evidence that
+        # the motion turned inside the cell: come back from the edge, no further than the centre.
+        over = est - hi if est > hi else lo - est
+        half = 0.5 * self._res
+        edge, inward = (hi, -1.0) if est > hi else (lo, 1.0)
+        if over <= half:
+            self._p, self._s = edge, slope
+        elif over < self._res:
+            self._p, self._s = edge + inward * (over - half), -slope
+        else:
+            self._p, self._s = mid, 0.0
+
+    def reconstruct(self, tau: float) -> float:
+        """Estimate ``tau`` after the latest sample: the sample-instant estimate moved on by its slope.
+
+        Only the sample instant is bound to the count cell; in between the angle may leave it.
+        """
+        return self._p + self._s * tau
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """Noise model of the ``kalman`` scheme.
+
+    ``input_noise_v``: white voltage noise per sample standing for unmodelled torque (cogging,
+    friction ripple, amplifier error).  ``disturbance_rate_v``: how fast (V per sqrt(s)) the
+    slowly varying input disturbance (Coulomb friction, parameter error times V_d) may drift.
+    """
+
+    input_noise_v: float = 0.1
+    disturbance_rate_v: float = 1.0
+
+    def validate(self) -> None:
+        if not (self.input_noise_v > 0.0 and math.isfinite(self.input_noise_v)):
+            raise ValueError(f"kalman_input_noise_v must be > 0, got {self.input_noise_v!r}")
+        if not (self.disturbance_rate_v >= 0.0 and math.isfinite(self.disturbance_rate_v)):
+            raise ValueError(f"kalman_disturbance_rate_v must be >= 0, got {self.disturbance_rate_v!r}")
+
+
+def _zoh_model(params: PendulumParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Phi, Gamma) of eq. 8 under a held voltage for ``dt`` (exact, by the block exponential)."""
+    A, B = (np.array(m, dtype=float) for m in params.matrices())
+    M = np.zeros((3, 3))
+    M[:2, :2], M[:2, 2] = A, B
+    E = scipy.linalg.expm(M * dt)
+    return E[:2, :2], E[:2, 2]
+
+
+class KalmanSensing:
+    """Steady-state Kalman filter on x = (theta, omega, d): plant of eq. 8 with input V + d.
+
+    Each tick: ``update(sample)`` corrects the prediction with the count cell centre and returns
+    the angle predicted ``lead`` of a period ahead; ``velocity`` is the matching velocity;
+    ``command(v)`` then propagates the state over the period with the voltage sent.
+    """
+
+    name = "kalman"
+
+    def __init__(self, period: float, params: PendulumParams, encoder: EncoderModel,
+                 cfg: KalmanConfig = KalmanConfig(), lead: float = 0.5) -> None:
+        cfg.validate()
+        self.period = float(period)
+        self.encoder, self.cfg, self.lead = encoder, cfg, _lead(lead)
+        phi2, gam2 = _zoh_model(params, self.period)
+        phi = np.zeros((3, 3))
+        phi[:2, :2], phi[:2, 2], phi[2, 2] = phi2, gam2, 1.0     # d acts like the input voltage
+        gam = np.array([gam2[0], gam2[1], 0.0])
+        c = np.array([[1.0, 0.0, 0.0]])
+        q = cfg.input_noise_v ** 2 * np.outer(gam, gam)
+        q[2, 2] += cfg.disturbance_rate_v ** 2 * self.period
+        q += 1e-18 * np.eye(3)                                  # keep the Riccati equation definite
+        r = np.array([[encoder.resolution ** 2 / 12.0]])         # uniform quantisation noise
+        p = scipy.linalg.solve_discrete_are(phi.T, c.T, q, r)   # prior covariance
+        self.gain = (p @ c.T / (c @ p @ c.T + r).item()).ravel()  # measurement update x += L*(y - theta)
+        self.phi, self.gam = phi, gam
+        ph, gh = _zoh_model(params, self.lead * self.period)     # to the output instant
+        self._out = (float(ph[0, 0]), float(ph[0, 1]), float(gh[0]), float(ph[1, 0]), float(ph[1, 1]),
+                     float(gh[1]))
+        self._phi = tuple(float(v) for v in phi.ravel())
+        self._gam = tuple(float(v) for v in gam)
+        self._l = tuple(float(v) for v in self.gain)
+        self._c0 = encoder.centre_offset
+        self.velocity = 0.0
+        self.reset(0.0)
+        self._primed = False
+
+    def reset(self, angle: float, reference: float = 0.0, velocity: float = 0.0) -> None:
+        self._th, self._om, self._d = float(angle) + self._c0, float(velocity), 0.0
+        self._u = 0.0
+        self.velocity = float(velocity)
+        self._primed = True
+
+    def update(self, angle: float, reference: float = 0.0) -> float:
+        if not self._primed:
+            self.reset(angle)
+        innov = float(angle) + self._c0 - self._th
+        l0, l1, l2 = self._l
+        th, om, d = self._th + l0 * innov, self._om + l1 * innov, self._d + l2 * innov
+        self._th, self._om, self._d = th, om, d
+        p11, p12, g1, p21, p22, g2 = self._out
+        u = self._u + d                                  # last voltage as the guess for this hold
+        self.velocity = p21 * th + p22 * om + g2 * u
+        return p11 * th + p12 * om + g1 * u
+
+    def reconstruct(self, tau: float) -> float:
+        """Angle ``tau`` after the latest sample, to first order (acceleration term ~ 1e-6 rad / T^2)."""
+        return self._th + self._om * tau
+
+    def command(self, voltage: float) -> None:
+        """The voltage sent this tick: propagate the estimate to the next sample."""
+        u = float(voltage)
+        self._u = u
+        f = self._phi
+        g0, g1, _ = self._gam
+        th, om, d = self._th, self._om, self._d
+        self._th = f[0] * th + f[1] * om + f[2] * d + g0 * u
+        self._om = f[3] * th + f[4] * om + f[5] * d + g1 * u
+        self._d = d

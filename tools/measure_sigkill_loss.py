@@ -2,8 +2,9 @@
 
 Real clock (1 kHz), embedded simulated device: start `rig run --out F`, wait for its start
 line, SIGKILL it a random 1.5–4 s later, read F with the session reader (tear-tolerant)
-and compare its tick count with the ticks the loop had run at the kill (time since the
-start line × 1 kHz, good to a few ticks). Needs the MCAP session writer (rig/session).
+and compare its tick rows with the ticks the loop had run at the kill: the SYNC frames in
+the file, plus the wall time from the last of them to the kill at 1 kHz (the session logs
+real-clock frames at their wall time). Needs the MCAP session writer (rig/session).
 
     PYTHONPATH=. python tools/measure_sigkill_loss.py [--trials 10]
 """
@@ -32,22 +33,23 @@ def one_kill(path: Path, wait_s: float) -> tuple[int, int] | None:
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stderr.readline()
-        t_start = time.perf_counter()
         if "Ctrl-C stops" not in line:
             raise SystemExit(f"unexpected start line: {line!r}")
         time.sleep(wait_s)
         if proc.poll() is not None:
             return None
         proc.send_signal(signal.SIGKILL)
-        t_kill = time.perf_counter()
+        t_kill_ns = time.time_ns()
         proc.wait(30)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     from rig.session.reader import load_session
-    session = load_session(path)
-    return round((t_kill - t_start) / 1e-3), session.n
+    session = load_session(path, frames=True)
+    syncs = [f for f in session.frames if f.tx and f.name == "sync"]
+    ran = len(syncs) + round((t_kill_ns - syncs[-1].log_time) / 1e6)
+    return ran, session.n
 
 
 def main(argv: list[str] | None = None) -> int:

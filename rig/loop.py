@@ -49,9 +49,10 @@ class Counters:
     missed_in_row: int = 0
     missed_deadlines: int = 0      # overruns: ticks whose command went out after the next tick's deadline
     max_overrun: float = 0.0       # s past the deadline, the largest overrun
-    unknown_frames: int = 0        # frames the rig has no use for (unknown id, extended, remote, error)
+    unknown_frames: int = 0        # frames the rig has no use for (unknown id, extended id, remote)
     malformed_frames: int = 0      # known id, wrong length
     error_frames: int = 0          # CAN error frames reported by the interface
+    error_frames_by_class: dict[int, int] = field(default_factory=dict)   # error class bits → count
     malformed_by_frame: dict[str, int] = field(default_factory=dict)   # frame name → count
     unknown_by_kind: dict[str, int] = field(default_factory=dict)      # "id 0x123", "error frame 0x040"... → count
     voltage_clamped: int = 0
@@ -191,11 +192,9 @@ class ControlLoop:
         c = self.counters
         cob = msg.arbitration_id
         if msg.is_error_frame:
-            c.error_frames += 1
-            kind = f"error frame 0x{cob:03X}"
-            if cob & CAN_ERR_BUSOFF and self._fault is None:
-                self._fault = StopRun(f"CAN bus-off (error frame 0x{cob:03X}): the controller left the bus")
-        elif msg.is_remote_frame:
+            self._error_frame(msg)
+            return
+        if msg.is_remote_frame:
             kind = f"remote frame 0x{cob:03X}"
         elif msg.is_extended_id:
             kind = f"extended id 0x{cob:08X}"
@@ -206,6 +205,19 @@ class ControlLoop:
         c.unknown_by_kind[kind] = n
         if n == 1:
             self.event("unknown_frame", frame=kind)
+
+    def _error_frame(self, msg: can.Message) -> None:
+        """A CAN error frame (SocketCAN reports controller/bus trouble so): counted, the first of
+        each class logged; bus-off is a stop, since nothing gets through any more."""
+        c = self.counters
+        c.error_frames += 1
+        cls = msg.arbitration_id
+        n = c.error_frames_by_class.get(cls, 0) + 1
+        c.error_frames_by_class[cls] = n
+        if n == 1:
+            self.event("can_error", error_class=cls)
+        if cls & CAN_ERR_BUSOFF and self._fault is None:
+            self._fault = StopRun(f"CAN bus-off (error frame class 0x{cls:03X}): the controller left the bus")
 
     # -- the run --
     def _start_devices(self) -> None:

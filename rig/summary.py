@@ -46,7 +46,8 @@ def format_summary(result: RunResult, cfg: RigConfig) -> str:
     lines.append(f"missed deadlines {cnt.missed_deadlines}{overrun} | frames lost {cnt.missed_samples} "
                  f"(stale {cnt.stale_samples}) | malformed {cnt.malformed_frames}{_kinds(cnt.malformed_by_frame)} "
                  f"| unknown {cnt.unknown_frames}{_kinds(cnt.unknown_by_kind)} "
-                 f"| voltage clamped {cnt.voltage_clamped} ticks")
+                 f"| voltage clamped {cnt.voltage_clamped} ticks"
+                 + (f" | CAN error frames {cnt.error_frames}" if cnt.error_frames else ""))
     if result.shutdown:
         lines.append(f"shutdown: {result.shutdown}")
     return "\n".join(lines)

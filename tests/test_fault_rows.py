@@ -206,7 +206,7 @@ def test_bus_off_error_frame_stops() -> None:
     busoff = can.Message(arbitration_id=0x040, is_error_frame=True, is_extended_id=False, data=bytes(8))
     inner = InjectingBus(direct_bus(cfg), [busoff], every=3000)
     result, sink = run_loop(cfg, inner)
-    assert result.exit_code == EXIT_FAULT and result.reason.startswith("CAN bus-off")
+    assert result.exit_code == EXIT_FAULT and "bus-off" in result.reason
     assert result.counters.error_frames == 1
     assert_stopped_safely(cfg, sink, result)
 
@@ -314,9 +314,10 @@ def test_unknown_and_odd_frames_counted_per_kind_never_crash() -> None:
     assert n > 100
     per = {i: len(range(i, n, len(frames))) for i in range(len(frames))}
     assert c.unknown_by_kind == {"id 0x3A5": per[0], "extended id 0x01234567": per[1],
-                                 f"remote frame 0x{enc:03X}": per[2], "error frame 0x004": per[3]}
+                                 f"remote frame 0x{enc:03X}": per[2]}
+    assert c.unknown_frames == per[0] + per[1] + per[2]
     assert c.malformed_by_frame == {"amplifier_emcy": per[4], "encoder_position": per[5]}
-    assert c.error_frames == per[3]
+    assert c.error_frames == per[3]                  # a controller error frame: counted, not fatal
     text = format_summary(result, cfg)
     assert "unknown" in text and "id 0x3A5" in text and "amplifier_emcy" in text
 

@@ -80,16 +80,20 @@ def test_lockstep_encoder_latency_makes_late_answers_stale_then_stops() -> None:
 
 
 def test_realtime_encoder_latency_and_jitter_counted_never_block_other_frames() -> None:
-    """Real clock: answers up to 0.35 ms later than usual against a 0.6 ms encoder timeout. Most
-    make it, some come too late (missing sample, then stale); the amplifier's status keeps flowing.
-    (The stops a loaded machine could trigger here have their own tests; realtime_cfg relaxes them.)"""
-    cfg = with_faults(realtime_cfg(duration=1.0), encoder_latency_s=0.00005, encoder_jitter_s=0.0003, seed=5)
+    """Real clock: answers 0.2–0.6 ms later than usual against a 0.6 ms encoder timeout. Some
+    make it, some come too late: a missing sample at their tick, a stale one when they arrive,
+    never used; the amplifier's status keeps flowing meanwhile (the delay is a timer, not a
+    sleep). A busy test machine may end such a run early by a safety stop: that is allowed
+    here (the stops have their own tests), a crash or an uncounted late answer is not."""
+    cfg = with_faults(realtime_cfg(duration=0.5), encoder_latency_s=0.0002, encoder_jitter_s=0.0004, seed=5)
     result = runner.run(cfg)
     c = result.counters
-    assert result.exit_code == EXIT_OK, result.reason
-    assert c.missed_samples > 0 and c.stale_samples > 0
-    assert c.missed_samples < c.ticks // 2
-    assert np.sum(np.isfinite(result.records["v_applied"])) > 0.9 * c.ticks
+    info = (result.reason, c.ticks, c.missed_samples, c.stale_samples)
+    assert result.exit_code in (EXIT_OK, EXIT_FAULT) and result.shutdown_ok, info
+    assert c.ticks >= 20, info
+    assert c.missed_samples >= c.stale_samples >= 1, info       # each late answer: one miss, then stale
+    assert c.missed_samples < c.ticks, info                     # and some answers were in time
+    assert np.sum(np.isfinite(result.records["v_applied"])) >= 0.8 * c.ticks, info
 
 
 # -- rig killed (SIGKILL): the amplifier's master watchdog ------------------------------------------

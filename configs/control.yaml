@@ -5,6 +5,7 @@ loop:
   clock: real             # real: wall-clock 1 kHz | sim: lockstep, each SYNC advances exactly one period
   encoder_timeout: 0.0006 # s after SYNC to wait for the encoder sample (real clock)
   lockstep_timeout: 2.0   # s of wall time to wait for the answer in lockstep before calling it lost
+  startup_timeout: 2.0    # s to wait for both nodes' boot-up after the NMT reset that starts a run
   max_missed_in_row: 10   # encoder samples missing in a row before a safe stop
   settle_time: 2.0        # s excluded from the steady-state window
   spin_us: 200.0          # last part of each wait spent spinning instead of sleeping

@@ -1,8 +1,9 @@
 """Opening a python-can bus from the ``--iface`` forms the rig accepts.
 
 ``vcan0``/``can0``/any bare name → SocketCAN; ``virtual`` or ``virtual:CHANNEL`` → python-can's
-in-process virtual bus; ``INTERFACE:CHANNEL`` → any python-can interface. With no iface the
-python-can configuration (``~/.canrc``, ``CAN_INTERFACE``...) decides, as ``can.Bus()`` does.
+in-process virtual bus; ``INTERFACE:CHANNEL`` → any python-can interface; ``canrc`` (or no
+iface) → python-can's own configuration (``~/.canrc``, ``~/can.conf``, ``$CAN_INTERFACE``...),
+as ``can.Bus()`` reads it. python-can's ``udp_multicast`` is refused: it leaves the machine.
 """
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ from typing import Any
 import can
 
 VIRTUAL_DEFAULT_CHANNEL = "rig"
+CANRC = "canrc"                       # --iface keyword: python-can's configuration decides
+FORBIDDEN_INTERFACES = ("udp_multicast",)
 
 
 class BusOpenError(RuntimeError):
@@ -29,35 +32,73 @@ class IfaceSpec:
         return f"{self.interface}:{self.channel}" if self.channel else self.interface
 
 
+def _refuse(interface: str | None, where: str) -> None:
+    if interface in FORBIDDEN_INTERFACES:
+        raise BusOpenError(f"{where}: python-can's {interface} interface is not supported by rig "
+                           f"(it sends over the network; use vcan/can0 or virtual)")
+
+
 def parse_iface(text: str | None) -> IfaceSpec:
-    if text is None or text == "":
+    if text is None or text == "" or text == CANRC:
         return IfaceSpec(None, None)
     if ":" in text:
         interface, channel = text.split(":", 1)
-        if interface == "udp_multicast":
-            raise BusOpenError("--iface: udp_multicast is not supported by rig (it leaves the machine)")
+        _refuse(interface, "--iface")
         return IfaceSpec(interface, channel or None)
+    _refuse(text, "--iface")
     if text == "virtual":
         return IfaceSpec("virtual", VIRTUAL_DEFAULT_CHANNEL)
     return IfaceSpec("socketcan", text)
 
 
+def python_can_config() -> dict[str, Any] | None:
+    """python-can's configuration (``~/.canrc``, env...) if it names an interface, else None."""
+    try:
+        config = can.util.load_config()
+    except can.CanInterfaceNotImplementedError:
+        return None
+    except (ValueError, OSError) as exc:
+        raise BusOpenError(f"python-can configuration: {exc}") from None
+    return config if config.get("interface") else None
+
+
+def resolve_iface(text: str | None, fallback: str | None = None) -> IfaceSpec:
+    """The bus to open: ``text``, or python-can's configuration, or ``fallback`` when it has none.
+
+    The python-can configuration is resolved here (not inside ``can.Bus``) so the interface it
+    names is checked and shown to the user like any other.
+    """
+    spec = parse_iface(text)
+    if spec.interface is not None:
+        return spec
+    config = python_can_config()
+    if config is None:
+        if fallback is not None:
+            return parse_iface(fallback)
+        raise BusOpenError("no CAN interface: python-can's configuration (~/.canrc, ~/can.conf, "
+                           "$CAN_INTERFACE) names none; give --iface")
+    _refuse(config["interface"], "python-can configuration")
+    channel = config.get("channel")
+    return IfaceSpec(str(config["interface"]), None if channel is None else str(channel))
+
+
 def open_bus(iface: IfaceSpec | str | None, can_filters: list[dict[str, Any]] | None = None,
              bitrate: int | None = None, **kwargs: Any) -> can.BusABC:
     """``can.Bus`` with the rig's defaults: kernel filters, own messages not echoed."""
-    spec = iface if isinstance(iface, IfaceSpec) else parse_iface(iface)
+    spec = iface if isinstance(iface, IfaceSpec) else resolve_iface(iface)
+    if spec.interface is None:
+        spec = resolve_iface(None)
+    _refuse(spec.interface, "--iface")
     options: dict[str, Any] = dict(kwargs)
     if can_filters is not None:
-        options["can_filters"] = can_filters
-    if spec.interface == "virtual":
+        options["can_filters"] = can_filters     # SocketCAN: kernel filters (CAN_RAW_FILTER)
+    if spec.interface in ("socketcan", "virtual"):
         options.setdefault("receive_own_messages", False)
     if spec.interface == "socketcan":
-        options.setdefault("receive_own_messages", False)
-    if bitrate is not None and spec.interface not in ("socketcan", "virtual", None):
-        options.setdefault("bitrate", bitrate)
+        options.setdefault("ignore_rx_error_frames", False)   # error frames on (CAN_RAW_ERR_FILTER)
+    if bitrate is not None and spec.interface not in ("socketcan", "virtual"):
+        options.setdefault("bitrate", bitrate)   # SocketCAN: the bitrate is the link's (ip link)
     try:
-        if spec.interface is None:
-            return can.Bus(**options)
         return can.Bus(interface=spec.interface, channel=spec.channel, **options)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         raise BusOpenError(f"cannot open CAN bus {spec}: {exc}") from None

@@ -32,6 +32,7 @@ class LoopConfig:
     clock: Literal["real", "sim"] = "real"
     encoder_timeout: float = 0.0006  # s to wait after SYNC for the encoder's answer (real clock)
     lockstep_timeout: float = 2.0    # s of wall time to wait for an answer in lockstep
+    startup_timeout: float = 2.0     # s to wait for the nodes' boot-up after NMT reset communication
     max_missed_in_row: int = 10      # consecutive ticks without an encoder sample before a safe stop
     settle_time: float = 2.0         # s skipped before the steady-state window
     spin_us: float = 200.0           # final part of each wait spent spinning instead of sleeping
@@ -45,6 +46,8 @@ class LoopConfig:
             raise ValueError("encoder_timeout: must be positive and shorter than period")
         if not self.lockstep_timeout > 0:
             raise ValueError("lockstep_timeout: must be positive")
+        if not self.startup_timeout > 0:
+            raise ValueError("startup_timeout: must be positive")
         if self.max_missed_in_row < 1:
             raise ValueError("max_missed_in_row: must be at least 1")
         if not 0 <= self.settle_time:

@@ -15,10 +15,11 @@ from dataclasses import dataclass, field
 import can
 
 from drivers.amplifier import AmplifierDriver
+from drivers.can_errors import decode_message
 from drivers.encoder import EncoderDriver
 from drivers.master import Master
-from drivers.protocol import (EMCY_NO_ERROR, NMT_START, NMT_STOP, STATE_OPERATIONAL, STATE_STOPPED,
-                              emcy_text)
+from drivers.protocol import (EMCY_NO_ERROR, NMT_RESET_COMM, NMT_START, NMT_STOP, STATE_BOOTUP,
+                              STATE_OPERATIONAL, STATE_STOPPED, emcy_text)
 
 from .config import RigConfig
 from .model import feedforward
@@ -28,6 +29,7 @@ from .sensing import VelocityEstimator, make_sensing
 from .sink import NullSink, SessionSink, TappedBus
 
 EXIT_OK, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 130
+CAN_ERROR_EVENTS_PER_KIND = 20   # log this many error-frame events per kind, count the rest
 
 
 class StopRun(Exception):
@@ -50,6 +52,8 @@ class Counters:
     voltage_clamped: int = 0
     frames_rx: int = 0
     frames_tx: int = 0
+    error_frames: int = 0          # SocketCAN error frames (controller/bus trouble)
+    can_errors: dict[str, int] = field(default_factory=dict)   # error-frame kind → count
 
 
 @dataclass
@@ -91,6 +95,7 @@ class ControlLoop:
         self._truth_id = cfg.layout.sim_truth.cob_id
         self._truth = cfg.layout.sim_truth
         self._last_sample_tick = -1
+        self._status_tick = -2           # sample tick the last amplifier status followed
         lay = cfg.layout
         self._dispatch = {
             lay.amplifier_status.cob_id: self._on_amp_status,
@@ -109,6 +114,7 @@ class ControlLoop:
             return
         if self._last_sample_tick >= 0:
             self.records.columns["v_applied"][self._last_sample_tick] = s.voltage
+        self._status_tick = self._last_sample_tick
         if s.fault and self._fault is None:
             self._fault = StopRun(f"amplifier reports fault (statusword 0x{s.statusword:04X}, "
                                   f"last EMCY: {emcy_text(self.amp.emcy_code)})")
@@ -141,15 +147,58 @@ class ControlLoop:
         self.events.append((t, kind, data))
         self.sink.event(t, kind, **data)
 
+    def _on_error_frame(self, msg: can.Message) -> None:
+        """A SocketCAN error frame: count it by kind, log it, stop on bus-off."""
+        ev = decode_message(msg)
+        counts = self.counters.can_errors
+        self.counters.error_frames += 1
+        first = any(counts.get(kind, 0) < CAN_ERROR_EVENTS_PER_KIND for kind in ev.kinds)
+        for kind in ev.kinds:
+            counts[kind] = counts.get(kind, 0) + 1
+        if first:
+            self.event("can_error", kinds=list(ev.kinds), text=ev.text, severity=ev.severity)
+        if ev.severity == "fatal" and self._fault is None:
+            self._fault = StopRun(f"CAN controller error: {ev.text}")
+
     def _handle_other(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            self._on_error_frame(msg)
+            return
         handler = self._dispatch.get(msg.arbitration_id)
-        if handler is None or msg.is_error_frame or msg.is_remote_frame:
+        if handler is None or msg.is_remote_frame:
             self.counters.unknown_frames += 1
             return
         handler(msg.data, msg.timestamp)
 
     # -- the run --
+    def _await_boot(self) -> None:
+        """NMT reset communication, then wait for both nodes' boot-up messages.
+
+        A CANopen node answers the reset with a boot-up heartbeat; one that powers up while
+        the rig listens sends it too. Either way the node is then listening, so the NMT
+        start, the enable and the first SYNC that follow reach it (another process, a
+        slow machine or the lab rig), and a missing node is a clear stop, not lost samples.
+        """
+        lay = self.layout
+        pending = {lay.encoder_heartbeat.cob_id: ("encoder", lay.nodes.encoder),
+                   lay.amplifier_heartbeat.cob_id: ("amplifier", lay.nodes.amplifier)}
+        timeout = self.cfg.control.loop.startup_timeout
+        self.master.nmt(NMT_RESET_COMM, 0)
+        deadline = time.perf_counter() + timeout
+        while pending:
+            remaining = deadline - time.perf_counter()
+            msg = self.bus.recv(remaining) if remaining > 0.0 else None
+            if msg is None:
+                missing = ", ".join(f"{name} (node 0x{node:02X})" for name, node in pending.values())
+                raise StopRun(f"no boot-up from {missing} within loop.startup_timeout {timeout:g} s "
+                              f"of NMT reset communication: is the device (sim-device) on this bus?")
+            if not msg.is_error_frame and msg.arbitration_id in pending and msg.data[:1] == bytes([STATE_BOOTUP]):
+                name, node = pending.pop(msg.arbitration_id)
+                self.event("boot_up", node=name)
+            self._handle_other(msg)
+
     def _start_devices(self) -> None:
+        self._await_boot()
         self.master.heartbeat(STATE_OPERATIONAL)
         self.master.nmt(NMT_START, 0)
         self.amp.enable(0.0)
@@ -211,7 +260,8 @@ class ControlLoop:
             # leftovers of the previous tick (status, truth, heartbeats) first
             msg = recv(0.0)
             while msg is not None:
-                self._handle_other(msg) if msg.arbitration_id != enc_id else self._stale()
+                self._handle_other(msg) if msg.arbitration_id != enc_id or msg.is_error_frame \
+                    else self._stale()
                 msg = recv(0.0)
             if self._fault is not None:
                 raise self._fault
@@ -230,7 +280,7 @@ class ControlLoop:
                 msg = recv(remaining if remaining > 0.0 else 0.0)
                 if msg is None:
                     break
-                if msg.arbitration_id == enc_id:
+                if msg.arbitration_id == enc_id and not msg.is_error_frame:
                     r = encoder.handle_position(msg.data, msg.timestamp)
                     if r is None:
                         continue          # malformed: counted by the driver
@@ -304,15 +354,22 @@ class ControlLoop:
             self.last_error = err
             counters.ticks = k + 1
             sink.tick(k)
-        # collect the last tick's status/truth frames before stopping
+        # collect the last tick's truth/status frames before stopping; the device sends the
+        # amplifier status last, so in lockstep wait for it (another process may be slow)
         if lockstep:
-            end = clock() + 0.05
-            while clock() < end:
-                msg = recv(0.005)
+            deadline = clock() + wait_timeout
+            while self._status_tick != self._last_sample_tick:
+                remaining = deadline - clock()
+                msg = recv(remaining) if remaining > 0.0 else None
                 if msg is None:
                     break
-                if msg.arbitration_id != enc_id:
-                    self._handle_other(msg)
+                self._handle_other(msg) if msg.arbitration_id != enc_id or msg.is_error_frame \
+                    else self._stale()
+            msg = recv(0.0)
+            while msg is not None:
+                self._handle_other(msg) if msg.arbitration_id != enc_id or msg.is_error_frame \
+                    else self._stale()
+                msg = recv(0.0)
         if self._fault is not None:
             raise self._fault
 

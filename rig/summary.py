@@ -43,4 +43,10 @@ def format_summary(result: RunResult, cfg: RigConfig) -> str:
     lines.append(f"missed deadlines {cnt.missed_deadlines} | frames lost {cnt.missed_samples} "
                  f"(stale {cnt.stale_samples}) | malformed {cnt.malformed_frames} | unknown {cnt.unknown_frames} "
                  f"| voltage clamped {cnt.voltage_clamped} ticks")
+    if cnt.error_frames:
+        kinds = ", ".join(f"{kind} {n}" for kind, n in sorted(cnt.can_errors.items(), key=lambda kv: -kv[1]))
+        lines.append(f"CAN error frames {cnt.error_frames}: {kinds}")
+        last = next((data.get("text") for _, kind, data in reversed(result.events) if kind == "can_error"), None)
+        if last:
+            lines.append(f"  last: {last}")
     return "\n".join(lines)

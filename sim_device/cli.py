@@ -7,20 +7,23 @@ import signal
 import sys
 from pathlib import Path
 
-from drivers.bus import BusOpenError, open_bus
+from drivers.bus import BusOpenError, open_bus, resolve_iface
 from drivers.protocol import load_layout
 from drivers.strict_config import ConfigError
 
 from .runner import DeviceRunner, device_filters, load_params, load_sim_config
 
 DEFAULT_CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+DEFAULT_IFACE = "vcan0"
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sim-device", description="Simulated encoder + servo amplifier + "
                                 "motor-pendulum (paper eq. 8) answering the rig's CANopen frames.")
-    p.add_argument("--iface", default="vcan0",
-                   help="CAN bus: vcan0/can0/any SocketCAN name, virtual[:CHANNEL] or INTERFACE:CHANNEL")
+    p.add_argument("--iface", default=None,
+                   help="CAN bus: vcan0/can0/any SocketCAN name, virtual[:CHANNEL], INTERFACE:CHANNEL "
+                        "(python-can) or canrc (python-can's ~/.canrc); default: python-can's "
+                        "configuration if it names an interface, else vcan0")
     p.add_argument("--clock", choices=("real", "sim"), default="real",
                    help="real: integrate elapsed wall time; sim: lockstep, exactly --period per SYNC")
     p.add_argument("--period", type=float, default=0.001, help="control period T in lockstep (s)")
@@ -40,7 +43,8 @@ def main(argv: list[str] | None = None) -> int:
             cfg = dataclasses.replace(cfg, nonlinear=True)
         if not args.period > 0:
             raise ConfigError("command line", "--period", "must be positive")
-        bus = open_bus(args.iface, can_filters=device_filters(layout), bitrate=layout.spec.bitrate)
+        iface = resolve_iface(args.iface, fallback=DEFAULT_IFACE)
+        bus = open_bus(iface, can_filters=device_filters(layout), bitrate=layout.spec.bitrate)
     except ConfigError as exc:
         print(f"sim-device: config error: {exc}", file=sys.stderr)
         return 2
@@ -54,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    print(f"sim-device: serving on {args.iface} (clock {args.clock}); Ctrl-C stops", file=sys.stderr)
+    print(f"sim-device: serving on {iface} (clock {args.clock}); Ctrl-C stops", file=sys.stderr, flush=True)
     try:
         runner.run()
     finally:

@@ -215,8 +215,10 @@ class SimDevice:
         if self.clock == "real":
             self.advance(now)
         command, target = msg.data[0], msg.data[1]
-        self.encoder.apply(command, target)
-        self.amplifier.apply(command, target)
+        for node, hb in ((self.encoder, self._enc_hb), (self.amplifier, self._amp_hb)):
+            if node.apply(command, target) and command in (NMT_RESET_NODE, NMT_RESET_COMM):
+                hb.data[0] = STATE_BOOTUP      # a reset node announces itself, as on power-up
+                self._send(hb)
         if not self.amplifier.operational:
             self.amp_enabled = False
         self._update_applied()

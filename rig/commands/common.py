@@ -17,8 +17,9 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     add_config_arguments(p)
     p.add_argument("--iface", default=None, metavar="IFACE",
-                   help="CAN bus: vcan0/can0/any SocketCAN name, virtual[:CHANNEL], or INTERFACE:CHANNEL "
-                        "(python-can); default: the embedded simulated device on an in-process bus")
+                   help="CAN bus: vcan0/can0/any SocketCAN name, virtual[:CHANNEL], INTERFACE:CHANNEL "
+                        "(python-can), or canrc (python-can's ~/.canrc / $CAN_INTERFACE); default: "
+                        "embedded, the simulated device on an in-process bus")
     p.add_argument("--sensing", choices=SCHEMES, default=None, help="sensing scheme (default: control.yaml)")
     p.add_argument("--clock", choices=("real", "sim"), default=None,
                    help="real: wall-clock 1 kHz; sim: lockstep, each SYNC advances exactly T (default: control.yaml)")

@@ -1,0 +1,105 @@
+"""The --iface forms, python-can's configuration, and lockstep over a bus with a separate device."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivers.bus import BusOpenError, IfaceSpec, open_bus, parse_iface, resolve_iface
+from rig import runner
+from rig.loop import ControlLoop
+from sim_device.runner import DeviceRunner, device_filters
+from tests.helpers import lockstep_config
+
+
+@pytest.mark.parametrize("text, spec", [
+    ("vcan0", IfaceSpec("socketcan", "vcan0")),
+    ("can0", IfaceSpec("socketcan", "can0")),
+    ("socketcan:can1", IfaceSpec("socketcan", "can1")),
+    ("virtual", IfaceSpec("virtual", "rig")),
+    ("virtual:bench", IfaceSpec("virtual", "bench")),
+    ("pcan:PCAN_USBBUS1", IfaceSpec("pcan", "PCAN_USBBUS1")),
+    ("slcan:/dev/ttyACM0@1000000", IfaceSpec("slcan", "/dev/ttyACM0@1000000")),
+    ("canrc", IfaceSpec(None, None)),
+    (None, IfaceSpec(None, None)),
+])
+def test_iface_forms(text, spec) -> None:
+    assert parse_iface(text) == spec
+
+
+@pytest.mark.parametrize("text", ["udp_multicast", "udp_multicast:239.74.163.2"])
+def test_udp_multicast_is_refused(text) -> None:
+    with pytest.raises(BusOpenError, match="udp_multicast interface is not supported"):
+        parse_iface(text)
+
+
+@pytest.fixture
+def no_python_can_config(tmp_path, monkeypatch):
+    """An empty HOME and no CAN_* variables: python-can finds no configuration."""
+    monkeypatch.setenv("HOME", str(tmp_path))
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+    return tmp_path
+
+
+def test_canrc_is_read_the_python_can_way(no_python_can_config) -> None:
+    (no_python_can_config / ".canrc").write_text("[default]\ninterface = virtual\nchannel = from-canrc\n")
+    assert resolve_iface("canrc") == IfaceSpec("virtual", "from-canrc")
+    assert resolve_iface(None, fallback="vcan0") == IfaceSpec("virtual", "from-canrc")
+    bus = open_bus("canrc")
+    try:
+        assert bus.channel_info.endswith("from-canrc")
+    finally:
+        bus.shutdown()
+
+
+def test_without_python_can_config(no_python_can_config) -> None:
+    assert resolve_iface(None, fallback="vcan0") == IfaceSpec("socketcan", "vcan0")
+    with pytest.raises(BusOpenError, match="names none; give --iface"):
+        resolve_iface("canrc")
+
+
+def test_environment_config_and_its_udp_multicast_refused(no_python_can_config, monkeypatch) -> None:
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "env-chan")
+    assert resolve_iface("canrc") == IfaceSpec("virtual", "env-chan")
+    monkeypatch.setenv("CAN_INTERFACE", "udp_multicast")
+    with pytest.raises(BusOpenError, match="python-can configuration: python-can's udp_multicast"):
+        resolve_iface("canrc")
+
+
+def test_unopenable_bus_is_one_line(no_python_can_config) -> None:
+    with pytest.raises(BusOpenError, match=r"^cannot open CAN bus nosuchiface:x: ") as ei:
+        open_bus("nosuchiface:x")
+    assert "\n" not in str(ei.value)
+
+
+def test_lockstep_through_a_bus_to_a_separately_started_device_matches_embedded() -> None:
+    """The rig on `--iface virtual:CH`, the device serving CH from its own thread, started after the rig
+    opened its bus: the start-up handshake (NMT reset → boot-up) and the end-of-run wait make the
+    records identical to the embedded inline run's, bit for bit."""
+    cfg = lockstep_config(duration=1.0, scheme="foh")
+    embedded = runner.run(cfg)
+    channel = "test-separate-device"
+    with runner.rig_bus(cfg, f"virtual:{channel}") as bus:
+        loop = ControlLoop(cfg, bus)
+        dev_bus = open_bus(f"virtual:{channel}", can_filters=device_filters(cfg.layout))
+        device = DeviceRunner(dev_bus, cfg.layout, cfg.plant, cfg.sim, "sim", cfg.control.loop.period).start()
+        try:
+            result = loop.run()
+        finally:
+            device.stop()
+            dev_bus.shutdown()
+    assert result.exit_code == 0, result.reason
+    assert result.counters.missed_samples == 0 and result.counters.stale_samples == 0
+    for name in ("theta_raw", "theta_true", "sensed", "velocity", "v_a", "v_applied", "error"):
+        assert np.array_equal(result.records[name], embedded.records[name], equal_nan=True), name
+    assert np.all(np.isfinite(result.records["theta_true"][:result.records.n]))
+
+
+def test_no_device_on_the_bus_is_a_clear_start_up_stop() -> None:
+    cfg = lockstep_config(duration=1.0).replace(loop={"startup_timeout": 0.2})
+    with runner.rig_bus(cfg, "virtual:test-nobody-there") as bus:
+        result = ControlLoop(cfg, bus).run()
+    assert result.exit_code == 1 and result.counters.ticks == 0
+    assert result.reason.startswith("no boot-up from encoder (node 0x10), amplifier (node 0x20) within "
+                                    "loop.startup_timeout 0.2 s")

@@ -1,0 +1,403 @@
+"""The rig and the simulated device as separate processes on a kernel CAN bus (vcan).
+
+Run inside the vcan VM by `bash .ci/socketcan` (skipped with the reason where the kernel has
+no SocketCAN). The guest CPU is emulated, so every timeout here is generous and only
+reached when a test is about to fail; nothing waits a fixed time for something to happen.
+
+`sim-device` always runs as its own process (``python -m sim_device.cli``). The lockstep
+comparison runs `rig` through its real entry point too (``python -m rig.cli``); the other
+tests fork the already-imported test process and call ``rig.cli.main`` in the child — a
+separate process with its own sockets and PID (SIGKILL-able), minus the ~40 s the guest
+needs to import scipy for each fresh interpreter.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from drivers.amplifier import AmplifierDriver
+from drivers.bus import open_bus
+from drivers.encoder import EncoderDriver
+from drivers.master import Master
+from drivers.protocol import EMCY_MASTER_LOST, NMT_START, SW_FAULT, SW_OPERATION_ENABLED
+from rig import runner
+from rig.config import load_config
+from rig.model import lqr_gains
+from rig.summary import format_summary
+from sim_device.runner import DeviceRunner, device_filters
+from tests.helpers import config_dir_copy
+
+pytestmark = pytest.mark.socketcan
+
+ROOT = Path(__file__).resolve().parents[2]
+IFACE = "vcan0"
+START_TIMEOUT = 120.0   # s for a fresh interpreter in the emulated guest to start serving
+RUN_TIMEOUT = 300.0     # s for a rig run to end (lockstep in the guest: ≈ 8 ms per tick)
+RECV_TIMEOUT = 20.0
+# Timeouts that fit the slow guest (the lab values are 20 ms / 2 s); they change no figure.
+GUEST_EDITS = {"control": {"loop": {"startup_timeout": 60.0, "lockstep_timeout": 30.0}}}
+
+
+# ------------------------------------------------------------------------- processes
+
+
+class SimDeviceProcess:
+    """`sim-device` in its own interpreter; its output is collected by reader threads."""
+
+    def __init__(self, iface: str, clock: str, config: Path) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sim_device.cli", "--iface", iface, "--clock", clock, "--config", str(config)],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self._serving = threading.Event()
+        self._readers = [threading.Thread(target=self._read, args=(s,), daemon=True)
+                         for s in (self.proc.stdout, self.proc.stderr)]
+        for r in self._readers:
+            r.start()
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            self.lines.append(line.rstrip("\n"))
+            if "serving on" in line:
+                self._serving.set()
+        if self.proc.poll() is not None:
+            self._serving.set()     # it ended: wake the waiter, which reports the output
+
+    def wait_serving(self) -> None:
+        ok = self._serving.wait(START_TIMEOUT)
+        assert ok and self.proc.poll() is None, f"sim-device did not start serving: {self.output}"
+
+    def stop(self) -> int:
+        """SIGTERM (a clean stop), then its exit status."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        return self.wait_exit()
+
+    def wait_exit(self, timeout: float = RUN_TIMEOUT) -> int:
+        code = self.proc.wait(timeout=timeout)
+        for r in self._readers:
+            r.join(timeout=RECV_TIMEOUT)
+        return code
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+
+@pytest.fixture
+def sim_device() -> Iterator:
+    procs: list[SimDeviceProcess] = []
+
+    def start(iface: str, clock: str, config: Path) -> SimDeviceProcess:
+        p = SimDeviceProcess(iface, clock, config)
+        procs.append(p)
+        p.wait_serving()
+        return p
+
+    yield start
+    for p in procs:
+        if p.proc.poll() is None:
+            p.proc.kill()
+            p.proc.wait()
+
+
+def _rig_child(argv: list[str], out: str, err: str) -> None:
+    fd_out = os.open(out, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+    fd_err = os.open(err, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+    os.dup2(fd_out, 1)
+    os.dup2(fd_err, 2)
+    sys.stdout = open(1, "w", encoding="utf-8", closefd=False)
+    sys.stderr = open(2, "w", encoding="utf-8", closefd=False)
+    from rig.cli import main
+    code = main(argv)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    sys.exit(code)
+
+
+class ForkedRig:
+    """`rig ARGV` in a forked child process; stdout/stderr go to files."""
+
+    def __init__(self, argv: list[str], tmp: Path) -> None:
+        self.out, self.err = tmp / "rig.stdout", tmp / "rig.stderr"
+        self.proc = mp.get_context("fork").Process(target=_rig_child, args=(argv, str(self.out), str(self.err)))
+        self.proc.start()
+
+    def wait(self, timeout: float = RUN_TIMEOUT) -> int:
+        self.proc.join(timeout)
+        if self.proc.exitcode is None:
+            self.proc.kill()
+            self.proc.join()
+            pytest.fail(f"rig did not finish within {timeout} s:\n{self.stdout}\n{self.stderr}")
+        return self.proc.exitcode
+
+    @property
+    def stdout(self) -> str:
+        return self.out.read_text(encoding="utf-8") if self.out.exists() else ""
+
+    @property
+    def stderr(self) -> str:
+        return self.err.read_text(encoding="utf-8") if self.err.exists() else ""
+
+
+def _ids(cfg, *names: str) -> list[dict]:
+    return [{"can_id": cfg.layout.codecs[n].cob_id, "can_mask": 0x7FF, "extended": False} for n in names]
+
+
+def _recv(bus: can.BusABC, timeout: float = RECV_TIMEOUT) -> can.Message:
+    msg = bus.recv(timeout)
+    assert msg is not None, f"nothing received within {timeout} s"
+    return msg
+
+
+def _summary_lines(text: str) -> dict[str, str]:
+    keys = ("tracking error vs encoder", "tracking error vs true", "steady state:", "missed deadlines")
+    return {k: line.strip() for line in text.splitlines() for k in keys if line.strip().startswith(k)}
+
+
+# ---------------------------------------------------------------------------- tests
+
+
+def test_encoder_amplifier_round_trip_over_vcan_with_kernel_filters() -> None:
+    """Rig-side drivers and the simulated nodes on two SocketCAN sockets, each with its kernel filters."""
+    cfg = load_config()
+    lay = cfg.layout
+    rig_bus = open_bus(IFACE, can_filters=runner.rig_filters(cfg))
+    dev_bus = open_bus(IFACE, can_filters=device_filters(lay))
+    other = open_bus(IFACE)
+    device = DeviceRunner(dev_bus, lay, cfg.plant, cfg.sim, "sim", cfg.control.loop.period)
+    try:
+        assert rig_bus._is_filtered and dev_bus._is_filtered, "python-can fell back to software filters"
+        device.start()
+        boot = [_recv(rig_bus) for _ in range(2)]           # boot-up of both nodes
+        assert sorted(m.arbitration_id for m in boot) == sorted(lay.ids("encoder_heartbeat",
+                                                                        "amplifier_heartbeat"))
+        assert all(m.data[0] == 0x00 for m in boot)
+        master, amp, enc = Master(lay, rig_bus), AmplifierDriver(lay, rig_bus), EncoderDriver(lay)
+        master.nmt(NMT_START, 0)
+        amp.enable(2.5)
+        counter = master.sync()
+        got = {}
+        while len(got) < 3:
+            m = _recv(rig_bus)
+            got.setdefault(m.arbitration_id, m)
+        r = enc.handle_position(got[lay.encoder_position.cob_id].data, 0.0)
+        assert r.sync_counter == counter and r.valid and r.counts == 0
+        st = amp.handle_status(got[lay.amplifier_status.cob_id].data, 0.0)
+        assert st.enabled and st.voltage == pytest.approx(2.5)
+        assert lay.sim_truth.cob_id in got
+        # the next SYNC sees the plant moved one period under 2.5 V
+        counter = master.sync()
+        m = _recv(rig_bus)
+        assert m.arbitration_id == lay.encoder_position.cob_id
+        theta_true = None
+        while theta_true is None:
+            t = _recv(rig_bus)
+            if t.arbitration_id == lay.sim_truth.cob_id:
+                theta_true = lay.sim_truth.unpack(t.data)[0]
+        assert enc.handle_position(m.data, 0.0).sync_counter == counter and theta_true > 0
+        # kernel filters: a foreign id and the rig's own SYNC never reach the rig's socket;
+        # the sentinel (an id the rig accepts) is queued behind anything that would have
+        other.send(can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x01"))
+        other.send(can.Message(arbitration_id=lay.sync.cob_id, is_extended_id=False, data=b"\x05"))
+        other.send(can.Message(arbitration_id=lay.encoder_heartbeat.cob_id, is_extended_id=False, data=b"\x7e"))
+        wanted = set(lay.ids("encoder_position", "encoder_emcy", "encoder_heartbeat", "amplifier_status",
+                             "amplifier_emcy", "amplifier_heartbeat", "sim_truth"))
+        while True:
+            m = _recv(rig_bus)
+            assert m.arbitration_id in wanted, f"frame 0x{m.arbitration_id:03X} passed the rig's filters"
+            if m.arbitration_id == lay.encoder_heartbeat.cob_id and m.data[0] == 0x7E:
+                break
+    finally:
+        device.stop()
+        for b in (rig_bus, dev_bus, other):
+            b.shutdown()
+
+
+def test_two_process_lockstep_matches_embedded(tmp_path, sim_device) -> None:
+    """`sim-device --clock sim` and `rig run --clock sim` as processes over vcan0: the same figures,
+    to every printed digit, as the embedded lockstep run."""
+    config = config_dir_copy(tmp_path, **GUEST_EDITS)
+    cfg = load_config(config).replace(loop={"clock": "sim", "duration": 3.0}, sensing={"scheme": "foh"})
+    embedded = format_summary(runner.run(cfg), cfg)
+
+    dev = sim_device(IFACE, "sim", config)
+    proc = subprocess.run([sys.executable, "-m", "rig.cli", "run", "--iface", IFACE, "--clock", "sim",
+                           "--duration", "3", "--sensing", "foh", "--config", str(config), "--quiet"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=RUN_TIMEOUT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "3000 ticks (3.000 s of 3.000 s)" in proc.stdout and "completed" in proc.stdout
+    two, one = _summary_lines(proc.stdout), _summary_lines(embedded)
+    assert len(one) == 4 and "peak-to-peak" in one["tracking error vs encoder"]
+    assert two == one, f"two-process:\n{proc.stdout}\nembedded:\n{embedded}"
+    assert "frames lost 0 (stale 0) | malformed 0 | unknown 0" in proc.stdout
+    assert dev.stop() == 0, dev.output
+
+
+RT_PERIOD = 0.01   # s: the real-time period the emulated guest can keep (see _realtime_config)
+
+
+def _realtime_config(tmp_path: Path, master_timeout_ms: float) -> Path:
+    """Real clock in the emulated guest. A SYNC→encoder-answer round trip there takes ≈ 2–8 ms
+    (native: tens of µs), so at 1 kHz every answer misses its window and the loop can only
+    extrapolate; the guest's real-time runs use T = 10 ms instead, with the LQR gains `rig gains`
+    designs for that period (the design's code, not a number typed in). The amplifier's master
+    watchdog gets a timeout the slow guest can keep. At 1 kHz the same two commands run on a lab
+    Linux box with vcan0 (README)."""
+    base = load_config()
+    cc = base.control.controller
+    k = lqr_gains(base.plant, RT_PERIOD, 1.0 / cc.max_angle_error ** 2, 1.0 / cc.max_velocity_error ** 2,
+                  1.0 / cc.max_feedback_voltage ** 2)
+    loop = {"period": RT_PERIOD, "encoder_timeout": 0.8 * RT_PERIOD, "startup_timeout": 60.0,
+            "max_missed_in_row": 50}
+    return config_dir_copy(tmp_path, control={"loop": loop, "controller": {"gains": [float(k[0]), float(k[1])]},
+                                              "sensing": {"filter_cutoff_hz": 0.2 / RT_PERIOD}},
+                           sim={"master_timeout_ms": master_timeout_ms})
+
+
+def test_two_process_realtime_run_completes_with_timing(tmp_path, sim_device) -> None:
+    config = _realtime_config(tmp_path, master_timeout_ms=2000.0)
+    dev = sim_device(IFACE, "real", config)
+    rig = ForkedRig(["run", "--iface", IFACE, "--clock", "real", "--duration", "3", "--config", str(config),
+                     "--quiet"], tmp_path)
+    assert rig.wait() == 0, rig.stdout + rig.stderr
+    out = rig.stdout
+    assert "clock real, 300 ticks (3.000 s of 3.000 s)" in out and "completed" in out, out
+    assert re.search(r"timing: period jitter p50 [0-9.]+ µs, p99 [0-9.]+ µs, max [0-9.]+ µs \| "
+                     r"SYNC→command p50 [0-9.]+ µs", out), out
+    # the device answered and the closed loop tracked, over real elapsed time on the device side
+    pp = float(re.search(r"tracking error vs true θ   : peak-to-peak ([0-9.]+) %", out).group(1))
+    assert pp < 20.0, out
+    assert dev.stop() == 0, dev.output
+
+
+def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, sim_device) -> None:
+    """Heartbeat/SYNC watchdog across processes: SIGKILL the rig mid-run; after master_timeout the
+    sim-device's amplifier faults (EMCY 0x8130) and applies 0 V."""
+    timeout_ms = 500.0
+    config = _realtime_config(tmp_path, master_timeout_ms=timeout_ms)
+    cfg = load_config(config)
+    lay = cfg.layout
+    dev = sim_device(IFACE, "real", config)
+    mon = open_bus(IFACE, can_filters=_ids(cfg, "sync", "amplifier_status", "amplifier_emcy"))
+    rig = ForkedRig(["run", "--iface", IFACE, "--clock", "real", "--duration", "600", "--config", str(config),
+                     "--quiet"], tmp_path)
+    try:
+        # wait until the amplifier reports it drives a non-zero voltage
+        status = AmplifierDriver(lay, mon)
+        last_sync = None
+        while True:
+            m = _recv(mon)
+            if m.arbitration_id == lay.sync.cob_id:
+                last_sync = m.timestamp
+            elif m.arbitration_id == lay.amplifier_status.cob_id:
+                s = status.handle_status(m.data, m.timestamp)
+                if s.enabled and abs(s.voltage) > 0.01:
+                    break
+        rig.proc.kill()                          # SIGKILL: no clean stop, no disable, no NMT stop
+        rig.proc.join(RECV_TIMEOUT)
+        assert rig.proc.exitcode == -signal.SIGKILL
+        while True:
+            m = _recv(mon, timeout=RECV_TIMEOUT + timeout_ms / 1000)
+            if m.arbitration_id == lay.sync.cob_id:
+                last_sync = m.timestamp
+            elif m.arbitration_id == lay.amplifier_emcy.cob_id:
+                code = lay.amplifier_emcy.unpack(m.data)[0]
+                assert code == EMCY_MASTER_LOST, f"EMCY 0x{code:04X}"
+                break
+        assert last_sync is not None
+        assert m.timestamp - last_sync >= timeout_ms / 1000    # kernel receive timestamps
+        # ask the amplifier itself: a SYNC from the test, as a master would send
+        Master(lay, mon).sync()
+        while True:
+            m = _recv(mon)
+            if m.arbitration_id == lay.amplifier_status.cob_id:
+                break
+        s = status.handle_status(m.data, m.timestamp)
+        assert s.statusword & SW_FAULT and not s.statusword & SW_OPERATION_ENABLED
+        assert s.voltage == 0.0
+    finally:
+        if rig.proc.is_alive():
+            rig.proc.kill()
+        mon.shutdown()
+    assert dev.stop() == 0, dev.output
+
+
+@pytest.fixture
+def private_vcan() -> Iterator[str]:
+    """A vcan of this test alone, so taking it down never disturbs vcan0 (needs root: the VM is)."""
+    if os.geteuid() != 0:
+        pytest.skip("needs root to create a vcan interface")
+    name = f"vcanrig{os.getpid() % 10000}"
+    subprocess.run(["ip", "link", "add", "dev", name, "type", "vcan"], check=True)
+    subprocess.run(["ip", "link", "set", name, "up"], check=True)
+    yield name
+    subprocess.run(["ip", "link", "delete", name], check=False)
+
+
+def _rig_has_out_option() -> bool:
+    """Whether `rig run` takes --out (MCAP session logging, a separate issue) yet."""
+    import argparse
+
+    from rig.cli import build_parser
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return "--out" in sub.choices["run"].format_help()
+
+
+def test_link_down_mid_run_is_a_clean_stop(tmp_path, sim_device, private_vcan) -> None:
+    """`ip link set IF down` during a run: the rig stops cleanly with the reason and exit 1 (and, once
+    `rig run --out` exists, leaves a valid session file); the sim-device ends with the reason too."""
+    config = config_dir_copy(tmp_path, **GUEST_EDITS)
+    cfg = load_config(config)
+    dev = sim_device(private_vcan, "sim", config)
+    mon = open_bus(private_vcan, can_filters=_ids(cfg, "sync"))
+    argv = ["run", "--iface", private_vcan, "--clock", "sim", "--duration", "600", "--config", str(config),
+            "--quiet"]
+    session = tmp_path / "session.mcap"
+    with_session = _rig_has_out_option()
+    if with_session:
+        argv += ["--out", str(session)]
+    rig = ForkedRig(argv, tmp_path)
+    try:
+        for _ in range(200):                       # the run is under way: 200 SYNCs seen
+            assert _recv(mon).arbitration_id == cfg.layout.sync.cob_id
+        subprocess.run(["ip", "link", "set", private_vcan, "down"], check=True)
+        code = rig.wait()
+    finally:
+        mon.shutdown()
+    out, err = rig.stdout, rig.stderr
+    assert code == 1, out + err
+    assert "Traceback" not in out + err, err
+    first = out.splitlines()[0]
+    assert first.startswith("rig run: sensing foh, clock sim, ") and "Network is down" in first, out
+    ticks = int(re.search(r"clock sim, (\d+) ticks", first).group(1))
+    assert 200 <= ticks < 600_000
+    assert dev.wait_exit() == 1               # it stops by itself, on the same error
+    assert "sim-device: CAN bus error:" in dev.output and "Network is down" in dev.output, dev.output
+    if with_session:
+        _check_session_file(session, ticks)
+
+
+def _check_session_file(path: Path, ticks: int) -> None:
+    """A session written up to a bus failure must be a complete, readable MCAP file."""
+    from mcap.reader import make_reader
+    files = [path] if path.is_file() else sorted(path.glob("**/*.mcap")) if path.is_dir() else []
+    assert files, f"no session file at {path}"
+    with open(files[0], "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None, "MCAP file has no summary"
+        assert summary.statistics.message_count > ticks
+        n = sum(1 for _ in reader.iter_messages())
+    assert n == summary.statistics.message_count

@@ -17,7 +17,7 @@ frames:
   nmt:
     cob_id: 0x000
     sender: master
-    when: on state change (start before the run, stop after it)
+    when: "before a run: reset communication (0x82), then start once both nodes sent boot-up; stop after it"
     fields:
       - {name: command, type: u8, doc: "0x01 start, 0x02 stop, 0x80 pre-operational, 0x81 reset node, 0x82 reset communication"}
       - {name: node, type: u8, doc: "target node id, 0 = all nodes"}
@@ -75,13 +75,13 @@ frames:
   encoder_heartbeat:
     cob_id: 0x710
     sender: encoder
-    when: every heartbeat_period_ms
+    when: every heartbeat_period_ms; boot-up (state 0x00) on power-up and after an NMT reset
     fields:
       - {name: state, type: u8, doc: "NMT state, as master_heartbeat"}
   amplifier_heartbeat:
     cob_id: 0x720
     sender: amplifier
-    when: every heartbeat_period_ms
+    when: every heartbeat_period_ms; boot-up (state 0x00) on power-up and after an NMT reset
     fields:
       - {name: state, type: u8, doc: "NMT state, as master_heartbeat"}
   sim_truth:

@@ -116,3 +116,18 @@ def test_master_watchdog_real_clock() -> None:
     assert wire.dev.applied == 0.0
     (emcy,) = wire.take("amplifier_emcy")
     assert amp.handle_emcy(emcy.data, 0.0) == EMCY_MASTER_LOST
+
+
+def test_nmt_reset_is_answered_with_boot_up_and_stops_pdos() -> None:
+    from drivers.protocol import NMT_RESET_COMM, STATE_BOOTUP
+    wire, master, amp, enc = started()
+    amp.enable(3.0)
+    master.nmt(NMT_RESET_COMM, LAYOUT.nodes.encoder)          # the encoder alone
+    (hb,) = wire.take("encoder_heartbeat")
+    assert hb.data[0] == STATE_BOOTUP and wire.take("amplifier_heartbeat") == []
+    master.nmt(NMT_RESET_COMM, 0)                              # everyone
+    assert [m.data[0] for m in wire.take("encoder_heartbeat") + wire.take("amplifier_heartbeat")] == \
+        [STATE_BOOTUP, STATE_BOOTUP]
+    master.sync()                                              # pre-operational: no PDOs, no voltage
+    assert wire.take("encoder_position") == [] and wire.take("amplifier_status") == []
+    assert wire.dev.applied == 0.0

@@ -192,7 +192,9 @@ class ControlLoop:
                 missing = ", ".join(f"{name} (node 0x{node:02X})" for name, node in pending.values())
                 raise StopRun(f"no boot-up from {missing} within loop.startup_timeout {timeout:g} s "
                               f"of NMT reset communication: is the device (sim-device) on this bus?")
-            if not msg.is_error_frame and msg.arbitration_id in pending and msg.data[:1] == bytes([STATE_BOOTUP]):
+            boot_up = msg.arbitration_id in pending and not msg.is_error_frame and \
+                len(msg.data) >= 1 and msg.data[0] == STATE_BOOTUP
+            if boot_up:
                 name, node = pending.pop(msg.arbitration_id)
                 self.event("boot_up", node=name)
             self._handle_other(msg)
@@ -363,15 +365,20 @@ class ControlLoop:
                 msg = recv(remaining) if remaining > 0.0 else None
                 if msg is None:
                     break
-                self._handle_other(msg) if msg.arbitration_id != enc_id or msg.is_error_frame \
-                    else self._stale()
+                self._leftover(msg)
             msg = recv(0.0)
             while msg is not None:
-                self._handle_other(msg) if msg.arbitration_id != enc_id or msg.is_error_frame \
-                    else self._stale()
+                self._leftover(msg)
                 msg = recv(0.0)
         if self._fault is not None:
             raise self._fault
 
     def _stale(self) -> None:
         self.counters.stale_samples += 1
+
+    def _leftover(self, msg: can.Message) -> None:
+        """A frame outside a tick's wait: an encoder sample then is stale, the rest is handled."""
+        if msg.arbitration_id == self.encoder.position_id and not msg.is_error_frame:
+            self._stale()
+        else:
+            self._handle_other(msg)

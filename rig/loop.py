@@ -16,11 +16,12 @@ from dataclasses import dataclass, field
 import can
 
 from drivers.amplifier import AmplifierDriver
-from drivers.bus import CAN_ERR_BUSOFF, bus_error_text
+from drivers.bus import bus_error_text
+from drivers.can_errors import decode_message
 from drivers.encoder import EncoderDriver
 from drivers.master import Master
-from drivers.protocol import (EMCY_NO_ERROR, NMT_START, NMT_STOP, STATE_OPERATIONAL, STATE_STOPPED,
-                              emcy_text)
+from drivers.protocol import (EMCY_NO_ERROR, NMT_RESET_COMM, NMT_START, NMT_STOP, STATE_BOOTUP,
+                              STATE_OPERATIONAL, STATE_STOPPED, emcy_text)
 
 from .config import RigConfig
 from .model import feedforward
@@ -31,6 +32,7 @@ from .sink import NullSink, SessionSink, TappedBus
 
 EXIT_OK, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 130
 DISABLE_ATTEMPTS, DISABLE_RETRY_S = 3, 0.005   # the amplifier-off command is retried on a bus error
+CAN_ERROR_EVENTS_PER_KIND = 20   # log this many error-frame events per kind, count the rest
 
 
 class StopRun(Exception):
@@ -52,12 +54,13 @@ class Counters:
     unknown_frames: int = 0        # frames the rig has no use for (unknown id, extended id, remote)
     malformed_frames: int = 0      # known id, wrong length
     error_frames: int = 0          # CAN error frames reported by the interface
-    error_frames_by_class: dict[int, int] = field(default_factory=dict)   # error class bits → count
     malformed_by_frame: dict[str, int] = field(default_factory=dict)   # frame name → count
     unknown_by_kind: dict[str, int] = field(default_factory=dict)      # "id 0x123", "error frame 0x040"... → count
     voltage_clamped: int = 0
     frames_rx: int = 0
     frames_tx: int = 0
+    error_frames: int = 0          # SocketCAN error frames (controller/bus trouble)
+    can_errors: dict[str, int] = field(default_factory=dict)   # error-frame kind → count
 
 
 @dataclass
@@ -103,6 +106,7 @@ class ControlLoop:
         self._truth = cfg.layout.sim_truth
         self._truth_tick = -1            # tick of the encoder answer the next sim_truth frame belongs to
         self._status_tick = -1           # tick of the SYNC the next amplifier status answers
+        self._status_seen = -1            # tick of the last amplifier status received
         lay = cfg.layout
         # id → (frame name, DLC, handler) for everything but the encoder position
         self._dispatch = {lay.codecs[name].cob_id: (name, lay.codecs[name].dlc, handler) for name, handler in (
@@ -122,6 +126,7 @@ class ControlLoop:
             return
         if self._status_tick >= 0:
             self.records.columns["v_applied"][self._status_tick] = s.voltage
+        self._status_seen = self._status_tick
         if s.fault and self._fault is None:
             self._fault = StopRun(f"amplifier reports fault (statusword 0x{s.statusword:04X}, "
                                   f"last EMCY: {emcy_text(self.amp.emcy_code) if self.amp.emcy_code else 'none'})")
@@ -207,20 +212,50 @@ class ControlLoop:
             self.event("unknown_frame", frame=kind)
 
     def _error_frame(self, msg: can.Message) -> None:
-        """A CAN error frame (SocketCAN reports controller/bus trouble so): counted, the first of
-        each class logged; bus-off is a stop, since nothing gets through any more."""
-        c = self.counters
-        c.error_frames += 1
-        cls = msg.arbitration_id
-        n = c.error_frames_by_class.get(cls, 0) + 1
-        c.error_frames_by_class[cls] = n
-        if n == 1:
-            self.event("can_error", error_class=cls)
-        if cls & CAN_ERR_BUSOFF and self._fault is None:
-            self._fault = StopRun(f"CAN bus-off (error frame class 0x{cls:03X}): the controller left the bus")
+        """A SocketCAN error frame: counted by kind, the first few of each kind logged; bus-off
+        is a stop, since nothing gets through any more."""
+        ev = decode_message(msg)
+        counts = self.counters.can_errors
+        self.counters.error_frames += 1
+        first = any(counts.get(kind, 0) < CAN_ERROR_EVENTS_PER_KIND for kind in ev.kinds)
+        for kind in ev.kinds:
+            counts[kind] = counts.get(kind, 0) + 1
+        if first:
+            self.event("can_error", kinds=list(ev.kinds), text=ev.text, severity=ev.severity)
+        if ev.severity == "fatal" and self._fault is None:
+            self._fault = StopRun(f"CAN controller error: {ev.text}")
 
     # -- the run --
+    def _await_boot(self) -> None:
+        """NMT reset communication, then wait for both nodes' boot-up messages.
+
+        A CANopen node answers the reset with a boot-up heartbeat; one that powers up while
+        the rig listens sends it too. Either way the node is then listening, so the NMT
+        start, the enable and the first SYNC that follow reach it (another process, a
+        slow machine or the lab rig), and a missing node is a clear stop, not lost samples.
+        """
+        lay = self.layout
+        pending = {lay.encoder_heartbeat.cob_id: ("encoder", lay.nodes.encoder),
+                   lay.amplifier_heartbeat.cob_id: ("amplifier", lay.nodes.amplifier)}
+        timeout = self.cfg.control.loop.startup_timeout
+        self.master.nmt(NMT_RESET_COMM, 0)
+        deadline = time.perf_counter() + timeout
+        while pending:
+            remaining = deadline - time.perf_counter()
+            msg = self.bus.recv(remaining) if remaining > 0.0 else None
+            if msg is None:
+                missing = ", ".join(f"{name} (node 0x{node:02X})" for name, node in pending.values())
+                raise StopRun(f"no boot-up from {missing} within loop.startup_timeout {timeout:g} s "
+                              f"of NMT reset communication: is the device (sim-device) on this bus?")
+            boot_up = msg.arbitration_id in pending and not msg.is_error_frame and \
+                len(msg.data) >= 1 and msg.data[0] == STATE_BOOTUP
+            if boot_up:
+                name, node = pending.pop(msg.arbitration_id)
+                self.event("boot_up", node=name)
+            self._handle_other(msg)
+
     def _start_devices(self) -> None:
+        self._await_boot()
         self.master.heartbeat(STATE_OPERATIONAL)
         self.master.nmt(NMT_START, 0)
         self.amp.enable(0.0)
@@ -305,7 +340,7 @@ class ControlLoop:
             # leftovers of the previous tick (status, truth, heartbeats) first
             msg = recv(0.0)
             while msg is not None:
-                self._handle_other(msg) if msg.arbitration_id != enc_id else self._late_encoder(msg)
+                self._leftover(msg)
                 msg = recv(0.0)
             if self._fault is not None:
                 raise self._fault
@@ -407,15 +442,20 @@ class ControlLoop:
             col_cpu[k] = (t_built - t_sample) + (clock() - t_cmd)
             if not lockstep and lateness + latency > T:
                 self._overrun(k, lateness + latency - T, budget)
-        # collect the last tick's status/truth frames before stopping
+        # collect the last tick's truth/status frames before stopping; the device sends the
+        # amplifier status last, so in lockstep wait for it (another process may be slow)
         if lockstep:
-            end = clock() + 0.05
-            while clock() < end:
-                msg = recv(0.005)
+            deadline = clock() + wait_timeout
+            while self._status_seen != self._status_tick:
+                remaining = deadline - clock()
+                msg = recv(remaining) if remaining > 0.0 else None
                 if msg is None:
                     break
-                if msg.arbitration_id != enc_id:
-                    self._handle_other(msg)
+                self._leftover(msg)
+            msg = recv(0.0)
+            while msg is not None:
+                self._leftover(msg)
+                msg = recv(0.0)
         if self._fault is not None:
             raise self._fault
 
@@ -430,3 +470,10 @@ class ControlLoop:
             raise StopRun(f"overrun budget exceeded: {c.missed_deadlines} ticks missed the "
                           f"{self.period * 1e3:g} ms deadline (overrun_budget {budget}), "
                           f"largest {c.max_overrun * 1e6:.0f} µs late")
+
+    def _leftover(self, msg: can.Message) -> None:
+        """A frame outside a tick's wait: an encoder sample then is late, the rest is handled."""
+        if msg.arbitration_id == self.encoder.position_id:
+            self._late_encoder(msg)
+        else:
+            self._handle_other(msg)

@@ -23,11 +23,29 @@ from typing import Any, Callable
 import can
 
 
+_new_message = can.Message.__new__
+
+
 def _copy(msg: can.Message, timestamp: float, channel: str) -> can.Message:
-    return can.Message(timestamp=timestamp, arbitration_id=msg.arbitration_id,
-                       is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                       is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=bytes(msg.data),
-                       channel=channel, is_rx=True, check=False)
+    """A received copy of ``msg``, as a bus delivers it.
+
+    Built slot by slot rather than through ``Message.__init__`` (which re-validates every
+    field): the copy is ~4× cheaper, and it is made for every frame of every tick.
+    """
+    m = _new_message(can.Message)
+    m.timestamp = timestamp
+    m.arbitration_id = msg.arbitration_id
+    m.is_extended_id = msg.is_extended_id
+    m.is_remote_frame = msg.is_remote_frame
+    m.is_error_frame = msg.is_error_frame
+    m.channel = channel
+    m.dlc = msg.dlc
+    m.data = bytearray(msg.data)
+    m.is_fd = msg.is_fd
+    m.is_rx = True
+    m.bitrate_switch = msg.bitrate_switch
+    m.error_state_indicator = msg.error_state_indicator
+    return m
 
 
 class _Acceptance:

@@ -12,6 +12,9 @@ from drivers.strict_config import ConfigError
 COMMANDS = {
     "run": "Run the 1 kHz control loop on the simulated device or a CAN bus.",
     "gains": "Design the state-feedback gains (discrete LQR) from the configs.",
+    "replay": "Replay a logged session: onto a bus, re-run it, or re-sense it offline.",
+    "report": "Table 4-style report (table, Fig. 8 DFT, time plots) from session files.",
+    "experiment": "Run every sensing scheme in turn (logged), then write the report.",
 }
 
 

@@ -9,11 +9,13 @@ from rig.cli import main
 from tests.helpers import config_dir_copy
 
 
-def test_rig_run_lockstep_prints_summary(capsys) -> None:
-    code = main(["run", "--clock", "sim", "--duration", "3", "--sensing", "zoh", "--quiet"])
+def test_rig_run_lockstep_prints_summary(capsys, tmp_path) -> None:
+    out_file = tmp_path / "s.mcap"
+    code = main(["run", "--clock", "sim", "--duration", "3", "--sensing", "zoh", "--quiet", "--out", str(out_file)])
     out = capsys.readouterr().out
     assert code == 0
     assert "sensing zoh, clock sim, 3000 ticks" in out and "completed" in out
+    assert f"session: {out_file}" in out and out_file.stat().st_size > 0
     m = re.search(r"tracking error vs encoder θ: peak-to-peak ([0-9.]+) %", out)
     assert m and 0.5 < float(m.group(1)) < 20
 

@@ -25,9 +25,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control")
 
 
-def resolve_config(args: argparse.Namespace) -> RigConfig:
-    from ..cli import UserError
-    cfg = load_config(args.config)
+def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
+    """The control-section changes the command line asks for (recorded in sessions)."""
     loop: dict = {}
     sensing: dict = {}
     if getattr(args, "clock", None):
@@ -36,7 +35,13 @@ def resolve_config(args: argparse.Namespace) -> RigConfig:
         loop["duration"] = args.duration
     if getattr(args, "sensing", None):
         sensing["scheme"] = args.sensing
-    changes = {k: v for k, v in (("loop", loop), ("sensing", sensing)) if v}
+    return {k: v for k, v in (("loop", loop), ("sensing", sensing)) if v}
+
+
+def resolve_config(args: argparse.Namespace) -> RigConfig:
+    from ..cli import UserError
+    cfg = load_config(args.config)
+    changes = cli_overrides(args)
     try:
         return cfg.replace(**changes) if changes else cfg
     except ValueError as exc:

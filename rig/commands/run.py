@@ -5,26 +5,31 @@ import argparse
 import signal
 import sys
 import threading
+from pathlib import Path
 
 from ..config import RigConfig
 from ..loop import ControlLoop, RunResult
 from ..runner import rig_bus
+from ..session.writer import SessionWriter, default_session_path
 from ..summary import format_summary
-from .common import add_run_arguments, resolve_config
+from .common import add_run_arguments, cli_overrides, resolve_config
 
 STATUS_PERIOD_S = 0.25
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_run_arguments(p)
+    p.add_argument("--out", type=Path, default=None, metavar="PATH",
+                   help="session file (MCAP); default sessions/<UTC time>_<scheme>.mcap")
+    p.add_argument("--no-log", action="store_true", help="do not log the session")
     p.add_argument("--quiet", action="store_true", help="no live status line")
 
 
 class StatusLine:
     """Prints the loop's progress from its own thread, so the 1 kHz path does no terminal I/O."""
 
-    def __init__(self, loop: ControlLoop, cfg: RigConfig, stream=sys.stderr) -> None:
-        self.loop, self.cfg, self.stream = loop, cfg, stream
+    def __init__(self, loop: ControlLoop, cfg: RigConfig, stream=sys.stderr, label: str = "") -> None:
+        self.loop, self.cfg, self.stream, self.label = loop, cfg, stream, label
         self.tty = stream.isatty()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="status", daemon=True)
@@ -36,7 +41,7 @@ class StatusLine:
         late = recs["lateness"][max(0, k - 250):k]
         late_max = float(late.max() * 1e6) if len(late) and late.max() == late.max() else 0.0
         err_pct = lp.last_error / self.cfg.control.trajectory.peak_to_peak * 100.0
-        return (f"{lp.scheme:>10} {k * lp.period:7.2f}/{lp.n_ticks * lp.period:.2f} s  "
+        return (f"{self.label}{lp.scheme:>10} {k * lp.period:7.2f}/{lp.n_ticks * lp.period:.2f} s  "
                 f"e {err_pct:+6.2f} %  late max {late_max:6.0f} µs  "
                 f"missed {c.missed_deadlines}  lost {c.missed_samples}")
 
@@ -65,23 +70,63 @@ def _sigterm_as_interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
-def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None) -> RunResult:
+def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "") -> RunResult:
+    """One run; a sink with attach()/set_result() (the session writer) gets the records and the result."""
     previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt) \
         if threading.current_thread() is threading.main_thread() else None
     try:
         with rig_bus(cfg, iface) as bus:
             loop = ControlLoop(cfg, bus, sink)
+            if hasattr(sink, "attach"):
+                sink.attach(loop.records)
             if quiet:
-                return loop.run()
-            with StatusLine(loop, cfg):
-                return loop.run()
+                result = loop.run()
+            else:
+                with StatusLine(loop, cfg, label=label):
+                    result = loop.run()
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+    if hasattr(sink, "set_result"):
+        sink.set_result(result)
+    return result
+
+
+def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict) -> SessionWriter:
+    from ..cli import UserError
+    path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
+    try:
+        return SessionWriter(path, cfg, iface=iface, overrides=overrides)
+    except OSError as exc:
+        raise UserError(f"{path}: cannot write session file ({exc.strerror or exc})", code=1) from None
+
+
+def close_session(writer: SessionWriter) -> str:
+    """Finish the file even if Ctrl-C comes again meanwhile; one line for the summary."""
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
+    try:
+        writer.close()
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+    size = writer.path.stat().st_size if writer.path.exists() else 0
+    line = (f"session: {writer.path} — {size / 1e6:.2f} MB, {writer._rows} ticks, {writer.frames_written} frames, "
+            f"{writer.events_written} events (writer {writer.cpu_s:.2f} s CPU, max backlog {writer.max_backlog}, "
+            f"dropped {writer.dropped})")
+    if writer.error is not None:
+        line += f"\nsession log FAILED: {writer.error!r}"
+    return line
 
 
 def main(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
-    result = execute(cfg, args.iface, args.quiet)
+    writer = None if args.no_log else open_session(cfg, args.out, args.iface, cli_overrides(args))
+    try:
+        result = execute(cfg, args.iface, args.quiet, writer)
+    finally:
+        session_line = close_session(writer) if writer is not None else None
     print(format_summary(result, cfg))
+    if session_line:
+        print(session_line)
     return result.exit_code

@@ -1,0 +1,223 @@
+"""What a logged session can be replayed into.
+
+* ``play``: its frames back onto a bus with their original spacing (or F times faster),
+  like can.player, to drive another tool or test a driver.
+* ``rerun``: the lockstep session's own config again, logged to a new file and compared
+  state by state and frame by frame with the original (a lockstep run is deterministic).
+* ``offline_sensing``: a sensing scheme re-run on the logged encoder stream, and what it
+  would have estimated against the logged truth and reference (Table 2-style, on real data).
+"""
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable
+
+import can
+import numpy as np
+
+from ..config import CONFIG_FILES, RigConfig, load_config
+from ..records import TICK_FIELDS
+from ..sensing import SCHEMES, SensingConfig, make_sensing
+from ..stats import error_stats, steady_state_slice
+from . import schema as S
+from .reader import Frame, Session, SessionError, load_session
+
+# columns measured on the wall clock: a re-run cannot (and need not) reproduce them
+WALL_CLOCK_COLUMNS = ("latency",)
+
+
+def to_message(f: Frame) -> can.Message:
+    return can.Message(timestamp=f.timestamp, arbitration_id=f.arbitration_id, is_extended_id=f.extended,
+                       is_remote_frame=f.remote, is_error_frame=f.error, is_fd=f.fd, bitrate_switch=f.brs,
+                       error_state_indicator=f.esi, dlc=f.dlc, data=f.data, is_rx=False, check=False)
+
+
+def play(frames: Iterable[Frame], bus: can.BusABC, speed: float = 1.0, timeline: str = "bus",
+         which: str = "all", progress: Callable[[int, float], None] | None = None) -> int:
+    """Send ``frames`` in order, spaced as logged divided by ``speed`` (0: no waiting); returns the count.
+
+    timeline "bus": the frames' bus timestamps (the real spacing on the bus); "session": the
+    session timeline (for a lockstep session, simulated time, i.e. its true 1 kHz pace).
+    """
+    n = 0
+    t_first: float | None = None
+    start = 0.0
+    clock, sleep = time.perf_counter, time.sleep
+    for f in frames:
+        if (which == "tx" and not f.tx) or (which == "rx" and f.tx):
+            continue
+        ts = f.timestamp if timeline == "bus" else f.log_time * 1e-9
+        if speed > 0:
+            if t_first is None:
+                t_first, start = ts, clock()
+            delay = start + (ts - t_first) / speed - clock()
+            if delay > 0:
+                sleep(delay)
+        bus.send(to_message(f))
+        n += 1
+        if progress is not None and n % 1000 == 0:
+            progress(n, ts - (t_first or ts))
+    return n
+
+
+def session_config(session: Session) -> tuple[RigConfig, dict]:
+    """The RigConfig a session ran with, rebuilt from its config attachments and overrides."""
+    with tempfile.TemporaryDirectory(prefix="rig-session-config-") as d:
+        for name in CONFIG_FILES:
+            data = session.attachments.get(f"configs/{name}")
+            if data is None:
+                raise SessionError(f"{session.path}: no configs/{name} attachment")
+            (Path(d) / name).write_bytes(data)
+        cfg = load_config(d)
+    overrides = json.loads(session.meta.get("overrides", "{}"))
+    cfg = cfg.replace(**overrides) if overrides else cfg
+    if json.loads(S.to_json(cfg.resolved())) != session.config:
+        raise SessionError(f"{session.path}: its config attachments and overrides do not reproduce the "
+                           f"logged resolved config")
+    return cfg, overrides
+
+
+@dataclass
+class Comparison:
+    ticks: int
+    columns: list[str]
+    frames: dict[str, int]                  # direction → frames compared
+    differences: list[str]
+
+    @property
+    def identical(self) -> bool:
+        return not self.differences
+
+
+def compare_sessions(a: Session, b: Session) -> Comparison:
+    """Bit-for-bit comparison of two sessions' tick states (not wall-clock columns) and frames."""
+    diffs: list[str] = []
+    if a.n != b.n:
+        diffs.append(f"ticks: {a.n} vs {b.n}")
+    n = min(a.n, b.n)
+    columns = [c for c in TICK_FIELDS if c not in WALL_CLOCK_COLUMNS]
+    for col in columns:
+        x, y = a.ticks[col][:n], b.ticks[col][:n]
+        same = (x == y) | (np.isnan(x) & np.isnan(y)) if x.dtype.kind == "f" else x == y
+        if not same.all():
+            k = int(np.argmin(same))
+            diffs.append(f"{col}: {int((~same).sum())} ticks differ, first at k={k} ({x[k]!r} vs {y[k]!r})")
+    counted: dict[str, int] = {}
+    if a.frames is not None and b.frames is not None:
+        for label, tx in (("tx", True), ("rx", False)):
+            fa = [(f.arbitration_id, f.data) for f in a.frames if f.tx is tx]
+            fb = [(f.arbitration_id, f.data) for f in b.frames if f.tx is tx]
+            counted[label] = min(len(fa), len(fb))
+            if fa != fb:
+                i = next((i for i, (p, q) in enumerate(zip(fa, fb)) if p != q), min(len(fa), len(fb)))
+                diffs.append(f"{label} frames: {len(fa)} vs {len(fb)}, first difference at #{i}")
+    return Comparison(ticks=n, columns=columns, frames=counted, differences=diffs)
+
+
+def rerun(session: Session, out: Path | None = None) -> tuple[Session, Comparison]:
+    """Run a lockstep session's config again on the embedded simulator; compare with the original."""
+    from ..commands.run import execute          # the same run path as `rig run`
+    from .writer import SessionWriter
+    if session.clock != "sim" or session.meta.get("iface") != "embedded":
+        raise SessionError(f"{session.path}: only lockstep sessions on the embedded simulated device are "
+                           f"deterministic (this one: clock {session.clock}, iface {session.meta.get('iface')})")
+    if session.frames is None:
+        session = load_session(session.path, frames=True)
+    cfg, overrides = session_config(session)
+    with tempfile.TemporaryDirectory(prefix="rig-rerun-") as d:
+        path = out if out is not None else Path(d) / "rerun.mcap"
+        writer = SessionWriter(path, cfg, iface=None, overrides=overrides, argv=["rig", "replay", "--rerun"])
+        try:
+            execute(cfg, None, quiet=True, sink=writer)
+        finally:
+            writer.close()
+        again = load_session(path, frames=True)
+    return again, compare_sessions(session, again)
+
+
+# -- offline sensing --
+
+def loop_input(theta_raw: np.ndarray) -> np.ndarray:
+    """The angle the loop fed its sensing stage: a missing sample (NaN) is replaced the way
+    rig/loop.py does (extrapolate the last two, 2·x[k−1] − x[k−2]; the last one; 0 at the start)."""
+    out = np.empty_like(theta_raw)
+    prev = last = math.nan
+    for k, x in enumerate(theta_raw.tolist()):
+        if x != x:
+            x = 0.0 if last != last else last if prev != prev else 2.0 * last - prev
+        out[k] = x
+        prev, last = last, x
+    return out
+
+
+def run_scheme(scheme: str, raw: np.ndarray, period: float, sensing_cfg: SensingConfig) -> np.ndarray:
+    s = make_sensing(scheme, period, sensing_cfg)
+    out = np.empty_like(raw)
+    if len(raw):
+        s.reset(float(raw[0]))
+    update = s.update
+    for k, x in enumerate(raw.tolist()):
+        out[k] = update(x)
+    return out
+
+
+@dataclass(frozen=True)
+class SensingRow:
+    scheme: str
+    vs_true_pp: float | None        # % of the reference's peak-to-peak
+    vs_true_rms: float | None       # rad
+    vs_ref_pp: float | None
+    vs_ref_rms: float | None
+    reproduces_logged: bool | None  # the session's own scheme: equal to the logged sensed angle?
+
+
+@dataclass(frozen=True)
+class OfflineSensing:
+    session: Session
+    window: slice
+    cycles: int
+    offset: float                   # s after the sample at which the loop compared the sensed angle
+    missing: int
+    rows: list[SensingRow]
+
+
+def offline_sensing(session: Session, schemes: Iterable[str] = SCHEMES) -> OfflineSensing:
+    """Each scheme on the session's logged encoder stream, against the angle at the instant the
+    loop used it (t_k + T/2 for feedforward_at mid): the logged true angle (simulator only,
+    linearly interpolated to that instant: error ≤ θ̈T²/8 ≈ 2e-6 rad) and the reference θ_d."""
+    ctl = session.config["control"]
+    T = session.period
+    sc = ctl["sensing"]
+    sensing_cfg = SensingConfig(filter_cutoff_hz=sc["filter_cutoff_hz"], filter_damping=sc["filter_damping"],
+                                foh_lead=sc["foh_lead"])
+    traj = ctl["trajectory"]
+    amp, freq = float(traj["amplitude"]), float(traj["frequency"])
+    offset = 0.5 * T if ctl["controller"]["feedforward_at"] == "mid" else 0.0
+    tk = session.ticks["t"]
+    raw = loop_input(session.ticks["theta_raw"])
+    window = steady_state_slice(tk, float(ctl["loop"]["settle_time"]), freq, T)
+    cycles = round((window.stop - window.start) * T * freq)
+    truth = session.ticks["theta_true"]
+    frac = offset / T
+    true_at = truth.copy()
+    true_at[:-1] = truth[:-1] + frac * (truth[1:] - truth[:-1])
+    if frac:
+        true_at[-1] = math.nan
+    ref_at = amp * np.sin(2.0 * math.pi * freq * (tk + offset))
+    rows = []
+    for scheme in schemes:
+        sensed = run_scheme(scheme, raw, T, sensing_cfg)
+        st = error_stats(sensed - true_at, window, amp)
+        sr = error_stats(sensed - ref_at, window, amp)
+        same = None
+        if scheme == session.scheme:
+            logged = session.ticks["sensed"]
+            same = bool(np.array_equal(sensed, logged, equal_nan=True))
+        rows.append(SensingRow(scheme, st.pp_percent if st else None, st.rms if st else None,
+                               sr.pp_percent if sr else None, sr.rms if sr else None, same))
+    return OfflineSensing(session, window, cycles, offset, int(np.isnan(session.ticks["theta_raw"]).sum()), rows)

@@ -56,7 +56,7 @@ def play(frames: Iterable[Frame], bus: can.BusABC, speed: float = 1.0, timeline:
             if t_first is None:
                 t_first, start = ts, clock()
             delay = start + (ts - t_first) / speed - clock()
-            if delay > 0:
+            if delay > 1e-4:          # shorter waits overshoot; the absolute schedule catches up
                 sleep(delay)
         bus.send(to_message(f))
         n += 1

@@ -32,7 +32,7 @@ import can
 from ..config import CONFIG_FILES, RigConfig
 from ..records import TickRecords
 from . import schema as S
-from .mcapfile import library_id, open_writer
+from .mcapfile import CHUNK_SIZE, library_id, open_writer
 
 if TYPE_CHECKING:
     from ..loop import RunResult
@@ -68,7 +68,8 @@ class SessionWriter:
 
     def __init__(self, path: Path | str, cfg: RigConfig, *, iface: str | None = None,
                  overrides: dict[str, dict[str, Any]] | None = None, argv: list[str] | None = None,
-                 flush_interval: float = 0.25, poll: float = 0.02, max_backlog: int = 4_000_000) -> None:
+                 flush_interval: float = 0.25, poll: float = 0.02, max_backlog: int = 4_000_000,
+                 chunk_size: int = CHUNK_SIZE) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         c = cfg.control
@@ -78,7 +79,7 @@ class SessionWriter:
         self._name_of = {codec.cob_id: name for name, codec in cfg.layout.codecs.items()}.get
         self._sync_id = cfg.layout.sync.cob_id
         self._file = open(self.path, "wb")
-        self._mcap, self._ch = open_writer(self._file)
+        self._mcap, self._ch = open_writer(self._file, chunk_size)
         self.start_ns = time.time_ns()
         start = _dt.datetime.fromtimestamp(self.start_ns / 1e9, _dt.timezone.utc)
         self._mcap.add_metadata(S.META_SESSION, {

@@ -1,0 +1,270 @@
+"""Sessions in MCAP: round trip, other readers, tears and kills, the python-can plugin."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import breakup_chunk
+from mcap.data_stream import ReadDataStream
+
+from rig.commands.run import execute
+from rig.loop import EXIT_INTERRUPTED, EXIT_OK
+from rig.records import TICK_FIELDS
+from rig.session import schema as S
+from rig.session.canio import McapReader, McapWriter
+from rig.session.reader import load_session
+from rig.session.writer import SessionWriter
+from tests.helpers import lockstep_config
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class Tee:
+    """A sink that forwards to the session writer and keeps its own copy of every frame."""
+
+    def __init__(self, writer: SessionWriter) -> None:
+        self.writer, self.frames = writer, []
+
+    def frame(self, msg: can.Message, tx: bool) -> None:
+        self.frames.append((tx, msg.arbitration_id, bytes(msg.data)))
+        self.writer.frame(msg, tx)
+
+    def tick(self, k: int) -> None:
+        self.writer.tick(k)
+
+    def event(self, t: float, kind: str, **data) -> None:
+        self.writer.event(t, kind, **data)
+
+    def close(self) -> None:
+        self.writer.close()
+
+    def attach(self, records) -> None:
+        self.writer.attach(records)
+
+    def set_result(self, result) -> None:
+        self.writer.set_result(result)
+
+
+def record_session(path: Path, duration: float = 1.0, scheme: str = "foh", **writer_options):
+    cfg = lockstep_config(duration=duration, scheme=scheme)
+    tee = Tee(SessionWriter(path, cfg, overrides={"loop": {"clock": "sim", "duration": duration},
+                                                   "sensing": {"scheme": scheme}}, **writer_options))
+    try:
+        result = execute(cfg, None, quiet=True, sink=tee)
+    finally:
+        tee.close()
+    return cfg, result, tee.frames
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    path = tmp_path_factory.mktemp("session") / "s.mcap"
+    cfg, result, frames = record_session(path, duration=1.0)
+    return path, cfg, result, frames
+
+
+def test_lockstep_session_round_trips(session) -> None:
+    path, cfg, result, frames = session
+    assert result.exit_code == EXIT_OK
+    s = load_session(path, frames=True)
+    assert s.complete and s.tear is None
+    assert s.n == result.records.n == 1000
+    assert np.array_equal(s.ticks["k"], np.arange(1000))
+    for name in TICK_FIELDS:                     # every tick, every column, bit for bit
+        assert np.array_equal(s.ticks[name], result.records[name], equal_nan=True), name
+    assert [(f.tx, f.arbitration_id, f.data) for f in s.frames] == frames     # every frame, in order
+    assert sum(f.tx for f in s.frames) > 2000 and sum(not f.tx for f in s.frames) > 3000
+    assert s.frames[0].name == "master_heartbeat" and any(f.name == "encoder_position" for f in s.frames)
+    assert [e["kind"] for e in s.events] == ["start", "stop"]
+    assert s.meta["scheme"] == "foh" and s.meta["clock"] == "sim"
+    assert json.loads(s.meta["overrides"]) == {"loop": {"clock": "sim", "duration": 1.0}, "sensing": {"scheme": "foh"}}
+    assert s.config == json.loads(S.to_json(cfg.resolved()))
+    assert {n: d.decode() for n, d in s.attachments.items()} == {f"configs/{n}": t for n, t in cfg.files.items()}
+    assert s.counters() == vars(result.counters) and s.result["reason"] == "completed"
+    assert s.result["dropped"] == "0"
+
+
+def test_file_opens_with_the_mcap_library_reader(session) -> None:
+    path, _, result, frames = session
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {c.id: c.topic for c in summary.channels.values()}
+        counts = {topics[i]: n for i, n in summary.statistics.channel_message_counts.items()}
+        assert counts[S.TOPIC_TICK] == 1000 and counts[S.TOPIC_TX] + counts[S.TOPIC_RX] == len(frames)
+        assert all(summary.schemas[c.schema_id].encoding == "jsonschema" for c in summary.channels.values())
+        assert all(c.message_encoding == "json" for c in summary.channels.values())
+        assert all(ci.compression == "zstd" for ci in summary.chunk_indexes)
+        rows = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=[S.TOPIC_TICK])]
+        names = {m.name for m in reader.iter_metadata()}
+        attachments = {a.name for a in reader.iter_attachments()}
+    assert names == {S.META_SESSION, S.META_CONFIG, S.META_RESULT}
+    assert attachments == {"configs/control.yaml", "configs/rig.yaml", "configs/can.yaml", "configs/sim.yaml"}
+    assert [r["k"] for r in rows] == list(range(1000))
+    required = S.TICK_SCHEMA["required"]
+    assert all(set(r) == set(required) for r in rows)
+    assert [r["theta_raw"] for r in rows] == result.records["theta_raw"].tolist()
+
+
+def test_mcap_plugin_reader_yields_the_frames(session) -> None:
+    path, _, _, frames = session
+    with McapReader(str(path)) as reader:
+        msgs = list(reader)
+    assert [(not m.is_rx, m.arbitration_id, bytes(m.data)) for m in msgs] == frames
+
+
+def test_pyproject_registers_the_mcap_plugin() -> None:
+    import importlib
+    from can.io.generic import MessageReader, MessageWriter
+    eps = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["entry-points"]
+    for group, base in (("can.io.message_writer", MessageWriter), ("can.io.message_reader", MessageReader)):
+        module, _, attr = eps[group][".mcap"].partition(":")
+        assert issubclass(getattr(importlib.import_module(module), attr), base)
+
+
+def _plugin_installed() -> bool:
+    from importlib.metadata import entry_points
+    return any(ep.name == ".mcap" for ep in entry_points(group="can.io.message_reader"))
+
+
+@pytest.mark.skipif(not _plugin_installed(), reason="rig is not installed (pip install -e .): "
+                                                    "python-can finds plugins through entry points")
+def test_can_logreader_and_logger_use_the_plugin(session, tmp_path) -> None:
+    path, _, _, frames = session
+    with can.LogReader(str(path)) as reader:
+        assert isinstance(reader, McapReader)
+        assert [(not m.is_rx, m.arbitration_id, bytes(m.data)) for m in reader] == frames
+    # can.Logger (what python -m can.logger -f x.mcap uses) writes a log rig reads back
+    log = tmp_path / "log.mcap"
+    sent = [can.Message(arbitration_id=0x190 + i % 3, data=bytes([i % 256, 1, 2]), is_extended_id=False,
+                        timestamp=1000.0 + i * 1e-3) for i in range(50)]
+    with can.Logger(str(log)) as logger:
+        assert isinstance(logger, McapWriter)
+        for m in sent:
+            logger.on_message_received(m)
+    with can.LogReader(str(log)) as reader:
+        back = list(reader)
+    assert [(m.arbitration_id, bytes(m.data), m.timestamp) for m in back] == \
+        [(m.arbitration_id, bytes(m.data), m.timestamp) for m in sent]
+
+
+def test_plugin_writer_output_is_session_compatible(tmp_path) -> None:
+    from rig.session.reader import iter_frames
+    log = tmp_path / "log.mcap"
+    with McapWriter(str(log)) as w:
+        w.on_message_received(can.Message(arbitration_id=0x80, data=b"\x05", is_extended_id=False, timestamp=5.0))
+        w.on_message_received(can.Message(arbitration_id=0x1ABCDE, data=b"", is_extended_id=True, timestamp=6.0,
+                                          is_rx=False))
+    frames = list(iter_frames(log))
+    assert [(f.tx, f.arbitration_id, f.extended, f.data, f.timestamp) for f in frames] == \
+        [(False, 0x80, False, b"\x05", 5.0), (True, 0x1ABCDE, True, b"", 6.0)]
+    with pytest.raises(ValueError):
+        McapWriter(str(tmp_path / "x.mcap"), append=True)
+
+
+def _chunk_ends(path: Path) -> list[tuple[int, dict[str, int]]]:
+    """Independent oracle (the mcap library): each chunk's end offset and its messages per topic."""
+    out = []
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        topics = {c.id: c.topic for c in summary.channels.values()}
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            f.seek(ci.chunk_start_offset + 9)
+            chunk = Chunk.read(ReadDataStream(f))
+            counts: dict[str, int] = {}
+            for r in breakup_chunk(chunk):
+                if hasattr(r, "log_time"):
+                    counts[topics[r.channel_id]] = counts.get(topics[r.channel_id], 0) + 1
+            out.append((ci.chunk_start_offset + ci.chunk_length, counts))
+    return out
+
+
+def test_truncated_session_is_readable_up_to_the_tear(tmp_path) -> None:
+    path = tmp_path / "full.mcap"
+    # a small chunk size gives many chunks, as a long real-clock session has
+    _, result, frames = record_session(path, duration=2.0, chunk_size=32 * 1024)
+    full = load_session(path, frames=True)
+    chunks = _chunk_ends(path)
+    assert len(chunks) > 10
+    data = path.read_bytes()
+    last_n = -1
+    for fraction in (0.1, 0.35, 0.6, 0.85, 0.999):
+        cut = int(len(data) * fraction)
+        torn = tmp_path / f"torn_{fraction}.mcap"
+        torn.write_bytes(data[:cut])
+        s = load_session(torn, frames=True)
+        assert not s.complete and s.tear
+        # everything in the chunks that end before the tear is there ...
+        expect = {t: sum(c.get(t, 0) for end, c in chunks if end <= cut)
+                  for t in (S.TOPIC_TICK, S.TOPIC_TX, S.TOPIC_RX)}
+        assert s.n == expect[S.TOPIC_TICK]
+        assert sum(f.tx for f in s.frames) == expect[S.TOPIC_TX]
+        assert sum(not f.tx for f in s.frames) == expect[S.TOPIC_RX]
+        # ... and it is exactly the start of the complete session
+        for name in TICK_FIELDS:
+            assert np.array_equal(s.ticks[name], full.ticks[name][:s.n], equal_nan=True), name
+        assert s.frames == full.frames[:len(s.frames)]
+        assert s.n >= last_n
+        last_n = s.n
+    assert last_n > 1000
+
+
+def _wait_for(predicate, timeout: float = 60.0) -> None:
+    end = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > end:
+            raise AssertionError("condition not reached in time")
+        time.sleep(0.02)
+
+
+def _rig_subprocess(out: Path, duration: float) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    return subprocess.Popen([sys.executable, "-m", "rig.cli", "run", "--clock", "sim", "--duration", str(duration),
+                             "--sensing", "zoh", "--quiet", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=out.parent)
+
+
+def test_session_of_a_killed_process_stays_readable(tmp_path) -> None:
+    out = tmp_path / "killed.mcap"
+    proc = _rig_subprocess(out, 600.0)
+    try:
+        _wait_for(lambda: out.exists() and out.stat().st_size > 400_000)   # some chunks are on disk
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        proc.kill()
+    s = load_session(out)
+    assert not s.complete and s.result is None and s.n > 500
+    # what was read is the killed run's true beginning: a lockstep run is deterministic
+    cfg = lockstep_config(duration=s.n * 1e-3, scheme="zoh")
+    again = execute(cfg, None, quiet=True)
+    for name in ("theta_d", "theta_raw", "sensed", "v_a", "error"):
+        assert np.array_equal(s.ticks[name], again.records[name][:s.n], equal_nan=True), name
+
+
+def test_ctrl_c_finishes_the_file(tmp_path) -> None:
+    out = tmp_path / "interrupted.mcap"
+    proc = _rig_subprocess(out, 600.0)
+    try:
+        _wait_for(lambda: out.exists() and out.stat().st_size > 200_000)
+        proc.send_signal(signal.SIGINT)
+        stdout, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == EXIT_INTERRUPTED
+    assert b"interrupted (Ctrl-C)" in stdout and b"session: " in stdout
+    s = load_session(out)
+    assert s.complete and s.tear is None
+    assert s.result["reason"] == "interrupted (Ctrl-C)" and int(s.result["ticks"]) == s.n > 0
+    assert s.events[-1]["kind"] == "stop"

@@ -18,7 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("experiment", type=Path, metavar="EXPERIMENT.yaml", help="e.g. configs/table4.yaml")
     p.add_argument("--iface", default=None, metavar="IFACE",
                    help="CAN bus (as rig run --iface); default: the file's iface, else the embedded simulated device")
-    p.add_argument("--clock", choices=("real", "sim"), default=None, help="override the file's clock")
+    p.add_argument("--clock", choices=("auto", "real", "sim"), default=None,
+                   help="override the file's clock (auto: sim on the embedded device, real on a bus)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="override the file's duration")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="override the file's output directory")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
@@ -43,7 +44,7 @@ def main(args: argparse.Namespace) -> int:
     code = EXIT_OK
     n = len(exp.schemes)
     for i, scheme in enumerate(exp.schemes, start=1):
-        overrides = {"loop": {"clock": exp.clock, "duration": exp.duration}, "sensing": {"scheme": scheme}}
+        overrides = {"loop": {"clock": exp.resolved_clock(), "duration": exp.duration}, "sensing": {"scheme": scheme}}
         cfg = base.replace(**overrides)
         path = session_path(exp, i, scheme)
         writer = open_session(cfg, path, exp.iface, overrides)

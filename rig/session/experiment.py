@@ -18,7 +18,7 @@ from ..sensing import SCHEMES
 class ExperimentConfig:
     schemes: tuple[str, ...] = SCHEMES            # run in this order
     duration: float = 10.0                        # s of control per session
-    clock: Literal["real", "sim"] = "real"        # real: wall-clock 1 kHz; sim: lockstep
+    clock: Literal["auto", "real", "sim"] = "auto"  # auto: sim on the embedded device, real on a bus
     config: str | None = None                     # rig config directory (None: the repository's configs/)
     output: str = "reports/table4"                # sessions/ and report.md go here
     iface: str | None = None                      # None: the embedded simulated device
@@ -36,6 +36,12 @@ class ExperimentConfig:
             raise ValueError("pause: must not be negative")
         if not self.output:
             raise ValueError("output: must name a directory")
+
+
+    def resolved_clock(self) -> str:
+        if self.clock != "auto":
+            return self.clock
+        return "sim" if self.iface in (None, "embedded") else "real"
 
 
 def load_experiment(path: Path | str) -> ExperimentConfig:

@@ -25,7 +25,7 @@ from mcap.writer import CompressionType, Writer
 
 from . import schema as S
 
-CHUNK_SIZE = 256 * 1024     # uncompressed bytes; the writer also closes a chunk every flush interval
+CHUNK_SIZE = 64 * 1024      # uncompressed bytes (~330 frames: closing one holds the GIL ~0.3 ms); also every flush interval
 
 
 def library_id() -> str:

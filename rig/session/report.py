@@ -38,7 +38,8 @@ class SessionFigures:
 
     @property
     def label(self) -> str:
-        return f"{self.session.name} ({self.session.scheme})"
+        s = self.session
+        return s.name if s.name == s.scheme else f"{s.name} ({s.scheme})"
 
 
 def session_figures(s: Session) -> SessionFigures:
@@ -110,15 +111,17 @@ def plot_dft(pairs: list[tuple[SessionFigures, SessionFigures]], path: Path) -> 
         freq = zoh.session.trajectory["frequency"]
         for col, (fmax, log) in enumerate(((10.0 * freq, False), (0.5 / zoh.session.period, True))):
             ax = fig.add_subplot(len(pairs), 2, 2 * row + col + 1)
-            ax.plot(fz[1:], az[1:] / norm * 100, color="0.6", lw=1.0, label=zoh.session.scheme.upper())
-            ax.plot(ff[1:], af[1:] / norm * 100, color="k", lw=1.8, label=foh.session.scheme.upper())
+            ax.plot(fz[1:], az[1:] / norm * 100, color="0.6", lw=0.6 if log else 1.0,
+                    label=zoh.session.scheme.upper())
+            ax.plot(ff[1:], af[1:] / norm * 100, color="k", lw=0.8 if log else 1.8,
+                    label=foh.session.scheme.upper())
             ax.set_xlim(0, fmax)
             if log:
                 ax.set_yscale("log")
                 ax.set_xscale("log")
                 ax.set_xlim(fz[1], fmax)
             ax.set_xlabel("frequency (Hz)")
-            ax.set_ylabel("|E| / max|E_ZOH| (%)")
+            ax.set_ylabel(f"|E| / max|E {zoh.session.scheme.upper()}| (%)")
             ax.grid(True, alpha=0.3)
             ax.legend(loc="upper right", fontsize=8)
             a0, a1, sup = suppression(zoh, foh)
@@ -146,13 +149,20 @@ def plot_time(figs: list[SessionFigures], path: Path) -> None:
         ax.legend(loc="upper right", fontsize=7)
         ax.grid(True, alpha=0.3)
         ax = fig.add_subplot(n, 2, 2 * i + 2)
-        ax.plot(t, s.ticks["error"] / (2 * amp) * 100, color="C3", lw=0.5)
+        e_pct = s.ticks["error"] / (2 * amp) * 100
+        ax.plot(t, e_pct, color="C3", lw=0.5)
         if f.window.stop > f.window.start:
             ax.axvspan(t[f.window.start], t[f.window.stop - 1], color="0.9", zorder=0, label="steady state")
             ax.legend(loc="upper right", fontsize=7)
+            steady = e_pct[f.window]
+            steady = steady[np.isfinite(steady)]
+            if len(steady):          # the start-up transient would squash the steady state
+                lo, hi = float(steady.min()), float(steady.max())
+                pad = 0.6 * (hi - lo) + 1e-9
+                ax.set_ylim(lo - pad, hi + pad)
         ax.set_ylabel("e (% of 2A)")
         pp = _fmt(f.encoder.pp_percent if f.encoder else None, ".4f")
-        ax.set_title(f"{f.label}: e(t) = θ_d − θ encoder, steady-state peak-to-peak {pp} %", fontsize=9)
+        ax.set_title(f"{f.label}: e = θ_d − θ encoder (steady p-p {pp} %)", fontsize=9)
         ax.grid(True, alpha=0.3)
         if i == n - 1:
             for a in fig.axes[-2:]:

@@ -4,9 +4,13 @@ The 1 kHz loop calls frame()/tick()/event(); each is an append to a deque (frame
 fields of the reused driver Message objects) or an integer store. The writer thread wakes
 every ``poll`` s, drains the deque, encodes the tick rows straight from the loop's
 TickRecords (a row is final a few ticks after it was written, when its late status/truth
-frames are in) and closes an MCAP chunk every ``flush_interval`` s, so a killed process
-loses at most that much plus one poll. close() drains everything, adds the run's result
-and finishes the file (summary, indexes, footer).
+frames are in) and closes an MCAP chunk every ``flush_interval`` s (or 64 KiB), so a
+killed process loses at most that much plus one poll. close() drains everything, adds the
+run's result and finishes the file (summary, indexes, footer).
+
+Python threads share one interpreter lock: a writer that encoded for milliseconds at a
+stretch would delay the loop thread by as much. So the writer works in bursts of at most
+BURST_S and then sleeps YIELD_S (zstd compression and file writes release the lock).
 
 Log times: in ``real`` clock mode the wall clock (frames: when the rig sent/received them;
 ticks: their SYNC); in lockstep (``sim``) the simulated timeline start + k·T, so Foxglove
@@ -38,6 +42,9 @@ if TYPE_CHECKING:
     from ..loop import RunResult
 
 TICK_LAG = 5               # rows this many ticks behind the loop are final (their status/truth frames are in)
+BURST_S = 0.0003           # the writer holds the interpreter (GIL) at most this long at a stretch ...
+YIELD_S = 0.0001           # ... then sleeps this long, so the loop thread never waits on it for more
+TICK_BLOCK = 64            # rows encoded per step
 _EVENT = 2                 # queue tag of events (frames are tagged with tx: True/False)
 _REPO = Path(__file__).resolve().parents[2]
 
@@ -111,6 +118,7 @@ class SessionWriter:
         self.error: BaseException | None = None
         self._result: dict[str, Any] | None = None
         self._stop = threading.Event()
+        self._burst_end = 0.0
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="session-writer")
         self._thread.start()
@@ -186,13 +194,24 @@ class SessionWriter:
     def _log_ns(self, wall: float, k: int) -> int:
         return round(wall * 1e9) if self.clock == "real" else self.start_ns + k * self.period_ns
 
+    def _pace(self) -> None:
+        """Between units of work: past the burst budget, sleep so the loop thread can run."""
+        if time.perf_counter() > self._burst_end:
+            time.sleep(YIELD_S)
+            self._burst_end = time.perf_counter() + BURST_S
+
     def _drain(self) -> None:
-        q, add = self._q, self._mcap.add_message
+        self._burst_end = time.perf_counter() + BURST_S
+        q, add, pace = self._q, self._mcap.add_message, self._pace
+        n = 0
         self.max_backlog = max(self.max_backlog, len(q))
         ch_tx, ch_rx, ch_ev = self._ch[S.TOPIC_TX], self._ch[S.TOPIC_RX], self._ch[S.TOPIC_EVENT]
         seq, name_of, sync_id, encode_frame = self._seq, self._name_of, self._sync_id, S.encode_frame
         real = self.clock == "real"
         while q:
+            n += 1
+            if not n & 15:
+                pace()
             item = q.popleft()
             tag = item[0]
             if tag is _EVENT:
@@ -222,12 +241,16 @@ class SessionWriter:
         ch = self._ch[S.TOPIC_TICK]
         add, sync_ns = self._mcap.add_message, self._sync_ns
         base, period = self.start_ns, self.period_ns
-        for k, payload in enumerate(S.encode_ticks(rec.columns, self._rows, stop), start=self._rows):
-            log = sync_ns.pop(k, None) if self.clock == "real" else None
-            if log is None:
-                log = base + k * period
-            add(ch, log, payload, log, k + 1)
-        self._rows = stop
+        real = self.clock == "real"
+        for first in range(self._rows, stop, TICK_BLOCK):
+            last = min(first + TICK_BLOCK, stop)
+            for k, payload in enumerate(S.encode_ticks(rec.columns, first, last), start=first):
+                log = sync_ns.pop(k, None) if real else None
+                if log is None:
+                    log = base + k * period
+                add(ch, log, payload, log, k + 1)
+            self._rows = last
+            self._pace()
 
     def _finish(self) -> None:
         try:

@@ -10,11 +10,14 @@ figures); runs alternate off/on so a load change hits both alike. Not a test: it
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import io
 import os
 import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -26,7 +29,9 @@ sys.path.insert(0, str(REPO))
 
 from rig.commands.run import execute  # noqa: E402
 from rig.config import load_config  # noqa: E402
+from rig.session.mcapfile import Scan, scan  # noqa: E402
 from rig.session.reader import load_session  # noqa: E402
+from rig.session import schema as S  # noqa: E402
 from rig.session.writer import SessionWriter  # noqa: E402
 from rig.sink import NullSink  # noqa: E402
 
@@ -42,15 +47,53 @@ def timing(result) -> dict[str, float]:
             "ticks": result.counters.ticks}
 
 
-def one_run(duration: float, log: bool, path: Path) -> tuple[dict, SessionWriter | None, object]:
-    cfg = load_config().replace(loop={"clock": "real", "duration": duration})
-    writer = SessionWriter(path, cfg, overrides={"loop": {"clock": "real", "duration": duration}}) if log else None
+class CrashProbe(threading.Thread):
+    """Every ``every`` s, what a crash would leave: the file's bytes on disk then, read with the
+    tear-tolerant scan, against the ticks the loop had completed at that moment."""
+
+    def __init__(self, writer: SessionWriter, period: float, every: float = 0.7) -> None:
+        super().__init__(daemon=True)
+        self.writer, self.period, self.every = writer, period, every
+        self.lost_s: list[float] = []
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        while not self.done.wait(self.every):
+            k = self.writer.ticks_seen
+            data = self.writer.path.read_bytes()
+            sc = Scan()
+            ticks = sum(1 for ch, _, _ in scan(io.BytesIO(data), sc) if sc.topic(ch) == S.TOPIC_TICK)
+            if k > 0 and not sc.complete:
+                self.lost_s.append((k - ticks) * self.period)
+
+
+def bench_config(duration: float, tolerant: bool):
+    cfg = load_config()
+    loop = {"clock": "real", "duration": duration}
+    if tolerant:
+        # keep a run going through the stalls of a loaded machine, so its whole timing
+        # distribution is measured (the safety stops would end it at the first long stall)
+        loop["max_missed_in_row"] = 10 ** 9
+        cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, master_timeout_ms=1e9))
+    return cfg.replace(loop=loop), {"loop": loop}
+
+
+def one_run(duration: float, log: bool, path: Path, tolerant: bool = True, probe_crash: bool = False
+            ) -> tuple[dict, SessionWriter | None, object, list[float]]:
+    cfg, overrides = bench_config(duration, tolerant)
+    writer = SessionWriter(path, cfg, overrides=overrides) if log else None
+    probe = CrashProbe(writer, cfg.control.loop.period) if log and probe_crash else None
+    if probe is not None:
+        probe.start()
     try:
         result = execute(cfg, None, quiet=True, sink=writer)
     finally:
+        if probe is not None:
+            probe.done.set()
+            probe.join()
         if writer is not None:
             writer.close()
-    return timing(result), writer, result
+    return timing(result), writer, result, probe.lost_s if probe is not None else []
 
 
 def line(label: str, t: dict) -> str:
@@ -85,19 +128,75 @@ def hot_path_cost(n: int = 200_000) -> tuple[float, float, float]:
     return res[0], res[1], res[2]
 
 
+def loop_cpu_per_tick(duration: float = 10.0, repeat: int = 3) -> tuple[float, float]:
+    """µs of the loop thread's CPU per tick in lockstep (no pacer spin, so it is the tick's own
+    work), logging off and on: the hot-path cost of the sink, independent of wall-clock noise."""
+    cfg = load_config().replace(loop={"clock": "sim", "duration": duration})
+    res = {False: [], True: []}
+    with tempfile.TemporaryDirectory() as d:
+        for i in range(repeat):
+            for log in (False, True):
+                w = SessionWriter(Path(d) / f"cpu{i}.mcap", cfg) if log else None
+                c0 = time.thread_time()
+                r = execute(cfg, None, quiet=True, sink=w)
+                c1 = time.thread_time()
+                if w is not None:
+                    w.close()
+                res[log].append((c1 - c0) / r.counters.ticks * 1e6)
+    return statistics.median(res[False]), statistics.median(res[True])
+
+
+def encoding_cost(path: Path) -> tuple[float, float, float, float]:
+    """µs per message: JSON-encoding a frame, a tick row, a binary struct pack of the same frame,
+    and the mcap library's add_message (what any encoding pays)."""
+    import struct
+    from rig.session.mcapfile import open_writer
+    s = load_session(path, frames=True)
+    frames = s.frames[:20000]
+    t0 = time.perf_counter()
+    payloads = [S.encode_frame(f.timestamp, f.arbitration_id, f.name, f.extended, f.remote, f.error, f.fd, f.brs,
+                               f.esi, f.dlc, f.data) for f in frames]
+    t_json = (time.perf_counter() - t0) / len(frames)
+    packer = struct.Struct("<dIB?8s").pack
+    t0 = time.perf_counter()
+    for f in frames:
+        packer(f.timestamp, f.arbitration_id, f.dlc, f.extended, f.data)
+    t_bin = (time.perf_counter() - t0) / len(frames)
+    cols = {k: v for k, v in s.ticks.items()}
+    n = min(s.n, 20000)
+    t0 = time.perf_counter()
+    S.encode_ticks(cols, 0, n)
+    t_tick = (time.perf_counter() - t0) / n
+    w, ch = open_writer(io.BytesIO())
+    add, c = w.add_message, ch[S.TOPIC_RX]
+    t0 = time.perf_counter()
+    for i, p in enumerate(payloads):
+        add(c, i, p, i, i)
+    w.finish()
+    t_add = (time.perf_counter() - t0) / len(payloads)
+    return t_json * 1e6, t_tick * 1e6, t_bin * 1e6, t_add * 1e6
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--repeat", type=int, default=1, help="off/on pairs")
     ap.add_argument("--keep", type=Path, default=None, help="keep the last logged session here")
+    ap.add_argument("--strict", action="store_true",
+                    help="keep the safety stops (encoder silent, master lost): a loaded machine's run may end early")
+    ap.add_argument("--probe-duration", type=float, default=10.0,
+                    help="length of the extra logged run that measures what a crash would lose")
     args = ap.parse_args()
-    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start")
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start; real clock, "
+          f"embedded simulated device, {args.duration:g} s runs"
+          + ("" if args.strict else " (safety stops relaxed: the timing of whole runs is measured)"))
     tmp = Path(tempfile.mkdtemp(prefix="session-figures-"))
     offs, ons = [], []
     last = None
+    lost: list[float] = []
     for i in range(args.repeat):
         for log in ((False, True) if i % 2 == 0 else (True, False)):
-            t, w, result = one_run(args.duration, log, tmp / f"s{i}.mcap")
+            t, w, result, _ = one_run(args.duration, log, tmp / f"s{i}.mcap", not args.strict)
             (ons if log else offs).append(t)
             print(line(f"logging {'on' if log else 'off'}", t) + f"  [{result.reason}]", flush=True)
             if w is not None:
@@ -108,16 +207,27 @@ def main() -> int:
             print(line(label, {k: statistics.median(r[k] for r in runs) for k in runs[0]}))
     assert last is not None
     size = last.path.stat().st_size
-    msgs = last.frames_written + last._rows + last.events_written
-    s_dur = args.duration
+    msgs = last.frames_written + last.ticks_written + last.events_written
+    s_dur = last.ticks_written * 1e-3          # the data's span (a run a fault ended is shorter)
     print(f"session file: {size / 1e6:.2f} MB for {s_dur:g} s ({size / s_dur / 1e3:.0f} kB/s written), "
-          f"{msgs} messages ({msgs / s_dur:.0f}/s: {last.frames_written} frames, {last._rows} ticks); "
+          f"{msgs} messages ({msgs / s_dur:.0f}/s: {last.frames_written} frames, {last.ticks_written} ticks); "
           f"{size / msgs:.1f} bytes/message after zstd")
     print(f"writer thread: {last.cpu_s:.2f} s CPU for {s_dur:g} s ({last.cpu_s / s_dur * 100:.1f} % of a core, "
           f"{msgs / max(last.cpu_s, 1e-9):.0f} messages per CPU-second), max backlog {last.max_backlog} items, "
           f"dropped {last.dropped}")
+    if args.probe_duration > 0:
+        _, _, _, lost = one_run(args.probe_duration, True, tmp / "probe.mcap", not args.strict, probe_crash=True)
+    if lost:
+        print(f"a crash would lose (file on disk vs the loop's tick, {len(lost)} probes during the runs; the "
+              f"probe reads the whole file, so it also loads the machine): median {statistics.median(lost):.2f} s, "
+              f"max {max(lost):.2f} s of data")
+    cpu_off, cpu_on = loop_cpu_per_tick()
+    print(f"loop thread CPU per tick (lockstep, median of 3 × 10 s): logging off {cpu_off:.1f} µs, on {cpu_on:.1f} µs")
     null_ns, frame_ns, tick_ns = hot_path_cost()
     print(f"hot path: sink.frame() {frame_ns:.0f} ns per call (NullSink {null_ns:.0f} ns), sink.tick() {tick_ns:.0f} ns")
+    j, tk, b, add = encoding_cost(last.path)
+    print(f"writer cost per message: JSON frame {j:.2f} µs, JSON tick row {tk:.2f} µs (a binary struct.pack of a "
+          f"frame: {b:.2f} µs), mcap add_message incl. chunking/zstd {add:.2f} µs")
     t0 = time.perf_counter()
     s = load_session(last.path)
     t_load = time.perf_counter() - t0

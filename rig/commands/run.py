@@ -111,7 +111,7 @@ def close_session(writer: SessionWriter) -> str:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
     size = writer.path.stat().st_size if writer.path.exists() else 0
-    line = (f"session: {writer.path} — {size / 1e6:.2f} MB, {writer._rows} ticks, {writer.frames_written} frames, "
+    line = (f"session: {writer.path} — {size / 1e6:.2f} MB, {writer.ticks_written} ticks, {writer.frames_written} frames, "
             f"{writer.events_written} events (writer {writer.cpu_s:.2f} s CPU, max backlog {writer.max_backlog}, "
             f"dropped {writer.dropped})")
     if writer.error is not None:

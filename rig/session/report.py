@@ -46,6 +46,8 @@ def session_figures(s: Session) -> SessionFigures:
     loop, traj = s.loop, s.trajectory
     T, amp, freq = s.period, float(traj["amplitude"]), float(traj["frequency"])
     t = s.ticks["t"]
+    if len(t) and not np.isfinite(t).all():     # older files: a fault's last row had no time
+        t = np.where(np.isfinite(t), t, s.ticks["k"] * T)
     window = steady_state_slice(t, float(loop["settle_time"]), freq, T)
     cycles = round((window.stop - window.start) * T * freq)
     enc = error_stats(s.ticks["error"], window, amp)

@@ -123,6 +123,15 @@ class SessionWriter:
         self._thread = threading.Thread(target=self._run, name="session-writer")
         self._thread.start()
 
+    @property
+    def ticks_written(self) -> int:
+        return self._rows
+
+    @property
+    def ticks_seen(self) -> int:
+        """Ticks the loop has completed so far (what a status line or a benchmark may read)."""
+        return self._ticks
+
     # -- set-up and end, off the hot path --
     def attach(self, records: TickRecords) -> None:
         """Give the writer the loop's per-tick arrays (read by the writer thread only)."""

@@ -1,7 +1,7 @@
 """Where a run's frames, ticks and events go besides the in-memory records.
 
 The loop calls these from the 1 kHz path, so an implementation must only enqueue and
-return (the MCAP session writer does its I/O on its own thread).
+return (the MCAP session writer does its encoding and I/O in its own process).
 """
 from __future__ import annotations
 

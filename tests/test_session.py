@@ -229,28 +229,59 @@ def _wait_for(predicate, timeout: float = 60.0) -> None:
 
 
 def _rig_subprocess(out: Path, duration: float) -> subprocess.Popen:
+    """`rig run` in its own process group (as a shell job), so signals can go to the whole group."""
     env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     return subprocess.Popen([sys.executable, "-m", "rig.cli", "run", "--clock", "sim", "--duration", str(duration),
                              "--sensing", "zoh", "--quiet", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=out.parent)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=out.parent,
+                            start_new_session=True)
 
 
-def test_session_of_a_killed_process_stays_readable(tmp_path) -> None:
-    out = tmp_path / "killed.mcap"
-    proc = _rig_subprocess(out, 600.0)
-    try:
-        _wait_for(lambda: out.exists() and out.stat().st_size > 400_000)   # some chunks are on disk
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        proc.kill()
-    s = load_session(out)
-    assert not s.complete and s.result is None and s.n > 500
-    # what was read is the killed run's true beginning: a lockstep run is deterministic
+def _is_prefix_of_a_rerun(s) -> None:
+    """What was read is the killed run's true beginning: a lockstep run is deterministic."""
     cfg = lockstep_config(duration=s.n * 1e-3, scheme="zoh")
     again = execute(cfg, None, quiet=True)
     for name in ("theta_d", "theta_raw", "sensed", "v_a", "error"):
         assert np.array_equal(s.ticks[name], again.records[name][:s.n], equal_nan=True), name
+
+
+def _finished(path: Path) -> bool:
+    with open(path, "rb") as f:
+        f.seek(-8, os.SEEK_END)
+        return f.read(8) == b"\x89MCAP0\r\n"
+
+
+def test_writer_process_finishes_the_file_of_a_killed_rig(tmp_path) -> None:
+    out = tmp_path / "killed.mcap"
+    proc = _rig_subprocess(out, 600.0)
+    try:
+        _wait_for(lambda: out.exists() and out.stat().st_size > 400_000)   # some chunks are on disk
+        proc.send_signal(signal.SIGKILL)                                   # the rig only, not its writer
+        proc.wait(timeout=30)
+        _wait_for(lambda: _finished(out))          # the orphaned writer process drains and finishes
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+    s = load_session(out)
+    assert s.complete and s.tear is None and s.n > 500
+    assert s.result["reason"].startswith("unknown: the rig process ended")
+    _is_prefix_of_a_rerun(s)
+
+
+def test_session_of_a_killed_process_group_stays_readable(tmp_path) -> None:
+    out = tmp_path / "torn.mcap"
+    proc = _rig_subprocess(out, 600.0)
+    try:
+        _wait_for(lambda: out.exists() and out.stat().st_size > 400_000)
+        os.killpg(proc.pid, signal.SIGKILL)                                # rig and writer alike
+        proc.wait(timeout=30)
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    s = load_session(out)
+    assert not s.complete and s.tear and s.result is None and s.n > 500
+    _is_prefix_of_a_rerun(s)
 
 
 def test_ctrl_c_finishes_the_file(tmp_path) -> None:
@@ -258,10 +289,13 @@ def test_ctrl_c_finishes_the_file(tmp_path) -> None:
     proc = _rig_subprocess(out, 600.0)
     try:
         _wait_for(lambda: out.exists() and out.stat().st_size > 200_000)
-        proc.send_signal(signal.SIGINT)
+        os.killpg(proc.pid, signal.SIGINT)         # what a terminal's Ctrl-C does: the whole group
         stdout, _ = proc.communicate(timeout=60)
     finally:
-        proc.kill()
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
     assert proc.returncode == EXIT_INTERRUPTED
     assert b"interrupted (Ctrl-C)" in stdout and b"session: " in stdout
     s = load_session(out)

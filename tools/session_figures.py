@@ -2,7 +2,7 @@
 logging on and off, the hot-path cost of the sink calls, and the time to report a session.
 
     python tools/session_figures.py                 # 60 s real-clock sessions, off/on once
-    python tools/session_figures.py --duration 20 --repeat 3
+    python tools/session_figures.py --duration 5 --repeat 10 --file-duration 60
 
 Real-clock timing depends on the machine's load (the load average is printed with the
 figures); runs alternate off/on so a load change hits both alike. Not a test: it prints.
@@ -184,6 +184,9 @@ def main() -> int:
     ap.add_argument("--keep", type=Path, default=None, help="keep the last logged session here")
     ap.add_argument("--strict", action="store_true",
                     help="keep the safety stops (encoder silent, master lost): a loaded machine's run may end early")
+    ap.add_argument("--file-duration", type=float, default=None, metavar="S",
+                    help="one more logged run of S s for the file/write-rate/report figures "
+                         "(default: the last timing run's file)")
     ap.add_argument("--probe-duration", type=float, default=10.0,
                     help="length of the extra logged run that measures what a crash would lose")
     args = ap.parse_args()
@@ -205,6 +208,9 @@ def main() -> int:
     for label, runs in (("off (median)", offs), ("on (median)", ons)):
         if len(runs) > 1:
             print(line(label, {k: statistics.median(r[k] for r in runs) for k in runs[0]}))
+    if args.file_duration:
+        _, last, result, _ = one_run(args.file_duration, True, tmp / "file.mcap", not args.strict)
+        print(f"file run: {args.file_duration:g} s logged, {result.reason}")
     assert last is not None
     size = last.path.stat().st_size
     msgs = last.frames_written + last.ticks_written + last.events_written
@@ -212,9 +218,10 @@ def main() -> int:
     print(f"session file: {size / 1e6:.2f} MB for {s_dur:g} s ({size / s_dur / 1e3:.0f} kB/s written), "
           f"{msgs} messages ({msgs / s_dur:.0f}/s: {last.frames_written} frames, {last.ticks_written} ticks); "
           f"{size / msgs:.1f} bytes/message after zstd")
-    print(f"writer thread: {last.cpu_s:.2f} s CPU for {s_dur:g} s ({last.cpu_s / s_dur * 100:.1f} % of a core, "
-          f"{msgs / max(last.cpu_s, 1e-9):.0f} messages per CPU-second), max backlog {last.max_backlog} items, "
-          f"dropped {last.dropped}")
+    print(f"writer process: {last.cpu_s:.2f} s CPU for {s_dur:g} s ({last.cpu_s / s_dur * 100:.1f} % of a core, "
+          f"{msgs / max(last.cpu_s, 1e-9):.0f} messages per CPU-second); feeder thread in the rig process "
+          f"{last.feeder_cpu_s:.2f} s CPU ({last.feeder_cpu_s / s_dur * 100:.1f} %); max backlog {last.max_backlog} "
+          f"items, dropped {last.dropped}")
     if args.probe_duration > 0:
         _, _, _, lost = one_run(args.probe_duration, True, tmp / "probe.mcap", not args.strict, probe_crash=True)
     if lost:

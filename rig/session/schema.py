@@ -108,8 +108,9 @@ def decode_frame(payload: bytes) -> dict[str, Any]:
 _TICK_TEMPLATE = "{" + ",".join(f'"{k}":%s' for k in TICK_KEYS) + "}"
 
 
-def encode_ticks(columns: dict[str, Any], start: int, stop: int) -> list[bytes]:
-    """JSON messages for rows start..stop-1 of the records' columns (numpy arrays); k = row."""
+def encode_ticks(columns: dict[str, Any], start: int, stop: int, first_k: int | None = None) -> list[bytes]:
+    """JSON messages for rows start..stop-1 of the columns (numpy arrays); k = row + first_k − start
+    (by default k = row)."""
     cols = []
     for name, dtype in TICK_FIELDS.items():
         values = columns[name][start:stop].tolist()
@@ -117,7 +118,8 @@ def encode_ticks(columns: dict[str, Any], start: int, stop: int) -> list[bytes]:
             cols.append(["null" if v != v or v in (math.inf, -math.inf) else repr(v) for v in values])
         else:
             cols.append([str(int(v)) for v in values])
-    ks = [str(k) for k in range(start, stop)]
+    k0 = start if first_k is None else first_k
+    ks = [str(k) for k in range(k0, k0 + (stop - start))]
     template = _TICK_TEMPLATE
     return [(template % row).encode() for row in zip(ks, *cols)]
 

@@ -1,16 +1,21 @@
-"""SessionWriter: the MCAP session log, a SessionSink whose I/O runs on its own thread.
+"""SessionWriter: the MCAP session log, a SessionSink that keeps all the work off the hot path.
 
 The 1 kHz loop calls frame()/tick()/event(); each is an append to a deque (frames copy the
-fields of the reused driver Message objects) or an integer store. The writer thread wakes
-every ``poll`` s, drains the deque, encodes the tick rows straight from the loop's
-TickRecords (a row is final a few ticks after it was written, when its late status/truth
-frames are in) and closes an MCAP chunk every ``flush_interval`` s (or 64 KiB), so a
-killed process loses at most that much plus one poll. close() drains everything, adds the
-run's result and finishes the file (summary, indexes, footer).
+fields of the reused driver Message objects) or an integer store. A feeder thread wakes
+every ``poll`` s, takes what the deque holds plus the tick rows that are final (a row is
+final a few ticks after it was written, when its late status/truth frames are in), and
+sends them, pickled, to the writer process (writer_proc.py), which encodes JSON, builds
+zstd MCAP chunks (64 KiB, or every ``flush_interval`` s) and writes the file.
 
-Python threads share one interpreter lock: a writer that encoded for milliseconds at a
-stretch would delay the loop thread by as much. So the writer works in bursts of at most
-BURST_S and then sleeps YIELD_S (zstd compression and file writes release the lock).
+Why a process: Python threads share one interpreter lock, and measured on a busy 2-core
+machine a writer *thread* (bursts capped at 0.3 ms) tripled the loop's missed deadlines,
+while a separate process using the same CPU did not change them. The feeder holds the
+lock only to pop and pickle (C code, ~0.1 ms per 20 ms batch).
+
+If the rig process dies, the writer process sees the pipe close and finishes the file
+with everything it received (at most one poll is lost); if both die, the file is torn but
+readable up to its last complete chunk. close() drains everything, adds the run's result
+and finishes the file (summary, indexes, footer).
 
 Log times: in ``real`` clock mode the wall clock (frames: when the rig sent/received them;
 ticks: their SYNC); in lockstep (``sim``) the simulated timeline start + k·T, so Foxglove
@@ -27,7 +32,7 @@ import sys
 import threading
 import time
 from collections import deque
-from importlib import metadata as importlib_metadata
+from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -36,17 +41,30 @@ import can
 from ..config import CONFIG_FILES, RigConfig
 from ..records import TickRecords
 from . import schema as S
-from .mcapfile import CHUNK_SIZE, library_id, open_writer
+from .mcapfile import CHUNK_SIZE, library_id
 
 if TYPE_CHECKING:
     from ..loop import RunResult
 
 TICK_LAG = 5               # rows this many ticks behind the loop are final (their status/truth frames are in)
-BURST_S = 0.0003           # the writer holds the interpreter (GIL) at most this long at a stretch ...
-YIELD_S = 0.0001           # ... then sleeps this long, so the loop thread never waits on it for more
-TICK_BLOCK = 64            # rows encoded per step
-_EVENT = 2                 # queue tag of events (frames are tagged with tx: True/False)
+_EVENT = 2                 # queue tag of events (frames are tagged with tx: True/False); = writer_proc.EVENT
 _REPO = Path(__file__).resolve().parents[2]
+_START_TIMEOUT_S = 60.0
+
+
+def _start_writer_process() -> tuple[subprocess.Popen, Connection]:
+    """``python -m rig.session.writer_proc`` on one end of a socket pair (a plain subprocess, not
+    multiprocessing's spawn, which would re-run the caller's main script in the child)."""
+    ours, theirs = socket.socketpair()
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(_REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "rig.session.writer_proc", str(theirs.fileno())],
+                                pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                env=env, close_fds=True)
+    finally:
+        theirs.close()
+    return proc, Connection(ours.detach())
 
 
 def software_version() -> dict[str, str]:
@@ -79,48 +97,57 @@ class SessionWriter:
                  chunk_size: int = CHUNK_SIZE) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        open(self.path, "wb").close()             # fail here, in the caller, if it cannot be written
         c = cfg.control
-        self.clock = c.loop.clock
-        self.period_ns = round(c.loop.period * 1e9)
-        self.flush_interval, self.poll = flush_interval, poll
-        self._name_of = {codec.cob_id: name for name, codec in cfg.layout.codecs.items()}.get
-        self._sync_id = cfg.layout.sync.cob_id
-        self._file = open(self.path, "wb")
-        self._mcap, self._ch = open_writer(self._file, chunk_size)
+        self.poll = poll
         self.start_ns = time.time_ns()
         start = _dt.datetime.fromtimestamp(self.start_ns / 1e9, _dt.timezone.utc)
-        self._mcap.add_metadata(S.META_SESSION, {
-            "format": S.FORMAT, "format_version": S.FORMAT_VERSION,
-            "scheme": c.sensing.scheme, "clock": self.clock, "period": repr(c.loop.period),
-            "duration": repr(c.loop.duration), "iface": iface or "embedded",
-            "start_time": start.isoformat(), "start_ns": str(self.start_ns),
-            "host": socket.gethostname(), "platform": platform.platform(),
-            "software": S.to_json(software_version()), "argv": S.to_json(argv if argv is not None else sys.argv),
-            "overrides": S.to_json(overrides or {}), "config_dir": str(cfg.config_dir),
-        })
-        self._mcap.add_metadata(S.META_CONFIG, {"resolved": S.to_json(cfg.resolved())})
-        for name in CONFIG_FILES:
-            if name in cfg.files:
-                self._mcap.add_attachment(self.start_ns, self.start_ns, f"configs/{name}", "application/yaml",
-                                          cfg.files[name].encode("utf-8"))
+        metadata = {
+            S.META_SESSION: {
+                "format": S.FORMAT, "format_version": S.FORMAT_VERSION,
+                "scheme": c.sensing.scheme, "clock": c.loop.clock, "period": repr(c.loop.period),
+                "duration": repr(c.loop.duration), "iface": iface or "embedded",
+                "start_time": start.isoformat(), "start_ns": str(self.start_ns),
+                "host": socket.gethostname(), "platform": platform.platform(),
+                "software": S.to_json(software_version()),
+                "argv": S.to_json(argv if argv is not None else sys.argv),
+                "overrides": S.to_json(overrides or {}), "config_dir": str(cfg.config_dir)},
+            S.META_CONFIG: {"resolved": S.to_json(cfg.resolved())},
+        }
+        setup = {"chunk_size": chunk_size, "flush_interval": flush_interval, "clock": c.loop.clock,
+                 "start_ns": self.start_ns, "period_ns": round(c.loop.period * 1e9),
+                 "names": {codec.cob_id: name for name, codec in cfg.layout.codecs.items()},
+                 "sync_id": cfg.layout.sync.cob_id, "metadata": metadata,
+                 "attachments": {f"configs/{n}": ("application/yaml", cfg.files[n].encode("utf-8"))
+                                 for n in CONFIG_FILES if n in cfg.files}}
+        self._proc, self._conn = _start_writer_process()
+        try:
+            self._conn.send((str(self.path), setup))
+            if not self._conn.poll(_START_TIMEOUT_S):
+                raise OSError(f"session writer process did not start in {_START_TIMEOUT_S:g} s")
+            kind, info = self._conn.recv()
+        except (OSError, EOFError) as exc:
+            self._proc.kill()
+            self._proc.wait()
+            raise OSError(f"session writer process failed to start: {exc}") from None
+        if kind != "ready":
+            self._proc.wait()
+            raise OSError(info)
         # hot-path state
         self._q: deque = deque()
         self._max = max_backlog
         self._ticks = 0
         self.dropped = 0
-        # writer-thread state
+        # feeder state and the writer's figures (filled in by close())
         self._records: TickRecords | None = None
-        self._sync_ns: dict[int, int] = {}
         self._rows = 0
-        self._seq = dict.fromkeys(self._ch.values(), 0)
         self.frames_written = self.events_written = self.max_backlog = 0
-        self.cpu_s = 0.0
-        self.error: BaseException | None = None
+        self.cpu_s = self.feeder_cpu_s = 0.0
+        self.error: str | None = None
         self._result: dict[str, Any] | None = None
         self._stop = threading.Event()
-        self._burst_end = 0.0
         self._closed = False
-        self._thread = threading.Thread(target=self._run, name="session-writer")
+        self._thread = threading.Thread(target=self._feed, name="session-feeder")
         self._thread.start()
 
     @property
@@ -134,7 +161,7 @@ class SessionWriter:
 
     # -- set-up and end, off the hot path --
     def attach(self, records: TickRecords) -> None:
-        """Give the writer the loop's per-tick arrays (read by the writer thread only)."""
+        """Give the writer the loop's per-tick arrays (read by the feeder thread only)."""
         self._records = records
 
     def set_result(self, result: "RunResult") -> None:
@@ -176,106 +203,44 @@ class SessionWriter:
             return
         self._q.append((_EVENT, time.time(), t, kind, data, self._ticks))
 
-    # -- the writer thread --
-    def _run(self) -> None:
+    # -- the feeder thread --
+    def _batch(self, final: bool) -> tuple:
+        q = self._q
+        self.max_backlog = max(self.max_backlog, len(q))
+        popleft = q.popleft
+        items = [popleft() for _ in range(len(q))]
+        rec, columns, first = self._records, None, self._rows
+        if rec is not None:
+            stop = rec.n if final else min(self._ticks - TICK_LAG, rec.capacity)
+            if stop > first:
+                columns = {name: col[first:stop].copy() for name, col in rec.columns.items()}
+                self._rows = stop
+        return ("batch", items, first, columns)
+
+    def _feed(self) -> None:
         cpu0 = time.thread_time()
-        last_flush = time.monotonic()
         main = threading.main_thread()
+        conn = self._conn
         try:
             while True:
                 # a main thread that ended without close() (an uncaught error) still gets its file finished
                 stopping = self._stop.wait(self.poll) or not main.is_alive()
-                self._drain()
-                self._write_ticks(final=stopping)
+                batch = self._batch(final=stopping)
+                if batch[1] or batch[3] is not None:
+                    conn.send(batch)
                 if stopping:
                     break
-                now = time.monotonic()
-                if now - last_flush >= self.flush_interval:
-                    self._mcap.flush()
-                    last_flush = now
-        except BaseException as exc:     # disk full, ...: stop logging, never disturb the loop
-            self.error = exc
+            self.feeder_cpu_s = time.thread_time() - cpu0
+            conn.send(("close", self._result, {"dropped": str(self.dropped), "max_backlog": str(self.max_backlog),
+                                               "feeder_cpu_s": f"{self.feeder_cpu_s:.3f}"}))
+            _, stats = conn.recv()
+            self.frames_written = int(stats["frames"])
+            self.events_written = int(stats["events"])
+            self.cpu_s = float(stats["writer_cpu_s"])
+            self.error = stats["writer_error"] or None
+        except (OSError, EOFError, ValueError) as exc:   # the writer process died: stop logging
+            self.error = f"session writer process lost: {exc!r}"
             self._max = 0
         finally:
-            self.cpu_s = time.thread_time() - cpu0
-            self._finish()
-
-    def _log_ns(self, wall: float, k: int) -> int:
-        return round(wall * 1e9) if self.clock == "real" else self.start_ns + k * self.period_ns
-
-    def _pace(self) -> None:
-        """Between units of work: past the burst budget, sleep so the loop thread can run."""
-        if time.perf_counter() > self._burst_end:
-            time.sleep(YIELD_S)
-            self._burst_end = time.perf_counter() + BURST_S
-
-    def _drain(self) -> None:
-        self._burst_end = time.perf_counter() + BURST_S
-        q, add, pace = self._q, self._mcap.add_message, self._pace
-        n = 0
-        self.max_backlog = max(self.max_backlog, len(q))
-        ch_tx, ch_rx, ch_ev = self._ch[S.TOPIC_TX], self._ch[S.TOPIC_RX], self._ch[S.TOPIC_EVENT]
-        seq, name_of, sync_id, encode_frame = self._seq, self._name_of, self._sync_id, S.encode_frame
-        real = self.clock == "real"
-        while q:
-            n += 1
-            if not n & 15:
-                pace()
-            item = q.popleft()
-            tag = item[0]
-            if tag is _EVENT:
-                _, wall, t, kind, data, k = item
-                log = round(wall * 1e9) if real else self.start_ns + round(t * 1e9)
-                seq[ch_ev] += 1
-                add(ch_ev, log, S.encode_event(t, kind, data), log, seq[ch_ev])
-                self.events_written += 1
-                continue
-            tx, wall, ts, cob, ext, rtr, err, fd, brs, esi, dlc, data, k = item
-            log = round(wall * 1e9) if real else self.start_ns + k * self.period_ns
-            if tx and cob == sync_id and not ext:
-                self._sync_ns[k] = log
-            ch = ch_tx if tx else ch_rx
-            seq[ch] += 1
-            add(ch, log, encode_frame(ts, cob, None if ext else name_of(cob), ext, rtr, err, fd, brs, esi, dlc,
-                                      data), log, seq[ch])
-            self.frames_written += 1
-
-    def _write_ticks(self, final: bool) -> None:
-        rec = self._records
-        if rec is None:
-            return
-        stop = rec.n if final else min(self._ticks - TICK_LAG, rec.capacity)
-        if stop <= self._rows:
-            return
-        ch = self._ch[S.TOPIC_TICK]
-        add, sync_ns = self._mcap.add_message, self._sync_ns
-        base, period = self.start_ns, self.period_ns
-        real = self.clock == "real"
-        for first in range(self._rows, stop, TICK_BLOCK):
-            last = min(first + TICK_BLOCK, stop)
-            for k, payload in enumerate(S.encode_ticks(rec.columns, first, last), start=first):
-                log = sync_ns.pop(k, None) if real else None
-                if log is None:
-                    log = base + k * period
-                add(ch, log, payload, log, k + 1)
-            self._rows = last
-            self._pace()
-
-    def _finish(self) -> None:
-        try:
-            stats = {"frames": str(self.frames_written), "ticks": str(self._rows),
-                     "events": str(self.events_written), "dropped": str(self.dropped),
-                     "max_backlog": str(self.max_backlog), "writer_cpu_s": f"{self.cpu_s:.3f}",
-                     "writer_error": "" if self.error is None else repr(self.error)}
-            self._mcap.add_metadata(S.META_RESULT, {**(self._result or {"reason": "unknown (no result recorded)"}),
-                                                    **stats})
-            self._mcap.finish()
-        except BaseException as exc:
-            self.error = self.error or exc
-        finally:
-            try:
-                self._file.flush()
-                os.fsync(self._file.fileno())
-            except OSError:
-                pass
-            self._file.close()
+            conn.close()
+            self._proc.wait()

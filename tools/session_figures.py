@@ -75,6 +75,7 @@ def bench_config(duration: float, tolerant: bool):
         # distribution is measured (the safety stops would end it at the first long stall)
         loop["max_missed_in_row"] = 10 ** 9
         cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, master_timeout_ms=1e9))
+        return cfg.replace(loop=loop, safety={"angle_limit": 1e9}), {"loop": loop, "safety": {"angle_limit": 1e9}}
     return cfg.replace(loop=loop), {"loop": loop}
 
 

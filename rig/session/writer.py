@@ -47,6 +47,8 @@ if TYPE_CHECKING:
     from ..loop import RunResult
 
 TICK_LAG = 5               # rows this many ticks behind the loop are final (their status/truth frames are in)
+FEED_ITEMS = 256           # the feeder pops and pickles at most this many items (~0.1 ms) ...
+FEED_PAUSE_S = 0.0002      # ... then sleeps, so it never holds the loop's interpreter lock for long
 _EVENT = 2                 # queue tag of events (frames are tagged with tx: True/False); = writer_proc.EVENT
 _REPO = Path(__file__).resolve().parents[2]
 _START_TIMEOUT_S = 60.0
@@ -204,18 +206,26 @@ class SessionWriter:
         self._q.append((_EVENT, time.time(), t, kind, data, self._ticks))
 
     # -- the feeder thread --
-    def _batch(self, final: bool) -> tuple:
-        q = self._q
+    def _send_batches(self, final: bool) -> None:
+        """What the deque holds and the final tick rows, in pieces of FEED_ITEMS items/rows."""
+        q, send = self._q, self._conn.send
         self.max_backlog = max(self.max_backlog, len(q))
         popleft = q.popleft
-        items = [popleft() for _ in range(len(q))]
-        rec, columns, first = self._records, None, self._rows
+        rec = self._records
+        stop = self._rows
         if rec is not None:
-            stop = rec.n if final else min(self._ticks - TICK_LAG, rec.capacity)
-            if stop > first:
-                columns = {name: col[first:stop].copy() for name, col in rec.columns.items()}
-                self._rows = stop
-        return ("batch", items, first, columns)
+            stop = rec.n if final else max(self._rows, min(self._ticks - TICK_LAG, rec.capacity))
+        pending = len(q)      # what arrives meanwhile waits for the next round (keeps frames before rows)
+        while pending or self._rows < stop:
+            items = [popleft() for _ in range(min(pending, FEED_ITEMS))]
+            pending -= len(items)
+            columns, first = None, self._rows
+            if not pending and first < stop:
+                last = min(stop, first + FEED_ITEMS)
+                columns = {name: col[first:last].copy() for name, col in rec.columns.items()}
+                self._rows = last
+            send(("batch", items, first, columns))
+            time.sleep(FEED_PAUSE_S)
 
     def _feed(self) -> None:
         cpu0 = time.thread_time()
@@ -225,9 +235,7 @@ class SessionWriter:
             while True:
                 # a main thread that ended without close() (an uncaught error) still gets its file finished
                 stopping = self._stop.wait(self.poll) or not main.is_alive()
-                batch = self._batch(final=stopping)
-                if batch[1] or batch[3] is not None:
-                    conn.send(batch)
+                self._send_batches(final=stopping)
                 if stopping:
                     break
             self.feeder_cpu_s = time.thread_time() - cpu0

@@ -252,7 +252,7 @@ class ControlLoop:
                 col_missed[k] = 1
                 if counters.missed_in_row >= max_missed:
                     counters.ticks = k + 1
-                    col_t[k], col_thd[k], col_err[k] = t, th_d, math.nan
+                    col_t[k], col_thd[k] = t, th_d      # the row of the stop has its time
                     raise StopRun(f"encoder silent for {counters.missed_in_row} ticks in a row "
                                   f"(max_missed_in_row={max_missed})")
                 # hold the course: extrapolate the last two samples (FOH prediction)

@@ -237,6 +237,15 @@ def _rig_subprocess(out: Path, duration: float) -> subprocess.Popen:
                             start_new_session=True)
 
 
+def _kill_group(proc: subprocess.Popen) -> None:
+    """Leave nothing running (the group may already be gone)."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    proc.wait(timeout=30)
+
+
 def _is_prefix_of_a_rerun(s) -> None:
     """What was read is the killed run's true beginning: a lockstep run is deterministic."""
     cfg = lockstep_config(duration=s.n * 1e-3, scheme="zoh")
@@ -260,7 +269,7 @@ def test_writer_process_finishes_the_file_of_a_killed_rig(tmp_path) -> None:
         proc.wait(timeout=30)
         _wait_for(lambda: _finished(out))          # the orphaned writer process drains and finishes
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)
+        _kill_group(proc)
     s = load_session(out)
     assert s.complete and s.tear is None and s.n > 500
     assert s.result["reason"].startswith("unknown: the rig process ended")
@@ -275,10 +284,7 @@ def test_session_of_a_killed_process_group_stays_readable(tmp_path) -> None:
         os.killpg(proc.pid, signal.SIGKILL)                                # rig and writer alike
         proc.wait(timeout=30)
     finally:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        _kill_group(proc)
     s = load_session(out)
     assert not s.complete and s.tear and s.result is None and s.n > 500
     _is_prefix_of_a_rerun(s)
@@ -292,10 +298,7 @@ def test_ctrl_c_finishes_the_file(tmp_path) -> None:
         os.killpg(proc.pid, signal.SIGINT)         # what a terminal's Ctrl-C does: the whole group
         stdout, _ = proc.communicate(timeout=60)
     finally:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        _kill_group(proc)
     assert proc.returncode == EXIT_INTERRUPTED
     assert b"interrupted (Ctrl-C)" in stdout and b"session: " in stdout
     s = load_session(out)

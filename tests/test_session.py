@@ -305,3 +305,44 @@ def test_ctrl_c_finishes_the_file(tmp_path) -> None:
     assert s.complete and s.tear is None
     assert s.result["reason"] == "interrupted (Ctrl-C)" and int(s.result["ticks"]) == s.n > 0
     assert s.events[-1]["kind"] == "stop"
+
+
+def test_frame_ring_wraps_in_order_and_counts_what_it_drops(tmp_path) -> None:
+    from rig.config import load_config
+    cfg = load_config().replace(loop={"clock": "real", "duration": 0.1})    # real clock: a full ring drops
+    w = SessionWriter(tmp_path / "ring.mcap", cfg, poll=3600.0, ring_frames=8)   # the feeder stays asleep
+    try:
+        def push(ids):
+            for i in ids:
+                w.frame(can.Message(arbitration_id=i, data=bytes([i % 256] * (i % 9)), is_extended_id=i > 0x7FF,
+                                    is_remote_frame=False, timestamp=float(i)), tx=bool(i % 2))
+
+        def take():
+            recs = list(S.FRAME_RECORD.iter_unpack(w._take_frames(w._head, 1 << 30)))
+            # a received frame keeps its bus timestamp; a sent one is stamped with the send time
+            return [(cob, bool(flags & S.F_TX), bool(flags & S.F_EXT), data[:n], None if flags & S.F_TX else ts)
+                    for _, ts, cob, flags, _, n, _, data in recs]
+
+        def expect(ids):
+            return [(i, bool(i % 2), i > 0x7FF, bytes([i % 256] * (i % 9)), None if i % 2 else float(i))
+                    for i in ids]
+        push(range(1, 6))
+        assert take() == expect(range(1, 6))
+        push(range(6, 12))                                  # wraps around the end of the ring
+        assert take() == expect(range(6, 12))
+        push([0x1234567, 0x10, 0x20])
+        assert take() == expect([0x1234567, 0x10, 0x20]) and w.dropped == 0
+        push(range(100, 109))                               # one more than the ring holds
+        assert w.dropped == 1 and take() == expect(range(100, 108))
+    finally:
+        w.close()
+
+
+def test_lockstep_waits_for_a_full_ring_and_loses_nothing(tmp_path) -> None:
+    # an 8-frame ring is full within every tick: the lockstep loop waits for the feeder each time
+    cfg, result, frames = record_session(tmp_path / "tiny.mcap", duration=0.3, ring_frames=8, poll=0.001)
+    s = load_session(tmp_path / "tiny.mcap", frames=True)
+    assert s.result["dropped"] == "0" and s.n == 300
+    assert [(f.tx, f.arbitration_id, f.data) for f in s.frames] == frames
+    for name in TICK_FIELDS:
+        assert np.array_equal(s.ticks[name], result.records[name], equal_nan=True), name

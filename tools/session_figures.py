@@ -105,13 +105,13 @@ def line(label: str, t: dict) -> str:
 
 
 def hot_path_cost(n: int = 200_000) -> tuple[float, float, float]:
-    """ns per frame() call: NullSink vs SessionWriter, and per tick(): the enqueue alone (the writer
+    """ns per frame() call: NullSink vs SessionWriter, and per tick(): the store alone (the feeder
     thread is kept asleep meanwhile, or its draining would be timed too)."""
-    cfg = load_config().replace(loop={"clock": "sim", "duration": 1.0})
+    cfg = load_config().replace(loop={"clock": "real", "duration": 1.0})
     msg = can.Message(arbitration_id=0x220, is_extended_id=False, data=bytearray(4))
     null = NullSink()
     with tempfile.TemporaryDirectory() as d:
-        w = SessionWriter(Path(d) / "hot.mcap", cfg, poll=3600.0)
+        w = SessionWriter(Path(d) / "hot.mcap", cfg, poll=3600.0, ring_frames=1 << 18)
         try:
             res = []
             for sink in (null, w):
@@ -127,24 +127,6 @@ def hot_path_cost(n: int = 200_000) -> tuple[float, float, float]:
         finally:
             w.close()
     return res[0], res[1], res[2]
-
-
-def loop_cpu_per_tick(duration: float = 10.0, repeat: int = 3) -> tuple[float, float]:
-    """µs of the loop thread's CPU per tick in lockstep (no pacer spin, so it is the tick's own
-    work), logging off and on: the hot-path cost of the sink, independent of wall-clock noise."""
-    cfg = load_config().replace(loop={"clock": "sim", "duration": duration})
-    res = {False: [], True: []}
-    with tempfile.TemporaryDirectory() as d:
-        for i in range(repeat):
-            for log in (False, True):
-                w = SessionWriter(Path(d) / f"cpu{i}.mcap", cfg) if log else None
-                c0 = time.thread_time()
-                r = execute(cfg, None, quiet=True, sink=w)
-                c1 = time.thread_time()
-                if w is not None:
-                    w.close()
-                res[log].append((c1 - c0) / r.counters.ticks * 1e6)
-    return statistics.median(res[False]), statistics.median(res[True])
 
 
 def encoding_cost(path: Path) -> tuple[float, float, float, float]:
@@ -229,8 +211,6 @@ def main() -> int:
         print(f"a crash would lose (file on disk vs the loop's tick, {len(lost)} probes during the runs; the "
               f"probe reads the whole file, so it also loads the machine): median {statistics.median(lost):.2f} s, "
               f"max {max(lost):.2f} s of data")
-    cpu_off, cpu_on = loop_cpu_per_tick()
-    print(f"loop thread CPU per tick (lockstep, median of 3 × 10 s): logging off {cpu_off:.1f} µs, on {cpu_on:.1f} µs")
     null_ns, frame_ns, tick_ns = hot_path_cost()
     print(f"hot path: sink.frame() {frame_ns:.0f} ns per call (NullSink {null_ns:.0f} ns), sink.tick() {tick_ns:.0f} ns")
     j, tk, b, add = encoding_cost(last.path)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from typing import Any
 
 from ..records import TICK_FIELDS
@@ -28,6 +29,12 @@ FRAME_TOPICS = (TOPIC_TX, TOPIC_RX)
 META_SESSION = "session"     # scheme, clock, host, versions, start time, overrides
 META_CONFIG = "config"       # the fully resolved configuration (JSON)
 META_RESULT = "result"       # written at the end: reason, exit code, counters, writer statistics
+
+# A frame as the hot path stores it (SessionWriter's ring buffer, then the pipe to the writer
+# process): rig wall time, bus timestamp, id, flags (bit 0 extended, 1 remote, 2 error, 3 FD,
+# 4 bitrate switch, 5 error state indicator, 6 sent by the rig), dlc, data length, tick, data.
+FRAME_RECORD = struct.Struct("<ddIBBBI64s")
+F_EXT, F_RTR, F_ERR, F_FD, F_BRS, F_ESI, F_TX = (1 << i for i in range(7))
 
 FRAME_FIELDS = ("timestamp", "id", "name", "extended", "remote", "error", "fd", "brs", "esi", "dlc", "data")
 TICK_KEYS = ("k",) + tuple(TICK_FIELDS)

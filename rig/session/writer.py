@@ -2,18 +2,20 @@
 
 The 1 kHz loop calls frame()/tick()/event(); each is an append to a deque (frames copy the
 fields of the reused driver Message objects) or an integer store. A feeder thread wakes
-every ``poll`` s, takes what the deque holds plus the tick rows that are final (a row is
+every ``poll`` s, takes the frames from a preallocated ring and the tick rows that are final (a row is
 final a few ticks after it was written, when its late status/truth frames are in), and
 sends them, pickled, to the writer process (writer_proc.py), which encodes JSON, builds
 zstd MCAP chunks (64 KiB, or every ``flush_interval`` s) and writes the file.
 
 Why a process: Python threads share one interpreter lock, and measured on a busy 2-core
 machine a writer *thread* (bursts capped at 0.3 ms) tripled the loop's missed deadlines,
-while a separate process using the same CPU did not change them. The feeder holds the
-lock only to pop and pickle (C code, ~0.1 ms per 20 ms batch).
+while a separate process using the same CPU did not change them. In real-clock sessions
+the writer process runs at SCHED_IDLE priority (it has slack; the loop and the simulated
+device have deadlines). The feeder holds the lock only to copy the ring and tick rows
+(C code, tens of µs per 50 ms).
 
 If the rig process dies, the writer process sees the pipe close and finishes the file
-with everything it received (at most one poll is lost); if both die, the file is torn but
+with everything it received (at most one poll, 50 ms, is lost); if both die, the file is torn but
 readable up to its last complete chunk. close() drains everything, adds the run's result
 and finishes the file (summary, indexes, footer).
 
@@ -47,9 +49,11 @@ if TYPE_CHECKING:
     from ..loop import RunResult
 
 TICK_LAG = 5               # rows this many ticks behind the loop are final (their status/truth frames are in)
-FEED_ITEMS = 256           # the feeder pops and pickles at most this many items (~0.1 ms) ...
-FEED_PAUSE_S = 0.0002      # ... then sleeps, so it never holds the loop's interpreter lock for long
-_EVENT = 2                 # queue tag of events (frames are tagged with tx: True/False); = writer_proc.EVENT
+RING_FRAMES = 1 << 18      # frames the ring holds (24 MB: ~50 s of real-clock traffic if the idle-priority
+                           # writer gets no CPU at all; past that frames are dropped and counted)
+FEED_FRAMES = 4096         # the feeder sends at most this many frames / tick rows at a time ...
+FEED_PAUSE_S = 0.0002      # ... and sleeps between such pieces, so it never holds the interpreter lock long
+FULL_WAIT_S = 0.0005       # lockstep only: a full ring makes the loop wait (no deadlines, and no gaps)
 _REPO = Path(__file__).resolve().parents[2]
 _START_TIMEOUT_S = 60.0
 
@@ -95,7 +99,7 @@ class SessionWriter:
 
     def __init__(self, path: Path | str, cfg: RigConfig, *, iface: str | None = None,
                  overrides: dict[str, dict[str, Any]] | None = None, argv: list[str] | None = None,
-                 flush_interval: float = 0.25, poll: float = 0.02, max_backlog: int = 4_000_000,
+                 flush_interval: float = 0.25, poll: float = 0.05, ring_frames: int = RING_FRAMES,
                  chunk_size: int = CHUNK_SIZE) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -120,6 +124,7 @@ class SessionWriter:
                  "start_ns": self.start_ns, "period_ns": round(c.loop.period * 1e9),
                  "names": {codec.cob_id: name for name, codec in cfg.layout.codecs.items()},
                  "sync_id": cfg.layout.sync.cob_id, "metadata": metadata,
+                 "nice": c.loop.clock == "real",       # real time: the writer runs at the lowest priority
                  "attachments": {f"configs/{n}": ("application/yaml", cfg.files[n].encode("utf-8"))
                                  for n in CONFIG_FILES if n in cfg.files}}
         self._proc, self._conn = _start_writer_process()
@@ -135,9 +140,17 @@ class SessionWriter:
         if kind != "ready":
             self._proc.wait()
             raise OSError(info)
-        # hot-path state
-        self._q: deque = deque()
-        self._max = max_backlog
+        # hot-path state: frames go into a preallocated ring of FRAME_RECORDs (no allocation per
+        # frame; the loop thread alone advances _head, the feeder alone _tail), events into a deque
+        if ring_frames & (ring_frames - 1):
+            raise ValueError("ring_frames must be a power of two")
+        self._ring = bytearray(ring_frames * S.FRAME_RECORD.size)
+        self._ring[::4096] = bytes(len(range(0, len(self._ring), 4096)))   # fault its pages in now, not at 1 kHz
+        self._wait_when_full = c.loop.clock == "sim"
+        self._cap, self._mask, self._size = ring_frames, ring_frames - 1, S.FRAME_RECORD.size
+        self._pack = S.FRAME_RECORD.pack_into
+        self._head = self._tail = 0
+        self._events: deque = deque()
         self._ticks = 0
         self.dropped = 0
         # feeder state and the writer's figures (filled in by close())
@@ -187,45 +200,68 @@ class SessionWriter:
 
     # -- the hot path: an append or a store, nothing else --
     def frame(self, msg: can.Message, tx: bool) -> None:
-        q = self._q
-        if len(q) >= self._max:
+        h = self._head
+        if h - self._tail >= self._cap and not self._room(h):
             self.dropped += 1
             return
         now = time.time()
-        q.append((tx, now, now if tx else msg.timestamp, msg.arbitration_id, msg.is_extended_id,
-                  msg.is_remote_frame, msg.is_error_frame, msg.is_fd, msg.bitrate_switch,
-                  msg.error_state_indicator, msg.dlc, bytes(msg.data), self._ticks))
+        data = msg.data
+        self._pack(self._ring, (h & self._mask) * self._size, now, now if tx else msg.timestamp,
+                   msg.arbitration_id, msg.is_extended_id | msg.is_remote_frame << 1 | msg.is_error_frame << 2
+                   | msg.is_fd << 3 | msg.bitrate_switch << 4 | msg.error_state_indicator << 5 | tx << 6,
+                   msg.dlc, len(data), self._ticks, data)
+        self._head = h + 1
 
     def tick(self, k: int) -> None:
         self._ticks = k + 1
 
+    def _room(self, h: int) -> bool:
+        """The ring is full. Real clock: drop (never wait). Lockstep: wait for the feeder."""
+        while self._wait_when_full and self._cap and self._thread.is_alive():
+            time.sleep(FULL_WAIT_S)
+            if h - self._tail < self._cap:
+                return True
+        return False
+
     def event(self, t: float, kind: str, **data: Any) -> None:
-        if len(self._q) >= self._max:
-            self.dropped += 1
-            return
-        self._q.append((_EVENT, time.time(), t, kind, data, self._ticks))
+        self._events.append((time.time(), t, kind, data))
 
     # -- the feeder thread --
+    def _take_frames(self, head: int, limit: int) -> bytes:
+        """Copy up to ``limit`` frames from the ring (two slices where it wraps), then free them."""
+        tail = self._tail
+        n = min(head - tail, limit)
+        start = (tail & self._mask) * self._size
+        end = start + n * self._size
+        ring = self._ring
+        if end <= len(ring):
+            out = bytes(ring[start:end])
+        else:
+            out = bytes(ring[start:]) + bytes(ring[:end - len(ring)])
+        self._tail = tail + n
+        return out
+
     def _send_batches(self, final: bool) -> None:
-        """What the deque holds and the final tick rows, in pieces of FEED_ITEMS items/rows."""
-        q, send = self._q, self._conn.send
-        self.max_backlog = max(self.max_backlog, len(q))
-        popleft = q.popleft
+        """The frames and events so far, then the final tick rows, in pieces of FEED_FRAMES."""
+        send = self._conn.send
+        head = self._head          # what arrives meanwhile waits for the next round (keeps frames before rows)
+        self.max_backlog = max(self.max_backlog, head - self._tail)
+        events = [self._events.popleft() for _ in range(len(self._events))]
         rec = self._records
         stop = self._rows
         if rec is not None:
             stop = rec.n if final else max(self._rows, min(self._ticks - TICK_LAG, rec.capacity))
-        pending = len(q)      # what arrives meanwhile waits for the next round (keeps frames before rows)
-        while pending or self._rows < stop:
-            items = [popleft() for _ in range(min(pending, FEED_ITEMS))]
-            pending -= len(items)
+        while self._tail < head or events or self._rows < stop:
+            frames = self._take_frames(head, FEED_FRAMES)
             columns, first = None, self._rows
-            if not pending and first < stop:
-                last = min(stop, first + FEED_ITEMS)
-                columns = {name: col[first:last].copy() for name, col in rec.columns.items()}
+            if self._tail == head and first < stop:
+                last = min(stop, first + FEED_FRAMES)
+                columns = {name: col[first:last].tobytes() for name, col in rec.columns.items()}
                 self._rows = last
-            send(("batch", items, first, columns))
-            time.sleep(FEED_PAUSE_S)
+            send(("batch", frames, events, first, columns))
+            events = []
+            if self._tail < head or self._rows < stop:
+                time.sleep(FEED_PAUSE_S)
 
     def _feed(self) -> None:
         cpu0 = time.thread_time()
@@ -248,7 +284,7 @@ class SessionWriter:
             self.error = stats["writer_error"] or None
         except (OSError, EOFError, ValueError) as exc:   # the writer process died: stop logging
             self.error = f"session writer process lost: {exc!r}"
-            self._max = 0
+            self._cap = 0                       # the hot path now only counts what it drops
         finally:
             conn.close()
             self._proc.wait()

@@ -18,10 +18,12 @@ import time
 from multiprocessing.connection import Connection
 from typing import Any
 
+import numpy as np
+
+from ..records import TICK_FIELDS
 from . import schema as S
 from .mcapfile import open_writer
 
-EVENT = 2                  # item tag of events (frames are tagged with tx: True/False)
 ORPHANED = "unknown: the rig process ended without closing the session (killed?)"
 
 
@@ -43,30 +45,34 @@ class SessionFile:
         self.sync_ns: dict[int, int] = {}
         self.frames = self.events = self.ticks = 0
 
-    def items(self, items: list[tuple]) -> None:
+    def frames_from(self, records: bytes) -> None:
+        """Frames packed as schema.FRAME_RECORD, in the order the rig saw them."""
         add = self.mcap.add_message
-        ch_tx, ch_rx, ch_ev = self.ch[S.TOPIC_TX], self.ch[S.TOPIC_RX], self.ch[S.TOPIC_EVENT]
+        ch_tx, ch_rx = self.ch[S.TOPIC_TX], self.ch[S.TOPIC_RX]
         seq, name_of, sync_id, encode_frame = self.seq, self.name_of, self.sync_id, S.encode_frame
         real, start, period = self.real, self.start_ns, self.period_ns
-        for item in items:
-            if item[0] is EVENT:
-                _, wall, t, kind, data, k = item
-                log = round(wall * 1e9) if real else start + round(t * 1e9)
-                seq[ch_ev] += 1
-                add(ch_ev, log, S.encode_event(t, kind, data), log, seq[ch_ev])
-                self.events += 1
-                continue
-            tx, wall, ts, cob, ext, rtr, err, fd, brs, esi, dlc, data, k = item
+        for wall, ts, cob, flags, dlc, n, k, data in S.FRAME_RECORD.iter_unpack(records):
+            tx, ext = bool(flags & S.F_TX), bool(flags & S.F_EXT)
             log = round(wall * 1e9) if real else start + k * period
             if tx and cob == sync_id and not ext:
                 self.sync_ns[k] = log        # a real-clock tick is logged at its SYNC
             ch = ch_tx if tx else ch_rx
             seq[ch] += 1
-            add(ch, log, encode_frame(ts, cob, None if ext else name_of(cob), ext, rtr, err, fd, brs, esi, dlc,
-                                      data), log, seq[ch])
+            add(ch, log, encode_frame(ts, cob, None if ext else name_of(cob), ext, bool(flags & S.F_RTR),
+                                      bool(flags & S.F_ERR), bool(flags & S.F_FD), bool(flags & S.F_BRS),
+                                      bool(flags & S.F_ESI), dlc, data[:n]), log, seq[ch])
             self.frames += 1
 
-    def tick_rows(self, first: int, columns: dict[str, Any]) -> None:
+    def events_from(self, events: list[tuple]) -> None:
+        add, ch = self.mcap.add_message, self.ch[S.TOPIC_EVENT]
+        for wall, t, kind, data in events:
+            log = round(wall * 1e9) if self.real else self.start_ns + round(t * 1e9)
+            self.seq[ch] += 1
+            add(ch, log, S.encode_event(t, kind, data), log, self.seq[ch])
+            self.events += 1
+
+    def tick_rows(self, first: int, raw: dict[str, bytes]) -> None:
+        columns = {name: np.frombuffer(raw[name], dtype=dtype) for name, dtype in TICK_FIELDS.items()}
         ch = self.ch[S.TOPIC_TICK]
         add, sync_ns, real = self.mcap.add_message, self.sync_ns, self.real
         base, period = self.start_ns, self.period_ns
@@ -111,9 +117,11 @@ def child_main(conn: Connection, path: str, setup: dict[str, Any]) -> None:
                 _, res, parent_stats = msg
                 result = res or {"reason": "unknown (no result recorded)"}
                 break
-            _, items, first, columns = msg
-            if items:
-                out.items(items)
+            _, frames, events, first, columns = msg
+            if frames:
+                out.frames_from(frames)
+            if events:
+                out.events_from(events)
             if columns is not None:
                 out.tick_rows(first, columns)
             now = time.monotonic()
@@ -134,6 +142,28 @@ def child_main(conn: Connection, path: str, setup: dict[str, Any]) -> None:
         pass
 
 
+WRITER_NICE = 19           # where SCHED_IDLE is not available
+
+
+def lower_priority() -> str:
+    """Run only when the CPU is otherwise idle: the writer has slack, the loop has deadlines.
+
+    SCHED_IDLE (Linux) is preempted at once by any waking normal thread (the loop, the
+    simulated device); plain nice 19 can still hold a core for a scheduler slice. Being a
+    process of its own, the writer has no interpreter lock to invert priorities with.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        return "SCHED_IDLE"
+    except (AttributeError, OSError):
+        pass
+    try:
+        os.nice(WRITER_NICE)
+        return f"nice {WRITER_NICE}"
+    except OSError:
+        return "normal"
+
+
 def main(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -142,6 +172,8 @@ def main(argv: list[str]) -> int:
         path, setup = conn.recv()
     except (EOFError, OSError):
         return 1
+    if setup.get("nice"):
+        lower_priority()
     child_main(conn, path, setup)
     return 0
 

@@ -101,6 +101,8 @@ class SessionWriter:
                  overrides: dict[str, dict[str, Any]] | None = None, argv: list[str] | None = None,
                  flush_interval: float = 0.25, poll: float = 0.05, ring_frames: int = RING_FRAMES,
                  chunk_size: int = CHUNK_SIZE) -> None:
+        if ring_frames < 1 or ring_frames & (ring_frames - 1):
+            raise ValueError("ring_frames must be a power of two")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         open(self.path, "wb").close()             # fail here, in the caller, if it cannot be written
@@ -124,7 +126,7 @@ class SessionWriter:
                  "start_ns": self.start_ns, "period_ns": round(c.loop.period * 1e9),
                  "names": {codec.cob_id: name for name, codec in cfg.layout.codecs.items()},
                  "sync_id": cfg.layout.sync.cob_id, "metadata": metadata,
-                 "nice": c.loop.clock == "real",       # real time: the writer runs at the lowest priority
+                 "idle_priority": c.loop.clock == "real",   # real time: the writer runs only on idle CPU
                  "attachments": {f"configs/{n}": ("application/yaml", cfg.files[n].encode("utf-8"))
                                  for n in CONFIG_FILES if n in cfg.files}}
         self._proc, self._conn = _start_writer_process()
@@ -142,8 +144,6 @@ class SessionWriter:
             raise OSError(info)
         # hot-path state: frames go into a preallocated ring of FRAME_RECORDs (no allocation per
         # frame; the loop thread alone advances _head, the feeder alone _tail), events into a deque
-        if ring_frames & (ring_frames - 1):
-            raise ValueError("ring_frames must be a power of two")
         self._ring = bytearray(ring_frames * S.FRAME_RECORD.size)
         self._ring[::4096] = bytes(len(range(0, len(self._ring), 4096)))   # fault its pages in now, not at 1 kHz
         self._wait_when_full = c.loop.clock == "sim"

@@ -172,7 +172,7 @@ def main(argv: list[str]) -> int:
         path, setup = conn.recv()
     except (EOFError, OSError):
         return 1
-    if setup.get("nice"):
+    if setup.get("idle_priority"):
         lower_priority()
     child_main(conn, path, setup)
     return 0

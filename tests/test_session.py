@@ -346,3 +346,16 @@ def test_lockstep_waits_for_a_full_ring_and_loses_nothing(tmp_path) -> None:
     assert [(f.tx, f.arbitration_id, f.data) for f in s.frames] == frames
     for name in TICK_FIELDS:
         assert np.array_equal(s.ticks[name], result.records[name], equal_nan=True), name
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux-only")
+def test_real_clock_writer_process_runs_at_idle_priority(tmp_path) -> None:
+    from rig.config import load_config
+    for clock, policy in (("real", os.SCHED_IDLE), ("sim", os.SCHED_OTHER)):
+        cfg = load_config().replace(loop={"clock": clock, "duration": 0.1})
+        w = SessionWriter(tmp_path / f"{clock}.mcap", cfg)
+        try:
+            assert os.sched_getscheduler(w._proc.pid) == policy, clock
+        finally:
+            w.close()
+        assert load_session(tmp_path / f"{clock}.mcap").complete

@@ -13,6 +13,9 @@ COMMANDS = {
     "run": "Run the 1 kHz control loop on the simulated device or a CAN bus.",
     "gains": "Design the state-feedback gains (discrete LQR) from the configs.",
     "study": "Regenerate the paper's Fig. 3, Tables 2-3 and Fig. 8 (plus sweeps) from the model.",
+    "replay": "Replay a logged session: onto a bus, re-run it, or re-sense it offline.",
+    "report": "Table 4-style report (table, Fig. 8 DFT, time plots) from session files.",
+    "experiment": "Run every sensing scheme in turn (logged), then write the report.",
 }
 
 

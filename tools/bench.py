@@ -16,6 +16,7 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -27,8 +28,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rig import runner  # noqa: E402
+from rig.commands.run import execute  # noqa: E402
+from rig.session.writer import SessionWriter  # noqa: E402
 from rig.config import load_config  # noqa: E402
-from rig.realtime import RealtimeSetup  # noqa: E402
 from rig.sensing import SCHEMES  # noqa: E402
 
 
@@ -36,18 +38,26 @@ def pct(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q)) if len(x) else float("nan")
 
 
-def realtime_run(duration: float, fifo: int, cpu: int | None, sink_factory=None) -> dict:
-    cfg = load_config().replace(loop={"clock": "real", "duration": duration})
-    sink = sink_factory(cfg) if sink_factory else None
-    with RealtimeSetup(fifo, cpu) as rt:
-        result = runner.run(cfg, sink=sink)
-    if sink is not None:
-        sink.close()
+def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | None = None) -> dict:
+    """One embedded real-clock run through `rig run`'s own path, logged to ``session`` or not.
+
+    The encoder-loss stop is relaxed (a loaded machine would end the run early); lost samples
+    are counted and printed instead.
+    """
+    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000,
+                                      "realtime_priority": fifo, "cpu": cpu})
+    writer = SessionWriter(session, cfg, iface=None) if session is not None else None
+    try:
+        result = execute(cfg, None, quiet=True, sink=writer)
+    finally:
+        if writer is not None:
+            writer.close()
+    rt_report = result.realtime
     rec = result.records
     late, lat, cpu_t = (rec[n][np.isfinite(rec[n])] * 1e6 for n in ("lateness", "latency", "cpu"))
     return {
         "duration_s": duration, "ticks": result.counters.ticks, "reason": result.reason,
-        "realtime_aids": str(rt.report),
+        "realtime_aids": rt_report, "logging": session is not None,
         "jitter_us": {"p50": pct(late, 50), "p99": pct(late, 99), "p99.9": pct(late, 99.9),
                       "max": float(late.max())},
         "latency_us": {"p50": pct(lat, 50), "p99": pct(lat, 99), "p99.9": pct(lat, 99.9), "max": float(lat.max())},
@@ -98,11 +108,26 @@ def main() -> int:
     args = ap.parse_args()
     dur = 5.0 if args.quick else args.duration
     res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
-    print(f"real-time run, logging off, {dur:g} s ...", file=sys.stderr)
-    res["realtime"] = realtime_run(dur, args.fifo, args.cpu)
+    with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
+        session = Path(tmp) / "bench.mcap"
+        print(f"real-time run, logging off, {dur:g} s ...", file=sys.stderr)
+        res["realtime"] = realtime_run(dur, args.fifo, args.cpu)
+        print(f"real-time run, logging on, {dur:g} s ...", file=sys.stderr)
+        res["realtime_logged"] = realtime_run(dur, args.fifo, args.cpu, session)
+        res["session_mb"] = session.stat().st_size / 1e6
+        print("rig report on that session ...", file=sys.stderr)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "rig.cli", "report", str(session), "-o", str(Path(tmp) / "rep")],
+                       check=True, capture_output=True, cwd=ROOT)
+        res["report_cli_s"] = time.perf_counter() - t0
+        from rig.session.reader import load_session
+        from rig.session.report import write_report
+        t0 = time.perf_counter()
+        write_report([load_session(session)], Path(tmp) / "rep2")
+        res["report_inprocess_s"] = time.perf_counter() - t0
     print(f"lockstep runs, {args.lockstep_duration:g} s each ...", file=sys.stderr)
     res["lockstep"] = lockstep_speed(args.lockstep_duration)
-    rt = res["realtime"]
+    rt, rtl = res["realtime"], res["realtime_logged"]
     j, l, c = rt["jitter_us"], rt["latency_us"], rt["cpu_us"]
     lines = ["| figure | measured | target | |", "|---|---|---|---|",
              row("period jitter p50 / p99 / p99.9 / max",
@@ -112,7 +137,17 @@ def main() -> int:
              row("missed deadlines", f"{rt['missed_deadlines']} of {rt['ticks']}", "0", rt["missed_deadlines"] == 0),
              row("SYNC→command p50 / p99 / max", f"{l['p50']:.1f} / {l['p99']:.1f} / {l['max']:.1f} µs",
                  "p99 ≤ 150 µs", l["p99"] <= 150),
-             row("rig CPU per tick p50 / p99", f"{c['p50']:.1f} / {c['p99']:.1f} µs", "p50 ≤ 30 µs", c["p50"] <= 30)]
+             row("rig CPU per tick p50 / p99", f"{c['p50']:.1f} / {c['p99']:.1f} µs", "p50 ≤ 30 µs", c["p50"] <= 30),
+             row("logging cost: rig CPU p99 on − off",
+                 f"{rtl['cpu_us']['p99'] - c['p99']:+.1f} µs ({rtl['cpu_us']['p99']:.1f} vs {c['p99']:.1f})",
+                 "≤ 5 µs", rtl["cpu_us"]["p99"] - c["p99"] <= 5),
+             row("logging on: jitter p99 / SYNC→cmd p99 / missed",
+                 f"{rtl['jitter_us']['p99']:.1f} / {rtl['latency_us']['p99']:.1f} µs / {rtl['missed_deadlines']}",
+                 "(compare the logging-off rows)", None),
+             row(f"MCAP size, {dur:g} s session", f"{res['session_mb']:.2f} MB", "≤ 5 MB per 60 s",
+                 res["session_mb"] * 60.0 / dur <= 5),
+             row("rig report of that session", f"{res['report_cli_s']:.2f} s CLI wall "
+                 f"({res['report_inprocess_s']:.2f} s in-process)", "≤ 1 s", res["report_cli_s"] <= 1)]
     for scheme, s in res["lockstep"].items():
         lines.append(row(f"lockstep speed, {scheme}", f"{s['x_realtime']:.0f}× ({s['wall_s']:.3f} s wall)",
                          "≥ 100×", s["x_realtime"] >= 100))

@@ -260,18 +260,28 @@ def _finished(path: Path) -> bool:
         return f.read(8) == b"\x89MCAP0\r\n"
 
 
+def _ticks_on_disk(out: Path) -> bool:
+    """The file already holds complete chunks with tick rows (read tear-tolerantly, as after a crash)."""
+    if not out.exists() or out.stat().st_size < 100_000:
+        return False
+    try:
+        return load_session(out).n > 0
+    except Exception:
+        return False
+
+
 def test_writer_process_finishes_the_file_of_a_killed_rig(tmp_path) -> None:
     out = tmp_path / "killed.mcap"
     proc = _rig_subprocess(out, 600.0)
     try:
-        _wait_for(lambda: out.exists() and out.stat().st_size > 400_000)   # some chunks are on disk
+        _wait_for(lambda: _ticks_on_disk(out))                             # some tick chunks are on disk
         proc.send_signal(signal.SIGKILL)                                   # the rig only, not its writer
         proc.wait(timeout=30)
         _wait_for(lambda: _finished(out))          # the orphaned writer process drains and finishes
     finally:
         _kill_group(proc)
     s = load_session(out)
-    assert s.complete and s.tear is None and s.n > 0   # ticks trail frames in the writer; any count is load-dependent
+    assert s.complete and s.tear is None and s.n > 0
     assert s.result["reason"].startswith("unknown: the rig process ended")
     _is_prefix_of_a_rerun(s)
 
@@ -280,7 +290,7 @@ def test_session_of_a_killed_process_group_stays_readable(tmp_path) -> None:
     out = tmp_path / "torn.mcap"
     proc = _rig_subprocess(out, 600.0)
     try:
-        _wait_for(lambda: out.exists() and out.stat().st_size > 400_000)
+        _wait_for(lambda: _ticks_on_disk(out))
         os.killpg(proc.pid, signal.SIGKILL)                                # rig and writer alike
         proc.wait(timeout=30)
     finally:

@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 import can
 
+from .node import NodeMonitor
 from .protocol import (CW_ENABLE_OPERATION, CW_FAULT_RESET, CW_SHUTDOWN, SW_FAULT, SW_OPERATION_ENABLED,
                        SW_VOLTAGE_LIMIT, CanLayout)
 
@@ -29,7 +30,7 @@ class AmplifierStatus:
         return bool(self.statusword & SW_VOLTAGE_LIMIT)
 
 
-class AmplifierDriver:
+class AmplifierDriver(NodeMonitor):
     """Sends RPDO commands and tracks the amplifier's reported state.
 
     The command frame is one reused ``can.Message`` whose data is rewritten in place, so the
@@ -41,8 +42,7 @@ class AmplifierDriver:
         self.bus = bus
         self._cmd = layout.amplifier_command
         self._status = layout.amplifier_status
-        self._emcy = layout.amplifier_emcy
-        self._hb = layout.amplifier_heartbeat
+        super().__init__(layout.amplifier_heartbeat, layout.amplifier_emcy)
         self._lo = -0x8000 * self._cmd.scales[1]
         self._hi = 0x7FFF * self._cmd.scales[1]
         self._inv_scale = 1.0 / self._cmd.scales[1]
@@ -50,12 +50,6 @@ class AmplifierDriver:
                                 data=bytearray(self._cmd.dlc))
         self.controlword = CW_SHUTDOWN
         self.status = AmplifierStatus()
-        self.frames = 0
-        self.malformed = 0
-        self.nmt_state: int | None = None
-        self.heartbeat_time: float | None = None
-        self.emcy_code = 0
-        self.emcy_time: float | None = None
         self.last_command = 0.0
 
     @property
@@ -92,21 +86,3 @@ class AmplifierDriver:
             sw, i_raw * self._status.scales[1], v_raw * self._status.scales[2], timestamp)
         self.frames += 1
         return s
-
-    def handle_heartbeat(self, data: bytes | bytearray, timestamp: float) -> None:
-        if len(data) != self._hb.dlc:
-            self.malformed += 1
-            return
-        (self.nmt_state,) = self._hb.unpack(data)
-        self.heartbeat_time = timestamp
-
-    def handle_emcy(self, data: bytes | bytearray, timestamp: float) -> int | None:
-        if len(data) != self._emcy.dlc:
-            self.malformed += 1
-            return None
-        code, _reg, _vendor = self._emcy.unpack(data)
-        self.emcy_code, self.emcy_time = code, timestamp
-        return code
-
-    def heartbeat_age(self, now: float) -> float | None:
-        return None if self.heartbeat_time is None else now - self.heartbeat_time

@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .node import NodeMonitor
 from .protocol import ENC_FAULT, ENC_INVALID, CanLayout
 
 
@@ -20,7 +21,7 @@ class EncoderReading:
         return not (self.status & (ENC_FAULT | ENC_INVALID))
 
 
-class EncoderDriver:
+class EncoderDriver(NodeMonitor):
     """State of the encoder as seen from its frames. No control, no bus ownership.
 
     ``handle_position`` is on the 1 kHz path, so it updates one preallocated reading in place
@@ -30,16 +31,9 @@ class EncoderDriver:
     def __init__(self, layout: CanLayout) -> None:
         self.layout = layout
         self._pos = layout.encoder_position
-        self._emcy = layout.encoder_emcy
-        self._hb = layout.encoder_heartbeat
+        super().__init__(layout.encoder_heartbeat, layout.encoder_emcy)
         self.rad_per_count = 2.0 * math.pi / layout.counts_per_rev
         self.reading = EncoderReading(0, 0.0, 0, 0, 0.0)
-        self.frames = 0
-        self.malformed = 0
-        self.nmt_state: int | None = None
-        self.heartbeat_time: float | None = None
-        self.emcy_code = 0
-        self.emcy_time: float | None = None
 
     @property
     def position_id(self) -> int:
@@ -59,21 +53,3 @@ class EncoderDriver:
             counts, counts * self.rad_per_count, counter, status, timestamp)
         self.frames += 1
         return r
-
-    def handle_heartbeat(self, data: bytes | bytearray, timestamp: float) -> None:
-        if len(data) != self._hb.dlc:
-            self.malformed += 1
-            return
-        (self.nmt_state,) = self._hb.unpack(data)
-        self.heartbeat_time = timestamp
-
-    def handle_emcy(self, data: bytes | bytearray, timestamp: float) -> int | None:
-        if len(data) != self._emcy.dlc:
-            self.malformed += 1
-            return None
-        code, _reg, _vendor = self._emcy.unpack(data)
-        self.emcy_code, self.emcy_time = code, timestamp
-        return code
-
-    def heartbeat_age(self, now: float) -> float | None:
-        return None if self.heartbeat_time is None else now - self.heartbeat_time

@@ -9,6 +9,7 @@ with the amplifier disabled and NMT stop sent (docs/faults.md lists them with th
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -111,8 +112,8 @@ class ControlLoop:
         # id → (frame name, DLC, handler) for everything but the encoder position
         self._dispatch = {lay.codecs[name].cob_id: (name, lay.codecs[name].dlc, handler) for name, handler in (
             ("amplifier_status", self._on_amp_status),
-            ("amplifier_emcy", self._on_amp_emcy),
-            ("encoder_emcy", self._on_enc_emcy),
+            ("amplifier_emcy", functools.partial(self._on_emcy, "amplifier")),
+            ("encoder_emcy", functools.partial(self._on_emcy, "encoder")),
             ("amplifier_heartbeat", self.amp.handle_heartbeat),
             ("encoder_heartbeat", self.encoder.handle_heartbeat),
             ("sim_truth", self._on_truth),
@@ -131,21 +132,13 @@ class ControlLoop:
             self._fault = StopRun(f"amplifier reports fault (statusword 0x{s.statusword:04X}, "
                                   f"last EMCY: {emcy_text(self.amp.emcy_code) if self.amp.emcy_code else 'none'})")
 
-    def _on_amp_emcy(self, data: bytes, ts: float) -> None:
-        code = self.amp.handle_emcy(data, ts)
+    def _on_emcy(self, node: str, data: bytes, ts: float) -> None:
+        code = (self.amp if node == "amplifier" else self.encoder).handle_emcy(data, ts)
         if code is None:
             return
-        self.event("emcy", node="amplifier", code=code, text=emcy_text(code))
+        self.event("emcy", node=node, code=code, text=emcy_text(code))
         if code != EMCY_NO_ERROR and self._fault is None:
-            self._fault = StopRun(f"amplifier EMCY 0x{code:04X}: {emcy_text(code)}")
-
-    def _on_enc_emcy(self, data: bytes, ts: float) -> None:
-        code = self.encoder.handle_emcy(data, ts)
-        if code is None:
-            return
-        self.event("emcy", node="encoder", code=code, text=emcy_text(code))
-        if code != EMCY_NO_ERROR and self._fault is None:
-            self._fault = StopRun(f"encoder EMCY 0x{code:04X}: {emcy_text(code)}")
+            self._fault = StopRun(f"{node} EMCY 0x{code:04X}: {emcy_text(code)}")
 
     def _on_truth(self, data: bytes, ts: float) -> None:
         # the simulator sends its truth right after the encoder answer it belongs to

@@ -178,16 +178,18 @@ class ControlLoop:
             self._truth_tick = -1
 
     # -- bad frames: counted per kind, the first of each kind logged; never fatal but bus-off --
-    def _malformed(self, name: str) -> None:
-        c = self.counters
-        c.malformed_frames += 1
-        n = c.malformed_by_frame.get(name, 0) + 1
-        c.malformed_by_frame[name] = n
+    def _tally(self, by_kind: dict[str, int], kind: str, event: str) -> None:
+        """Count one bad frame of ``kind``; the first of each kind is also logged as ``event``."""
+        n = by_kind.get(kind, 0) + 1
+        by_kind[kind] = n
         if n == 1:
-            self.event("malformed_frame", frame=name)
+            self.event(event, frame=kind)
+
+    def _malformed(self, name: str) -> None:
+        self.counters.malformed_frames += 1
+        self._tally(self.counters.malformed_by_frame, name, "malformed_frame")
 
     def _odd_frame(self, msg: can.Message) -> None:
-        c = self.counters
         cob = msg.arbitration_id
         if msg.is_error_frame:
             self._error_frame(msg)
@@ -198,11 +200,8 @@ class ControlLoop:
             kind = f"extended id 0x{cob:08X}"
         else:
             kind = f"id 0x{cob:03X}"
-        c.unknown_frames += 1
-        n = c.unknown_by_kind.get(kind, 0) + 1
-        c.unknown_by_kind[kind] = n
-        if n == 1:
-            self.event("unknown_frame", frame=kind)
+        self.counters.unknown_frames += 1
+        self._tally(self.counters.unknown_by_kind, kind, "unknown_frame")
 
     def _error_frame(self, msg: can.Message) -> None:
         """A SocketCAN error frame: counted by kind, the first few of each kind logged; bus-off

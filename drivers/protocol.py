@@ -9,11 +9,13 @@ import math
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from rig.configs import CONFIG_DIR
 from typing import Literal
 
 from .strict_config import ConfigError, load_dataclass, read_yaml
 
-DEFAULT_LAYOUT = Path(__file__).resolve().parents[1] / "configs" / "can.yaml"
+DEFAULT_LAYOUT = CONFIG_DIR / "can.yaml"
 
 _STRUCT_CODES = {"u8": "B", "i8": "b", "u16": "H", "i16": "h", "u32": "I", "i32": "i", "f32": "f"}
 _INT_RANGES = {"u8": (0, 0xFF), "i8": (-0x80, 0x7F), "u16": (0, 0xFFFF), "i16": (-0x8000, 0x7FFF),

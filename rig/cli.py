@@ -5,8 +5,8 @@ import argparse
 import importlib
 import sys
 
-from drivers.bus import BusOpenError
-from drivers.strict_config import ConfigError
+from rig.drivers.bus import BusOpenError
+from rig.drivers.strict_config import ConfigError
 
 # sub-command name → module under rig.commands with add_arguments(parser) and main(args) -> int
 COMMANDS = {

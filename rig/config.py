@@ -11,18 +11,20 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from rig.configs import CONFIG_DIR
 from typing import Any, Literal
 
-from drivers.protocol import CanLayout, load_layout
-from drivers.strict_config import ConfigError, load_dataclass, read_yaml
-from sim_device.device import SimConfig
-from sim_device.plant import PendulumParams
-from sim_device.runner import load_params, load_sim_config
+from rig.drivers.protocol import CanLayout, load_layout
+from rig.drivers.strict_config import ConfigError, load_dataclass, read_yaml
+from rig.sim_device.device import SimConfig
+from rig.sim_device.plant import PendulumParams
+from rig.sim_device.runner import load_params, load_sim_config
 
 from .model import Trajectory
 from .sensing import SCHEMES, SensingConfig, VelocityConfig
 
-DEFAULT_CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+DEFAULT_CONFIG_DIR = CONFIG_DIR
 CONFIG_FILES = ("control.yaml", "rig.yaml", "can.yaml", "sim.yaml")
 
 

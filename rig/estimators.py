@@ -24,7 +24,7 @@ from typing import Literal
 import numpy as np
 import scipy.linalg
 
-from sim_device.plant import PendulumParams
+from rig.sim_device.plant import PendulumParams
 
 Quantiser = Literal["floor", "round"]
 

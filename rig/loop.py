@@ -16,12 +16,12 @@ from dataclasses import dataclass, field
 
 import can
 
-from drivers.amplifier import AmplifierDriver
-from drivers.bus import bus_error_text
-from drivers.can_errors import decode_message
-from drivers.encoder import EncoderDriver
-from drivers.master import Master
-from drivers.protocol import (EMCY_NO_ERROR, NMT_RESET_COMM, NMT_START, NMT_STOP, STATE_BOOTUP,
+from rig.drivers.amplifier import AmplifierDriver
+from rig.drivers.bus import bus_error_text
+from rig.drivers.can_errors import decode_message
+from rig.drivers.encoder import EncoderDriver
+from rig.drivers.master import Master
+from rig.drivers.protocol import (EMCY_NO_ERROR, NMT_RESET_COMM, NMT_START, NMT_STOP, STATE_BOOTUP,
                               STATE_OPERATIONAL, STATE_STOPPED, emcy_text)
 
 from .config import RigConfig

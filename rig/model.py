@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from sim_device.plant import PendulumParams
+from rig.sim_device.plant import PendulumParams
 
 
 @dataclass(frozen=True)

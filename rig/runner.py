@@ -7,9 +7,9 @@ from typing import Iterator
 
 import can
 
-from drivers.bus import BusOpenError, id_filters, open_bus
-from drivers.inproc import InProcessWire
-from sim_device.runner import DeviceRunner, InlineDevice, device_filters
+from rig.drivers.bus import BusOpenError, id_filters, open_bus
+from rig.drivers.inproc import InProcessWire
+from rig.sim_device.runner import DeviceRunner, InlineDevice, device_filters
 
 from .config import RigConfig
 from .loop import ControlLoop, RunResult

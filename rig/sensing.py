@@ -37,7 +37,7 @@ import numpy as np
 from scipy import signal
 
 if TYPE_CHECKING:
-    from sim_device.plant import PendulumParams
+    from rig.sim_device.plant import PendulumParams
 
 __all__ = [
     "SCHEMES",

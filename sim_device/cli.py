@@ -7,9 +7,11 @@ import signal
 import sys
 from pathlib import Path
 
-from drivers.bus import BusOpenError, open_bus, resolve_iface
-from drivers.protocol import emcy_text, load_layout
-from drivers.strict_config import ConfigError
+from rig.configs import CONFIG_DIR
+
+from rig.drivers.bus import BusOpenError, open_bus, resolve_iface
+from rig.drivers.protocol import emcy_text, load_layout
+from rig.drivers.strict_config import ConfigError
 
 from .faults import FaultConfig
 from .runner import DeviceRunner, device_filters, load_params, load_sim_config
@@ -22,7 +24,7 @@ FAULT_FLAGS = {
     "fault_seed": "seed",
 }
 
-DEFAULT_CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+DEFAULT_CONFIG_DIR = CONFIG_DIR
 DEFAULT_IFACE = "vcan0"
 
 

@@ -14,7 +14,7 @@ from typing import Callable, Literal
 
 import can
 
-from drivers.protocol import (CW_ENABLE_OPERATION, CW_FAULT_RESET, EMCY_MASTER_LOST, EMCY_NO_ERROR,
+from rig.drivers.protocol import (CW_ENABLE_OPERATION, CW_FAULT_RESET, EMCY_MASTER_LOST, EMCY_NO_ERROR,
                               ENC_READY, NMT_PRE_OPERATIONAL, NMT_RESET_COMM, NMT_RESET_NODE, NMT_START,
                               NMT_STOP, STATE_BOOTUP, STATE_OPERATIONAL, STATE_PRE_OPERATIONAL,
                               STATE_STOPPED, SW_FAULT, SW_OPERATION_ENABLED, SW_READY, SW_VOLTAGE_LIMIT,

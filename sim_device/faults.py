@@ -17,7 +17,7 @@ from typing import Callable, Literal
 
 import can
 
-from drivers.protocol import CanLayout
+from rig.drivers.protocol import CanLayout
 
 # frames the simulated device sends, and those it receives (names in configs/can.yaml)
 DEVICE_TX_FRAMES = ("encoder_position", "sim_truth", "amplifier_status", "amplifier_emcy",

@@ -8,10 +8,10 @@ from typing import Callable
 
 import can
 
-from drivers.bus import id_filters
-from drivers.inproc import InProcessWire
-from drivers.protocol import CanLayout
-from drivers.strict_config import ConfigError, load_dataclass, read_yaml
+from rig.drivers.bus import id_filters
+from rig.drivers.inproc import InProcessWire
+from rig.drivers.protocol import CanLayout
+from rig.drivers.strict_config import ConfigError, load_dataclass, read_yaml
 
 from .device import ClockMode, SimConfig, SimDevice
 from .plant import PendulumParams

@@ -9,14 +9,14 @@ from typing import Any, Callable
 
 import can
 
-from drivers.protocol import CW_SHUTDOWN, NMT_STOP
+from rig.drivers.protocol import CW_SHUTDOWN, NMT_STOP
 from rig import runner
 from rig.config import RigConfig, load_config
 from rig.loop import ControlLoop, RunResult
 from rig.runner import rig_filters
-from sim_device.faults import FaultConfig
-from drivers.inproc import InProcessBus, InProcessWire
-from sim_device.runner import DeviceRunner, InlineDevice, device_filters
+from rig.sim_device.faults import FaultConfig
+from rig.drivers.inproc import InProcessBus, InProcessWire
+from rig.sim_device.runner import DeviceRunner, InlineDevice, device_filters
 
 
 def with_faults(cfg: RigConfig, **faults: Any) -> RigConfig:

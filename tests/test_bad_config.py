@@ -7,7 +7,7 @@ import re
 import pytest
 
 from rig.cli import main
-from sim_device.cli import main as sim_main
+from rig.sim_device.cli import main as sim_main
 from tests.helpers import config_dir_copy
 
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers.bus import BusOpenError, IfaceSpec, open_bus, parse_iface, resolve_iface
+from rig.drivers.bus import BusOpenError, IfaceSpec, open_bus, parse_iface, resolve_iface
 from rig import runner
 from rig.loop import ControlLoop
-from sim_device.runner import DeviceRunner, device_filters
+from rig.sim_device.runner import DeviceRunner, device_filters
 from tests.helpers import lockstep_config
 
 

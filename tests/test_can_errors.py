@@ -4,7 +4,7 @@ from __future__ import annotations
 import can
 import pytest
 
-from drivers import can_errors as ce
+from rig.drivers import can_errors as ce
 from rig import runner
 from rig.loop import EXIT_FAULT, EXIT_OK
 from rig.summary import format_summary

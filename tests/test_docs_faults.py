@@ -23,7 +23,7 @@ def test_nothing_loads_code_from_data() -> None:
     banned_attrs = {("yaml", "load"), ("yaml", "unsafe_load"), ("yaml", "full_load"), ("yaml", "load_all"),
                     ("pickle", "load"), ("pickle", "loads"), ("marshal", "loads")}
     offenders = []
-    for pkg in ("rig", "drivers", "sim_device", "tools"):
+    for pkg in ("rig", "drivers", "sim_device", "configs", "tools"):
         for path in (ROOT / pkg).rglob("*.py"):
             tree = ast.parse(path.read_text(encoding="utf-8"))
             for node in ast.walk(tree):

@@ -8,7 +8,7 @@ import pytest
 
 from rig.estimators import EdgeTimingSensing, EncoderModel, KalmanConfig, KalmanSensing
 from rig.model import discretise, feedforward
-from sim_device.plant import PendulumParams
+from rig.sim_device.plant import PendulumParams
 
 T = 1e-3
 COUNT = 2 * math.pi / 4000

@@ -4,12 +4,12 @@ from __future__ import annotations
 import can
 import pytest
 
-from drivers.master import Master
-from drivers.protocol import NMT_START, load_layout
-from drivers.strict_config import ConfigError, load_dataclass
-from sim_device.device import SimConfig, SimDevice
-from sim_device.faults import FaultConfig
-from sim_device.plant import PendulumParams
+from rig.drivers.master import Master
+from rig.drivers.protocol import NMT_START, load_layout
+from rig.drivers.strict_config import ConfigError, load_dataclass
+from rig.sim_device.device import SimConfig, SimDevice
+from rig.sim_device.faults import FaultConfig
+from rig.sim_device.plant import PendulumParams
 
 LAYOUT = load_layout()
 T = 1e-3
@@ -134,7 +134,7 @@ def test_corruption_kinds(kind: str) -> None:
 
 def test_injected_amplifier_fault_latches_with_emcy() -> None:
     wire = Wire(FaultConfig(amp_fault_at_s=0.005, amp_fault_code=0x4210))
-    from drivers.amplifier import AmplifierDriver
+    from rig.drivers.amplifier import AmplifierDriver
     amp = AmplifierDriver(LAYOUT, wire)
     amp.enable(3.0)
     for _ in range(10):

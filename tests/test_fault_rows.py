@@ -16,12 +16,12 @@ import can
 import numpy as np
 import pytest
 
-from drivers.protocol import EMCY_MASTER_LOST, NMT_START, load_layout
+from rig.drivers.protocol import EMCY_MASTER_LOST, NMT_START, load_layout
 from rig import runner
 from rig.config import load_config
 from rig.loop import EXIT_FAULT, EXIT_OK, ControlLoop
 from rig.summary import format_summary
-from sim_device.runner import DeviceRunner, device_filters
+from rig.sim_device.runner import DeviceRunner, device_filters
 from tests.fault_helpers import (FailingBus, InjectingBus, RecordingSink, StallingBus, assert_stopped_safely,
                                  direct_bus, kill_rig_and_watch, run_loop, with_faults)
 from tests.helpers import lockstep_config
@@ -122,9 +122,9 @@ def test_killed_rig_amplifier_drops_to_zero_and_sends_emcy() -> None:
 @pytest.mark.parametrize("timeout_ms", [5.0, 50.0])
 def test_master_timeout_is_configurable(timeout_ms: float) -> None:
     """The watchdog's timeout from sim.yaml (master_timeout_ms), on explicit device times."""
-    from drivers.amplifier import AmplifierDriver
-    from drivers.master import Master
-    from sim_device.device import SimConfig, SimDevice
+    from rig.drivers.amplifier import AmplifierDriver
+    from rig.drivers.master import Master
+    from rig.sim_device.device import SimConfig, SimDevice
     lay = load_layout()
     out: list[can.Message] = []
     dev = SimDevice(lay, load_config().plant, SimConfig(master_timeout_ms=timeout_ms), "real", 1e-3,

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from sim_device.plant import LinearPlant, NonlinearPlant, PendulumParams
+from rig.sim_device.plant import LinearPlant, NonlinearPlant, PendulumParams
 
 P = PendulumParams()
 

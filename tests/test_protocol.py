@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from drivers.protocol import REQUIRED_FRAMES, load_layout
-from drivers.strict_config import ConfigError
+from rig.drivers.protocol import REQUIRED_FRAMES, load_layout
+from rig.drivers.strict_config import ConfigError
 from tests.helpers import config_dir_copy
 
 LAYOUT = load_layout()

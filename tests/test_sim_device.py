@@ -6,12 +6,12 @@ import math
 import can
 import pytest
 
-from drivers.amplifier import AmplifierDriver
-from drivers.encoder import EncoderDriver
-from drivers.master import Master
-from drivers.protocol import EMCY_MASTER_LOST, NMT_START, NMT_STOP, load_layout
-from sim_device.device import SimConfig, SimDevice
-from sim_device.plant import LinearPlant, PendulumParams
+from rig.drivers.amplifier import AmplifierDriver
+from rig.drivers.encoder import EncoderDriver
+from rig.drivers.master import Master
+from rig.drivers.protocol import EMCY_MASTER_LOST, NMT_START, NMT_STOP, load_layout
+from rig.sim_device.device import SimConfig, SimDevice
+from rig.sim_device.plant import LinearPlant, PendulumParams
 
 LAYOUT = load_layout()
 T = 1e-3
@@ -120,7 +120,7 @@ def test_master_watchdog_real_clock() -> None:
 
 
 def test_nmt_reset_is_answered_with_boot_up_and_stops_pdos() -> None:
-    from drivers.protocol import NMT_RESET_COMM, STATE_BOOTUP
+    from rig.drivers.protocol import NMT_RESET_COMM, STATE_BOOTUP
     wire, master, amp, enc = started()
     amp.enable(3.0)
     master.nmt(NMT_RESET_COMM, LAYOUT.nodes.encoder)          # the encoder alone

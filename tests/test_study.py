@@ -14,7 +14,7 @@ from rig.config import load_config
 from rig.study.closed_loop import RunSpec, design_gains, run_specs
 from rig.study.margins import loop_margin
 from rig.study.sensing_only import SensingOnlySetup, sensing_only_row
-from sim_device.plant import PendulumParams
+from rig.sim_device.plant import PendulumParams
 from tests.helpers import config_dir_copy
 
 

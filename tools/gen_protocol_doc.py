@@ -15,7 +15,7 @@ sys.path.insert(0, str(ROOT))
 
 import struct  # noqa: E402
 
-from drivers.protocol import load_layout  # noqa: E402
+from rig.drivers.protocol import load_layout  # noqa: E402
 
 HEADER = """# CAN protocol of the rig
 

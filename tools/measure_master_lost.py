@@ -23,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drivers.protocol import EMCY_MASTER_LOST, load_layout  # noqa: E402
+from rig.drivers.protocol import EMCY_MASTER_LOST, load_layout  # noqa: E402
 from tests.fault_helpers import RigDiedEarly, kill_rig_and_watch  # noqa: E402
 
 

@@ -15,13 +15,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drivers.inproc import InProcessWire  # noqa: E402
+from rig.drivers.inproc import InProcessWire  # noqa: E402
 from rig.config import load_config  # noqa: E402
 from rig.loop import ControlLoop  # noqa: E402
 from rig.runner import rig_filters  # noqa: E402
 from rig.sensing import SCHEMES  # noqa: E402
 from rig.stats import error_stats, steady_state_slice  # noqa: E402
-from sim_device.runner import InlineDevice  # noqa: E402
+from rig.sim_device.runner import InlineDevice  # noqa: E402
 
 
 def run_mismatched(cfg, sim_plant):

@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from drivers.bus import open_bus
+from rig.drivers.bus import open_bus
 
 from ..sensing import SCHEMES
 from ..session.reader import SessionError, iter_frames, load_session

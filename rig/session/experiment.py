@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from drivers.strict_config import load_dataclass, read_yaml
+from rig.drivers.strict_config import load_dataclass, read_yaml
 
 from ..sensing import SCHEMES
 

@@ -20,7 +20,7 @@ from typing import Callable, Iterable
 import can
 import numpy as np
 
-from sim_device.plant import PendulumParams
+from rig.sim_device.plant import PendulumParams
 
 from ..config import CONFIG_FILES, RigConfig, SensingSection, load_config
 from ..records import TICK_FIELDS

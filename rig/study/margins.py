@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_device.plant import PendulumParams
+from rig.sim_device.plant import PendulumParams
 
 from ..model import discretise
 from ..sensing import SecondOrderLowPass, VelocityConfig, VelocityEstimator

@@ -4,7 +4,7 @@ Run inside the vcan VM by `bash .ci/socketcan` (skipped with the reason where th
 no SocketCAN). The guest CPU is emulated, so every timeout here is generous and only
 reached when a test is about to fail; nothing waits a fixed time for something to happen.
 
-`sim-device` always runs as its own process (``python -m sim_device.cli``). The lockstep
+`sim-device` always runs as its own process (``python -m rig.sim_device.cli``). The lockstep
 comparison runs `rig` through its real entry point too (``python -m rig.cli``); the other
 tests fork the already-imported test process and call ``rig.cli.main`` in the child — a
 separate process with its own sockets and PID (SIGKILL-able), minus the ~40 s the guest
@@ -26,15 +26,15 @@ from pathlib import Path
 import can
 import pytest
 
-from drivers.amplifier import AmplifierDriver
-from drivers.bus import open_bus
-from drivers.encoder import EncoderDriver
-from drivers.master import Master
-from drivers.protocol import EMCY_MASTER_LOST, NMT_START, SW_FAULT, SW_OPERATION_ENABLED
+from rig.drivers.amplifier import AmplifierDriver
+from rig.drivers.bus import open_bus
+from rig.drivers.encoder import EncoderDriver
+from rig.drivers.master import Master
+from rig.drivers.protocol import EMCY_MASTER_LOST, NMT_START, SW_FAULT, SW_OPERATION_ENABLED
 from rig import runner
 from rig.config import load_config
 from rig.summary import format_summary
-from sim_device.runner import DeviceRunner, device_filters
+from rig.sim_device.runner import DeviceRunner, device_filters
 from tests.helpers import config_dir_copy
 
 pytestmark = pytest.mark.socketcan
@@ -56,7 +56,7 @@ class SimDeviceProcess:
 
     def __init__(self, iface: str, clock: str, config: Path) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "sim_device.cli", "--iface", iface, "--clock", clock, "--config", str(config)],
+            [sys.executable, "-m", "rig.sim_device.cli", "--iface", iface, "--clock", clock, "--config", str(config)],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: list[str] = []
         self._serving = threading.Event()

@@ -47,3 +47,9 @@ trajectory:
 safety:
   voltage_limit: 10.0     # V: the rig never commands more (amplifier rail is 12 V)
   angle_limit: 0.5        # rad: abort and disable the amplifier past it
+  # what the drive reports is checked too: it must be in "operation enabled" from its first status
+  # on, its applied voltage must follow the command (the status sent at SYNC k reports tick k-1's
+  # command; ticks with the drive's own limit active are excluded), and it must keep reporting
+  applied_tolerance: 0.05       # V
+  applied_mismatch_ticks: 10    # ticks in a row off by more than applied_tolerance before a safe stop
+  drive_silent_ticks: 20        # ticks without any drive status before a safe stop

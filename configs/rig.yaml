@@ -1,5 +1,9 @@
 # The motor-pendulum rig: Table 1 of the paper (SI units), used by the rig's model
 # (feed-forward, gain design) and by the simulated device's physics.
+# Device profile behind the loop (rig.drivers.profiles; `--hardware NAME` overrides):
+#   rig_nodes  the rig's own CANopen layout of can.yaml (docs/protocol.md), the default
+#   cia402     a CiA 402 drive and a CiA 406 encoder, brought up over SDO (cia402.yaml)
+hardware: rig_nodes
 plant:
   m: 0.125      # pendulum mass, kg
   l: 0.33       # pendulum length, m

@@ -15,6 +15,7 @@ from pathlib import Path
 from rig.configs import CONFIG_DIR
 from typing import Any, Literal
 
+from rig.drivers.profiles import DEFAULT_PROFILE, load_profile
 from rig.drivers.protocol import CanLayout, load_layout
 from rig.drivers.strict_config import ConfigError, load_dataclass, read_yaml
 from rig.sim_device.device import SimConfig
@@ -91,8 +92,17 @@ class ControllerConfig:
 class SafetyConfig:
     voltage_limit: float = 10.0      # V, the rig never commands more
     angle_limit: float = 0.5         # rad, abort and disable past it
+    applied_tolerance: float = 0.05  # V: the drive's reported applied value may differ this much
+    applied_mismatch_ticks: int = 10  # ticks in a row beyond the tolerance before a safe stop
+    drive_silent_ticks: int = 20     # ticks without a drive status before a safe stop
 
     def validate(self) -> None:
+        if not 0 < self.applied_tolerance <= 5.0:
+            raise ValueError("applied_tolerance: must be in (0, 5] V")
+        if not 1 <= self.applied_mismatch_ticks <= 10_000:
+            raise ValueError("applied_mismatch_ticks: must be 1..10000")
+        if not 1 <= self.drive_silent_ticks <= 10_000:
+            raise ValueError("drive_silent_ticks: must be 1..10000")
         if not self.voltage_limit > 0:
             raise ValueError("voltage_limit: must be positive")
         if not 0 < self.angle_limit <= math.pi:
@@ -161,9 +171,23 @@ class RigConfig:
     sim: SimConfig
     config_dir: Path
     files: dict[str, str]        # file name → text, as loaded (for the session record)
+    hardware: str = DEFAULT_PROFILE   # device profile (rig.drivers.profiles), rig.yaml `hardware`
+    hardware_config: Any = None       # that profile's bus description (rig_nodes: the CanLayout)
 
-    def replace(self, **sections: Any) -> "RigConfig":
-        """A copy with some control sections or their fields replaced (CLI overrides)."""
+    @property
+    def rad_per_count(self) -> float:
+        """Encoder resolution under the run's profile."""
+        return 2.0 * math.pi / load_profile(self.hardware).counts_per_rev(self.hardware_config)
+
+    def with_hardware(self, name: str) -> "RigConfig":
+        """The same config driving profile ``name`` (``--hardware``), its file from the same directory."""
+        return _with_profile(self, name, self.config_dir / "rig.yaml")
+
+    def replace(self, hardware: str | None = None, **sections: Any) -> "RigConfig":
+        """A copy with some control sections or their fields replaced (CLI overrides), and the
+        device profile ``hardware`` selected."""
+        if hardware is not None and hardware != self.hardware:
+            return self.with_hardware(hardware).replace(**sections)
         control = self.control
         for section, changes in sections.items():
             control = dataclasses.replace(control, **{section: dataclasses.replace(getattr(control, section),
@@ -181,7 +205,8 @@ class RigConfig:
     def resolved(self) -> dict[str, Any]:
         """Plain-data view of the whole resolved configuration."""
         return {"control": dataclasses.asdict(self.control), "plant": dataclasses.asdict(self.plant),
-                "sim": dataclasses.asdict(self.sim), "can": dataclasses.asdict(self.layout.spec)}
+                "sim": dataclasses.asdict(self.sim), "can": dataclasses.asdict(self.layout.spec),
+                "hardware": self.hardware}
 
 
 def cross_check(control: ControlFile, layout: CanLayout) -> tuple[str, str] | None:
@@ -214,4 +239,26 @@ def load_config(config_dir: Path | str | None = None) -> RigConfig:
     if problem:
         raise ConfigError(str(control_path), *problem)
     files = {name: (d / name).read_text(encoding="utf-8") for name in CONFIG_FILES}
-    return RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=files)
+    cfg = RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=files,
+                    hardware_config=layout)
+    rig_path = d / "rig.yaml"
+    name = read_yaml(rig_path).get("hardware", DEFAULT_PROFILE)
+    return _with_profile(cfg, name, rig_path, "hardware")
+
+
+def _with_profile(cfg: RigConfig, name: Any, source: Path, field_name: str = "") -> RigConfig:
+    """Select profile ``name`` and load its config file from the config directory."""
+    try:
+        profile = load_profile(name)
+    except ValueError as exc:
+        if field_name:
+            raise ConfigError(str(source), field_name, str(exc)) from None
+        raise
+    if name == cfg.hardware and cfg.hardware_config is not None:
+        return cfg
+    path = cfg.config_dir / profile.CONFIG_FILE
+    hw = cfg.layout if profile.CONFIG_FILE == "can.yaml" else profile.load_config(path)
+    files = dict(cfg.files)
+    if profile.CONFIG_FILE not in files:
+        files[profile.CONFIG_FILE] = path.read_text(encoding="utf-8")
+    return dataclasses.replace(cfg, hardware=name, hardware_config=hw, files=files)

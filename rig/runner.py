@@ -7,23 +7,19 @@ from typing import Iterator
 
 import can
 
-from rig.drivers.bus import BusOpenError, id_filters, open_bus
+from rig.drivers.bus import BusOpenError, open_bus
 from rig.drivers.inproc import InProcessWire
 from rig.sim_device.runner import DeviceRunner, InlineDevice, device_filters
 
 from .config import RigConfig
+from rig.drivers.profiles import load_profile
+
+from .hardware import rig_filters
 from .loop import ControlLoop, RunResult
 from .sink import SessionSink
 
 EMBEDDED = "embedded"                 # simulated device inline on an in-process wire (default)
 EMBEDDED_THREAD = "embedded:virtual"  # simulated device in a thread on python-can's virtual bus
-
-
-def rig_filters(cfg: RigConfig) -> list[dict]:
-    """Kernel filters for the frames the rig consumes."""
-    return id_filters(cfg.layout.ids("encoder_position", "encoder_emcy", "encoder_heartbeat",
-                                     "amplifier_status", "amplifier_emcy", "amplifier_heartbeat",
-                                     "sim_truth"))
 
 
 def needs_device_thread(cfg: RigConfig) -> bool:
@@ -45,7 +41,8 @@ def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
     if iface in (None, EMBEDDED) and not needs_device_thread(cfg):
         wire = InProcessWire("rig-embedded", closed=True)
         bus = wire.bus(can_filters=rig_filters(cfg))
-        InlineDevice(wire, cfg.layout, cfg.plant, cfg.sim, cfg.control.loop.clock, cfg.control.loop.period)
+        InlineDevice(wire, cfg.hardware_config, cfg.plant, cfg.sim, cfg.control.loop.clock,
+                     cfg.control.loop.period, profile=cfg.hardware)
         try:
             yield bus
         finally:
@@ -53,11 +50,11 @@ def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
     elif iface in (None, EMBEDDED, EMBEDDED_THREAD):
         channel = f"rig-embedded-{uuid.uuid4().hex[:8]}"
         sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
-                          can_filters=device_filters(cfg.layout))
+                          can_filters=device_filters(cfg.hardware_config, cfg.hardware))
         bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
                       can_filters=rig_filters(cfg))
-        device = DeviceRunner(sim_bus, cfg.layout, cfg.plant, cfg.sim, cfg.control.loop.clock,
-                              cfg.control.loop.period).start()
+        device = DeviceRunner(sim_bus, cfg.hardware_config, cfg.plant, cfg.sim, cfg.control.loop.clock,
+                              cfg.control.loop.period, profile=cfg.hardware).start()
         try:
             yield bus
         finally:
@@ -65,7 +62,7 @@ def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
             bus.shutdown()
             sim_bus.shutdown()
     else:
-        bus = open_bus(iface, can_filters=rig_filters(cfg), bitrate=cfg.layout.spec.bitrate)
+        bus = open_bus(iface, can_filters=rig_filters(cfg), bitrate=load_profile(cfg.hardware).bitrate(cfg.hardware_config))
         try:
             yield bus
         finally:

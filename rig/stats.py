@@ -30,6 +30,13 @@ class TimingStats:
     latency_max_us: float
 
 
+def overrun(lateness, latency, period: float):
+    """The missed-deadline rule: s by which a tick's command went out after the next tick was
+    due (positive: missed). Tick start − ideal start, plus SYNC → command, minus T; works on
+    floats (the loop) and on arrays (reports of logged sessions)."""
+    return lateness + latency - period
+
+
 def steady_state_slice(t: np.ndarray, settle_time: float, frequency: float, period: float) -> slice:
     """Indices of the last whole reference cycles after settle_time (empty if none fit)."""
     n = len(t)

@@ -10,8 +10,9 @@ from pathlib import Path
 from rig.configs import CONFIG_DIR
 
 from rig.drivers.bus import BusOpenError, open_bus, resolve_iface
-from rig.drivers.protocol import emcy_text, load_layout
-from rig.drivers.strict_config import ConfigError
+from rig.drivers.profiles import DEFAULT_PROFILE, available, load_profile
+from rig.drivers.protocol import emcy_text
+from rig.drivers.strict_config import ConfigError, read_yaml
 
 from .faults import FaultConfig
 from .runner import DeviceRunner, device_filters, load_params, load_sim_config
@@ -40,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--period", type=float, default=0.001, help="control period T in lockstep (s)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG_DIR, metavar="DIR",
                    help="directory with rig.yaml, can.yaml, sim.yaml")
+    p.add_argument("--hardware", default=None, metavar="NAME",
+                   help=f"device profile to play: {', '.join(available())} (default: rig.yaml's hardware, rig_nodes)")
     p.add_argument("--nonlinear", action="store_true", help="use the sin θ gravity term")
     p.add_argument("--master-timeout", type=float, default=None, metavar="MS",
                    help="amplifier master watchdog: 0 V and EMCY 0x8130 after this long without SYNC or "
@@ -96,13 +99,20 @@ def event_printer(runner_t0: list[float]):
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        layout = load_layout(args.config / "can.yaml")
-        params = load_params(args.config / "rig.yaml")
+        rig_yaml = args.config / "rig.yaml"
+        name = args.hardware or read_yaml(rig_yaml).get("hardware", DEFAULT_PROFILE)
+        try:
+            profile = load_profile(name)
+        except ValueError as exc:
+            raise ConfigError("command line" if args.hardware else str(rig_yaml),
+                              "--hardware" if args.hardware else "hardware", str(exc)) from None
+        layout = profile.load_config(args.config / profile.CONFIG_FILE)
+        params = load_params(rig_yaml)
         cfg = apply_flags(load_sim_config(args.config / "sim.yaml"), args)
         if not args.period > 0:
             raise ConfigError("command line", "--period", "must be positive")
         iface = resolve_iface(args.iface, fallback=DEFAULT_IFACE)
-        bus = open_bus(iface, can_filters=device_filters(layout), bitrate=layout.spec.bitrate)
+        bus = open_bus(iface, can_filters=device_filters(layout, name), bitrate=profile.bitrate(layout))
     except ConfigError as exc:
         print(f"sim-device: config error: {exc}", file=sys.stderr)
         return 2
@@ -110,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sim-device: {exc}", file=sys.stderr)
         return 1
     t0: list[float] = [0.0]
-    runner = DeviceRunner(bus, layout, params, cfg, args.clock, args.period, on_event=event_printer(t0))
+    runner = DeviceRunner(bus, layout, params, cfg, args.clock, args.period, on_event=event_printer(t0),
+                          profile=name)
     t0[0] = runner.t0
 
     def stop(signum: int, frame: object) -> None:
@@ -118,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    print(f"sim-device: serving on {iface} (clock {args.clock}); Ctrl-C stops", file=sys.stderr, flush=True)
+    print(f"sim-device: serving {name} on {iface} (clock {args.clock}); Ctrl-C stops", file=sys.stderr, flush=True)
     try:
         runner.run()
     finally:

@@ -270,7 +270,7 @@ class SimDevice:
         if self.faults is not None:
             self.faults.now = now
             self.faults.release(now)
-        if self.clock == "real" and self._watchdog_armed() and now - self.last_master >= self.master_timeout:
+        if self.clock == "real" and self._watchdog_armed() and now >= self.last_master + self.master_timeout:
             self.master_lost_at = now
             self.master_lost_events += 1
             self._raise_fault(EMCY_MASTER_LOST, now, after_master_s=now - self.last_master)
@@ -284,8 +284,8 @@ class SimDevice:
             self._send(self._enc_hb)
             self._send(self._amp_hb)
 
-    def next_timer(self, now: float) -> float:
-        """Seconds until the next timer is due (heartbeat, watchdog, delayed frame, injected fault)."""
+    def due_at(self) -> float:
+        """Device time of the next timer (heartbeat, watchdog, delayed frame, injected fault)."""
         t = self._next_hb
         if self.clock == "real" and self._watchdog_armed():
             t = min(t, self.last_master + self.master_timeout)
@@ -295,6 +295,11 @@ class SimDevice:
                 t = min(t, due)
         if self._amp_fault_at is not None:
             t = min(t, self._amp_fault_at)
+        return t
+
+    def next_timer(self, now: float) -> float:
+        """Seconds until the next timer is due."""
+        t = self.due_at()
         return t - now if t > now else 0.0
 
     def _raise_fault(self, code: int, now: float, **detail: object) -> None:

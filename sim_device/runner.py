@@ -8,12 +8,12 @@ from typing import Callable
 
 import can
 
-from rig.drivers.bus import id_filters
 from rig.drivers.inproc import InProcessWire
 from rig.drivers.protocol import CanLayout
 from rig.drivers.strict_config import ConfigError, load_dataclass, read_yaml
 
-from .device import ClockMode, SimConfig, SimDevice
+from .device import ClockMode, SimConfig
+from .profiles import DEFAULT_DEVICE_PROFILE, load_device_profile
 from .plant import PendulumParams
 
 POLL_S = 0.001   # longest wait for a frame; the device's next timer (watchdog, delayed frame) may cut it
@@ -36,9 +36,10 @@ class DeviceRunner:
 
     def __init__(self, bus: can.BusABC, layout: CanLayout, params: PendulumParams, cfg: SimConfig,
                  clock: ClockMode, period: float,
-                 on_event: Callable[[str, float, dict], None] | None = None) -> None:
+                 on_event: Callable[[str, float, dict], None] | None = None,
+                 profile: str = DEFAULT_DEVICE_PROFILE) -> None:
         self.bus = bus
-        self.device = SimDevice(layout, params, cfg, clock, period, bus.send, on_event)
+        self.device = load_device_profile(profile).Device(layout, params, cfg, clock, period, bus.send, on_event)
         self.clock = clock
         self._t0 = time.perf_counter()
         self._wall_offset = time.time() - self._t0     # bus timestamps (time.time() base) → device time
@@ -94,15 +95,19 @@ class InlineDevice:
 
     No thread hand-off and no GIL contention: lockstep runs as fast as the code goes and a
     real-time run is not disturbed by a simulator thread. The clock semantics are those of
-    DeviceRunner (lockstep time per SYNC, or the wall time that really passed).
+    DeviceRunner (lockstep time per SYNC, or the wall time that really passed). In real time
+    the timers that fell due since the last frame (watchdog, heartbeats) fire at their own due
+    time before the frame is handled, as DeviceRunner's thread would have fired them: the
+    master watchdog trips between two SYNCs further apart than its timeout.
     """
 
-    def __init__(self, wire: InProcessWire, layout: CanLayout, params: PendulumParams, cfg: SimConfig,
-                 clock: ClockMode, period: float) -> None:
+    def __init__(self, wire: InProcessWire, layout, params: PendulumParams, cfg: SimConfig,
+                 clock: ClockMode, period: float, profile: str = DEFAULT_DEVICE_PROFILE) -> None:
         self.clock = clock
         self._t0 = time.perf_counter()
-        send = wire.attach(self._on_frame, device_filters(layout))
-        self.device = SimDevice(layout, params, cfg, clock, period, send)
+        prof = load_device_profile(profile)
+        send = wire.attach(self._on_frame, prof.device_filters(layout))
+        self.device = prof.Device(layout, params, cfg, clock, period, send)
         self.device.boot(self.now())
 
     def now(self) -> float:
@@ -110,9 +115,18 @@ class InlineDevice:
 
     def _on_frame(self, msg: can.Message) -> None:
         t = self.now()
-        self.device.handle(msg, t)
-        self.device.poll(t)
+        dev = self.device
+        if self.clock == "real":
+            due = dev.due_at()
+            while due <= t:
+                dev.poll(due)
+                nxt = dev.due_at()
+                if nxt <= due:
+                    break
+                due = nxt
+        dev.handle(msg, t)
+        dev.poll(t)
 
 
-def device_filters(layout: CanLayout) -> list[dict]:
-    return id_filters(layout.ids("sync", "amplifier_command", "nmt", "master_heartbeat"))
+def device_filters(layout: CanLayout, profile: str = DEFAULT_DEVICE_PROFILE) -> list[dict]:
+    return load_device_profile(profile).device_filters(layout)

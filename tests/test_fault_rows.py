@@ -74,7 +74,8 @@ def test_lockstep_encoder_latency_makes_late_answers_stale_then_stops() -> None:
     cfg = with_faults(lockstep_config(1.0), encoder_latency_s=0.0025)
     result, sink = run_loop(cfg, direct_bus(cfg))
     c = result.counters
-    assert result.exit_code == EXIT_FAULT and "encoder silent for 10 ticks" in result.reason
+    # the answers do come, 3 ticks late: the stop says late, not silent
+    assert result.exit_code == EXIT_FAULT and "encoder answers late: 10 ticks in a row" in result.reason
     assert c.ticks == 10 and c.missed_samples == 10 and c.stale_samples == 7   # answers 3 ticks late
     assert_stopped_safely(cfg, sink, result)
 
@@ -293,9 +294,10 @@ def test_garbage_encoder_payload_is_caught_by_the_counter_echo() -> None:
     result, _ = run_loop(cfg, bus)
     c = result.counters
     assert result.exit_code == EXIT_OK, result.reason
-    # every garbage frame was rejected: wrong SYNC counter (stale) or fault/invalid status bits
+    # every garbage frame was rejected: reserved status bits set (malformed), wrong SYNC counter
+    # (stale) or fault/invalid status bits
     assert c.missed_samples == bus.device.faults.corrupted["encoder_position"]
-    assert c.stale_samples > 0.9 * c.missed_samples
+    assert c.stale_samples + c.malformed_by_frame["encoder_position"] > 0.9 * c.missed_samples
 
 
 def test_unknown_and_odd_frames_counted_per_kind_never_crash() -> None:

@@ -91,7 +91,11 @@ def test_realtime_run_reports_timing() -> None:
     """A short wall-clock run completes and fills the timing columns (not asserting speed)."""
     from rig.config import load_config
     from rig.summary import format_summary
+    import dataclasses
     cfg = load_config().replace(loop={"clock": "real", "duration": 1.0})
+    # the embedded device's master watchdog (20 ms) is real too: a loaded machine that stalls this
+    # process longer trips it, as it would a drive's. Not this test's row (test_drive_safety has it).
+    cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, master_timeout_ms=1000.0))
     result = runner.run(cfg)
     assert result.exit_code == EXIT_OK, result.reason
     assert result.counters.ticks == 1000

@@ -24,6 +24,13 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clock", choices=("real", "sim"), default=None,
                    help="real: wall-clock 1 kHz; sim: lockstep, each SYNC advances exactly T (default: control.yaml)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control")
+    add_hardware_argument(p)
+
+
+def add_hardware_argument(p: argparse.ArgumentParser) -> None:
+    from rig.drivers.profiles import available
+    p.add_argument("--hardware", default=None, metavar="NAME",
+                   help=f"device profile: {', '.join(available())} (default: rig.yaml's hardware, rig_nodes)")
 
 
 def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
@@ -36,7 +43,10 @@ def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
         loop["duration"] = args.duration
     if getattr(args, "sensing", None):
         sensing["scheme"] = args.sensing
-    return {k: v for k, v in (("loop", loop), ("sensing", sensing)) if v}
+    out: dict = {k: v for k, v in (("loop", loop), ("sensing", sensing)) if v}
+    if getattr(args, "hardware", None):
+        out["hardware"] = args.hardware
+    return out
 
 
 def resolve_config(args: argparse.Namespace) -> RigConfig:

@@ -71,17 +71,27 @@ def session_config(session: Session) -> tuple[RigConfig, dict]:
     """The RigConfig a session ran with, rebuilt from its config attachments and overrides."""
     with tempfile.TemporaryDirectory(prefix="rig-session-config-") as d:
         for name in CONFIG_FILES:
-            data = session.attachments.get(f"configs/{name}")
-            if data is None:
+            if f"configs/{name}" not in session.attachments:
                 raise SessionError(f"{session.path}: no configs/{name} attachment")
-            (Path(d) / name).write_bytes(data)
+        for key, data in session.attachments.items():      # the four, and a profile's own file
+            name = key.removeprefix("configs/")
+            if key.startswith("configs/") and name and "/" not in name and not name.startswith("."):
+                (Path(d) / name).write_bytes(data)
         cfg = load_config(d)
     overrides = json.loads(session.meta.get("overrides", "{}"))
     cfg = cfg.replace(**overrides) if overrides else cfg
-    if json.loads(S.to_json(cfg.resolved())) != session.config:
+    if not _reproduces(session.config, json.loads(S.to_json(cfg.resolved()))):
         raise SessionError(f"{session.path}: its config attachments and overrides do not reproduce the "
                            f"logged resolved config")
     return cfg, overrides
+
+
+def _reproduces(logged: object, now: object) -> bool:
+    """Every logged value is what the attachments give now. Fields added since the session was
+    written (absent from its log) take their defaults, since its files could not set them."""
+    if isinstance(logged, dict) and isinstance(now, dict):
+        return all(k in now and _reproduces(v, now[k]) for k, v in logged.items())
+    return logged == now
 
 
 @dataclass

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..stats import ErrorStats, error_stats, steady_state_slice
+from ..stats import ErrorStats, error_stats, overrun, steady_state_slice
 from .reader import Session
 
 # The paper's closed-loop peak-to-peak tracking errors, % (Table 3: simulation; Table 4: experiment)
@@ -52,10 +52,9 @@ def session_figures(s: Session) -> SessionFigures:
     cycles = round((window.stop - window.start) * T * freq)
     enc = error_stats(s.ticks["error"], window, amp)
     true = error_stats(s.ticks["theta_d"] - s.ticks["theta_true"], window, amp)
-    # the loop's own rule (rig/loop.py): real clock, lateness + latency > T
+    # the loop's own missed-deadline rule (rig.stats.overrun), real clock only
     if s.clock == "real":
-        total = s.ticks["lateness"] + s.ticks["latency"]
-        missed = int(np.sum(total > T))
+        missed = int(np.sum(overrun(s.ticks["lateness"], s.ticks["latency"], T) > 0.0))
     else:
         missed = 0
     return SessionFigures(s, window, cycles, enc, true, missed, int(np.sum(s.ticks["missed"])))

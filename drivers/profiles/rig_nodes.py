@@ -1,0 +1,330 @@
+"""``rig_nodes``: the rig's own CANopen layout (configs/can.yaml, docs/protocol.md).
+
+The encoder echoes the SYNC counter in its TPDO, the amplifier takes a controlword plus a
+16-bit voltage and reports statusword, current and applied voltage on every SYNC. Nothing is
+configured over SDO: bring-up is NMT reset communication, both boot-ups, NMT start, enable.
+"""
+from __future__ import annotations
+
+import functools
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+
+from ..amplifier import AmplifierDriver
+from ..bus import bus_error_text, id_filters
+from ..can_errors import decode_message
+from ..encoder import EncoderDriver
+from ..master import Master
+from ..protocol import (EMCY_NO_ERROR, ENC_FAULT, ENC_INVALID, ENC_READY, NMT_RESET_COMM, NMT_START,
+                        NMT_STOP, STATE_BOOTUP, STATE_OPERATIONAL, STATE_STOPPED, SW_FAULT,
+                        SW_OPERATION_ENABLED, SW_READY, SW_VOLTAGE_LIMIT, SW_WARNING, CanLayout, emcy_text,
+                        load_layout)
+from ..system import FrameStats, HardwareFault, Sample, SystemInterface, SystemObserver, SystemTiming
+
+CONFIG_FILE = "can.yaml"
+DISABLE_ATTEMPTS, DISABLE_RETRY_S = 3, 0.005   # the amplifier-off command is retried on a bus error
+CAN_ERROR_EVENTS_PER_KIND = 20   # log this many error-frame events per kind, count the rest
+# statusword bits this layout defines (docs/protocol.md); any other bit set marks the frame malformed
+SW_DEFINED = SW_READY | SW_OPERATION_ENABLED | SW_FAULT | SW_WARNING | SW_VOLTAGE_LIMIT
+ENC_RESERVED = 0xFF & ~(ENC_READY | ENC_FAULT | ENC_INVALID)
+ENC_NOT_VALID = ENC_FAULT | ENC_INVALID
+SW_RESERVED = 0xFFFF & ~SW_DEFINED
+
+
+def load_config(path: Path | str) -> CanLayout:
+    return load_layout(path)
+
+
+def rig_filters(layout: CanLayout) -> list[dict]:
+    """Kernel filters for the frames the rig consumes."""
+    return id_filters(layout.ids("encoder_position", "encoder_emcy", "encoder_heartbeat",
+                                 "amplifier_status", "amplifier_emcy", "amplifier_heartbeat", "sim_truth"))
+
+
+def bitrate(layout: CanLayout) -> int:
+    return layout.spec.bitrate
+
+
+def counts_per_rev(layout: CanLayout) -> int:
+    return layout.counts_per_rev
+
+
+def used_ids(layout: CanLayout) -> dict[int, str]:
+    return {codec.cob_id: name for name, codec in layout.codecs.items()}
+
+
+class System(SystemInterface):
+    """The encoder and amplifier nodes of configs/can.yaml on one bus, with the rig as master."""
+
+    name = "rig_nodes"
+
+    def __init__(self, bus: can.BusABC, timing: SystemTiming, observer: SystemObserver,
+                 stats: FrameStats, layout: CanLayout) -> None:
+        super().__init__(bus, timing, observer, stats)
+        self.layout = layout
+        self.encoder = EncoderDriver(layout)
+        self.amp = AmplifierDriver(layout, bus)
+        self.master = Master(layout, bus)
+        self._enc_id = self.encoder.position_id
+        self._enc_dlc = layout.encoder_position.dlc
+        self._enc_unpack = layout.encoder_position.unpack
+        self._rad_per_count = layout.rad_per_count
+        st = layout.amplifier_status
+        self._st_unpack, self._st_scales = st.unpack, st.scales
+        self._truth = layout.sim_truth
+        self._truth_tick = -1            # tick of the encoder answer the next sim_truth frame belongs to
+        self._status_tick = -1           # tick of the SYNC the next amplifier status answers
+        self.status_seen = -1            # tick of the last amplifier status received
+        self._counter = 0                # SYNC counter of the current tick
+        self._hb_every = max(1, round(layout.spec.heartbeat_period_ms / 1000.0 / timing.period))
+        self._dispatch = {layout.codecs[name].cob_id: (name, layout.codecs[name].dlc, handler) for name, handler in (
+            ("amplifier_status", self._on_amp_status),
+            ("amplifier_emcy", functools.partial(self._on_emcy, "amplifier")),
+            ("encoder_emcy", functools.partial(self._on_emcy, "encoder")),
+            ("amplifier_heartbeat", self.amp.handle_heartbeat),
+            ("encoder_heartbeat", self.encoder.handle_heartbeat),
+            ("sim_truth", self._on_truth),
+        )}
+
+    # -- lifecycle --
+    def configure(self) -> None:
+        """NMT reset communication, then wait for both nodes' boot-up messages.
+
+        A CANopen node answers the reset with a boot-up heartbeat; one that powers up while
+        the rig listens sends it too. Either way the node is then listening, so the NMT
+        start, the enable and the first SYNC that follow reach it (another process, a
+        slow machine or the lab rig), and a missing node is a clear stop, not lost samples.
+        """
+        lay = self.layout
+        pending = {lay.encoder_heartbeat.cob_id: ("encoder", lay.nodes.encoder),
+                   lay.amplifier_heartbeat.cob_id: ("amplifier", lay.nodes.amplifier)}
+        timeout = self.timing.startup_timeout
+        self.master.nmt(NMT_RESET_COMM, 0)
+        deadline = time.perf_counter() + timeout
+        while pending:
+            remaining = deadline - time.perf_counter()
+            msg = self.bus.recv(remaining) if remaining > 0.0 else None
+            if msg is None:
+                missing = ", ".join(f"{name} (node 0x{node:02X})" for name, node in pending.values())
+                raise HardwareFault(f"no boot-up from {missing} within loop.startup_timeout {timeout:g} s "
+                                    f"of NMT reset communication: is the device (sim-device) on this bus?")
+            boot_up = msg.arbitration_id in pending and not msg.is_error_frame and \
+                len(msg.data) >= 1 and msg.data[0] == STATE_BOOTUP
+            if boot_up:
+                name, _node = pending.pop(msg.arbitration_id)
+                self.observer.on_event("boot_up", node=name)
+            self._handle_other(msg)
+
+    def activate(self) -> None:
+        # the drive's state is judged from its first status (SYNC 0): this layout reports on SYNC only
+        self.master.heartbeat(STATE_OPERATIONAL)
+        self.master.nmt(NMT_START, 0)
+        self.amp.enable(0.0)
+
+    def deactivate(self) -> tuple[bool, str]:
+        """Amplifier off, NMT stop, stopped heartbeat; each step tried even if one before failed."""
+        failed = []
+        for attempt in range(DISABLE_ATTEMPTS):
+            try:
+                self.amp.disable()
+                break
+            except (can.CanError, OSError) as exc:
+                if attempt + 1 == DISABLE_ATTEMPTS:
+                    failed.append(f"amplifier disable not sent ({bus_error_text(exc)})")
+                else:
+                    time.sleep(DISABLE_RETRY_S)
+        for what, send in (("NMT stop", lambda: self.master.nmt(NMT_STOP, 0)),
+                           ("stopped heartbeat", lambda: self.master.heartbeat(STATE_STOPPED))):
+            try:
+                send()
+            except (can.CanError, OSError) as exc:
+                failed.append(f"{what} not sent ({bus_error_text(exc)})")
+        if failed:
+            return False, "FAILED: " + "; ".join(failed) + " — the amplifier's master watchdog must cut the output"
+        return True, "amplifier disabled (0 V, controlword shutdown), NMT stop sent"
+
+    # -- per tick --
+    def poll(self) -> None:
+        recv = self.bus.recv
+        msg = recv(0.0)
+        while msg is not None:
+            self._leftover(msg)
+            msg = recv(0.0)
+
+    def read(self, k: int) -> Sample:
+        """SYNC k (and the master heartbeat when due), then this SYNC's encoder answer."""
+        counter = self._counter = self.master.sync()
+        self._status_tick = k
+        if k % self._hb_every == 0 and k:
+            self.master.heartbeat(STATE_OPERATIONAL)
+        s = self.sample
+        s.tick, s.received, s.valid, s.late = k, False, False, 0
+        timing = self.timing
+        lockstep = timing.lockstep
+        clock, recv, enc_id, dlc, unpack = time.perf_counter, self.bus.recv, self._enc_id, self._enc_dlc, \
+            self._enc_unpack
+        deadline = clock() + timing.answer_timeout
+        while True:
+            remaining = deadline - clock()
+            if remaining <= 0.0 and not lockstep:
+                break
+            msg = recv(remaining if remaining > 0.0 else 0.0)
+            if msg is None:
+                break
+            if msg.arbitration_id == enc_id and not (msg.is_extended_id or msg.is_remote_frame
+                                                     or msg.is_error_frame):
+                data = msg.data
+                if len(data) != dlc:
+                    self._malformed("encoder_position")
+                    continue
+                counts, echoed, status = unpack(data)
+                if status & ENC_RESERVED:
+                    self._malformed("encoder_position")
+                elif echoed != counter:
+                    self.stats.stale_samples += 1
+                    s.late += 1
+                    self._truth_tick = -1
+                else:
+                    s.counts, s.angle, s.timestamp = counts, counts * self._rad_per_count, msg.timestamp
+                    s.received, s.valid = True, not status & ENC_NOT_VALID
+                    self._truth_tick = k
+                    self.encoder.frames += 1
+                    break
+            else:
+                self._handle_other(msg)
+        return s
+
+    def write(self, command: float) -> None:
+        self.amp.send(command)
+
+    def finish(self) -> None:
+        """The device sends the amplifier status last, so in lockstep wait for the last tick's
+        (another process may be slow); then take whatever else is queued."""
+        if self.timing.lockstep:
+            clock, recv = time.perf_counter, self.bus.recv
+            deadline = clock() + self.timing.answer_timeout
+            while self.status_seen != self._status_tick:
+                remaining = deadline - clock()
+                msg = recv(remaining) if remaining > 0.0 else None
+                if msg is None:
+                    break
+                self._leftover(msg)
+        self.poll()
+
+    def describe(self) -> dict[str, Any]:
+        return {"profile": self.name, "layout": self.layout.source}
+
+    # -- frames --
+    def _position(self, msg: can.Message):
+        if len(msg.data) != self._enc_dlc:
+            self._malformed("encoder_position")
+            return None
+        r = self.encoder.handle_position(msg.data, msg.timestamp)
+        if r.status & ENC_RESERVED:
+            self._malformed("encoder_position")
+            return None
+        return r
+
+    def _on_amp_status(self, data: bytes, ts: float) -> None:
+        sw, i_raw, v_raw = self._st_unpack(data)
+        if sw & SW_RESERVED:
+            self._malformed("amplifier_status")     # reserved bits set: not a status this layout sends
+            return
+        d = self.drive
+        enabled, fault = bool(sw & SW_OPERATION_ENABLED), bool(sw & SW_FAULT)
+        d.tick, d.word, d.enabled, d.fault, d.limiting = self._status_tick, sw, enabled, fault, \
+            bool(sw & SW_VOLTAGE_LIMIT)
+        scales = self._st_scales
+        d.applied, d.current = v_raw * scales[2], i_raw * scales[1]
+        d.state = "operation enabled" if enabled and not fault else _state_name(sw)
+        self.amp.frames += 1
+        self.status_seen = self._status_tick
+        self.observer.on_drive_status(d)
+        if fault:
+            self.raise_fault(f"amplifier reports fault (statusword 0x{sw:04X}, last EMCY: "
+                             f"{emcy_text(self.amp.emcy_code) if self.amp.emcy_code else 'none'})")
+
+    def _on_emcy(self, node: str, data: bytes, ts: float) -> None:
+        code = (self.amp if node == "amplifier" else self.encoder).handle_emcy(data, ts)
+        if code is None:
+            return
+        self.observer.on_event("emcy", node=node, code=code, text=emcy_text(code))
+        if code != EMCY_NO_ERROR:
+            self.raise_fault(f"{node} EMCY 0x{code:04X}: {emcy_text(code)}")
+
+    def _on_truth(self, data: bytes, ts: float) -> None:
+        # the simulator sends its truth right after the encoder answer it belongs to
+        tick, self._truth_tick = self._truth_tick, -1
+        if tick >= 0:
+            self.observer.on_truth(tick, self._truth.unpack(data)[0])
+
+    def _handle_other(self, msg: can.Message) -> None:
+        entry = self._dispatch.get(msg.arbitration_id)
+        if entry is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self._odd_frame(msg)
+            return
+        name, dlc, handler = entry
+        if len(msg.data) != dlc:
+            self._malformed(name)
+            return
+        handler(msg.data, msg.timestamp)
+
+    def _leftover(self, msg: can.Message) -> None:
+        """A frame outside a tick's wait: an encoder sample then is late, the rest is handled."""
+        if msg.arbitration_id != self._enc_id:
+            self._handle_other(msg)
+        elif msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self._odd_frame(msg)
+        elif self._position(msg) is not None:
+            self.stats.stale_samples += 1
+            self._truth_tick = -1
+
+    # -- bad frames: counted per kind, the first of each kind logged; never fatal but bus-off --
+    def _tally(self, by_kind: dict[str, int], kind: str, event: str) -> None:
+        n = by_kind.get(kind, 0) + 1
+        by_kind[kind] = n
+        if n == 1:
+            self.observer.on_event(event, frame=kind)
+
+    def _malformed(self, name: str) -> None:
+        self.stats.malformed_frames += 1
+        self._tally(self.stats.malformed_by_frame, name, "malformed_frame")
+
+    def _odd_frame(self, msg: can.Message) -> None:
+        cob = msg.arbitration_id
+        if msg.is_error_frame:
+            self._error_frame(msg)
+            return
+        if msg.is_remote_frame:
+            kind = f"remote frame 0x{cob:03X}"
+        elif msg.is_extended_id:
+            kind = f"extended id 0x{cob:08X}"
+        else:
+            kind = f"id 0x{cob:03X}"
+        self.stats.unknown_frames += 1
+        self._tally(self.stats.unknown_by_kind, kind, "unknown_frame")
+
+    def _error_frame(self, msg: can.Message) -> None:
+        """A SocketCAN error frame: counted by kind, the first few of each kind logged; bus-off
+        is a stop, since nothing gets through any more."""
+        ev = decode_message(msg)
+        counts = self.stats.can_errors
+        self.stats.error_frames += 1
+        first = any(counts.get(kind, 0) < CAN_ERROR_EVENTS_PER_KIND for kind in ev.kinds)
+        for kind in ev.kinds:
+            counts[kind] = counts.get(kind, 0) + 1
+        if first:
+            self.observer.on_event("can_error", kinds=list(ev.kinds), text=ev.text, severity=ev.severity)
+        if ev.severity == "fatal":
+            self.raise_fault(f"CAN controller error: {ev.text}")
+
+
+def _state_name(sw: int) -> str:
+    if sw & SW_FAULT:
+        return "fault"
+    if sw & SW_OPERATION_ENABLED:
+        return "operation enabled"
+    return "ready" if sw & SW_READY else "not ready"

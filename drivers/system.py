@@ -1,0 +1,148 @@
+"""The hardware interface the control loop sees: one system component per CAN bus.
+
+Modelled on ros2_control's SystemInterface. A *system* owns everything that is per bus —
+NMT, boot-up, SYNC, heartbeats, COB-ID dispatch, frame codecs, SDO set-up — and shows the
+loop only a lifecycle and two calls per tick:
+
+    configure()        bring-up: find the nodes, configure them (NMT, SDO, PDO mapping)
+    activate()         start them and enable the drive
+    poll()             handle what arrived between ticks (status, truth, heartbeats, EMCY)
+    read(k) -> Sample  tick k: trigger the sample (SYNC) and collect the encoder's answer
+    write(volts)       the command of tick k
+    finish()           collect the last tick's late status/truth frames
+    deactivate()       the safe stop sequence: drive disabled, nodes stopped
+
+What the devices *report* (drive state, applied voltage, EMCY, bus trouble) reaches the loop
+through a :class:`SystemObserver` and :attr:`SystemInterface.fault`; the loop's safety checks
+decide what to do with it. A profile is one module under ``rig.drivers.profiles`` defining
+``System`` (see :mod:`rig.drivers.profiles`), so a new device needs no change to the loop.
+"""
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import can
+
+
+class HardwareFault(Exception):
+    """Something the hardware reported or failed to do that ends the run (one-line reason)."""
+
+    def __init__(self, reason: str, exit_code: int = 1) -> None:
+        super().__init__(reason)
+        self.reason, self.exit_code = reason, exit_code
+
+
+@dataclass(slots=True)
+class Sample:
+    """The encoder sample of one tick. One instance per system, updated in place (1 kHz path)."""
+
+    tick: int = -1
+    counts: int = 0
+    angle: float = math.nan      # rad, counts × resolution, signed around the zero position
+    received: bool = False       # an answer to this tick's trigger arrived in time
+    valid: bool = False          # received, and the encoder flags the position valid
+    timestamp: float = 0.0       # reception time of the answer (bus timestamp), s
+    late: int = 0                # answers to earlier ticks seen during this read (counted stale)
+
+
+@dataclass(slots=True)
+class DriveStatus:
+    """The drive's last report. ``tick`` is the trigger it answers: the status sent at SYNC k
+    reports what the drive applied during tick k−1 (the command written in tick k−1)."""
+
+    tick: int = -1
+    word: int = 0                # raw statusword as sent
+    state: str = "unknown"       # decoded device state, e.g. "operation enabled"
+    enabled: bool = False        # in the state where it drives the command
+    fault: bool = False
+    limiting: bool = False       # the drive reports its own limit active (applied ≠ command is expected)
+    applied: float = math.nan    # what it applied, in command units (V; torque drives: V-equivalent)
+    current: float = math.nan    # A, if reported
+
+
+@dataclass
+class FrameStats:
+    """Per-bus frame bookkeeping that the system keeps and the run's summary shows."""
+
+    stale_samples: int = 0         # encoder answers to an earlier trigger (late)
+    unknown_frames: int = 0        # frames the rig has no use for (unknown id, extended id, remote)
+    malformed_frames: int = 0      # known id, wrong length or reserved bits set
+    error_frames: int = 0          # CAN error frames reported by the interface
+    malformed_by_frame: dict[str, int] = field(default_factory=dict)   # frame name → count
+    unknown_by_kind: dict[str, int] = field(default_factory=dict)      # "id 0x123", ... → count
+    can_errors: dict[str, int] = field(default_factory=dict)           # error-frame kind → count
+
+
+@dataclass(frozen=True)
+class SystemTiming:
+    """What a system needs to know of the loop's timing (no control, no sessions)."""
+
+    period: float                 # s per tick
+    lockstep: bool                # simulated clock: wait as long as it takes (lockstep_timeout)
+    answer_timeout: float         # s after the trigger to wait for the encoder answer
+    startup_timeout: float        # s for boot-up and enable at bring-up
+
+
+class SystemObserver(Protocol):
+    """Where a system delivers what arrives asynchronously (the loop's recorder implements it)."""
+
+    def on_truth(self, tick: int, angle: float) -> None: ...
+    def on_drive_status(self, status: DriveStatus) -> None: ...
+    def on_event(self, kind: str, **data: Any) -> None: ...
+
+
+class SystemInterface(ABC):
+    """One bus of devices behind the loop. Subclasses are the profiles."""
+
+    #: the profile name (``--hardware NAME``)
+    name: str = ""
+
+    def __init__(self, bus: can.BusABC, timing: SystemTiming, observer: SystemObserver,
+                 stats: FrameStats) -> None:
+        self.bus, self.timing, self.observer, self.stats = bus, timing, observer, stats
+        self.sample = Sample()
+        self.drive = DriveStatus()
+        #: a reported fault (EMCY, drive fault bit, bus-off) ending the run at the next tick
+        self.fault: HardwareFault | None = None
+        #: command units the drive takes, for the safety checks' messages ("V" or "V-equivalent")
+        self.command_unit = "V"
+
+    def raise_fault(self, reason: str) -> None:
+        """Record the first reported fault; the loop stops at the next tick boundary."""
+        if self.fault is None:
+            self.fault = HardwareFault(reason)
+
+    @abstractmethod
+    def configure(self) -> None:
+        """Bring-up: find every node, configure it. Raises HardwareFault with a one-line reason."""
+
+    @abstractmethod
+    def activate(self) -> None:
+        """Start the nodes and enable the drive (0 command)."""
+
+    @abstractmethod
+    def poll(self) -> None:
+        """Handle every frame already received, without waiting."""
+
+    @abstractmethod
+    def read(self, k: int) -> Sample:
+        """Trigger tick k's sample and wait for it (``timing.answer_timeout``)."""
+
+    @abstractmethod
+    def write(self, command: float) -> None:
+        """Send tick k's command (V)."""
+
+    @abstractmethod
+    def finish(self) -> None:
+        """After the last tick: collect the status/truth frames that answer it."""
+
+    @abstractmethod
+    def deactivate(self) -> tuple[bool, str]:
+        """The safe stop sequence; (all sent, one-line account). Never raises."""
+
+    def describe(self) -> dict[str, Any]:
+        """What the system found and configured at bring-up (for the session record)."""
+        return {"profile": self.name}

@@ -13,6 +13,16 @@ from .model import feedforward
 from .sensing import StateSensing, VelocityEstimator, make_sensing
 
 
+def hold_prediction(last: float, prev: float) -> float:
+    """The rule for a tick without a valid sample: the FOH prediction from the last two angles
+    used, 2·x[k−1] − x[k−2]; the last one alone after one; 0 before any (NaN: none yet)."""
+    if last != last:
+        return 0.0
+    if prev != prev:
+        return last
+    return 2.0 * last - prev
+
+
 class ControlLaw:
     def __init__(self, cfg: RigConfig) -> None:
         c = cfg.control
@@ -41,14 +51,8 @@ class ControlLaw:
         return self.theta_d
 
     def hold(self) -> float:
-        """The angle to use when tick k has no valid sample: the FOH prediction from the last
-        two samples, 2·x[k−1] − x[k−2] (the last one alone after one sample, 0 before any)."""
-        last, prev = self._raw_last, self._raw_prev
-        if last != last:
-            return 0.0
-        if prev != prev:
-            return last
-        return 2.0 * last - prev
+        """The angle to use when tick k has no valid sample (see :func:`hold_prediction`)."""
+        return hold_prediction(self._raw_last, self._raw_prev)
 
     def update(self, k: int, raw: float) -> float:
         """Tick k with encoder angle ``raw``: the clamped command V_a."""

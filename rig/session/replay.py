@@ -22,6 +22,7 @@ import numpy as np
 
 from rig.sim_device.plant import PendulumParams
 
+from ..control_law import hold_prediction
 from ..config import CONFIG_FILES, RigConfig, SensingSection, load_config
 from ..records import TICK_FIELDS
 from ..sensing import SCHEMES, SensingConfig, StateSensing, make_sensing
@@ -155,13 +156,13 @@ def rerun(session: Session, out: Path | None = None) -> tuple[Session, Compariso
 # -- offline sensing --
 
 def loop_input(theta_raw: np.ndarray) -> np.ndarray:
-    """The angle the loop fed its sensing stage: a missing sample (NaN) is replaced the way
-    rig/loop.py does (extrapolate the last two, 2·x[k−1] − x[k−2]; the last one; 0 at the start)."""
+    """The angle the loop fed its sensing stage: a missing sample (NaN) is replaced by the loop's
+    own rule (:func:`rig.control_law.hold_prediction`)."""
     out = np.empty_like(theta_raw)
     prev = last = math.nan
     for k, x in enumerate(theta_raw.tolist()):
         if x != x:
-            x = 0.0 if last != last else last if prev != prev else 2.0 * last - prev
+            x = hold_prediction(last, prev)
         out[k] = x
         prev, last = last, x
     return out

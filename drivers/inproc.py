@@ -72,7 +72,18 @@ class _Acceptance:
 
 
 class InProcessWire:
-    """Connects bus ends and synchronous ports in one process."""
+    """Connects bus ends and synchronous ports in one process.
+
+    Who receives a frame depends only on its sender and its id (and the id's kind), so the
+    acceptance decisions are made once per (sender, id) and kept in a route table; attaching
+    an end or a port, or changing a filter, clears the tables.
+
+    Timestamps: a received copy is stamped with the wall clock when it is delivered. The
+    answers a port gives while it handles one frame (a SYNC's encoder, truth and status
+    frames) are delivered within microseconds of each other and share one stamp, taken
+    after the frame that caused them was sent: still causal and monotonic, one clock read
+    per burst instead of one per frame.
+    """
 
     def __init__(self, channel: str = "inproc", closed: bool = False) -> None:
         self.channel = channel
@@ -80,6 +91,8 @@ class InProcessWire:
         self._ends: list[InProcessBus] = []
         self._ports: list[tuple[_Acceptance, Callable[[can.Message], None]]] = []
         self.frames = 0
+        self._port_routes: dict[int, tuple[InProcessBus, ...]] = {}   # id key → ends (frames from ports)
+        self._burst_ts: float | None = None   # None: no burst; 0.0: a burst without its stamp yet
 
     def bus(self, can_filters: list[dict[str, Any]] | None = None, **kwargs: Any) -> "InProcessBus":
         return InProcessBus(self, can_filters=can_filters, **kwargs)
@@ -88,19 +101,59 @@ class InProcessWire:
                can_filters: list[dict[str, Any]] | None = None) -> Callable[[can.Message], None]:
         """Attach a synchronous port; returns its ``send`` for frames the port transmits."""
         self._ports.append((_Acceptance(can_filters), handler))
-        return lambda msg: self._deliver(None, msg)
+        self._routes_changed()
+        return self._deliver_from_port
 
-    def _deliver(self, sender: "InProcessBus | None", msg: can.Message) -> None:
-        self.frames += 1
-        ts = time.time()
+    def _routes_changed(self) -> None:
+        self._port_routes.clear()
         for end in self._ends:
-            if (end is not sender or end.receive_own_messages) and end.accept(msg):
-                end._push(_copy(msg, ts, self.channel))
-        if sender is not None:
-            # ports get the sender's message itself: they read it synchronously and keep nothing
-            for accept, handler in self._ports:
-                if accept(msg):
+            end._routes.clear()
+
+    def _route(self, sender: "InProcessBus", key: int, msg: can.Message) -> tuple[tuple, tuple]:
+        ends = tuple(end for end in self._ends
+                     if (end is not sender or end.receive_own_messages) and end.accept(msg))
+        # ports get the sender's message itself: they read it synchronously and keep nothing
+        ports = tuple(handler for accept, handler in self._ports if accept(msg))
+        route = sender._routes[key] = (ends, ports)
+        return route
+
+    def _deliver(self, sender: "InProcessBus", msg: can.Message) -> None:
+        """A frame sent by a bus end: copies to the other ends that accept it, then the ports."""
+        self.frames += 1
+        key = msg.arbitration_id if not msg.is_extended_id else -1 - msg.arbitration_id
+        route = sender._routes.get(key)
+        if route is None:
+            route = self._route(sender, key, msg)
+        ends, ports = route
+        if ends:
+            ts, channel = time.time(), self.channel
+            for end in ends:
+                end._push(_copy(msg, ts, channel))
+        if ports:
+            outer, self._burst_ts = self._burst_ts, 0.0
+            try:
+                for handler in ports:
                     handler(msg)
+            finally:
+                self._burst_ts = outer
+
+    def _deliver_from_port(self, msg: can.Message) -> None:
+        """A frame sent by a port: copies to the ends that accept it (ports do not hear ports)."""
+        self.frames += 1
+        key = msg.arbitration_id if not msg.is_extended_id else -1 - msg.arbitration_id
+        ends = self._port_routes.get(key)
+        if ends is None:
+            ends = self._port_routes[key] = tuple(end for end in self._ends if end.accept(msg))
+        if ends:
+            ts = self._burst_ts
+            if not ts:
+                if ts is None:
+                    ts = time.time()
+                else:
+                    ts = self._burst_ts = time.time()
+            channel = self.channel
+            for end in ends:
+                end._push(_copy(msg, ts, channel))
 
 
 class InProcessBus(can.BusABC):
@@ -116,13 +169,17 @@ class InProcessBus(can.BusABC):
         self._ready = threading.Condition(threading.Lock())
         self._waiting = False
         self._open = True
+        self._routes: dict[int, tuple[tuple, tuple]] = {}   # id key → (ends, ports) for frames sent here
         super().__init__(channel=wire.channel, can_filters=can_filters, **kwargs)
         wire._ends.append(self)
+        wire._routes_changed()
 
     def set_filters(self, filters: Any = None) -> None:
         # applied at delivery, as kernel filters are; recv() then need not filter again
         self.accept = _Acceptance(filters)
         self._filters = None
+        if hasattr(self, "_routes"):
+            self.wire._routes_changed()
 
     def _push(self, msg: can.Message) -> None:
         self._queue.append(msg)              # deque.append is atomic; wake a waiter only if any
@@ -162,4 +219,5 @@ class InProcessBus(can.BusABC):
             self._open = False
             if self in self.wire._ends:
                 self.wire._ends.remove(self)
+                self.wire._routes_changed()
         super().shutdown()

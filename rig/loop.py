@@ -63,7 +63,7 @@ class _Observer:
     """Routes the hardware's asynchronous reports to the recorder and the safety checks."""
 
     def __init__(self, recorder: Recorder) -> None:
-        self.v_applied = recorder.v_applied
+        self.v_applied = recorder.views["v_applied"]     # memoryview: a cheap store per status
         self.drive_check = lambda status: None
         self.on_truth = recorder.on_truth
         self.on_event = recorder.event
@@ -152,13 +152,17 @@ class ControlLoop:
         lockstep = self.cfg.control.loop.clock == "sim"
         rec, law, safety, system, pacer = self.recorder, self.law, self.safety, self.system, self.pacer
         counters, sink = self.counters, self.sink
+        # memoryviews of the record columns: the same buffers, stored into ~6x cheaper than numpy items
+        v = rec.views
         col_t, col_thd, col_raw, col_sensed, col_vel, col_err = (
-            rec.t, rec.theta_d, rec.theta_raw, rec.sensed, rec.velocity, rec.error)
+            v["t"], v["theta_d"], v["theta_raw"], v["sensed"], v["velocity"], v["error"])
         col_vd, col_va, col_late, col_lat, col_missed, col_cpu = (
-            rec.v_d, rec.v_a, rec.lateness, rec.latency, rec.missed, rec.cpu)
+            v["v_d"], v["v_a"], v["lateness"], v["latency"], v["missed"], v["cpu"])
         alim = safety.angle_limit
         model_based = law.observer is not None
         clock = time.perf_counter
+        tick = None if isinstance(sink, NullSink) else sink.tick
+        wait = pacer.wait
         pacer.start()
         for k in range(self.n_ticks):
             self.k = rec.k = k
@@ -166,7 +170,7 @@ class ControlLoop:
             if k > safety.status_deadline or system.fault is not None or safety.pending is not None:
                 safety.drive_silent(k)
                 self._raise_pending()
-            lateness = pacer.wait(k)
+            lateness = wait(k)
             t_sync = clock()
             sample = system.read(k)           # read: SYNC k and its encoder answer
             t_sample = clock()
@@ -210,7 +214,8 @@ class ControlLoop:
             col_lat[k] = latency
             self.last_error = err
             counters.ticks = k + 1
-            sink.tick(k)
+            if tick is not None:
+                tick(k)
             col_cpu[k] = (t_built - t_sample) + (clock() - t_cmd)
             if not lockstep:
                 over = deadline_overrun(lateness, latency, T)

@@ -24,6 +24,11 @@ class Recorder:
          self.v_d, self.v_a, self.v_applied, self.lateness, self.latency, self.cpu, self.missed) = (
             cols[n] for n in ("t", "theta_d", "theta_raw", "theta_true", "sensed", "velocity", "error", "v_d",
                               "v_a", "v_applied", "lateness", "latency", "cpu", "missed"))
+        # the 1 kHz path stores through memoryviews of the same buffers: a memoryview item store
+        # is ~6x cheaper than a numpy one, and the columns (read by the session feeder) see it at once
+        self.views = {name: memoryview(col) for name, col in cols.items()}
+        self._theta_true_v = self.views["theta_true"]
+        self._v_applied_v = self.views["v_applied"]
 
     def event(self, kind: str, **data: Any) -> None:
         t = self.k * self.period
@@ -31,11 +36,11 @@ class Recorder:
         self.sink.event(t, kind, **data)
 
     def on_truth(self, tick: int, angle: float) -> None:
-        self.theta_true[tick] = angle
+        self._theta_true_v[tick] = angle
 
     def applied(self, tick: int, value: float) -> None:
         if tick >= 0:
-            self.v_applied[tick] = value
+            self._v_applied_v[tick] = value
 
     def stop_row(self, k: int, theta_d: float, raw: float | None = None) -> None:
         """The row of the tick a stop happened in has its time (and the angle that tripped it)."""

@@ -97,7 +97,7 @@ class SafetyChecks:
             self._mismatch = 0
             return
         # the status sent at SYNC k reports what was applied during tick k-1 (0 before the first tick)
-        cmd = self.commands[d.tick - 1].item() if d.tick >= 1 else 0.0
+        cmd = self.commands.item(d.tick - 1) if d.tick >= 1 else 0.0
         diff = d.applied - cmd
         if diff > self.tolerance or diff < -self.tolerance:
             self._mismatch += 1

@@ -9,6 +9,7 @@ integrates the wall-clock time that really passed between events.
 from __future__ import annotations
 
 import math
+from math import floor as _floor
 from dataclasses import dataclass, field
 from typing import Callable, Literal
 
@@ -124,6 +125,15 @@ class SimDevice:
             layout.amplifier_status, layout.sim_truth
         self._emcy_codec = layout.amplifier_emcy
         c = layout.codecs
+        # the SYNC path reads these directly (it runs for every tick)
+        self._sim = clock == "sim"
+        self._real = clock == "real"
+        self._enc_pack = self._enc_codec.struct.pack_into
+        self._truth_pack = self._truth_codec.struct.pack_into
+        self._amp_pack = self._amp_codec.struct.pack_into
+        self._enc_data, self._truth_data, self._amp_data = self._enc_msg.data, self._truth_msg.data, \
+            self._amp_msg.data
+        self._Kb, self._Ra = params.Kb, params.Ra
         self._handlers: dict[int, Callable[[can.Message, float], None]] = {
             c["sync"].cob_id: self._on_sync,
             c["amplifier_command"].cob_id: self._on_command,
@@ -182,43 +192,50 @@ class SimDevice:
         handler(msg, now)
 
     def _on_sync(self, msg: can.Message, now: float) -> None:
-        if len(msg.data) != 1:
+        data = msg.data
+        if len(data) != 1:
             self.malformed_frames += 1
             return
-        counter = msg.data[0]
-        if self.clock == "sim":
+        counter = data[0]
+        if self._sim:
             # lockstep time is SYNC time; the counter's step says how many SYNCs passed (some may be lost)
-            if self._last_counter is None:
+            last = self._last_counter
+            if last is None:
                 self._t_first = self.t
             else:
-                self._tick += (counter - self._last_counter) % self._overflow
+                self._tick += (counter - last) % self._overflow
             self._last_counter = counter
             now = self._t_first + self._tick * self.period
-            if self.faults is not None:
-                self.now = self.faults.now = now
-                self.faults.release(now)
+            faults = self.faults
+            if faults is not None:
+                self.now = faults.now = now
+                faults.release(now)
         self.now = now
         self.syncs += 1
-        self.advance(now)
+        if now - self.t > 0.0:            # advance(now), inline: this runs every tick
+            self.theta, self.omega = self.plant.step(self.theta, self.omega, self.applied, now - self.t)
+            self.t = now
         self.last_master = now
-        if self.encoder.operational:
-            self._enc_codec.struct.pack_into(self._enc_msg.data, 0, self.counts(), counter, ENC_READY)
-            self._send(self._enc_msg)
+        send = self._send
+        if self.encoder.state == STATE_OPERATIONAL:
+            q = self.theta / self.rad_per_count              # counts(), inline
+            self._enc_pack(self._enc_data, 0, round(q) if self._round else _floor(q), counter, ENC_READY)
+            send(self._enc_msg)
             if self.cfg.truth_output:
-                self._truth_codec.struct.pack_into(self._truth_msg.data, 0, self.theta, self.omega)
-                self._send(self._truth_msg)
-        if self.amplifier.operational:
+                self._truth_pack(self._truth_data, 0, self.theta, self.omega)
+                send(self._truth_msg)
+        if self.amplifier.state == STATE_OPERATIONAL:
+            applied, fault, enabled = self.applied, self.amp_fault, self.amp_enabled
             sw = SW_READY
-            if self.amp_enabled and not self.amp_fault:
+            if enabled and not fault:
                 sw |= SW_OPERATION_ENABLED
-            if self.amp_fault:
+            if fault:
                 sw |= SW_FAULT
-            if self.applied != self.voltage_cmd and self.amp_enabled and not self.amp_fault:
+            if applied != self.voltage_cmd and enabled and not fault:
                 sw |= SW_VOLTAGE_LIMIT
-            current = self.params.current(self.applied, self.omega)
-            self._amp_codec.struct.pack_into(self._amp_msg.data, 0, sw, _sat16(current * 1000.0),
-                                             _sat16(self.applied * 1000.0))
-            self._send(self._amp_msg)
+            current = (applied - self._Kb * self.omega) / self._Ra    # params.current(), inline
+            self._amp_pack(self._amp_data, 0, sw, _sat16(current * 1000.0), _sat16(applied * 1000.0))
+            send(self._amp_msg)
         self.poll(now)
 
     def _on_command(self, msg: can.Message, now: float) -> None:
@@ -267,10 +284,11 @@ class SimDevice:
         the amplifier's master watchdog (consumer-heartbeat style: no SYNC or master heartbeat
         for master_timeout → output off, EMCY 0x8130)."""
         self.now = now
-        if self.faults is not None:
-            self.faults.now = now
-            self.faults.release(now)
-        if self.clock == "real" and self._watchdog_armed() and now >= self.last_master + self.master_timeout:
+        faults = self.faults
+        if faults is not None:
+            faults.now = now
+            faults.release(now)
+        if self._real and self._watchdog_armed() and now >= self.last_master + self.master_timeout:
             self.master_lost_at = now
             self.master_lost_events += 1
             self._raise_fault(EMCY_MASTER_LOST, now, after_master_s=now - self.last_master)

@@ -61,12 +61,17 @@ class LinearPlant:
     def __init__(self, params: PendulumParams) -> None:
         self.params = params
         self.a, self.c, self.bg = params.stiffness, params.damping, params.gain
-        self._cache_dt = -1.0
-        self._cache: tuple[float, ...] = ()
+        # dt → (Φ, Γ) coefficients. Lockstep steps are k·T − (k−1)·T: a dozen distinct floats
+        # near T, so a small table computes each transition once (a real-clock run's dts differ
+        # every time: the table stops growing at CACHE_SIZE and they are computed afresh)
+        self._cache: dict[float, tuple[float, ...]] = {}
+
+    CACHE_SIZE = 256
 
     def _transition(self, dt: float) -> tuple[float, ...]:
-        if dt == self._cache_dt:
-            return self._cache
+        cached = self._cache.get(dt)
+        if cached is not None:
+            return cached
         a, c = self.a, self.c
         s = 0.5 * c                      # A + sI = M with M² = (s² − a) I
         delta = s * s - a
@@ -87,13 +92,16 @@ class LinearPlant:
         # Γ = A⁻¹ (Φ − I) B,  A⁻¹ = [[-c/a, -1/a], [1, 0]],  B = (0, bg)
         g1 = (-c / a * p12 - (p22 - 1.0) / a) * self.bg
         g2 = p12 * self.bg
-        self._cache_dt, self._cache = dt, (p11, p12, p21, p22, g1, g2)
-        return self._cache
+        coefficients = (p11, p12, p21, p22, g1, g2)
+        if len(self._cache) < self.CACHE_SIZE:
+            self._cache[dt] = coefficients
+        return coefficients
 
     def step(self, theta: float, omega: float, voltage: float, dt: float) -> tuple[float, float]:
         if dt <= 0.0:
             return theta, omega
-        p11, p12, p21, p22, g1, g2 = self._transition(dt)
+        coefficients = self._cache.get(dt)
+        p11, p12, p21, p22, g1, g2 = coefficients if coefficients is not None else self._transition(dt)
         return (p11 * theta + p12 * omega + g1 * voltage,
                 p21 * theta + p22 * omega + g2 * voltage)
 

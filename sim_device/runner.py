@@ -106,7 +106,8 @@ class InlineDevice:
         self.clock = clock
         self._t0 = time.perf_counter()
         prof = load_device_profile(profile)
-        send = wire.attach(self._on_frame, prof.device_filters(layout))
+        handler = self._on_frame if clock == "real" else self._on_frame_lockstep
+        send = wire.attach(handler, prof.device_filters(layout))
         self.device = prof.Device(layout, params, cfg, clock, period, send)
         self.device.boot(self.now())
 
@@ -124,6 +125,13 @@ class InlineDevice:
                 if nxt <= due:
                     break
                 due = nxt
+        dev.handle(msg, t)
+        dev.poll(t)
+
+    def _on_frame_lockstep(self, msg: can.Message) -> None:
+        """Lockstep: the device's own time is now (SYNC moves it), no timers fall due between frames."""
+        dev = self.device
+        t = dev.t
         dev.handle(msg, t)
         dev.poll(t)
 

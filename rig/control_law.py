@@ -7,9 +7,10 @@ are left on the object for the recorder, so the 1 kHz path builds no tuple or di
 from __future__ import annotations
 
 import math
+from math import cos as _cos, sin as _sin
 
 from .config import RigConfig
-from .model import feedforward
+from .model import Trajectory
 from .sensing import StateSensing, VelocityEstimator, make_sensing
 
 
@@ -34,6 +35,13 @@ class ControlLaw:
         # a model-based scheme estimates θ̇ itself and wants V_a
         self.observer = self.sensing if isinstance(self.sensing, StateSensing) else None
         self.trajectory, self.params = c.trajectory, cfg.plant
+        # eq. 7 and eq. 9 with their constants folded once, evaluated in the same order as
+        # Trajectory.at and model.feedforward (so the floats are the same to the last bit)
+        traj, p = c.trajectory, cfg.plant
+        self._exact_eq7 = type(traj) is Trajectory
+        w = 2.0 * math.pi * traj.frequency
+        self._w, self._a, self._aw, self._naww = w, traj.amplitude, traj.amplitude * w, -traj.amplitude * w * w
+        self._damping, self._stiffness, self._gain = p.damping, p.stiffness, p.gain
         self.gains = c.controller.gains if c.controller.feedback else (0.0, 0.0)
         self.feedforward_on = c.controller.feedforward
         self.t_ref_offset = 0.5 * T if c.controller.feedforward_at == "mid" else 0.0
@@ -47,6 +55,9 @@ class ControlLaw:
 
     def reference(self, k: int) -> float:
         """θ_d at the sample instant of tick k (what the error is measured against)."""
+        if self._exact_eq7:
+            self.theta_d = th_d = self._a * _sin(self._w * (k * self.period))
+            return th_d
         self.theta_d = self.trajectory.at(k * self.period)[0]
         return self.theta_d
 
@@ -57,12 +68,15 @@ class ControlLaw:
     def update(self, k: int, raw: float) -> float:
         """Tick k with encoder angle ``raw``: the clamped command V_a."""
         t = k * self.period
-        traj = self.trajectory
         th_d = self.theta_d
         if self.t_ref_offset:
-            th_r, thd_r, thdd_r = traj.at(t + self.t_ref_offset)
+            t = t + self.t_ref_offset
+        if self._exact_eq7:                  # Trajectory.at(t), inline
+            wt = self._w * t
+            s = _sin(wt)
+            th_r, thd_r, thdd_r = self._a * s, self._aw * _cos(wt), self._naww * s
         else:
-            th_r, thd_r, thdd_r = traj.at(t)
+            th_r, thd_r, thdd_r = self.trajectory.at(t)
         sensing = self.sensing
         if not self.started:
             sensing.reset(raw, th_r)
@@ -72,7 +86,8 @@ class ControlLaw:
         sensed = sensing.update(raw, th_r)
         vel = self.velocity_estimator.update(sensed, th_r, thd_r) if self.observer is None \
             else self.observer.velocity
-        v_d = feedforward(self.params, th_r, thd_r, thdd_r) if self.feedforward_on else 0.0
+        # eq. 9, model.feedforward inline
+        v_d = (thdd_r + self._damping * thd_r + self._stiffness * th_r) / self._gain if self.feedforward_on else 0.0
         k1, k2 = self.gains
         v_a = v_d + k1 * (th_r - sensed) + k2 * (thd_r - vel)
         vlim = self.voltage_limit

@@ -65,7 +65,7 @@ class _Observer:
     def __init__(self, recorder: Recorder) -> None:
         self.v_applied = recorder.views["v_applied"]     # memoryview: a cheap store per status
         self.drive_check = lambda status: None
-        self.on_truth = recorder.on_truth
+        self.on_truth = recorder.views["theta_true"].__setitem__   # on_truth(tick, angle): one C call
         self.on_event = recorder.event
 
     def on_drive_status(self, status: DriveStatus) -> None:

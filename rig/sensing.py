@@ -185,6 +185,7 @@ class FirstOrderHold:
         self.lead = lead
         self._inv_period = 1.0 / self.period
         self._tau_out = lead * self.period
+        self._lead_fraction = self._tau_out * self._inv_period
         self._x = 0.0
         self._x_prev = 0.0
         self._primed = False
@@ -196,9 +197,9 @@ class FirstOrderHold:
     def update(self, angle: float, reference: float = 0.0) -> float:
         if not self._primed:
             self.reset(angle)
-        self._x_prev = self._x
-        self._x = float(angle)
-        return self.reconstruct(self._tau_out)
+        self._x_prev = x_prev = self._x
+        self._x = x = float(angle)
+        return x + (x - x_prev) * self._lead_fraction      # reconstruct(tau_out), inline
 
     def reconstruct(self, tau: float) -> float:
         """Continuous reconstruction ``tau`` in [0, T) after the latest sample."""

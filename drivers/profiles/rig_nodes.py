@@ -150,8 +150,20 @@ class System(SystemInterface):
     def poll(self) -> None:
         recv = self.bus.recv
         msg = recv(0.0)
+        dispatch = self._dispatch
         while msg is not None:
-            self._leftover(msg)
+            # the status and truth frames of every tick take the direct way (_handle_other, inline);
+            # anything else (an encoder answer now late, odd frames) goes through _leftover
+            entry = dispatch.get(msg.arbitration_id)
+            if entry is not None and not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame):
+                name, dlc, handler = entry
+                data = msg.data
+                if len(data) != dlc:
+                    self._malformed(name)
+                else:
+                    handler(data, msg.timestamp)
+            else:
+                self._leftover(msg)
             msg = recv(0.0)
 
     def read(self, k: int) -> Sample:
@@ -234,9 +246,9 @@ class System(SystemInterface):
             self._malformed("amplifier_status")     # reserved bits set: not a status this layout sends
             return
         d = self.drive
-        enabled, fault = bool(sw & SW_OPERATION_ENABLED), bool(sw & SW_FAULT)
+        enabled, fault = (sw & SW_OPERATION_ENABLED) != 0, (sw & SW_FAULT) != 0
         d.tick, d.word, d.enabled, d.fault, d.limiting = self._status_tick, sw, enabled, fault, \
-            bool(sw & SW_VOLTAGE_LIMIT)
+            (sw & SW_VOLTAGE_LIMIT) != 0
         scales = self._st_scales
         d.applied, d.current = v_raw * scales[2], i_raw * scales[1]
         d.state = "operation enabled" if enabled and not fault else _state_name(sw)

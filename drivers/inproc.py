@@ -153,7 +153,22 @@ class InProcessWire:
                     ts = self._burst_ts = time.time()
             channel = self.channel
             for end in ends:
-                end._push(_copy(msg, ts, channel))
+                m = _new_message(can.Message)          # _copy(msg, ts, channel), inline
+                m.timestamp = ts
+                m.arbitration_id = msg.arbitration_id
+                m.is_extended_id = msg.is_extended_id
+                m.is_remote_frame = msg.is_remote_frame
+                m.is_error_frame = msg.is_error_frame
+                m.channel = channel
+                m.dlc = msg.dlc
+                m.data = bytearray(msg.data)
+                m.is_fd = msg.is_fd
+                m.is_rx = True
+                m.bitrate_switch = msg.bitrate_switch
+                m.error_state_indicator = msg.error_state_indicator
+                end._queue.append(m)                   # end._push(m), inline
+                if end._waiting:
+                    end._wake()
 
 
 class InProcessBus(can.BusABC):
@@ -184,8 +199,11 @@ class InProcessBus(can.BusABC):
     def _push(self, msg: can.Message) -> None:
         self._queue.append(msg)              # deque.append is atomic; wake a waiter only if any
         if self._waiting:
-            with self._ready:
-                self._ready.notify()
+            self._wake()
+
+    def _wake(self) -> None:
+        with self._ready:
+            self._ready.notify()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         q = self._queue

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import chain as _chain
 from typing import Literal
 
 import numpy as np
@@ -57,6 +58,11 @@ def _lead(lead: float) -> float:
     if not (0.0 <= lead <= 1.0):
         raise ValueError(f"foh_lead must be in [0, 1] (fraction of the period), got {lead!r}")
     return lead
+
+
+def _det3_of(a: float, b: float, c: float, d: float, e: float, f: float, g: float, h: float, i: float) -> float:
+    """_det3 of ((a, b, c), (d, e, f), (g, h, i)), the same products in the same order, no tuples."""
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 def _det3(m: tuple[tuple[float, float, float], ...]) -> float:
@@ -119,21 +125,21 @@ class EdgeTimingSensing:
         n_all = min(self._events, size)
         last = (self._events - 1) % size
         t2 = tb[last]
-        idx = []
-        for back in range(n_all):
-            j = (last - back) % size
-            if back >= 3 and tb[j] < t2 - self._span:
-                break
-            idx.append(j)
         self._t2 = t2
-        n = len(idx)
-        if n == 1:
-            self._c0, self._v, self._a = bb[last], 0.0, 0.0
-            return
-        # normal equations in plain floats (no allocation on the 1 kHz path), u = dt^2 / 2
+        oldest = t2 - self._span
+        # normal equations in plain floats (no allocation on the 1 kHz path), u = dt^2 / 2,
+        # summed newest first over the crossings in the window (at least the last three)
+        n = 0
         s1 = s2 = s3 = s4 = sy = syd = syu = 0.0
-        for j in idx:
-            d = tb[j] - t2
+        # ring indices newest first: last, last-1, ..., 0, size-1, ... (n_all of them)
+        newest = range(last, last - n_all, -1) if n_all <= last + 1 else \
+            _chain(range(last, -1, -1), range(size - 1, size - 1 - (n_all - last - 1), -1))
+        for j in newest:
+            tj = tb[j]
+            if n >= 3 and tj < oldest:
+                break
+            n += 1
+            d = tj - t2
             y = bb[j]
             d2 = d * d
             s1 += d
@@ -143,24 +149,25 @@ class EdgeTimingSensing:
             sy += y
             syd += y * d
             syu += y * d2
+        if n == 1:
+            self._c0, self._v, self._a = bb[last], 0.0, 0.0
+            return
         if n == 2:
             det = n * s2 - s1 * s1
             self._v = (n * syd - s1 * sy) / det
             self._c0 = (sy - self._v * s1) / n
             self._a = 0.0
             return
-        # [[n, s1, s2/2], [s1, s2, s3/2], [s2/2, s3/2, s4/4]] (c0, v, a) = (sy, syd, syu/2)
-        m = ((float(n), s1, 0.5 * s2), (s1, s2, 0.5 * s3), (0.5 * s2, 0.5 * s3, 0.25 * s4))
-        r = (sy, syd, 0.5 * syu)
-        det = _det3(m)
+        # [[n, s1, s2/2], [s1, s2, s3/2], [s2/2, s3/2, s4/4]] (c0, v, a) = (sy, syd, syu/2), by Cramer's rule
+        fn, h2, h3, q4 = float(n), 0.5 * s2, 0.5 * s3, 0.25 * s4
+        r0, r1, r2 = sy, syd, 0.5 * syu
+        det = _det3_of(fn, s1, h2, s1, s2, h3, h2, h3, q4)
         if det == 0.0 or not math.isfinite(det):
             self._c0, self._v, self._a = bb[last], 0.0, 0.0
             return
-        sol = []
-        for col in range(3):
-            mc = tuple(tuple(r[i] if k == col else m[i][k] for k in range(3)) for i in range(3))
-            sol.append(_det3(mc) / det)
-        self._c0, self._v, self._a = sol
+        self._c0 = _det3_of(r0, s1, h2, r1, s2, h3, r2, h3, q4) / det
+        self._v = _det3_of(fn, r0, h2, s1, r1, h3, h2, r2, q4) / det
+        self._a = _det3_of(fn, s1, r0, s1, s2, r1, h2, h3, r2) / det
 
     def update(self, angle: float, reference: float = 0.0) -> float:
         x = float(angle)

@@ -134,6 +134,8 @@ class SimDevice:
         self._enc_data, self._truth_data, self._amp_data = self._enc_msg.data, self._truth_msg.data, \
             self._amp_msg.data
         self._Kb, self._Ra = params.Kb, params.Ra
+        cmd = layout.amplifier_command
+        self._cmd_dlc, self._cmd_unpack, self._cmd_scale = cmd.dlc, cmd.unpack, cmd.scales[1]
         self._handlers: dict[int, Callable[[can.Message, float], None]] = {
             c["sync"].cob_id: self._on_sync,
             c["amplifier_command"].cob_id: self._on_command,
@@ -159,7 +161,7 @@ class SimDevice:
         return round(q) if self._round else math.floor(q)
 
     def _update_applied(self) -> None:
-        if self.amp_enabled and not self.amp_fault and self.amplifier.operational:
+        if self.amp_enabled and not self.amp_fault and self.amplifier.state == STATE_OPERATIONAL:
             lim = self.cfg.voltage_limit
             v = self.voltage_cmd
             self.applied = lim if v > lim else -lim if v < -lim else v
@@ -233,19 +235,21 @@ class SimDevice:
                 sw |= SW_FAULT
             if applied != self.voltage_cmd and enabled and not fault:
                 sw |= SW_VOLTAGE_LIMIT
-            current = (applied - self._Kb * self.omega) / self._Ra    # params.current(), inline
-            self._amp_pack(self._amp_data, 0, sw, _sat16(current * 1000.0), _sat16(applied * 1000.0))
+            i_raw = round((applied - self._Kb * self.omega) / self._Ra * 1000.0)   # params.current, _sat16 inline
+            v_raw = round(applied * 1000.0)
+            self._amp_pack(self._amp_data, 0, sw, 32767 if i_raw > 32767 else -32768 if i_raw < -32768 else i_raw,
+                           32767 if v_raw > 32767 else -32768 if v_raw < -32768 else v_raw)
             send(self._amp_msg)
         self.poll(now)
 
     def _on_command(self, msg: can.Message, now: float) -> None:
-        codec = self.layout.amplifier_command
-        if len(msg.data) != codec.dlc:
+        data = msg.data
+        if len(data) != self._cmd_dlc:
             self.malformed_frames += 1
             return
-        if self.clock == "real":
+        if self._real:
             self.advance(now)
-        cw, raw_v = codec.unpack(msg.data)
+        cw, raw_v = self._cmd_unpack(data)
         if cw & CW_FAULT_RESET:
             if self.amp_fault:
                 self.amp_fault = 0
@@ -253,7 +257,7 @@ class SimDevice:
             self.amp_enabled = False
         else:
             self.amp_enabled = (cw & CW_ENABLE_OPERATION) == CW_ENABLE_OPERATION
-        self.voltage_cmd = raw_v * codec.scales[1]
+        self.voltage_cmd = raw_v * self._cmd_scale
         self._update_applied()
 
     def _on_nmt(self, msg: can.Message, now: float) -> None:

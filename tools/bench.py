@@ -78,6 +78,103 @@ def lockstep_speed(duration: float) -> dict:
     return out
 
 
+# -- lockstep speed side by side: python-can's virtual bus vs the in-process wire, logging off/on,
+#    this checkout vs an older one (--baseline), medians of interleaved runs --
+
+_LOCKSTEP_CHILD = r"""
+import json, sys, tempfile, time
+from pathlib import Path
+from rig import runner
+from rig.config import load_config
+from rig.commands.run import execute
+from rig.session.writer import SessionWriter
+plan = json.loads(sys.argv[1])
+base = load_config()
+out = []
+with tempfile.TemporaryDirectory(prefix="rig-bench-lockstep-") as tmp:
+    runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}))     # warm: first-run costs aside
+    for i, (iface, scheme, logged, duration) in enumerate(plan):
+        cfg = base.replace(loop={"clock": "sim", "duration": duration}, sensing={"scheme": scheme})
+        iface = None if iface == "embedded" else iface
+        if logged:
+            writer = SessionWriter(Path(tmp) / f"s{i}.mcap", cfg, iface=iface)   # its process started
+            t0 = time.perf_counter()
+            result = execute(cfg, iface, quiet=True, sink=writer)
+            writer.close()                                             # counted until the file is closed
+        else:
+            t0 = time.perf_counter()
+            result = runner.run(cfg, iface)
+        wall = time.perf_counter() - t0
+        out.append([iface or "embedded", scheme, logged, wall, result.counters.ticks])
+print(json.dumps(out))
+"""
+
+def lockstep_plan(duration: float, logged_duration: float) -> list[list]:
+    """Every scheme on the in-process wire, logging off (``duration``) and on (``logged_duration``,
+    timed until the file is closed); every scheme on python-can's virtual bus logging off, and
+    foh logged (the virtual bus is ~20× slower: the other logged rows would take minutes)."""
+    plan = [["embedded", s, logged, logged_duration if logged else duration]
+            for s in SCHEMES for logged in (False, True)]
+    plan += [["embedded:virtual", s, False, duration] for s in SCHEMES]
+    plan.append(["embedded:virtual", "foh", True, logged_duration])
+    return plan
+
+
+def lockstep_side_by_side(duration: float, logged_duration: float, runs: int, baseline: Path | None) -> dict:
+    """Lockstep wall time of the :func:`lockstep_plan` runs in this checkout and (``baseline``) an
+    older one: ``runs`` rounds, each a fresh process per checkout, the checkouts alternating
+    round by round and the runs shuffled within a round. Medians per row."""
+    import random
+    pythons = {"new": (sys.executable, ROOT)}
+    if baseline is not None:
+        old = baseline / ".venv" / "bin" / "python"
+        if not old.exists():
+            raise SystemExit(f"--baseline {baseline}: no .venv/bin/python there")
+        pythons["old"] = (str(old), baseline)
+    plan = lockstep_plan(duration, logged_duration)
+    walls: dict[str, dict[str, list[float]]] = {label: {} for label in pythons}
+    rng = random.Random(0)
+    for r in range(runs):
+        order = list(pythons) if r % 2 == 0 else list(reversed(pythons))
+        for label in order:
+            python, cwd = pythons[label]
+            shuffled = plan[:]
+            rng.shuffle(shuffled)
+            print(f"lockstep round {r + 1} of {runs}: {label} ({len(plan)} runs) ...", file=sys.stderr)
+            done = subprocess.run([python, "-c", _LOCKSTEP_CHILD, json.dumps(shuffled)],
+                                  capture_output=True, text=True, check=True, cwd=cwd)
+            durations = {(i, s, lg): d for i, s, lg, d in plan}
+            for iface, scheme, logged, wall, ticks in json.loads(done.stdout.strip().splitlines()[-1]):
+                d = durations[(iface, scheme, logged)]
+                if ticks != round(d * 1000):
+                    raise SystemExit(f"{label} {iface} {scheme}: only {ticks} ticks")
+                key = f"{iface}|{scheme}|{'on' if logged else 'off'}|{d:g}"
+                walls[label].setdefault(key, []).append(wall)
+    order = [f"{i}|{s}|{'on' if lg else 'off'}|{d:g}" for i, s, lg, d in plan]
+    med = {label: {k: float(np.median(w[k])) for k in order if k in w} for label, w in walls.items()}
+    return {"runs": runs, "median_wall_s": med, "all_wall_s": walls,
+            "baseline": str(baseline) if baseline else None}
+
+
+def lockstep_rows(f: dict) -> list[str]:
+    med = f["median_wall_s"]
+    old = med.get("old")
+    rows = []
+    for key, wall in med["new"].items():
+        iface, scheme, logging, dur_text = key.split("|")
+        dur = float(dur_text)
+        x = dur / wall
+        before = f" (before: {dur / old[key]:.0f}×)" if old and key in old else ""
+        embedded = iface == "embedded"
+        target = (100 if scheme in ("zoh", "foh", "zoh+filter", "foh+filter") and logging == "off" else 80) \
+            if embedded else None
+        rows.append(row(f"lockstep {scheme}, {'in-process wire' if embedded else 'python-can virtual'}, "
+                        f"logging {logging}" + (" (until the file is closed)" if logging == "on" else ""),
+                        f"{x:.0f}× ({wall:.3f} s for {dur:g} s){before}",
+                        f"≥ {target}×" if target else "(peer)", x >= target if target else None))
+    return rows
+
+
 def machine() -> dict:
     cpu = ""
     try:
@@ -105,7 +202,16 @@ def main() -> int:
     ap.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU")
     ap.add_argument("--quick", action="store_true", help="5 s runs")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    ap.add_argument("--lockstep-only", action="store_true",
+                    help="only the lockstep speed rows (virtual bus vs in-process wire, logging off/on)")
+    ap.add_argument("--lockstep-runs", type=int, default=5, help="interleaved lockstep rounds (median)")
+    ap.add_argument("--lockstep-logged-duration", type=float, default=60.0,
+                    help="lockstep runs with logging on, s (the writer's start and close are fixed costs)")
+    ap.add_argument("--lockstep-baseline", type=Path, default=None, metavar="CHECKOUT",
+                    help="an older checkout (with its own .venv) whose lockstep speed is measured beside")
     args = ap.parse_args()
+    if args.lockstep_only:
+        return lockstep_main(args)
     dur = 5.0 if args.quick else args.duration
     res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
     with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
@@ -159,6 +265,18 @@ def main() -> int:
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))
         print(f"\nwrote {args.json}")
+    return 0
+
+
+def lockstep_main(args: argparse.Namespace) -> int:
+    res = {"machine": machine(), "lockstep_side_by_side": lockstep_side_by_side(
+        args.lockstep_duration, args.lockstep_logged_duration, args.lockstep_runs, args.lockstep_baseline)}
+    m = res["machine"]
+    print(f"\nmachine: {m['cpu']} ({m['cores']} cores), Python {m['python']}, load {m['loadavg_at_start'][0]:.2f}")
+    print("\n".join(["| figure | measured | target | |", "|---|---|---|---|"]
+                    + lockstep_rows(res["lockstep_side_by_side"])))
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2))
     return 0
 
 

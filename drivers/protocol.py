@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from rig.configs import CONFIG_DIR
 from typing import Literal
@@ -25,6 +27,25 @@ _INT_RANGES = {"u8": (0, 0xFF), "i8": (-0x80, 0x7F), "u16": (0, 0xFFFF), "i16": 
 REQUIRED_FRAMES = ("nmt", "sync", "encoder_position", "amplifier_command", "amplifier_status",
                    "encoder_emcy", "amplifier_emcy", "master_heartbeat", "encoder_heartbeat",
                    "amplifier_heartbeat", "sim_truth")
+
+# The fields each frame's codec is packed/unpacked with, in order, and the types the code can
+# pack into them (drivers and sim_device call pack/unpack positionally: a removed, added,
+# reordered or retyped field would be a struct.error or a wrong value at run time).
+_SIGNED = ("i16", "i32")
+REQUIRED_FIELDS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
+    "nmt": (("command", ("u8",)), ("node", ("u8",))),
+    "sync": (("counter", ("u8",)),),
+    "encoder_position": (("position", _SIGNED), ("sync_counter", ("u8",)), ("status", ("u8",))),
+    "amplifier_command": (("controlword", ("u16",)), ("voltage", ("i16",))),
+    "amplifier_status": (("statusword", ("u16",)), ("current", ("i16",)), ("voltage", ("i16",))),
+    "encoder_emcy": (("error_code", ("u16",)), ("error_register", ("u8",)), ("vendor", ("bytes5",))),
+    "amplifier_emcy": (("error_code", ("u16",)), ("error_register", ("u8",)), ("vendor", ("bytes5",))),
+    "master_heartbeat": (("state", ("u8",)),),
+    "encoder_heartbeat": (("state", ("u8",)),),
+    "amplifier_heartbeat": (("state", ("u8",)),),
+    "sim_truth": (("angle", ("f32",)), ("velocity", ("f32",))),
+}
+MAX_COUNTS_PER_REV = 1 << 24   # 24-bit encoders exist; finer is no optical encoder
 
 # CANopen constants (CiA 301 / CiA 402 subset used by the rig).
 NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL, NMT_RESET_NODE, NMT_RESET_COMM = 0x01, 0x02, 0x80, 0x81, 0x82
@@ -63,11 +84,13 @@ class FieldSpec:
     doc: str = ""
 
     def validate(self) -> None:
-        if self.type not in _STRUCT_CODES and not (self.type.startswith("bytes") and self.type[5:].isdigit()):
-            raise ValueError(f"type: unknown field type {self.type!r} "
-                             f"(use {', '.join(_STRUCT_CODES)} or bytesN)")
-        if not (self.scale > 0 and math.isfinite(self.scale)):
-            raise ValueError(f"scale: must be a positive number, got {self.scale}")
+        n = self.type[5:]
+        if self.type not in _STRUCT_CODES and not (self.type.startswith("bytes") and n.isdigit()
+                                                   and n.isascii() and 1 <= int(n) <= 8):
+            raise ValueError(f"type: unknown field type {self.type[:40]!r} "
+                             f"(use {', '.join(_STRUCT_CODES)} or bytes1..bytes8)")
+        if not (0 < self.scale <= 1e6 and math.isfinite(self.scale)):
+            raise ValueError(f"scale: must be a positive number up to 1e6, got {self.scale:g}")
 
     @property
     def struct_code(self) -> str:
@@ -84,6 +107,8 @@ class FrameSpec:
     def validate(self) -> None:
         if not 0 <= self.cob_id <= 0x7FF:
             raise ValueError(f"cob_id: 0x{self.cob_id:X} is not an 11-bit CAN id")
+        if not self.fields:
+            raise ValueError("fields: a frame needs at least one field")
         if struct.calcsize("<" + "".join(f.struct_code for f in self.fields)) > 8:
             raise ValueError("fields: more than 8 data bytes")
 
@@ -95,9 +120,17 @@ class Nodes:
     amplifier: int
 
     def validate(self) -> None:
+        seen: dict[int, str] = {}
         for name in ("master", "encoder", "amplifier"):
-            if not 1 <= getattr(self, name) <= 127:
+            node = getattr(self, name)
+            if not 1 <= node <= 127:
                 raise ValueError(f"{name}: CANopen node id must be 1..127")
+            if node in seen:
+                raise ValueError(f"{name}: node id 0x{node:02X} is also {seen[node]}'s")
+            seen[node] = name
+
+    def as_dict(self) -> dict[str, int]:
+        return {"master": self.master, "encoder": self.encoder, "amplifier": self.amplifier}
 
 
 @dataclass(frozen=True)
@@ -115,17 +148,103 @@ class LayoutSpec:
         missing = [n for n in REQUIRED_FRAMES if n not in self.frames]
         if missing:
             raise ValueError(f"frames: missing frame(s) {', '.join(missing)}")
-        seen: dict[int, str] = {}
-        for name, spec in self.frames.items():
-            if spec.cob_id in seen:
-                raise ValueError(f"frames: {name} and {seen[spec.cob_id]} share cob_id 0x{spec.cob_id:03X}")
-            seen[spec.cob_id] = name
-        if self.encoder_counts_per_rev <= 0:
-            raise ValueError("encoder_counts_per_rev: must be positive")
+        problem = check_frame_fields(self.frames)
+        if problem:
+            raise ValueError(f"frames: {problem}")
+        problem = check_id_collisions(layout_id_uses(self.nodes.as_dict(), self.frames))
+        if problem:
+            raise ValueError(f"frames: {problem}")
+        if not 4 <= self.encoder_counts_per_rev <= MAX_COUNTS_PER_REV:
+            raise ValueError(f"encoder_counts_per_rev: must be 4..{MAX_COUNTS_PER_REV}")
+        pos = self.frames["encoder_position"].fields[0]
+        lo, hi = _INT_RANGES[pos.type]
+        if self.encoder_counts_per_rev > hi:
+            raise ValueError(f"encoder_counts_per_rev: one revolution ({self.encoder_counts_per_rev} counts) "
+                             f"does not fit the {pos.type} position field (max {hi})")
         if not 2 <= self.sync_counter_overflow <= 240:
             raise ValueError("sync_counter_overflow: CANopen allows 2..240")
-        if self.heartbeat_period_ms <= 0 or self.amplifier_master_timeout_ms <= 0:
-            raise ValueError("heartbeat_period_ms: heartbeat period and master timeout must be positive")
+        if not 1_000 <= self.bitrate <= 1_000_000:
+            raise ValueError("bitrate: classic CAN runs at 1 kbit/s .. 1 Mbit/s")
+        if not 0 < self.heartbeat_period_ms <= 0xFFFF:
+            raise ValueError("heartbeat_period_ms: must be 1..65535 ms (CiA 301 producer heartbeat time)")
+        if not 0 < self.amplifier_master_timeout_ms <= 0xFFFF:
+            raise ValueError("amplifier_master_timeout_ms: must be 1..65535 ms (CiA 301 consumer heartbeat time)")
+
+
+def check_frame_fields(frames: Mapping[str, FrameSpec],
+                       required: Mapping[str, tuple[tuple[str, tuple[str, ...]], ...]] = REQUIRED_FIELDS
+                       ) -> str | None:
+    """Each frame the code packs must have exactly the fields (names, order, types) it packs."""
+    for frame, want in required.items():
+        spec = frames.get(frame)
+        if spec is None:
+            continue
+        got = [f.name for f in spec.fields]
+        names = [n for n, _ in want]
+        if got != names:
+            return f"{frame}.fields: must be {', '.join(names)} in this order, got {', '.join(got) or 'none'}"
+        for i, (f, (name, types)) in enumerate(zip(spec.fields, want)):
+            if f.type not in types:
+                return f"{frame}.fields[{i}] ({name}): type {f.type!r}, must be {' or '.join(types)}"
+    return None
+
+
+@dataclass(frozen=True)
+class IdUse:
+    """One CAN id a layout or profile uses, and what for. ``function`` names the use
+    (e.g. "encoder heartbeat"): two uses of one function on the same id are one use."""
+
+    cob_id: int
+    what: str
+    function: str
+
+
+def node_id_uses(nodes: Mapping[str, int]) -> list[IdUse]:
+    """The CiA 301 predefined-connection-set ids every node occupies: EMCY 0x080+n, the SDO
+    server's response 0x580+n and request 0x600+n, heartbeat/boot-up 0x700+n."""
+    out = []
+    for name, n in nodes.items():
+        out += [IdUse(0x080 + n, f"{name} EMCY (0x080+node)", f"{name} emcy"),
+                IdUse(0x580 + n, f"{name} SDO response (0x580+node)", f"{name} sdo tx"),
+                IdUse(0x600 + n, f"{name} SDO request (0x600+node)", f"{name} sdo rx"),
+                IdUse(0x700 + n, f"{name} heartbeat (0x700+node)", f"{name} heartbeat")]
+    return out
+
+
+def frame_id_uses(frames: Mapping[str, Any], nodes: Iterable[str] = ()) -> list[IdUse]:
+    """The frames' ids; ``NODE_emcy``/``NODE_heartbeat`` frames are that node's EMCY/heartbeat."""
+    node_names = set(nodes)
+    out = []
+    for name, spec in frames.items():
+        node, _, kind = name.partition("_")
+        function = f"{node} {kind}" if node in node_names and kind in ("emcy", "heartbeat") else f"frame {name}"
+        out.append(IdUse(spec.cob_id, f"frame {name}", function))
+    return out
+
+
+def layout_id_uses(nodes: Mapping[str, int], frames: Mapping[str, Any]) -> list[IdUse]:
+    return frame_id_uses(frames, nodes) + node_id_uses(nodes)
+
+
+def check_id_collisions(uses: Iterable[IdUse]) -> str | None:
+    """The first pair of different uses of one CAN id, or a node function on two ids; None if clean.
+
+    Works on whatever ids a layout or profile declares (a CiA 402 profile passes its PDOs and
+    nodes), so the rule is written once.
+    """
+    by_id: dict[int, IdUse] = {}
+    by_function: dict[str, IdUse] = {}
+    for use in uses:
+        other = by_id.get(use.cob_id)
+        if other is not None and other.function != use.function:
+            return f"{use.what} and {other.what} share CAN id 0x{use.cob_id:03X}"
+        by_id.setdefault(use.cob_id, use)
+        prev = by_function.get(use.function)
+        if prev is not None and prev.cob_id != use.cob_id and not use.function.startswith("frame "):
+            a, b = (prev, use) if prev.what.startswith("frame") else (use, prev)
+            return f"{a.what} has CAN id 0x{a.cob_id:03X}, but {b.what} is 0x{b.cob_id:03X}"
+        by_function.setdefault(use.function, use)
+    return None
 
 
 class FrameCodec:
@@ -208,12 +327,15 @@ class CanLayout:
         return [self.codecs[n].cob_id for n in names]
 
 
+def layout_from(data: dict[str, Any], source: str) -> CanLayout:
+    """A parsed can.yaml mapping → a validated layout."""
+    return CanLayout(spec=load_dataclass(LayoutSpec, data, source), source=source)
+
+
 def load_layout(path: Path | str | None = None) -> CanLayout:
     """Load and validate a CAN layout file (default: the repository's configs/can.yaml)."""
     path = Path(path) if path is not None else DEFAULT_LAYOUT
-    data = read_yaml(path)
-    spec = load_dataclass(LayoutSpec, data, str(path))
-    return CanLayout(spec=spec, source=str(path))
+    return layout_from(read_yaml(path), str(path))
 
 
 __all__ = ["CanLayout", "ConfigError", "FrameCodec", "load_layout", "emcy_text"]

@@ -9,23 +9,32 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from rig.configs import CONFIG_DIR
 from typing import Any, Literal
 
-from rig.drivers.protocol import CanLayout, load_layout
-from rig.drivers.strict_config import ConfigError, load_dataclass, read_yaml
+from rig.drivers.protocol import CanLayout, layout_from
+from rig.drivers.strict_config import ConfigError, load_dataclass, parse_mapping, read_text
 from rig.sim_device.device import SimConfig
-from rig.sim_device.plant import PendulumParams
-from rig.sim_device.runner import load_params, load_sim_config
+from rig.sim_device.plant import PendulumParams, params_from
 
 from .model import Trajectory
 from .sensing import SCHEMES, SensingConfig, VelocityConfig
 
 DEFAULT_CONFIG_DIR = CONFIG_DIR
 CONFIG_FILES = ("control.yaml", "rig.yaml", "can.yaml", "sim.yaml")
+
+# Bounds that keep a run finite and its arrays allocatable: every tick's record is preallocated
+# (14 columns, 105 B/tick), so a duration is bounded in ticks, not seconds.
+MAX_TICKS = 3_600_000            # 1 h at 1 kHz: 380 MB of tick records
+MAX_WAIT_S = 600.0               # longest start-up / lockstep wait a run may be told to sit through
+MIN_CUTOFF_HZ = 0.01             # below this the Tustin designs lose every digit (tan(pi f T) ~ 0)
+# The amplifier command's resolution (can.yaml scale, V/bit) must be finer than this fraction of
+# safety.voltage_limit, else feedback rounds to nothing (1 mV/bit is 1e-4 of 10 V).
+MAX_COMMAND_STEP_FRACTION = 0.01
 
 
 @dataclass(frozen=True)
@@ -48,29 +57,35 @@ class LoopConfig:
             raise ValueError("period: must be between 1e-5 and 0.1 s")
         if not self.duration > 0:
             raise ValueError("duration: must be positive")
+        if not self.duration / self.period <= MAX_TICKS:
+            raise ValueError(f"duration: {self.duration:g} s is {self.duration / self.period:.3g} ticks of "
+                             f"loop.period; at most {MAX_TICKS} (tick records are preallocated, 105 B each)")
         if not 0 < self.encoder_timeout < self.period:
             raise ValueError("encoder_timeout: must be positive and shorter than period")
-        if not self.lockstep_timeout > 0:
-            raise ValueError("lockstep_timeout: must be positive")
-        if not self.startup_timeout > 0:
-            raise ValueError("startup_timeout: must be positive")
+        if not 0 < self.lockstep_timeout <= MAX_WAIT_S:
+            raise ValueError(f"lockstep_timeout: must be in (0, {MAX_WAIT_S:g}] s")
+        if not 0 < self.startup_timeout <= MAX_WAIT_S:
+            raise ValueError(f"startup_timeout: must be in (0, {MAX_WAIT_S:g}] s")
         if self.max_missed_in_row < 1:
             raise ValueError("max_missed_in_row: must be at least 1")
-        if not 0 <= self.settle_time:
-            raise ValueError("settle_time: must not be negative")
+        if not 0 <= self.settle_time < self.duration:
+            raise ValueError(f"settle_time: {self.settle_time:g} s must be >= 0 and shorter than "
+                             f"loop.duration {self.duration:g} s (nothing would be left to measure)")
         if not 0 <= self.spin_us <= self.period * 1e6:
             raise ValueError("spin_us: must be between 0 and the period")
         if self.overrun_budget is not None and self.overrun_budget < 0:
             raise ValueError("overrun_budget: must not be negative (null: no limit)")
         if not 0 <= self.realtime_priority <= 99:
             raise ValueError("realtime_priority: must be 0..99")
-        if self.cpu is not None and self.cpu < 0:
-            raise ValueError("cpu: must not be negative")
+        if self.cpu is not None:
+            ncpu = os.cpu_count() or 1
+            if not 0 <= self.cpu < ncpu:
+                raise ValueError(f"cpu: {self.cpu} is not a CPU of this machine (0..{ncpu - 1}, or null)")
 
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    gains: tuple[float, float] = (0.0, 0.0)   # K = (V/rad, V·s/rad) for u = −K·e
+    gains: tuple[float, float]                # K = (V/rad, V·s/rad) for u = −K·e; required (`rig gains`)
     feedforward: bool = True
     feedback: bool = True
     feedforward_at: Literal["sample", "mid"] = "mid"   # evaluate V_d at the tick or mid-hold
@@ -82,6 +97,8 @@ class ControllerConfig:
     def validate(self) -> None:
         if any(k < 0 for k in self.gains):
             raise ValueError("gains: must not be negative")
+        if any(k > 1e6 for k in self.gains):
+            raise ValueError("gains: more than 1e6 V per rad (or V s/rad) is no gain a 12 V amplifier can use")
         for name in ("max_angle_error", "max_velocity_error", "max_feedback_voltage"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be positive")
@@ -93,8 +110,8 @@ class SafetyConfig:
     angle_limit: float = 0.5         # rad, abort and disable past it
 
     def validate(self) -> None:
-        if not self.voltage_limit > 0:
-            raise ValueError("voltage_limit: must be positive")
+        if not 0 < self.voltage_limit <= 1000:
+            raise ValueError("voltage_limit: must be in (0, 1000] V")
         if not 0 < self.angle_limit <= math.pi:
             raise ValueError("angle_limit: must be in (0, pi] rad")
 
@@ -116,20 +133,20 @@ class SensingSection:
     def validate(self) -> None:
         if self.scheme not in SCHEMES:
             raise ValueError(f"scheme: unknown sensing scheme {self.scheme!r} (choose from {', '.join(SCHEMES)})")
-        if not self.filter_cutoff_hz > 0:
-            raise ValueError("filter_cutoff_hz: must be positive")
-        if not self.filter_damping > 0:
-            raise ValueError("filter_damping: must be positive")
+        if not self.filter_cutoff_hz >= MIN_CUTOFF_HZ:
+            raise ValueError(f"filter_cutoff_hz: must be at least {MIN_CUTOFF_HZ:g} Hz")
+        if not 0.05 <= self.filter_damping <= 10:
+            raise ValueError("filter_damping: must be in [0.05, 10]")
         if not 0 <= self.foh_lead <= 1:
             raise ValueError("foh_lead: must be between 0 and 1")
-        if not self.velocity_cutoff_hz > 0:
-            raise ValueError("velocity_cutoff_hz: must be positive")
-        if not self.edge_window >= 0:
-            raise ValueError("edge_window: must not be negative")
-        if not self.kalman_input_noise_v > 0:
-            raise ValueError("kalman_input_noise_v: must be positive")
-        if not self.kalman_disturbance_rate_v >= 0:
-            raise ValueError("kalman_disturbance_rate_v: must not be negative")
+        if not self.velocity_cutoff_hz >= MIN_CUTOFF_HZ:
+            raise ValueError(f"velocity_cutoff_hz: must be at least {MIN_CUTOFF_HZ:g} Hz")
+        if not 0 <= self.edge_window <= 1000:
+            raise ValueError("edge_window: must be in [0, 1000] periods")
+        if not 0 < self.kalman_input_noise_v <= 1000:
+            raise ValueError("kalman_input_noise_v: must be in (0, 1000] V")
+        if not 0 <= self.kalman_disturbance_rate_v <= 1000:
+            raise ValueError("kalman_disturbance_rate_v: must be in [0, 1000] V/sqrt(s)")
 
     def sensing_config(self) -> SensingConfig:
         return SensingConfig(filter_cutoff_hz=self.filter_cutoff_hz, filter_damping=self.filter_damping,
@@ -144,11 +161,13 @@ class SensingSection:
 
 @dataclass(frozen=True)
 class ControlFile:
-    loop: LoopConfig = field(default_factory=LoopConfig)
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
-    sensing: SensingSection = field(default_factory=SensingSection)
-    trajectory: Trajectory = field(default_factory=Trajectory)
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    """Every section is required: a missing ``controller:`` must not become K = (0, 0)."""
+
+    loop: LoopConfig
+    controller: ControllerConfig
+    sensing: SensingSection
+    trajectory: Trajectory
+    safety: SafetyConfig
 
 
 @dataclass(frozen=True)
@@ -192,11 +211,28 @@ def cross_check(control: ControlFile, layout: CanLayout) -> tuple[str, str] | No
                         ("sensing.velocity_cutoff_hz", control.sensing.velocity_cutoff_hz)):
         if not value < nyquist:
             return name, f"{value:g} Hz must be below the Nyquist frequency {nyquist:g} Hz of loop.period"
+    if not control.trajectory.amplitude < control.safety.angle_limit:
+        return "trajectory.amplitude", (f"{control.trajectory.amplitude:g} rad reaches safety.angle_limit "
+                                        f"{control.safety.angle_limit:g} rad: the run would stop by design")
     cmd = layout.amplifier_command
-    v_max = 0x7FFF * cmd.scales[cmd.field_names.index("voltage")]
+    step = cmd.scales[cmd.field_names.index("voltage")]
+    v_max = 0x7FFF * step
     if control.safety.voltage_limit > v_max:
         return "safety.voltage_limit", (f"{control.safety.voltage_limit:g} V exceeds the amplifier command's "
                                         f"range ±{v_max:g} V (can.yaml)")
+    if step > MAX_COMMAND_STEP_FRACTION * control.safety.voltage_limit:
+        return "safety.voltage_limit", (f"the amplifier command's resolution {step:g} V/bit (can.yaml "
+                                        f"amplifier_command.voltage scale) is coarser than "
+                                        f"{MAX_COMMAND_STEP_FRACTION:g} of the {control.safety.voltage_limit:g} V "
+                                        f"limit: commands would round to a few steps")
+    return None
+
+
+def quantiser_check(control: ControlFile, sim: SimConfig) -> tuple[str, str] | None:
+    """sim.yaml's encoder convention must be the one control.yaml's estimators assume."""
+    if sim.quantiser != control.sensing.encoder_quantiser:
+        return "quantiser", (f"{sim.quantiser!r} disagrees with control.yaml sensing.encoder_quantiser "
+                             f"{control.sensing.encoder_quantiser!r} (the edge/kalman estimators assume it)")
     return None
 
 
@@ -206,12 +242,41 @@ def load_config(config_dir: Path | str | None = None) -> RigConfig:
     if not d.is_dir():
         raise ConfigError(str(d), "", "config directory not found")
     control_path = d / "control.yaml"
-    control = load_dataclass(ControlFile, read_yaml(control_path), str(control_path))
-    plant = load_params(d / "rig.yaml")
-    layout = load_layout(d / "can.yaml")
-    sim = load_sim_config(d / "sim.yaml")
+    texts = {name: read_text(d / name) for name in CONFIG_FILES}
+    control = load_dataclass(ControlFile, parse_mapping(texts["control.yaml"], str(control_path)),
+                             str(control_path))
+    plant = params_from(parse_mapping(texts["rig.yaml"], str(d / "rig.yaml")), str(d / "rig.yaml"))
+    layout = layout_from(parse_mapping(texts["can.yaml"], str(d / "can.yaml")), str(d / "can.yaml"))
+    sim = load_dataclass(SimConfig, parse_mapping(texts["sim.yaml"], str(d / "sim.yaml")), str(d / "sim.yaml"))
     problem = cross_check(control, layout)
     if problem:
         raise ConfigError(str(control_path), *problem)
-    files = {name: (d / name).read_text(encoding="utf-8") for name in CONFIG_FILES}
+    problem = quantiser_check(control, sim)
+    if problem:
+        raise ConfigError(str(d / "sim.yaml"), *problem)
+    files = texts
     return RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=files)
+
+
+def stability_problem(cfg: RigConfig) -> tuple[str, str] | None:
+    """(field, problem) if the whole sampled closed loop (rig.study.margins' model: gains, period,
+    low-pass, differentiator, FOH lead, one-tick hold) has a pole on or outside the unit circle."""
+    from .study.margins import closed_loop_poles
+    poles = closed_loop_poles(cfg)
+    if poles is None:
+        return None
+    worst = poles[int((abs(poles)).argmax())]
+    r = abs(worst)
+    if math.isfinite(r) and r < 1.0:
+        return None
+    c = cfg.control
+    sc = c.sensing
+    parts = [f"scheme {sc.scheme}", f"K = [{c.controller.gains[0]:g}, {c.controller.gains[1]:g}]",
+             f"T = {c.loop.period * 1e3:g} ms"]
+    if sc.scheme.endswith("+filter"):
+        parts.append(f"filter_cutoff_hz {sc.filter_cutoff_hz:g}")
+    parts.append(f"velocity_cutoff_hz {sc.velocity_cutoff_hz:g}")
+    if sc.scheme.startswith("foh"):
+        parts.append(f"foh_lead {sc.foh_lead:g}")
+    return "controller.gains", (f"the sampled closed loop is unstable ({', '.join(parts)}): pole at "
+                                f"|z| = {r:.4f} >= 1; refused (--allow-unstable runs it anyway)")

@@ -9,7 +9,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from rig.sim_device.plant import PendulumParams
 
@@ -49,6 +48,7 @@ def discretise(params: PendulumParams, period: float) -> tuple[np.ndarray, np.nd
     A, B = (np.array(m, dtype=float) for m in params.matrices())
     M = np.zeros((3, 3))
     M[:2, :2], M[:2, 2] = A, B
+    import scipy.linalg          # here, not at import: config checks must not pay for scipy
     E = scipy.linalg.expm(M * period)
     return E[:2, :2], E[:2, 2:3]
 
@@ -63,6 +63,7 @@ def lqr_gains(params: PendulumParams, period: float, q_angle: float, q_velocity:
     Phi, Gam = discretise(params, period)
     Q = np.diag([q_angle, q_velocity])
     R = np.array([[r]])
+    import scipy.linalg
     P = scipy.linalg.solve_discrete_are(Phi, Gam, Q, R)
     K = np.linalg.solve(R + Gam.T @ P @ Gam, Gam.T @ P @ Phi)
     # The error dynamics are e' = A e + B u with u = -K e → (Φ - Γ K) stable.

@@ -10,8 +10,9 @@ quantised encoder sample ``theta_A/D`` into the angle used by the control law:
                     smooths the encoder's count-quantisation steps.
 
 Every stage runs sample by sample on plain Python floats (no per-tick numpy allocation) so
-it can sit inside a hard-real-time loop.  Coefficients are designed once, with scipy, at
-construction.  ``hold_frequency_response`` *measures* the holds' frequency response (the
+it can sit inside a hard-real-time loop.  Coefficients are designed once, at construction, by
+the closed-form Tustin designs below (``lowpass2_coefficients``, ``derivative_coefficients``),
+which the loop model (rig/study/margins.py) uses too.  ``hold_frequency_response`` *measures* the holds' frequency response (the
 Fig. 3 numbers) by running the real objects; the closed form is kept only as a cross-check.
 
 A ``VelocityEstimator`` (Tustin-discretised dirty derivative) supplies the ``theta_dot``
@@ -34,7 +35,6 @@ from fractions import Fraction
 from typing import TYPE_CHECKING, Literal, Protocol, runtime_checkable
 
 import numpy as np
-from scipy import signal
 
 if TYPE_CHECKING:
     from rig.sim_device.plant import PendulumParams
@@ -205,6 +205,28 @@ class FirstOrderHold:
         return self._x + (self._x - self._x_prev) * (tau * self._inv_period)
 
 
+def lowpass2_coefficients(period: float, cutoff_hz: float, damping: float
+                          ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Tustin (prewarped at the cutoff) of wn^2 / (s^2 + 2 zeta wn s + wn^2): (b, a), a[0] = 1.
+
+    With s = c (z - 1)/(z + 1), c = 2/T, and wa the prewarped wn, the denominator is
+    c^2 (z-1)^2 + 2 zeta wa c (z^2 - 1) + wa^2 (z+1)^2 and the numerator wa^2 (z+1)^2.
+    """
+    c = 2.0 / period
+    wa = c * math.tan(math.pi * cutoff_hz * period)   # the analogue wn the bilinear map sends onto the cutoff
+    a0 = c * c + 2.0 * damping * wa * c + wa * wa
+    g = wa * wa / a0
+    return (g, 2.0 * g, g), (1.0, 2.0 * (wa * wa - c * c) / a0, (c * c - 2.0 * damping * wa * c + wa * wa) / a0)
+
+
+def derivative_coefficients(period: float, cutoff_hz: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Tustin (prewarped at the cutoff) of the dirty derivative wc s / (s + wc): (b, a), a[0] = 1."""
+    c = 2.0 / period
+    wa = c * math.tan(math.pi * cutoff_hz * period)
+    b0 = wa * c / (c + wa)
+    return (b0, -b0), (1.0, (wa - c) / (c + wa))
+
+
 class SecondOrderLowPass:
     """wn^2 / (s^2 + 2 zeta wn s + wn^2), wn = 2 pi cutoff, Tustin with prewarping at wn.
 
@@ -222,14 +244,7 @@ class SecondOrderLowPass:
         if not (damping > 0.0 and math.isfinite(damping)):
             raise ValueError(f"filter_damping must be > 0, got {damping!r}")
         self.damping = damping
-        fs = 1.0 / self.period
-        # analogue natural frequency that the bilinear map sends onto 2*pi*cutoff
-        wa = 2.0 * fs * math.tan(math.pi * self.cutoff_hz * self.period)
-        b, a = signal.bilinear([wa * wa], [1.0, 2.0 * damping * wa, wa * wa], fs=fs)
-        b = np.asarray(b, dtype=float) / a[0]
-        a = np.asarray(a, dtype=float) / a[0]
-        self.b: tuple[float, float, float] = (float(b[0]), float(b[1]), float(b[2]))
-        self.a: tuple[float, float, float] = (1.0, float(a[1]), float(a[2]))
+        self.b, self.a = lowpass2_coefficients(self.period, self.cutoff_hz, damping)
         self._b0, self._b1, self._b2 = self.b
         self._a1, self._a2 = self.a[1], self.a[2]
         self._dc_gain = sum(self.b) / sum(self.a)
@@ -438,14 +453,8 @@ class VelocityEstimator:
             raise ValueError(f"velocity source must be angle or error, got {cfg.source!r}")
         self.source = cfg.source
         self._on_error = cfg.source == "error"
-        fs = 1.0 / self.period
-        wa = 2.0 * fs * math.tan(math.pi * self.cutoff_hz * self.period)
-        b, a = signal.bilinear([wa, 0.0], [1.0, wa], fs=fs)
-        b = np.asarray(b, dtype=float) / a[0]
-        a = np.asarray(a, dtype=float) / a[0]
         # v[k] = -a1 v[k-1] + b0 x[k] + b1 x[k-1], with b1 = -b0 (pure derivative numerator)
-        self.b: tuple[float, float] = (float(b[0]), float(b[1]))
-        self.a: tuple[float, float] = (1.0, float(a[1]))
+        self.b, self.a = derivative_coefficients(self.period, self.cutoff_hz)
         self._b0 = self.b[0]
         self._a1 = self.a[1]
         self._x_prev = 0.0

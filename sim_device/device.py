@@ -40,8 +40,12 @@ class SimConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)   # fault injection (sim_device/faults.py)
 
     def validate(self) -> None:
-        if not self.voltage_limit > 0:
-            raise ValueError("voltage_limit: must be positive")
+        if not 0 < self.voltage_limit <= 1000:
+            raise ValueError("voltage_limit: must be in (0, 1000] V")
+        if not abs(self.initial_angle) <= math.pi:
+            raise ValueError("initial_angle: must be within ±pi rad of the hanging equilibrium")
+        if not abs(self.initial_velocity) <= 100:
+            raise ValueError("initial_velocity: must be within ±100 rad/s")
         if self.master_timeout_ms is not None and not 0 < self.master_timeout_ms <= 10_000:
             raise ValueError("master_timeout_ms: must be in (0, 10000] ms")
 

@@ -8,6 +8,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
+
+# Physical ranges of a bench motor-pendulum (SI units): wide enough for any lab rig of this kind,
+# narrow enough that the model's arithmetic stays finite and a typo (a missing exponent, a value in
+# the wrong unit) is caught. name → (low, high, inclusive low).
+PARAM_RANGES: dict[str, tuple[float, float, bool]] = {
+    "m": (1e-4, 100.0, False),      # kg
+    "l": (1e-3, 10.0, False),       # m
+    "g": (0.1, 100.0, False),       # m/s^2 (Earth 9.81; any planet-like value)
+    "J": (1e-8, 10.0, False),       # kg m^2
+    "Ra": (1e-3, 1e4, False),       # Ohm
+    "Kb": (1e-5, 10.0, False),      # V s/rad
+    "Ki": (1e-5, 10.0, False),      # N m/A
+    "b": (0.0, 10.0, True),         # N m s/rad (0: frictionless bearing; back-emf still damps)
+}
+UNITS = {"m": "kg", "l": "m", "g": "m/s^2", "J": "kg m^2", "Ra": "Ohm", "Kb": "V s/rad", "Ki": "N m/A",
+         "b": "N m s/rad"}
 
 
 @dataclass(frozen=True)
@@ -24,12 +41,13 @@ class PendulumParams:
     b: float = 0.0045
 
     def validate(self) -> None:
-        for name in ("m", "l", "g", "J", "Ra", "Ki"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be positive")
-        for name in ("Kb", "b"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name}: must not be negative")
+        for name, (lo, hi, closed) in PARAM_RANGES.items():
+            v = getattr(self, name)
+            ok = (lo <= v if closed else lo < v) and v <= hi
+            if not ok:
+                bracket = "[" if closed else "("
+                raise ValueError(f"{name}: {v:g} {UNITS[name]} is outside the physical range "
+                                 f"{bracket}{lo:g}, {hi:g}]")
 
     @property
     def stiffness(self) -> float:
@@ -53,6 +71,12 @@ class PendulumParams:
     def current(self, voltage: float, velocity: float) -> float:
         """Armature current with the inductance neglected, as eq. 8 does."""
         return (voltage - self.Kb * velocity) / self.Ra
+
+
+def params_from(data: dict[str, Any], source: str) -> PendulumParams:
+    """rig.yaml's mapping → PendulumParams: one ``plant:`` section, nothing else."""
+    from rig.drivers.strict_config import load_dataclass, only_section
+    return load_dataclass(PendulumParams, only_section(data, "plant", source), source, "plant")
 
 
 class LinearPlant:
@@ -89,6 +113,11 @@ class LinearPlant:
         g2 = p12 * self.bg
         self._cache_dt, self._cache = dt, (p11, p12, p21, p22, g1, g2)
         return self._cache
+
+    def transition(self, dt: float) -> tuple[tuple[float, float, float, float], tuple[float, float]]:
+        """The exact ZOH discretisation over ``dt``: Φ (row-major p11, p12, p21, p22) and Γ."""
+        p11, p12, p21, p22, g1, g2 = self._transition(dt)
+        return (p11, p12, p21, p22), (g1, g2)
 
     def step(self, theta: float, omega: float, voltage: float, dt: float) -> tuple[float, float]:
         if dt <= 0.0:

@@ -11,10 +11,10 @@ import can
 from rig.drivers.bus import id_filters
 from rig.drivers.inproc import InProcessWire
 from rig.drivers.protocol import CanLayout
-from rig.drivers.strict_config import ConfigError, load_dataclass, read_yaml
+from rig.drivers.strict_config import load_dataclass, read_yaml
 
 from .device import ClockMode, SimConfig, SimDevice
-from .plant import PendulumParams
+from .plant import PendulumParams, params_from
 
 POLL_S = 0.001   # longest wait for a frame; the device's next timer (watchdog, delayed frame) may cut it
 STAMP_WINDOW_S = 0.05   # a frame's bus timestamp is trusted if it is at most this much before "now"
@@ -25,10 +25,7 @@ def load_sim_config(path: Path | str) -> SimConfig:
 
 
 def load_params(path: Path | str) -> PendulumParams:
-    data = read_yaml(path)
-    if "plant" not in data or not isinstance(data["plant"], dict):
-        raise ConfigError(str(path), "plant", "missing required section")
-    return load_dataclass(PendulumParams, data["plant"], str(path), "plant")
+    return params_from(read_yaml(path), str(path))
 
 
 class DeviceRunner:

@@ -33,7 +33,7 @@ from tests.helpers import config_dir_copy
     ({"sim": {"faults": {"corrupt_kind": "bits"}}}, r"sim\.yaml: faults\.corrupt_kind: must be one of"),
     ({"sim": {"faults": {"encoder_jitter_s": "lots"}}}, r"sim\.yaml: faults\.encoder_jitter_s: expected a number"),
     ({"sim": {"faults": {"tx_frames": ["sync"]}}}, r"sim\.yaml: faults\.tx_frames: unknown frame 'sync'"),
-    ({"can": {"amplifier_master_timeout_ms": 0}}, r"can\.yaml: heartbeat_period_ms: .*master timeout must be positive"),
+    ({"can": {"amplifier_master_timeout_ms": 0}}, r"can\.yaml: amplifier_master_timeout_ms: must be 1\.\.65535 ms"),
 ])
 def test_out_of_range_config_is_one_line_exit_2_nothing_started(tmp_path, capsys, edit, expect) -> None:
     d = config_dir_copy(tmp_path, **edit)

@@ -24,9 +24,9 @@ def test_rig_run_lockstep_prints_summary(capsys, tmp_path) -> None:
     ({"control": {"loop": {"perod": 0.001}}}, r"control\.yaml: loop\.perod: unknown key"),
     ({"control": {"loop": {"period": "fast"}}}, r"control\.yaml: loop\.period: expected a number"),
     ({"control": {"controller": {"gains": [1.0]}}}, r"control\.yaml: controller\.gains: expected 2 items"),
-    ({"control": {"safety": {"voltage_limit": -1}}}, r"control\.yaml: safety\.voltage_limit: must be positive"),
+    ({"control": {"safety": {"voltage_limit": -1}}}, r"control\.yaml: safety\.voltage_limit: must be in \(0, 1000\] V"),
     ({"control": {"sensing": {"scheme": "cubic"}}}, r"control\.yaml: sensing\.scheme: unknown sensing scheme"),
-    ({"rig": {"plant": {"J": 0}}}, r"rig\.yaml: plant\.J: must be positive"),
+    ({"rig": {"plant": {"J": 0}}}, r"rig\.yaml: plant\.J: 0 kg m\^2 is outside the physical range"),
     ({"sim": {"quantiser": "ceil"}}, r"sim\.yaml: quantiser: must be one of"),
 ])
 def test_bad_config_is_one_line_exit_2(tmp_path, capsys, edit, expect) -> None:

@@ -71,7 +71,7 @@ def test_decode_rejects_wrong_dlc_naming_the_frame() -> None:
     ({"bitrat": 5}, "bitrat", "unknown key"),
     ({"nodes": {"encoder": "sixteen"}}, "nodes.encoder", "expected an integer"),
     ({"nodes": {"encoder": 200}}, "nodes.encoder", "node id must be 1..127"),
-    ({"frames": {"sync": {"cob_id": 0x190}}}, "frames", "share cob_id 0x190"),
+    ({"frames": {"sync": {"cob_id": 0x190}}}, "frames", "share CAN id 0x190"),
     ({"frames": {"sync": {"fields": [{"name": "counter", "type": "u9"}]}}}, "frames.sync.fields[0].type",
      "unknown field type"),
 ])

@@ -4,7 +4,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..config import RigConfig, load_config
+from rig.drivers.strict_config import ConfigError
+
+from ..config import RigConfig, load_config, stability_problem
 from ..sensing import SCHEMES
 
 
@@ -24,6 +26,22 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clock", choices=("real", "sim"), default=None,
                    help="real: wall-clock 1 kHz; sim: lockstep, each SYNC advances exactly T (default: control.yaml)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control")
+    add_stability_argument(p)
+
+
+def add_stability_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--allow-unstable", action="store_true",
+                   help="run even if the model of the sampled closed loop (rig.study.margins) has a pole "
+                        "outside the unit circle (default: refuse, exit 2)")
+
+
+def check_stable(cfg: RigConfig, args: argparse.Namespace) -> None:
+    """Refuse a config whose closed loop the model calls unstable, unless --allow-unstable."""
+    if getattr(args, "allow_unstable", False):
+        return
+    problem = stability_problem(cfg)
+    if problem:
+        raise ConfigError(str(cfg.config_dir / "control.yaml"), *problem)
 
 
 def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
@@ -44,6 +62,8 @@ def resolve_config(args: argparse.Namespace) -> RigConfig:
     cfg = load_config(args.config)
     changes = cli_overrides(args)
     try:
-        return cfg.replace(**changes) if changes else cfg
+        cfg = cfg.replace(**changes) if changes else cfg
     except ValueError as exc:
         raise UserError(f"command line: {exc}") from None
+    check_stable(cfg, args)
+    return cfg

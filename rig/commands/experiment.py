@@ -11,6 +11,7 @@ from ..config import load_config
 from ..loop import EXIT_INTERRUPTED, EXIT_OK
 from ..session.experiment import config_dir, load_experiment, session_path
 from ..stats import error_stats, steady_state_slice
+from .common import add_stability_argument, check_stable
 from .run import close_session, execute, open_session
 
 
@@ -23,6 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="override the file's duration")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="override the file's output directory")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
+    add_stability_argument(p)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -40,12 +42,19 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(f"command line: {exc}") from None
     base = load_config(config_dir(exp, args.experiment))
+    configs = []
+    for scheme in exp.schemes:            # every scheme's loop is checked before the first run starts
+        overrides = {"loop": {"clock": exp.resolved_clock(), "duration": exp.duration}, "sensing": {"scheme": scheme}}
+        try:
+            cfg = base.replace(**overrides)
+        except ValueError as exc:
+            raise UserError(f"{args.experiment}: {exc}") from None
+        check_stable(cfg, args)
+        configs.append((scheme, overrides, cfg))
     paths: list[Path] = []
     code = EXIT_OK
     n = len(exp.schemes)
-    for i, scheme in enumerate(exp.schemes, start=1):
-        overrides = {"loop": {"clock": exp.resolved_clock(), "duration": exp.duration}, "sensing": {"scheme": scheme}}
-        cfg = base.replace(**overrides)
+    for i, (scheme, overrides, cfg) in enumerate(configs, start=1):
         path = session_path(exp, i, scheme)
         writer = open_session(cfg, path, exp.iface, overrides)
         try:

@@ -1,23 +1,32 @@
-"""Phase margin of the sampled loop for the linear schemes: why a filter or a slow
-differentiator costs tracking.
+"""The sampled loop of the linear schemes as one model: its closed-loop poles (the start-up
+stability check of `rig run`/`rig experiment`, and issue 12's online tuning) and its phase
+margin (why a filter or a slow differentiator costs tracking, `rig study`).
 
 The loop broken at the command: L(z) = P(z) S(z) (K1 + K2 D(z)), with P the ZOH-discretised
-plant of eq. 8 (command applied over the period it was computed in, as in lockstep), S the
-sensing stage (ZOH 1; FOH (1 + lead) - lead z^-1; times the low-pass for +filter) and D the
-dirty derivative - all built from the rig's own objects' coefficients.  Where the filter and
-the differentiator sit (angle or error) does not enter: the reference is outside the loop.
+plant of eq. 8 (the command computed at tick k is held over the one period that follows, as
+the simulated amplifier does: the one-tick hold), S the sensing stage (ZOH 1; FOH (1 + lead) -
+lead z^-1; times the low-pass for +filter) and D the dirty derivative - the plant from the
+simulator's exact transition and the filters from the same coefficient designs the loop's
+objects use (rig.sensing).  Where the filter and the differentiator sit (angle or error) does
+not enter: the reference is outside the loop.  The closed loop's poles are the roots of
+den(L) + num(L).  ``edge`` and ``kalman`` are not linear time-invariant stages: no model.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rig.sim_device.plant import PendulumParams
+from rig.sim_device.plant import LinearPlant, PendulumParams
 
-from ..model import discretise
-from ..sensing import SecondOrderLowPass, VelocityConfig, VelocityEstimator
+from ..sensing import derivative_coefficients, lowpass2_coefficients
+
+if TYPE_CHECKING:
+    from ..config import RigConfig
+
+LINEAR_SCHEMES = ("zoh", "foh", "zoh+filter", "foh+filter")
 
 
 @dataclass(frozen=True)
@@ -26,28 +35,70 @@ class Margin:
     phase_margin_deg: float  # 180 + arg L at the crossover; <= 0 means unstable
 
 
+@dataclass(frozen=True)
+class LoopModel:
+    """L(z) = num(z) / den(z), polynomials in z with the highest power first."""
+
+    num: np.ndarray
+    den: np.ndarray
+
+    def open_loop(self, z: np.ndarray) -> np.ndarray:
+        return np.polyval(self.num, z) / np.polyval(self.den, z)
+
+    def closed_loop_poles(self) -> np.ndarray:
+        """Roots of 1 + L(z) = 0 (z-plane; stable when all lie inside the unit circle)."""
+        return np.roots(np.polyadd(self.den, self.num))
+
+
+def loop_model(params: PendulumParams, period: float, gains: tuple[float, float], scheme: str,
+               foh_lead: float, filter_cutoff_hz: float, filter_damping: float,
+               velocity_cutoff_hz: float, feedback: bool = True) -> LoopModel:
+    """The whole sampled loop of one linear scheme (see the module docstring)."""
+    if scheme not in LINEAR_SCHEMES:
+        raise ValueError(f"no linear loop model for scheme {scheme!r}")
+    (p11, p12, p21, p22), (g1, g2) = LinearPlant(params).transition(period)
+    # theta/V = [1 0] (zI - phi)^-1 gam
+    p_num = np.array([g1, -p22 * g1 + p12 * g2])
+    p_den = np.array([1.0, -(p11 + p22), p11 * p22 - p12 * p21])
+    if scheme.startswith("zoh"):
+        s_num, s_den = np.array([1.0]), np.array([1.0])
+    else:                                        # (1 + lead) - lead z^-1 = ((1 + lead) z - lead) / z
+        s_num, s_den = np.array([1.0 + foh_lead, -foh_lead]), np.array([1.0, 0.0])
+    if scheme.endswith("+filter"):
+        b, a = lowpass2_coefficients(period, filter_cutoff_hz, filter_damping)
+        s_num, s_den = np.polymul(s_num, b), np.polymul(s_den, a)
+    (d0, d1), (_, da) = derivative_coefficients(period, velocity_cutoff_hz)
+    k1, k2 = gains if feedback else (0.0, 0.0)
+    # K1 + K2 (d0 z + d1) / (z + da)
+    c_num = np.polyadd(k1 * np.array([1.0, da]), k2 * np.array([d0, d1]))
+    c_den = np.array([1.0, da])
+    return LoopModel(num=np.polymul(np.polymul(p_num, s_num), c_num),
+                     den=np.polymul(np.polymul(p_den, s_den), c_den))
+
+
+def config_loop_model(cfg: "RigConfig") -> LoopModel | None:
+    """The model of a resolved config's loop, or None for a scheme without one (edge, kalman)."""
+    c = cfg.control
+    sc = c.sensing
+    if sc.scheme not in LINEAR_SCHEMES:
+        return None
+    return loop_model(cfg.plant, c.loop.period, c.controller.gains, sc.scheme, sc.foh_lead,
+                      sc.filter_cutoff_hz, sc.filter_damping, sc.velocity_cutoff_hz, c.controller.feedback)
+
+
+def closed_loop_poles(cfg: "RigConfig") -> np.ndarray | None:
+    """z-plane poles of a config's whole sampled closed loop (None: scheme not modelled)."""
+    model = config_loop_model(cfg)
+    return None if model is None else model.closed_loop_poles()
+
+
 def loop_margin(params: PendulumParams, period: float, gains: tuple[float, float], scheme: str,
                 foh_lead: float, filter_cutoff_hz: float, filter_damping: float,
                 velocity_cutoff_hz: float) -> Margin:
-    if scheme not in ("zoh", "foh", "zoh+filter", "foh+filter"):
-        raise ValueError(f"no linear loop model for scheme {scheme!r}")
-    T = period
-    f = np.logspace(-1, math.log10(0.5 / T * 0.999), 20000)
-    z = np.exp(1j * 2 * math.pi * f * T)
-    phi, gam = discretise(params, T)
-    # theta/V = [1 0] (zI - phi)^-1 gam, the 2x2 inverse written out
-    (p11, p12), (p21, p22) = phi
-    g1, g2 = gam[0, 0], gam[1, 0]
-    det = (z - p11) * (z - p22) - p12 * p21
-    plant = ((z - p22) * g1 + p12 * g2) / det
-    s = np.ones_like(z) if scheme.startswith("zoh") else (1.0 + foh_lead) - foh_lead / z
-    if scheme.endswith("+filter"):
-        lp = SecondOrderLowPass(T, filter_cutoff_hz, filter_damping)
-        b, a = lp.b, lp.a
-        s = s * (b[0] + b[1] / z + b[2] / z ** 2) / (a[0] + a[1] / z + a[2] / z ** 2)
-    ve = VelocityEstimator(T, VelocityConfig(cutoff_hz=velocity_cutoff_hz))
-    d = (ve.b[0] + ve.b[1] / z) / (ve.a[0] + ve.a[1] / z)
-    loop = plant * s * (gains[0] + gains[1] * d)
+    model = loop_model(params, period, gains, scheme, foh_lead, filter_cutoff_hz, filter_damping,
+                       velocity_cutoff_hz)
+    f = np.logspace(-1, math.log10(0.5 / period * 0.999), 20000)
+    loop = model.open_loop(np.exp(1j * 2 * math.pi * f * period))
     mag = np.abs(loop)
     above = mag >= 1.0
     idx = np.nonzero(above[:-1] & ~above[1:])[0]          # last crossing down through |L| = 1

@@ -1,12 +1,17 @@
 """``rig``: the command line. Each sub-command lives in rig/commands/<name>.py."""
 from __future__ import annotations
 
-import argparse
-import importlib
-import sys
+# First: SIGINT/SIGTERM while the modules below import give one line and 128 + signal.
+from rig.startup import install_import_handlers
 
-from rig.drivers.bus import BusOpenError
-from rig.drivers.strict_config import ConfigError
+install_import_handlers("rig")
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import sys  # noqa: E402
+
+from rig.drivers.strict_config import ConfigError  # noqa: E402
+from rig.startup import describe, exit_status, install_startup_handlers  # noqa: E402
 
 # sub-command name → module under rig.commands with add_arguments(parser) and main(args) -> int
 COMMANDS = {
@@ -27,21 +32,37 @@ class UserError(Exception):
         self.code = code
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _chosen(argv: list[str]) -> str | None:
+    """The sub-command argv names (its first word that is one), so only that module is imported:
+    a bad config is then rejected without importing what the other commands need."""
+    for word in argv:
+        if word in COMMANDS:
+            return word
+        if not word.startswith("-"):
+            return None
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; with ``argv``, only the sub-command it names gets its options (lazy import)."""
     parser = argparse.ArgumentParser(prog="rig", description="HIL motor-pendulum rig over CAN "
                                      "(ZOH/FOH sensing, 1 kHz feed-forward + state feedback).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    chosen = _chosen(argv) if argv is not None else None
     for name, help_text in COMMANDS.items():
-        module = importlib.import_module(f"rig.commands.{name.replace('-', '_')}")
         p = sub.add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(p)
-        p.set_defaults(_main=module.main)
+        if chosen is None or name == chosen:
+            module = importlib.import_module(f"rig.commands.{name.replace('-', '_')}")
+            module.add_arguments(p)
+            p.set_defaults(_main=module.main)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    install_startup_handlers()
     try:
+        argv = sys.argv[1:] if argv is None else list(argv)
+        args = build_parser(argv).parse_args(argv)
         return int(args._main(args) or 0)
     except ConfigError as exc:
         print(f"rig: config error: {exc}", file=sys.stderr)
@@ -49,13 +70,17 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"rig: error: {exc}", file=sys.stderr)
         return exc.code
-    except BusOpenError as exc:
-        print(f"rig: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("rig: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        code = exit_status(exc)
+        print(f"rig: {describe(code - 128)}", file=sys.stderr)
+        return code
     except BrokenPipeError:
+        return 1
+    except Exception as exc:
+        from rig.drivers.bus import BusOpenError   # here: python-can is not imported to reject a config
+        if not isinstance(exc, BusOpenError):
+            raise
+        print(f"rig: {exc}", file=sys.stderr)
         return 1
 
 

@@ -68,9 +68,8 @@ class LoopConfig:
             raise ValueError(f"startup_timeout: must be in (0, {MAX_WAIT_S:g}] s")
         if self.max_missed_in_row < 1:
             raise ValueError("max_missed_in_row: must be at least 1")
-        if not 0 <= self.settle_time < self.duration:
-            raise ValueError(f"settle_time: {self.settle_time:g} s must be >= 0 and shorter than "
-                             f"loop.duration {self.duration:g} s (nothing would be left to measure)")
+        if not 0 <= self.settle_time <= MAX_TICKS * self.period:
+            raise ValueError(f"settle_time: must be in [0, {MAX_TICKS * self.period:g}] s")
         if not 0 <= self.spin_us <= self.period * 1e6:
             raise ValueError("spin_us: must be between 0 and the period")
         if self.overrun_budget is not None and self.overrun_budget < 0:
@@ -203,6 +202,18 @@ class RigConfig:
                 "sim": dataclasses.asdict(self.sim), "can": dataclasses.asdict(self.layout.spec)}
 
 
+def file_check(control: ControlFile) -> tuple[str, str] | None:
+    """Rules for control.yaml as written (a shorter --duration on the command line may leave no
+    steady-state window; the summary then says so)."""
+    if not control.loop.settle_time < control.loop.duration:
+        return "loop.settle_time", (f"{control.loop.settle_time:g} s must be shorter than loop.duration "
+                                    f"{control.loop.duration:g} s (nothing would be left to measure)")
+    if not control.trajectory.amplitude < control.safety.angle_limit:
+        return "trajectory.amplitude", (f"{control.trajectory.amplitude:g} rad reaches safety.angle_limit "
+                                        f"{control.safety.angle_limit:g} rad: the run would stop by design")
+    return None
+
+
 def cross_check(control: ControlFile, layout: CanLayout) -> tuple[str, str] | None:
     """Ranges that depend on two sections: (field, problem), or None when all is well."""
     nyquist = 0.5 / control.loop.period
@@ -211,9 +222,6 @@ def cross_check(control: ControlFile, layout: CanLayout) -> tuple[str, str] | No
                         ("sensing.velocity_cutoff_hz", control.sensing.velocity_cutoff_hz)):
         if not value < nyquist:
             return name, f"{value:g} Hz must be below the Nyquist frequency {nyquist:g} Hz of loop.period"
-    if not control.trajectory.amplitude < control.safety.angle_limit:
-        return "trajectory.amplitude", (f"{control.trajectory.amplitude:g} rad reaches safety.angle_limit "
-                                        f"{control.safety.angle_limit:g} rad: the run would stop by design")
     cmd = layout.amplifier_command
     step = cmd.scales[cmd.field_names.index("voltage")]
     v_max = 0x7FFF * step
@@ -248,7 +256,7 @@ def load_config(config_dir: Path | str | None = None) -> RigConfig:
     plant = params_from(parse_mapping(texts["rig.yaml"], str(d / "rig.yaml")), str(d / "rig.yaml"))
     layout = layout_from(parse_mapping(texts["can.yaml"], str(d / "can.yaml")), str(d / "can.yaml"))
     sim = load_dataclass(SimConfig, parse_mapping(texts["sim.yaml"], str(d / "sim.yaml")), str(d / "sim.yaml"))
-    problem = cross_check(control, layout)
+    problem = cross_check(control, layout) or file_check(control)
     if problem:
         raise ConfigError(str(control_path), *problem)
     problem = quantiser_check(control, sim)

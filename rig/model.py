@@ -21,8 +21,8 @@ class Trajectory:
     frequency: float = 2.0
 
     def validate(self) -> None:
-        if not self.amplitude > 0:
-            raise ValueError("amplitude: must be positive")
+        if not 0 < self.amplitude <= math.pi:
+            raise ValueError("amplitude: must be in (0, pi] rad")
         if not self.frequency > 0:
             raise ValueError("frequency: must be positive")
 

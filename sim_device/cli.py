@@ -1,20 +1,24 @@
 """``sim-device``: the simulated motor-pendulum as its own process on a CAN bus."""
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import signal
-import sys
-from pathlib import Path
+# First: SIGINT/SIGTERM while the modules below import give one line and 128 + signal.
+from rig.startup import install_import_handlers
 
-from rig.configs import CONFIG_DIR
+install_import_handlers("sim-device")
 
-from rig.drivers.bus import BusOpenError, open_bus, resolve_iface
-from rig.drivers.protocol import emcy_text, load_layout
-from rig.drivers.strict_config import ConfigError
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
 
-from .faults import FaultConfig
-from .runner import DeviceRunner, device_filters, load_params, load_sim_config
+from rig.configs import CONFIG_DIR  # noqa: E402
+from rig.drivers.bus import BusOpenError, open_bus, resolve_iface  # noqa: E402
+from rig.drivers.protocol import emcy_text, load_layout  # noqa: E402
+from rig.drivers.strict_config import ConfigError  # noqa: E402
+from rig.startup import describe, exit_status, install_startup_handlers  # noqa: E402
+
+from .runner import DeviceRunner, device_filters, load_params, load_sim_config  # noqa: E402
 
 # --flag → FaultConfig field; each overrides the faults: section of sim.yaml
 FAULT_FLAGS = {
@@ -94,6 +98,18 @@ def event_printer(runner_t0: list[float]):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Start-up signals (until it serves) give one line and 128 + signal; once serving, SIGINT and
+    SIGTERM stop it cleanly (exit 0)."""
+    install_startup_handlers()
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as exc:
+        code = exit_status(exc)
+        print(f"sim-device: {describe(code - 128)} during start-up", file=sys.stderr)
+        return code
+
+
+def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
     try:
         layout = load_layout(args.config / "can.yaml")
@@ -109,17 +125,17 @@ def main(argv: list[str] | None = None) -> int:
     except BusOpenError as exc:
         print(f"sim-device: {exc}", file=sys.stderr)
         return 1
-    t0: list[float] = [0.0]
-    runner = DeviceRunner(bus, layout, params, cfg, args.clock, args.period, on_event=event_printer(t0))
-    t0[0] = runner.t0
-
-    def stop(signum: int, frame: object) -> None:
-        runner.stop()
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
-    print(f"sim-device: serving on {iface} (clock {args.clock}); Ctrl-C stops", file=sys.stderr, flush=True)
     try:
+        t0: list[float] = [0.0]
+        runner = DeviceRunner(bus, layout, params, cfg, args.clock, args.period, on_event=event_printer(t0))
+        t0[0] = runner.t0
+
+        def stop(signum: int, frame: object) -> None:
+            runner.stop()
+
+        signal.signal(signal.SIGTERM, stop)
+        signal.signal(signal.SIGINT, stop)
+        print(f"sim-device: serving on {iface} (clock {args.clock}); Ctrl-C stops", file=sys.stderr, flush=True)
         runner.run()
     finally:
         bus.shutdown()

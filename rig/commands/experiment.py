@@ -11,6 +11,7 @@ from ..config import load_config
 from ..loop import EXIT_INTERRUPTED, EXIT_OK
 from ..session.experiment import config_dir, load_experiment, session_path
 from ..stats import error_stats, steady_state_slice
+from ..startup import deferred_signals
 from .common import add_stability_argument, check_stable
 from .run import close_session, execute, open_session
 
@@ -56,7 +57,8 @@ def main(args: argparse.Namespace) -> int:
     n = len(exp.schemes)
     for i, (scheme, overrides, cfg) in enumerate(configs, start=1):
         path = session_path(exp, i, scheme)
-        writer = open_session(cfg, path, exp.iface, overrides)
+        with deferred_signals():
+            writer = open_session(cfg, path, exp.iface, overrides)
         try:
             result = execute(cfg, exp.iface, args.quiet, writer, label=f"[{i}/{n}] ")
         finally:

@@ -7,13 +7,15 @@ import sys
 import threading
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from ..config import RigConfig
-from ..loop import ControlLoop, RunResult
-from ..realtime import RealtimeSetup
-from ..runner import rig_bus
-from ..session.writer import SessionWriter, default_session_path
-from ..summary import format_summary
+from ..startup import deferred_signals
 from .common import add_run_arguments, cli_overrides, resolve_config
+
+if TYPE_CHECKING:     # imported where used: a bad config is rejected without loading the loop
+    from ..loop import ControlLoop, RunResult
+    from ..session.writer import SessionWriter
 
 STATUS_PERIOD_S = 0.25
 
@@ -29,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 class StatusLine:
     """Prints the loop's progress from its own thread, so the 1 kHz path does no terminal I/O."""
 
-    def __init__(self, loop: ControlLoop, cfg: RigConfig, stream=sys.stderr, label: str = "") -> None:
+    def __init__(self, loop: "ControlLoop", cfg: RigConfig, stream=sys.stderr, label: str = "") -> None:
         self.loop, self.cfg, self.stream, self.label = loop, cfg, stream, label
         self.tty = stream.isatty()
         self._stop = threading.Event()
@@ -78,7 +80,7 @@ class StopSignals:
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self, loop: ControlLoop) -> None:
+    def __init__(self, loop: "ControlLoop") -> None:
         self.loop = loop
         self.received: list[int] = []
         self._previous: dict[int, object] = {}
@@ -101,8 +103,16 @@ class StopSignals:
             signal.signal(sig, previous)
 
 
-def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "") -> RunResult:
+def rig_bus(cfg: RigConfig, iface: str | None):
+    """rig.runner.rig_bus, imported when a run starts (python-can is not needed to reject a config)."""
+    from ..runner import rig_bus as open_rig_bus
+    return open_rig_bus(cfg, iface)
+
+
+def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "") -> "RunResult":
     """One run; a sink with attach()/set_result() (the session writer) gets the records and the result."""
+    from ..loop import ControlLoop
+    from ..realtime import RealtimeSetup
     lc = cfg.control.loop
     with rig_bus(cfg, iface) as bus:
         loop = ControlLoop(cfg, bus, sink)
@@ -122,8 +132,11 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     return result
 
 
-def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict) -> SessionWriter:
+def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict) -> "SessionWriter":
+    """The session writer; call it inside ``deferred_signals()`` and bind the result in the same
+    statement, so that a signal cannot leave an open writer nobody closes."""
     from ..cli import UserError
+    from ..session.writer import SessionWriter, default_session_path
     path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
     try:
         return SessionWriter(path, cfg, iface=iface, overrides=overrides)
@@ -131,7 +144,7 @@ def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides
         raise UserError(f"{path}: cannot write session file ({exc.strerror or exc})", code=1) from None
 
 
-def close_session(writer: SessionWriter) -> str:
+def close_session(writer: "SessionWriter") -> str:
     """Finish the file even if Ctrl-C comes again meanwhile; one line for the summary."""
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
@@ -152,8 +165,12 @@ def close_session(writer: SessionWriter) -> str:
 
 def main(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
-    writer = None if args.no_log else open_session(cfg, args.out, args.iface, cli_overrides(args))
+    from ..summary import format_summary
+    writer = None
     try:
+        if not args.no_log:
+            with deferred_signals():
+                writer = open_session(cfg, args.out, args.iface, cli_overrides(args))
         result = execute(cfg, args.iface, args.quiet, writer)
     finally:
         session_line = close_session(writer) if writer is not None else None

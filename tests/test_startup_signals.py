@@ -1,0 +1,122 @@
+"""SIGINT/SIGTERM from the first instruction of `rig` and `sim-device`: exit 128 + signal, one
+line, never a traceback; a session file opened before the signal is finished.
+
+The processes are signalled once their first handler is in place (read from /proc/PID/status,
+not guessed with a sleep), then after increasing delays that land in the imports, the config
+load and the device start-up, whatever the machine's load; each outcome is checked in full.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from rig.startup import SignalInterrupt, deferred_signals, install_startup_handlers
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
+
+
+def _caught(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigCgt:"):
+            return int(line.split()[1], 16)
+    return 0
+
+
+def _wait_handlers(proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    """Until SIGTERM is caught: Python catches SIGINT by itself, SIGTERM only our handler does."""
+    deadline = time.monotonic() + timeout
+    while not _caught(proc.pid) & (1 << (signal.SIGTERM - 1)):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the handler was never installed"
+        time.sleep(0.001)
+
+
+def _signalled(argv: list[str], sig: int, delay: float, tmp_path: Path) -> tuple[int, str, str]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", *argv], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_handlers(proc)
+        time.sleep(delay)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, out, err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("delay", [0.0, 0.1, 0.4])
+def test_rig_signal_during_start_up(tmp_path, sig: int, delay: float) -> None:
+    code, out, err = _signalled(["rig.cli", "run", "--clock", "sim", "--duration", "300", "--quiet", "--no-log"],
+                                sig, delay, tmp_path)
+    assert code == 128 + sig, (code, out, err)
+    assert "Traceback" not in err and "Traceback" not in out, err
+    if "Ctrl-C stops safely" in err:
+        # it got as far as the loop: the loop's own stop (amplifier disabled, summary)
+        assert "shutdown: amplifier disabled" in out, out
+    else:
+        assert out == "" and err.count("\n") == 1, err
+        name = "SIGINT" if sig == signal.SIGINT else "SIGTERM"
+        assert err.startswith("rig: ") and name in err, err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_sim_device_signal_during_start_up(tmp_path, sig: int) -> None:
+    code, out, err = _signalled(["rig.sim_device.cli", "--iface", "virtual:startup", "--clock", "sim"], sig, 0.0,
+                                tmp_path)
+    assert "Traceback" not in err, err
+    if "serving on" in err:
+        assert code == 0, err                 # serving: a signal is the clean stop
+    else:
+        assert code == 128 + sig and err.count("\n") == 1 and err.startswith("sim-device: "), (code, err)
+
+
+def test_signal_after_the_session_opened_finishes_the_file(tmp_path, monkeypatch, capsys) -> None:
+    """A signal between opening the session file and the loop taking over: the file is finished
+    (a complete MCAP with its summary and footer), one line, 143."""
+    from rig.cli import main
+    from rig.commands import run as run_cmd
+    from rig.session.reader import load_session
+
+    def interrupted(*args, **kwargs):
+        raise SignalInterrupt(signal.SIGTERM)
+
+    monkeypatch.setattr(run_cmd, "execute", interrupted)
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        path = tmp_path / "s.mcap"
+        code = main(["run", "--clock", "sim", "--duration", "1", "--quiet", "--out", str(path)])
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    err = capsys.readouterr().err
+    assert code == 143 and err == "rig: stopped by SIGTERM\n", err
+    data = path.read_bytes()
+    assert data[:8] == b"\x89MCAP0\r\n" and data[-8:] == b"\x89MCAP0\r\n"    # header and footer magic
+    session = load_session(path)
+    assert session.config["control"]["sensing"]["scheme"] == "foh"
+
+
+def test_deferred_signal_is_delivered_after_the_block() -> None:
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    install_startup_handlers()
+    bound = None
+    try:
+        with pytest.raises(SignalInterrupt) as exc:
+            with deferred_signals():
+                os.kill(os.getpid(), signal.SIGTERM)
+                bound = "assigned"              # the signal cannot land before this
+        assert exc.value.signum == signal.SIGTERM and bound == "assigned"
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)

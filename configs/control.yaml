@@ -9,6 +9,7 @@ loop:
   max_missed_in_row: 10   # encoder samples missing in a row before a safe stop
   settle_time: 2.0        # s excluded from the steady-state window
   spin_us: 200.0          # last part of each wait spent spinning instead of sleeping
+  overrun_budget: null    # overruns (command after the next tick's start) tolerated before a safe stop; null: no limit
   realtime_priority: 0    # SCHED_FIFO priority (1..99) if the OS grants it; 0 = normal scheduling
   cpu: null               # pin the loop to this CPU, or null
 controller:

@@ -15,6 +15,7 @@ wider than 64 bits. No message quotes more than ``MAX_QUOTE`` characters of a va
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import reprlib
 import types
@@ -74,15 +75,34 @@ def _line(node_or_mark: Any) -> int | None:
     return mark.line + 1 if mark is not None and hasattr(mark, "line") else None
 
 
-class StrictLoader(yaml.SafeLoader):
-    """SafeLoader that refuses deep nesting and duplicate keys, and bounds integer width."""
+# libyaml's scanner and parser when PyYAML has them (5-10x faster), PyYAML's own otherwise; the
+# composer is always PyYAML's Python one, so that nesting depth is counted as nodes are built.
+try:
+    from yaml._yaml import CParser as _Parser
+except ImportError:                     # PyYAML without libyaml
+    _Parser = None
+
+
+class _PyParser(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser):
+    def __init__(self, stream: str) -> None:
+        yaml.reader.Reader.__init__(self, stream)
+        yaml.scanner.Scanner.__init__(self)
+        yaml.parser.Parser.__init__(self)
+
+
+class StrictLoader(yaml.composer.Composer, _Parser or _PyParser, yaml.constructor.SafeConstructor,
+                   yaml.resolver.Resolver):
+    """A safe loader that refuses deep nesting and duplicate keys, and bounds integer width."""
 
     def __init__(self, stream: str) -> None:
-        super().__init__(stream)
+        (_Parser or _PyParser).__init__(self, stream)
+        yaml.composer.Composer.__init__(self)
+        yaml.constructor.SafeConstructor.__init__(self)
+        yaml.resolver.Resolver.__init__(self)
         self._depth = 0
 
     def compose_node(self, parent: Any, index: Any) -> Any:
-        if self.check_event(yaml.events.CollectionStartEvent):
+        if self.check_event(yaml.events.SequenceStartEvent, yaml.events.MappingStartEvent):
             self._depth += 1
             if self._depth > MAX_DEPTH:
                 raise _YamlLimit(_line(self.peek_event()), f"nested deeper than {MAX_DEPTH} levels")
@@ -118,6 +138,7 @@ class StrictLoader(yaml.SafeLoader):
         return value
 
 
+StrictLoader.yaml_constructors = dict(yaml.constructor.SafeConstructor.yaml_constructors)
 StrictLoader.add_constructor("tag:yaml.org,2002:int", StrictLoader.construct_yaml_int)
 
 
@@ -219,6 +240,12 @@ def read_yaml(path: Path | str) -> dict[str, Any]:
     return parse_mapping(read_text(path), str(path))
 
 
+@functools.lru_cache(maxsize=None)
+def _hints(cls: type) -> dict[str, Any]:
+    """The resolved field types of a config dataclass (resolving them is the slow part of a load)."""
+    return typing.get_type_hints(cls)
+
+
 def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp).replace("typing.", ""))
 
@@ -295,7 +322,7 @@ def load_dataclass(cls: type[T], data: dict[str, Any], source: str, prefix: str 
     After construction, a ``validate()`` method on the dataclass (if any) may raise ValueError;
     its message is re-raised as a ConfigError naming the file and the dataclass's path.
     """
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in data:
         if key not in fields:
@@ -345,3 +372,19 @@ def only_section(data: dict[str, Any], section: str, source: str) -> dict[str, A
     if not isinstance(value, dict):
         raise ConfigError(source, section, f"expected a mapping, got {short(value)}")
     return value
+
+
+def defaulted_fields(cls: type, data: dict[str, Any], prefix: str = "") -> list[str]:
+    """The fields of ``cls`` (recursively) that ``data`` does not set: they took their defaults.
+    A run names them, so every value it used is either in a file or named as a default."""
+    out = []
+    hints = _hints(cls)
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        full = f"{prefix}.{f.name}" if prefix else f.name
+        if f.name not in data:
+            out.append(full)
+        elif dataclasses.is_dataclass(hints[f.name]) and isinstance(data[f.name], dict):
+            out += defaulted_fields(hints[f.name], data[f.name], full)
+    return out

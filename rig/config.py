@@ -17,7 +17,7 @@ from rig.configs import CONFIG_DIR
 from typing import Any, Literal
 
 from rig.drivers.protocol import CanLayout, layout_from
-from rig.drivers.strict_config import ConfigError, load_dataclass, parse_mapping, read_text
+from rig.drivers.strict_config import ConfigError, defaulted_fields, load_dataclass, parse_mapping, read_text
 from rig.sim_device.device import SimConfig
 from rig.sim_device.plant import PendulumParams, params_from
 
@@ -179,6 +179,7 @@ class RigConfig:
     sim: SimConfig
     config_dir: Path
     files: dict[str, str]        # file name → text, as loaded (for the session record)
+    defaults: tuple[str, ...] = ()   # "file: field" of every value not in the files (defaults used)
 
     def replace(self, **sections: Any) -> "RigConfig":
         """A copy with some control sections or their fields replaced (CLI overrides)."""
@@ -251,11 +252,15 @@ def load_config(config_dir: Path | str | None = None) -> RigConfig:
         raise ConfigError(str(d), "", "config directory not found")
     control_path = d / "control.yaml"
     texts = {name: read_text(d / name) for name in CONFIG_FILES}
-    control = load_dataclass(ControlFile, parse_mapping(texts["control.yaml"], str(control_path)),
-                             str(control_path))
-    plant = params_from(parse_mapping(texts["rig.yaml"], str(d / "rig.yaml")), str(d / "rig.yaml"))
-    layout = layout_from(parse_mapping(texts["can.yaml"], str(d / "can.yaml")), str(d / "can.yaml"))
-    sim = load_dataclass(SimConfig, parse_mapping(texts["sim.yaml"], str(d / "sim.yaml")), str(d / "sim.yaml"))
+    data = {name: parse_mapping(texts[name], str(d / name)) for name in CONFIG_FILES}
+    control = load_dataclass(ControlFile, data["control.yaml"], str(control_path))
+    plant = params_from(data["rig.yaml"], str(d / "rig.yaml"))
+    layout = layout_from(data["can.yaml"], str(d / "can.yaml"))
+    sim = load_dataclass(SimConfig, data["sim.yaml"], str(d / "sim.yaml"))
+    defaults = tuple(f"{name}: {f}" for name, cls, section in (
+        ("control.yaml", ControlFile, data["control.yaml"]), ("rig.yaml", PendulumParams, data["rig.yaml"]["plant"]),
+        ("can.yaml", type(layout.spec), data["can.yaml"]), ("sim.yaml", SimConfig, data["sim.yaml"]))
+        for f in defaulted_fields(cls, section, "plant" if name == "rig.yaml" else ""))
     problem = cross_check(control, layout) or file_check(control)
     if problem:
         raise ConfigError(str(control_path), *problem)
@@ -263,7 +268,8 @@ def load_config(config_dir: Path | str | None = None) -> RigConfig:
     if problem:
         raise ConfigError(str(d / "sim.yaml"), *problem)
     files = texts
-    return RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=files)
+    return RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=files,
+                     defaults=defaults)
 
 
 def stability_problem(cfg: RigConfig) -> tuple[str, str] | None:

@@ -230,11 +230,21 @@ class KillOutcome:
         return None if self.t_zero is None else self.t_zero - self.t_kill
 
 
+# What the kill test needs of the run before the kill is only that the rig drives the amplifier
+# and sends SYNC: feed-forward alone (a command that does not depend on when samples arrive)
+# and no encoder-loss stop. With the defaults (answer within 0.6 ms, 10 misses in a row stop
+# the run) a loaded machine, which leaves the freshly started device thread waiting for a CPU
+# for the first ~10 ms, stopped the run before the kill: an unrelated safety row, with tests of
+# its own (test_encoder_silent_stops_safely_after_max_missed_in_row).
+KILL_RUN_LOOP = {"clock": "real", "duration": 30.0, "max_missed_in_row": 1_000_000}
+KILL_RUN_CONTROLLER = {"feedback": False}
+
+
 def kill_rig_and_watch(timeout_ms: float | None = None, run_s: float = 0.1, extra_s: float = 0.0) -> KillOutcome:
     """Real clock, in-process: the sim device in its thread, the rig loop in another; ``extra_s``
     after ``run_s`` of control, the rig's bus freezes (as if its process were SIGKILLed: nothing
     more goes out). Returns what the amplifier did and when."""
-    cfg = load_config().replace(loop={"clock": "real", "duration": 30.0})
+    cfg = load_config().replace(loop=KILL_RUN_LOOP, controller=KILL_RUN_CONTROLLER)
     if timeout_ms is not None:
         cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, master_timeout_ms=timeout_ms))
     lay = cfg.layout

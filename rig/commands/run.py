@@ -163,6 +163,11 @@ def close_session(writer: "SessionWriter") -> str:
 
 
 
+def defaults_line(cfg: RigConfig) -> str:
+    """The values the run took from the dataclass defaults, because no file set them."""
+    return "config defaults used (not set in the files): " + ", ".join(cfg.defaults)
+
+
 def main(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
     from ..summary import format_summary
@@ -175,6 +180,8 @@ def main(args: argparse.Namespace) -> int:
     finally:
         session_line = close_session(writer) if writer is not None else None
     print(format_summary(result, cfg))
+    if cfg.defaults:
+        print(defaults_line(cfg))
     if session_line:
         print(session_line)
     return result.exit_code

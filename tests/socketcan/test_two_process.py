@@ -293,8 +293,13 @@ def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, sim_device) ->
     lay = cfg.layout
     dev = sim_device(IFACE, "real", config)
     mon = open_bus(IFACE, can_filters=_ids(cfg, "sync", "amplifier_status", "amplifier_emcy"))
+    # --no-log: this test is about the watchdog. With logging, the rig's start-up also started the
+    # session writer (a fresh interpreter importing numpy: tens of seconds in the emulated guest)
+    # and ran git twice for the session's version record, all before its first SYNC, so the wait
+    # below for the first frame (RECV_TIMEOUT) could run out — and the session went into the
+    # checkout (the child's cwd), not tmp_path.
     rig = ForkedRig(["run", "--iface", IFACE, "--clock", "real", "--duration", "600", "--config", str(config),
-                     "--quiet"], tmp_path)
+                     "--quiet", "--no-log"], tmp_path)
     try:
         # wait until the amplifier reports it drives a non-zero voltage
         status = AmplifierDriver(lay, mon)

@@ -237,7 +237,7 @@ def check_id_collisions(uses: Iterable[IdUse]) -> str | None:
     for use in uses:
         other = by_id.get(use.cob_id)
         if other is not None and other.function != use.function:
-            return f"{use.what} and {other.what} share CAN id 0x{use.cob_id:03X}"
+            return f"{other.what} and {use.what} share CAN id 0x{use.cob_id:03X}"
         by_id.setdefault(use.cob_id, use)
         prev = by_function.get(use.function)
         if prev is not None and prev.cob_id != use.cob_id and not use.function.startswith("frame "):

@@ -245,14 +245,22 @@ def quantiser_check(control: ControlFile, sim: SimConfig) -> tuple[str, str] | N
     return None
 
 
-def load_config(config_dir: Path | str | None = None) -> RigConfig:
-    """Load the four config files of a directory; every error names its file and field."""
+def load_config(config_dir: Path | str | None = None, *, gains_required: bool = True) -> RigConfig:
+    """Load the four config files of a directory; every error names its file and field.
+
+    ``gains_required=False`` is for `rig gains` alone, which designs the gains a control.yaml
+    without them needs: they load as (0, 0) and are listed in ``defaults``. Nothing runs on them.
+    """
     d = Path(config_dir) if config_dir is not None else DEFAULT_CONFIG_DIR
     if not d.is_dir():
         raise ConfigError(str(d), "", "config directory not found")
     control_path = d / "control.yaml"
     texts = {name: read_text(d / name) for name in CONFIG_FILES}
     data = {name: parse_mapping(texts[name], str(d / name)) for name in CONFIG_FILES}
+    controller = data["control.yaml"].get("controller")
+    design_only = not gains_required and isinstance(controller, dict) and "gains" not in controller
+    if design_only:
+        data["control.yaml"]["controller"] = dict(controller, gains=[0.0, 0.0])
     control = load_dataclass(ControlFile, data["control.yaml"], str(control_path))
     plant = params_from(data["rig.yaml"], str(d / "rig.yaml"))
     layout = layout_from(data["can.yaml"], str(d / "can.yaml"))
@@ -261,6 +269,8 @@ def load_config(config_dir: Path | str | None = None) -> RigConfig:
         ("control.yaml", ControlFile, data["control.yaml"]), ("rig.yaml", PendulumParams, data["rig.yaml"]["plant"]),
         ("can.yaml", type(layout.spec), data["can.yaml"]), ("sim.yaml", SimConfig, data["sim.yaml"]))
         for f in defaulted_fields(cls, section, "plant" if name == "rig.yaml" else ""))
+    if design_only:
+        defaults += ("control.yaml: controller.gains (not set: `rig gains` designs them)",)
     problem = cross_check(control, layout) or file_check(control)
     if problem:
         raise ConfigError(str(control_path), *problem)

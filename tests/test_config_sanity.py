@@ -240,3 +240,13 @@ def test_collision_check_is_a_function_a_profile_can_call() -> None:
     assert "share CAN id 0x585" in check_id_collisions(uses + [IdUse(0x585, "frame x", "frame x")])
     lay = load_config().layout
     assert check_id_collisions(layout_id_uses(lay.nodes.as_dict(), lay.spec.frames)) is None
+
+
+def test_rig_gains_designs_gains_a_config_lacks(tmp_path, capsys) -> None:
+    d = config_dir_copy(tmp_path)
+    text = (d / "control.yaml").read_text()
+    write(d, "control.yaml", re.sub(r"\n  gains: .*", "", text).encode())
+    assert main(["gains", "--config", str(d)]) == 0
+    out = capsys.readouterr().out
+    assert "put into control.yaml:  controller: {gains: [940.51, 23.028]}" in out and "currently configured: none" in out
+    assert "controller.gains: missing required key" in refused(capsys, d)

@@ -19,7 +19,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, gains_required=False)
+    unset = any(d.startswith("control.yaml: controller.gains") for d in cfg.defaults)
     cc = cfg.control.controller
     T = cfg.control.loop.period
     k = lqr_gains(cfg.plant, T, 1.0 / cc.max_angle_error ** 2, 1.0 / cc.max_velocity_error ** 2,
@@ -31,6 +32,8 @@ def main(args: argparse.Namespace) -> int:
     print("closed-loop poles (1/s): " + ", ".join(f"{p.real:.1f}{p.imag:+.1f}j" for p in poles))
     print(f"put into control.yaml:  controller: {{gains: [{k[0]:.2f}, {k[1]:.3f}]}}")
     cur = np.array(cc.gains)
-    if np.any(cur != 0):
+    if unset:
+        print("currently configured: none (control.yaml has no controller.gains; rig run refuses it until set)")
+    else:
         print(f"currently configured: [{cur[0]:g}, {cur[1]:g}]")
     return 0

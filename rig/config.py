@@ -237,11 +237,16 @@ def cross_check(control: ControlFile, layout: CanLayout) -> tuple[str, str] | No
     return None
 
 
-def quantiser_check(control: ControlFile, sim: SimConfig) -> tuple[str, str] | None:
-    """sim.yaml's encoder convention must be the one control.yaml's estimators assume."""
+def sim_check(control: ControlFile, sim: SimConfig) -> tuple[str, str] | None:
+    """sim.yaml against control.yaml: the encoder convention the estimators assume, and an
+    amplifier rail that can give what the rig may command."""
     if sim.quantiser != control.sensing.encoder_quantiser:
         return "quantiser", (f"{sim.quantiser!r} disagrees with control.yaml sensing.encoder_quantiser "
                              f"{control.sensing.encoder_quantiser!r} (the edge/kalman estimators assume it)")
+    if sim.voltage_limit < control.safety.voltage_limit:
+        return "voltage_limit", (f"the {sim.voltage_limit:g} V amplifier rail is below control.yaml "
+                                 f"safety.voltage_limit {control.safety.voltage_limit:g} V: the amplifier would "
+                                 f"clip commands the rig counts as applied")
     return None
 
 
@@ -274,7 +279,7 @@ def load_config(config_dir: Path | str | None = None, *, gains_required: bool = 
     problem = cross_check(control, layout) or file_check(control)
     if problem:
         raise ConfigError(str(control_path), *problem)
-    problem = quantiser_check(control, sim)
+    problem = sim_check(control, sim)
     if problem:
         raise ConfigError(str(d / "sim.yaml"), *problem)
     files = texts

@@ -146,6 +146,8 @@ def test_missing_gains_are_refused_not_zero(tmp_path, capsys) -> None:
     ({"control": {"loop": {"duration": 1e12}}}, r"control\.yaml: loop\.duration: 1e\+12 s is 1e\+15 ticks"),
     ({"sim": {"quantiser": "round"}}, r"sim\.yaml: quantiser: 'round' disagrees with control\.yaml "
                                       r"sensing\.encoder_quantiser 'floor'"),
+    ({"sim": {"voltage_limit": 5.0}}, r"sim\.yaml: voltage_limit: the 5 V amplifier rail is below control\.yaml "
+                                      r"safety\.voltage_limit 10 V"),
     ({"control": {"sensing": {"scheme": "foh+filter", "filter_cutoff_hz": 25.0}}},
      r"control\.yaml: controller\.gains: the sampled closed loop is unstable \(scheme foh\+filter.*"
      r"filter_cutoff_hz 25.*\): pole at \|z\| = 1\.00\d+ >= 1"),

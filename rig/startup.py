@@ -34,8 +34,15 @@ def install_import_handlers(prog: str) -> None:
         os.write(2, f"{prog}: {describe(signum)} during start-up; nothing was started\n".encode())
         os._exit(128 + signum)
 
+    _install(handler)
+
+
+def _install(handler) -> None:
+    """``handler`` for SIGINT and SIGTERM, except where the process was started with the signal
+    ignored (``nohup``, a shell's background job): that choice is the parent's, as Python's own."""
     for sig in SIGNALS:
-        signal.signal(sig, handler)
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, handler)
 
 
 class SignalInterrupt(KeyboardInterrupt):
@@ -52,8 +59,7 @@ def _raise(signum: int, frame: object) -> None:
 
 def install_startup_handlers() -> None:
     """From here on a signal unwinds the stack (finally blocks run); main() reports it."""
-    for sig in SIGNALS:
-        signal.signal(sig, _raise)
+    _install(_raise)
 
 
 def exit_status(exc: KeyboardInterrupt) -> int:

@@ -84,16 +84,26 @@ def test_realtime_encoder_latency_and_jitter_counted_never_block_other_frames() 
     make it, some come too late: a missing sample at their tick, a stale one when they arrive,
     never used; the amplifier's status keeps flowing meanwhile (the delay is a timer, not a
     sleep). A busy test machine may end such a run early by a safety stop: that is allowed
-    here (the stops have their own tests), a crash or an uncounted late answer is not."""
+    here (the stops have their own tests), a crash or an uncounted late answer is not.
+
+    Feed-forward only: with feedback on samples that a loaded machine makes late, the loop could
+    swing into the angle limit within a few ticks, which is not this row. That the status keeps
+    flowing is counted in frames received per SYNC sent: which tick's column a status lands in
+    depends on how late the loop itself runs, i.e. on the machine's load."""
     cfg = with_faults(realtime_cfg(duration=0.5), encoder_latency_s=0.0002, encoder_jitter_s=0.0004, seed=5)
-    result = runner.run(cfg)
+    cfg = cfg.replace(controller={"feedback": False})
+    sink = RecordingSink()
+    result = runner.run(cfg, sink=sink)
     c = result.counters
     info = (result.reason, c.ticks, c.missed_samples, c.stale_samples)
     assert result.exit_code in (EXIT_OK, EXIT_FAULT) and result.shutdown_ok, info
     assert c.ticks >= 20, info
     assert c.missed_samples >= c.stale_samples >= 1, info       # each late answer: one miss, then stale
     assert c.missed_samples < c.ticks, info                     # and some answers were in time
-    assert np.sum(np.isfinite(result.records["v_applied"])) >= 0.8 * c.ticks, info
+    lay = cfg.layout
+    syncs = sum(m.arbitration_id == lay.sync.cob_id for m in sink.tx)
+    statuses = sum(m.arbitration_id == lay.amplifier_status.cob_id for m in sink.rx)
+    assert syncs == c.ticks and statuses >= 0.8 * syncs, (info, syncs, statuses)
 
 
 # -- rig killed (SIGKILL): the amplifier's master watchdog ------------------------------------------

@@ -55,8 +55,8 @@ class ConfigError(ValueError):
 
     def __init__(self, source: str, field: str, problem: str) -> None:
         problem = " ".join(str(problem).split())          # one line, always
-        if len(problem) > 200:
-            problem = problem[:197] + "..."
+        if len(problem) > 300:
+            problem = problem[:297] + "..."
         self.source, self.field, self.problem = source, field, problem
         where = f"{source}: {field}" if field else source
         super().__init__(f"{where}: {problem}")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from rig.configs import CONFIG_DIR
@@ -99,8 +99,8 @@ class ControllerConfig:
         if any(k > 1e6 for k in self.gains):
             raise ValueError("gains: more than 1e6 V per rad (or V s/rad) is no gain a 12 V amplifier can use")
         for name in ("max_angle_error", "max_velocity_error", "max_feedback_voltage"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be positive")
+            if not 1e-9 <= getattr(self, name) <= 1e3:        # Bryson weights 1/max^2 stay finite
+                raise ValueError(f"{name}: must be in [1e-9, 1e3]")
 
 
 @dataclass(frozen=True)
@@ -300,12 +300,11 @@ def stability_problem(cfg: RigConfig) -> tuple[str, str] | None:
         return None
     c = cfg.control
     sc = c.sensing
-    parts = [f"scheme {sc.scheme}", f"K = [{c.controller.gains[0]:g}, {c.controller.gains[1]:g}]",
-             f"T = {c.loop.period * 1e3:g} ms"]
+    parts = [sc.scheme, f"K = [{c.controller.gains[0]:g}, {c.controller.gains[1]:g}]", f"T = {c.loop.period * 1e3:g} ms"]
     if sc.scheme.endswith("+filter"):
         parts.append(f"filter_cutoff_hz {sc.filter_cutoff_hz:g}")
     parts.append(f"velocity_cutoff_hz {sc.velocity_cutoff_hz:g}")
     if sc.scheme.startswith("foh"):
         parts.append(f"foh_lead {sc.foh_lead:g}")
-    return "controller.gains", (f"the sampled closed loop is unstable ({', '.join(parts)}): pole at "
-                                f"|z| = {r:.4f} >= 1; refused (--allow-unstable runs it anyway)")
+    return "controller.gains", (f"the sampled closed loop is unstable: pole at |z| = {r:.4f} >= 1 "
+                                f"({', '.join(parts)}); --allow-unstable runs it anyway")

@@ -149,9 +149,9 @@ def test_missing_gains_are_refused_not_zero(tmp_path, capsys) -> None:
     ({"sim": {"voltage_limit": 5.0}}, r"sim\.yaml: voltage_limit: the 5 V amplifier rail is below control\.yaml "
                                       r"safety\.voltage_limit 10 V"),
     ({"control": {"sensing": {"scheme": "foh+filter", "filter_cutoff_hz": 25.0}}},
-     r"control\.yaml: controller\.gains: the sampled closed loop is unstable \(scheme foh\+filter.*"
-     r"filter_cutoff_hz 25.*\): pole at \|z\| = 1\.00\d+ >= 1"),
-    ({"control": {"controller": {"gains": [940.51, 2302.8]}}}, r"the sampled closed loop is unstable .* pole at \|z\| = 1\.37"),
+     r"control\.yaml: controller\.gains: the sampled closed loop is unstable: pole at \|z\| = 1\.00\d+ >= 1 "
+     r"\(foh\+filter, .*filter_cutoff_hz 25.*\); --allow-unstable runs it anyway$"),
+    ({"control": {"controller": {"gains": [940.51, 2302.8]}}}, r"the sampled closed loop is unstable: pole at \|z\| = 1\.37"),
 ])
 def test_physics_refused_before_the_first_sync(tmp_path, capsys, edit, expect) -> None:
     assert re.search(expect, refused(capsys, config_dir_copy(tmp_path, **edit)))

@@ -28,6 +28,24 @@ def load_params(path: Path | str) -> PendulumParams:
     return params_from(read_yaml(path), str(path))
 
 
+def wall_offset(tries: int = 50) -> float:
+    """time.time() − perf_counter(), from the tightest of ``tries`` bracketed reads.
+
+    One pair of reads is off by however long the thread was preempted between them (ms on a
+    loaded or emulated machine), and every bus timestamp would then map that much early or late:
+    the master watchdog, timed from the last frame's timestamp, fired 3 ms early in the VM.
+    """
+    best_width, best = float("inf"), 0.0
+    perf, wall = time.perf_counter, time.time
+    for _ in range(tries):
+        a = perf()
+        w = wall()
+        b = perf()
+        if b - a < best_width:
+            best_width, best = b - a, w - 0.5 * (a + b)
+    return best
+
+
 class DeviceRunner:
     """Feeds received frames to the device with the device clock's notion of now."""
 
@@ -38,7 +56,7 @@ class DeviceRunner:
         self.device = SimDevice(layout, params, cfg, clock, period, bus.send, on_event)
         self.clock = clock
         self._t0 = time.perf_counter()
-        self._wall_offset = time.time() - self._t0     # bus timestamps (time.time() base) → device time
+        self._wall_offset = wall_offset()              # bus timestamps (time.time() base) → device time
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None

@@ -127,6 +127,8 @@ class SimDevice:
         self._enc_codec, self._amp_codec, self._truth_codec = layout.encoder_position, \
             layout.amplifier_status, layout.sim_truth
         self._emcy_codec = layout.amplifier_emcy
+        # raw counts per A and per V of the status frame: can.yaml's scales (1 mA/bit, 1 mV/bit by default)
+        self._per_amp, self._per_volt = 1.0 / layout.amplifier_status.scales[1], 1.0 / layout.amplifier_status.scales[2]
         c = layout.codecs
         self._handlers: dict[int, Callable[[can.Message, float], None]] = {
             c["sync"].cob_id: self._on_sync,
@@ -220,8 +222,8 @@ class SimDevice:
             if self.applied != self.voltage_cmd and self.amp_enabled and not self.amp_fault:
                 sw |= SW_VOLTAGE_LIMIT
             current = self.params.current(self.applied, self.omega)
-            self._amp_codec.struct.pack_into(self._amp_msg.data, 0, sw, _sat16(current * 1000.0),
-                                             _sat16(self.applied * 1000.0))
+            self._amp_codec.struct.pack_into(self._amp_msg.data, 0, sw, _sat16(current * self._per_amp),
+                                             _sat16(self.applied * self._per_volt))
             self._send(self._amp_msg)
         self.poll(now)
 

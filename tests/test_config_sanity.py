@@ -252,3 +252,18 @@ def test_rig_gains_designs_gains_a_config_lacks(tmp_path, capsys) -> None:
     out = capsys.readouterr().out
     assert "put into control.yaml:  controller: {gains: [940.51, 23.028]}" in out and "currently configured: none" in out
     assert "controller.gains: missing required key" in refused(capsys, d)
+
+
+def test_the_simulated_amplifier_reports_in_the_layouts_scale(tmp_path) -> None:
+    """A can.yaml that changes the status voltage to 10 mV/bit: the device packs in that scale, so the
+    rig reads the voltage it applied (not 10x it)."""
+    from rig.runner import run
+    d = config_dir_copy(tmp_path, can={"frames": {"amplifier_status": {"fields": [
+        {"name": "statusword", "type": "u16"}, {"name": "current", "type": "i16", "scale": 0.01},
+        {"name": "voltage", "type": "i16", "scale": 0.01}]}}})
+    cfg = load_config(d).replace(loop={"clock": "sim", "duration": 0.3})
+    rec = run(cfg).records
+    va, vapp = rec["v_a"][:-1], rec["v_applied"][1:]       # a status reports the previous tick's command
+    ok = ~(vapp != vapp)
+    assert ok.sum() > 250
+    assert abs(vapp[ok] - va[ok]).max() <= 0.0055 + 1e-9     # half a 10 mV status step + half a 1 mV command step

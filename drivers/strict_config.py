@@ -360,12 +360,13 @@ def load_file(cls: type[T], path: Path | str, section: str | None = None) -> T:
     return load_dataclass(cls, data, str(path), section or "")
 
 
-def only_section(data: dict[str, Any], section: str, source: str) -> dict[str, Any]:
-    """The mapping under ``section``, the file's only top-level key."""
+def only_section(data: dict[str, Any], section: str, source: str, others: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The mapping under ``section``; any top-level key but it and ``others`` (read by someone
+    else) is an unknown key."""
     for key in data:
-        if key != section:
+        if key != section and key not in others:
             name = key[:MAX_QUOTE] if isinstance(key, str) else short(key)
-            raise ConfigError(source, name, f"unknown key (expected one of: {section})")
+            raise ConfigError(source, name, f"unknown key (expected one of: {', '.join((*others, section))})")
     if section not in data:
         raise ConfigError(source, section, "missing required section")
     value = data[section]

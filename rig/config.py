@@ -16,6 +16,7 @@ from pathlib import Path
 from rig.configs import CONFIG_DIR
 from typing import Any, Literal
 
+from rig.drivers.profiles import DEFAULT_PROFILE, load_profile
 from rig.drivers.protocol import CanLayout, layout_from
 from rig.drivers.strict_config import ConfigError, defaulted_fields, load_dataclass, parse_mapping, read_text
 from rig.sim_device.device import SimConfig
@@ -107,8 +108,17 @@ class ControllerConfig:
 class SafetyConfig:
     voltage_limit: float = 10.0      # V, the rig never commands more
     angle_limit: float = 0.5         # rad, abort and disable past it
+    applied_tolerance: float = 0.05  # V: the drive's reported applied value may differ this much
+    applied_mismatch_ticks: int = 10  # ticks in a row beyond the tolerance before a safe stop
+    drive_silent_ticks: int = 20     # ticks without a drive status before a safe stop
 
     def validate(self) -> None:
+        if not 0 < self.applied_tolerance <= 5.0:
+            raise ValueError("applied_tolerance: must be in (0, 5] V")
+        if not 1 <= self.applied_mismatch_ticks <= 10_000:
+            raise ValueError("applied_mismatch_ticks: must be 1..10000")
+        if not 1 <= self.drive_silent_ticks <= 10_000:
+            raise ValueError("drive_silent_ticks: must be 1..10000")
         if not 0 < self.voltage_limit <= 1000:
             raise ValueError("voltage_limit: must be in (0, 1000] V")
         if not 0 < self.angle_limit <= math.pi:
@@ -179,10 +189,24 @@ class RigConfig:
     sim: SimConfig
     config_dir: Path
     files: dict[str, str]        # file name → text, as loaded (for the session record)
+    hardware: str = DEFAULT_PROFILE   # device profile (rig.drivers.profiles), rig.yaml `hardware`
+    hardware_config: Any = None       # that profile's bus description (rig_nodes: the CanLayout)
     defaults: tuple[str, ...] = ()   # "file: field" of every value not in the files (defaults used)
 
-    def replace(self, **sections: Any) -> "RigConfig":
-        """A copy with some control sections or their fields replaced (CLI overrides)."""
+    @property
+    def rad_per_count(self) -> float:
+        """Encoder resolution under the run's profile."""
+        return 2.0 * math.pi / load_profile(self.hardware).counts_per_rev(self.hardware_config)
+
+    def with_hardware(self, name: str) -> "RigConfig":
+        """The same config driving profile ``name`` (``--hardware``), its file from the same directory."""
+        return _with_profile(self, name, self.config_dir / "rig.yaml")
+
+    def replace(self, hardware: str | None = None, **sections: Any) -> "RigConfig":
+        """A copy with some control sections or their fields replaced (CLI overrides), and the
+        device profile ``hardware`` selected."""
+        if hardware is not None and hardware != self.hardware:
+            return self.with_hardware(hardware).replace(**sections)
         control = self.control
         for section, changes in sections.items():
             control = dataclasses.replace(control, **{section: dataclasses.replace(getattr(control, section),
@@ -200,7 +224,8 @@ class RigConfig:
     def resolved(self) -> dict[str, Any]:
         """Plain-data view of the whole resolved configuration."""
         return {"control": dataclasses.asdict(self.control), "plant": dataclasses.asdict(self.plant),
-                "sim": dataclasses.asdict(self.sim), "can": dataclasses.asdict(self.layout.spec)}
+                "sim": dataclasses.asdict(self.sim), "can": dataclasses.asdict(self.layout.spec),
+                "hardware": self.hardware}
 
 
 def file_check(control: ControlFile) -> tuple[str, str] | None:
@@ -282,9 +307,31 @@ def load_config(config_dir: Path | str | None = None, *, gains_required: bool = 
     problem = sim_check(control, sim)
     if problem:
         raise ConfigError(str(d / "sim.yaml"), *problem)
-    files = texts
-    return RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=files,
-                     defaults=defaults)
+    if "hardware" not in data["rig.yaml"]:
+        defaults += ("rig.yaml: hardware",)
+    cfg = RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=texts,
+                    hardware_config=layout, defaults=defaults)
+    rig_path = d / "rig.yaml"
+    name = data["rig.yaml"].get("hardware", DEFAULT_PROFILE)
+    return _with_profile(cfg, name, rig_path, "hardware")
+
+
+def _with_profile(cfg: RigConfig, name: Any, source: Path, field_name: str = "") -> RigConfig:
+    """Select profile ``name`` and load its config file from the config directory."""
+    try:
+        profile = load_profile(name)
+    except ValueError as exc:
+        if field_name:
+            raise ConfigError(str(source), field_name, str(exc)) from None
+        raise
+    if name == cfg.hardware and cfg.hardware_config is not None:
+        return cfg
+    path = cfg.config_dir / profile.CONFIG_FILE
+    hw = cfg.layout if profile.CONFIG_FILE == "can.yaml" else profile.load_config(path)
+    files = dict(cfg.files)
+    if profile.CONFIG_FILE not in files:
+        files[profile.CONFIG_FILE] = read_text(path)
+    return dataclasses.replace(cfg, hardware=name, hardware_config=hw, files=files)
 
 
 def stability_problem(cfg: RigConfig) -> tuple[str, str] | None:

@@ -14,8 +14,9 @@ from pathlib import Path  # noqa: E402
 
 from rig.configs import CONFIG_DIR  # noqa: E402
 from rig.drivers.bus import BusOpenError, open_bus, resolve_iface  # noqa: E402
-from rig.drivers.protocol import emcy_text, load_layout  # noqa: E402
-from rig.drivers.strict_config import ConfigError  # noqa: E402
+from rig.drivers.profiles import DEFAULT_PROFILE, available, load_profile  # noqa: E402
+from rig.drivers.protocol import emcy_text  # noqa: E402
+from rig.drivers.strict_config import ConfigError, read_yaml  # noqa: E402
 from rig.startup import describe, exit_status, install_startup_handlers  # noqa: E402
 
 from .runner import DeviceRunner, device_filters, load_params, load_sim_config  # noqa: E402
@@ -44,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--period", type=float, default=0.001, help="control period T in lockstep (s)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG_DIR, metavar="DIR",
                    help="directory with rig.yaml, can.yaml, sim.yaml")
+    p.add_argument("--hardware", default=None, metavar="NAME",
+                   help=f"device profile to play: {', '.join(available())} (default: rig.yaml's hardware, rig_nodes)")
     p.add_argument("--nonlinear", action="store_true", help="use the sin θ gravity term")
     p.add_argument("--master-timeout", type=float, default=None, metavar="MS",
                    help="amplifier master watchdog: 0 V and EMCY 0x8130 after this long without SYNC or "
@@ -112,13 +115,20 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        layout = load_layout(args.config / "can.yaml")
-        params = load_params(args.config / "rig.yaml")
+        rig_yaml = args.config / "rig.yaml"
+        name = args.hardware or read_yaml(rig_yaml).get("hardware", DEFAULT_PROFILE)
+        try:
+            profile = load_profile(name)
+        except ValueError as exc:
+            raise ConfigError("command line" if args.hardware else str(rig_yaml),
+                              "--hardware" if args.hardware else "hardware", str(exc)) from None
+        layout = profile.load_config(args.config / profile.CONFIG_FILE)
+        params = load_params(rig_yaml)
         cfg = apply_flags(load_sim_config(args.config / "sim.yaml"), args)
         if not args.period > 0:
             raise ConfigError("command line", "--period", "must be positive")
         iface = resolve_iface(args.iface, fallback=DEFAULT_IFACE)
-        bus = open_bus(iface, can_filters=device_filters(layout), bitrate=layout.spec.bitrate)
+        bus = open_bus(iface, can_filters=device_filters(layout, name), bitrate=profile.bitrate(layout))
     except ConfigError as exc:
         print(f"sim-device: config error: {exc}", file=sys.stderr)
         return 2
@@ -127,7 +137,8 @@ def _main(argv: list[str] | None) -> int:
         return 1
     try:
         t0: list[float] = [0.0]
-        runner = DeviceRunner(bus, layout, params, cfg, args.clock, args.period, on_event=event_printer(t0))
+        runner = DeviceRunner(bus, layout, params, cfg, args.clock, args.period, on_event=event_printer(t0),
+                              profile=name)
         t0[0] = runner.t0
 
         def stop(signum: int, frame: object) -> None:
@@ -135,7 +146,8 @@ def _main(argv: list[str] | None) -> int:
 
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
-        print(f"sim-device: serving on {iface} (clock {args.clock}); Ctrl-C stops", file=sys.stderr, flush=True)
+        print(f"sim-device: serving {name} on {iface} (clock {args.clock}); Ctrl-C stops", file=sys.stderr,
+              flush=True)
         runner.run()
     finally:
         bus.shutdown()

@@ -74,9 +74,13 @@ class PendulumParams:
 
 
 def params_from(data: dict[str, Any], source: str) -> PendulumParams:
-    """rig.yaml's mapping → PendulumParams: one ``plant:`` section, nothing else."""
-    from rig.drivers.strict_config import load_dataclass, only_section
-    return load_dataclass(PendulumParams, only_section(data, "plant", source), source, "plant")
+    """rig.yaml's mapping → PendulumParams: its ``plant:`` section; beside it only ``hardware``
+    (the device profile's name, checked where the profile is chosen)."""
+    from rig.drivers.strict_config import ConfigError, load_dataclass, only_section, short
+    hardware = data.get("hardware", "")
+    if not isinstance(hardware, str):
+        raise ConfigError(source, "hardware", f"expected a profile name, got {short(hardware)}")
+    return load_dataclass(PendulumParams, only_section(data, "plant", source, ("hardware",)), source, "plant")
 
 
 class LinearPlant:

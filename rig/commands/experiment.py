@@ -12,7 +12,7 @@ from ..loop import EXIT_INTERRUPTED, EXIT_OK
 from ..session.experiment import config_dir, load_experiment, session_path
 from ..stats import error_stats, steady_state_slice
 from ..startup import deferred_signals
-from .common import add_stability_argument, check_stable
+from .common import add_hardware_argument, add_stability_argument, check_stable
 from .run import close_session, execute, open_session
 
 
@@ -25,6 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="override the file's duration")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="override the file's output directory")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
+    add_hardware_argument(p)
     add_stability_argument(p)
 
 
@@ -46,10 +47,12 @@ def main(args: argparse.Namespace) -> int:
     configs = []
     for scheme in exp.schemes:            # every scheme's loop is checked before the first run starts
         overrides = {"loop": {"clock": exp.resolved_clock(), "duration": exp.duration}, "sensing": {"scheme": scheme}}
+        if args.hardware:
+            overrides["hardware"] = args.hardware
         try:
             cfg = base.replace(**overrides)
         except ValueError as exc:
-            raise UserError(f"{args.experiment}: {exc}") from None
+            raise UserError(f"command line: {exc}") from None
         check_stable(cfg, args)
         configs.append((scheme, overrides, cfg))
     paths: list[Path] = []

@@ -5,9 +5,12 @@ return (the MCAP session writer does its encoding and I/O in its own process).
 """
 from __future__ import annotations
 
+import time
 from typing import Any, Protocol
 
 import can
+
+_now = time.time
 
 
 class SessionSink(Protocol):
@@ -42,6 +45,9 @@ class TappedBus:
         self.channel_info = getattr(bus, "channel_info", "")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        # the send instant is the sent frame's bus timestamp in the log: an answer that a device
+        # gives inside send() (the in-process wire) is then never stamped before its request
+        msg.timestamp = _now()
         self.bus.send(msg, timeout)
         self.sink.frame(msg, True)
 

@@ -1,13 +1,19 @@
 """Reading a session file back: metadata, config, per-tick arrays, events and frames.
 
-Uses the sequential tear-tolerant scan of mcapfile, so a session whose process was
-killed loads up to its last complete chunk (``complete`` False, ``tear`` says why).
-Everything a report needs comes from the file itself: the resolved config it ran with,
-the tick rows, the counters of its result record.
+Only the channels asked for are decoded (the ticks' chunks without the frames' when the
+data-section CRC vouches for the rest), and the fixed CDR layouts are decoded with one
+numpy view per chunk. Format 1 (JSON) files are read too.
+
+Damage is found and said with where (mcapfile.scan; here: per-channel sequence numbers
+1, 2, ... and the summary's message counts): data from the first problem on is not
+used, so what is read is always a true prefix of what was written. A torn file (a killed
+writer) loads up to its last complete chunk (``complete`` False, ``tear`` says where).
 """
 from __future__ import annotations
 
 import json
+import math
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, NamedTuple
@@ -16,7 +22,7 @@ import numpy as np
 
 from ..records import TICK_FIELDS
 from . import schema as S
-from .mcapfile import Scan, scan
+from .mcapfile import Block, Scan, scan
 
 
 class SessionError(Exception):
@@ -39,10 +45,35 @@ class Frame(NamedTuple):
     data: bytes
 
 
-def frame_from_payload(tx: bool, log_time: int, payload: bytes) -> Frame:
-    d = S.decode_frame(payload)
-    return Frame(tx, log_time, d["timestamp"], d["id"], d.get("name"), d["extended"], d["remote"], d["error"],
-                 d["fd"], d["brs"], d["esi"], d["dlc"], d["data"])
+FRAME_COLUMNS = ("tx", "log", "timestamp", "id", "is_extended", "is_rtr", "is_error", "is_fd", "bitrate_switch",
+                 "error_state_indicator", "dlc", "len")
+
+
+@dataclass
+class Frames:
+    """All frames of a session as columns (file order), payloads as one (n, 64) byte array."""
+    columns: dict[str, np.ndarray]
+    data: np.ndarray
+    names: dict[int, str]
+
+    def __len__(self) -> int:
+        return len(self.columns["id"])
+
+    def payload(self, i: int) -> bytes:
+        return self.data[i, :self.columns["len"][i]].tobytes()
+
+    def to_list(self) -> list[Frame]:
+        c = self.columns
+        names = self.names
+        out = []
+        lens = c["len"].tolist()
+        rows = self.data.tobytes()
+        w = self.data.shape[1] if self.data.ndim == 2 else 64
+        for i, (tx, log, ts, cob, ext, rtr, err, fd, brs, esi, dlc) in enumerate(zip(
+                *(c[k].tolist() for k in FRAME_COLUMNS[:-1]))):
+            out.append(Frame(bool(tx), log, ts, cob, None if ext else names.get(cob), bool(ext), bool(rtr),
+                             bool(err), bool(fd), bool(brs), bool(esi), dlc, rows[i * w:i * w + lens[i]]))
+        return out
 
 
 @dataclass
@@ -56,14 +87,25 @@ class Session:
     frames: list[Frame] | None             # None unless loaded with frames=True
     attachments: dict[str, bytes]
     complete: bool
-    tear: str | None
+    tear: str | None                       # torn or damaged: the one line that says where
     good_bytes: int
     file_size: int
     message_counts: dict[str, int] = field(default_factory=dict)
+    damage: list[str] = field(default_factory=list)     # every problem found, each with its byte offset
+    frame_table: Frames | None = None
 
     @property
     def n(self) -> int:
         return len(self.ticks["k"])
+
+    @property
+    def damaged(self) -> bool:
+        return bool(self.damage)
+
+    @property
+    def state(self) -> str:
+        """'complete', or 'torn: … where' / 'damaged: … where'."""
+        return "complete" if self.complete else (self.tear or "incomplete")
 
     @property
     def scheme(self) -> str:
@@ -92,66 +134,403 @@ class Session:
     def counters(self) -> dict[str, int]:
         if self.result is None or "counters" not in self.result:
             return {}
-        return json.loads(self.result["counters"])
+        try:
+            c = json.loads(self.result["counters"])
+        except ValueError:
+            return {}
+        return c if isinstance(c, dict) else {}
 
 
-def _tick_arrays(rows: list[bytes]) -> dict[str, np.ndarray]:
-    decoded = json.loads(b"[" + b",".join(rows) + b"]") if rows else []
-    ks = np.array([d["k"] for d in decoded], dtype=np.int64)
-    size = int(ks.max()) + 1 if len(ks) else 0
-    if len(ks) and not np.array_equal(ks, np.arange(size)):
-        raise SessionError("tick rows are not consecutive from 0 (not a file rig wrote?)")
-    out: dict[str, np.ndarray] = {"k": ks}
-    for name, dtype in TICK_FIELDS.items():
-        if dtype == "f8":
-            out[name] = np.array([d[name] for d in decoded], dtype=np.float64).reshape(size)
-        else:
-            out[name] = np.array([d[name] for d in decoded], dtype=dtype).reshape(size)
+# -- decoding the channels --
+
+_HDR_CACHE: dict[int, np.dtype] = {}
+
+
+def _header_view(data: bytes, stride: int) -> np.ndarray:
+    dt = _HDR_CACHE.get(stride)
+    if dt is None:
+        dt = _HDR_CACHE[stride] = np.dtype({"names": ["channel", "seq", "log"], "formats": ["<u2", "<u4", "<u8"],
+                                            "offsets": [9, 11, 15], "itemsize": stride})
+    return np.frombuffer(data, dt)
+
+
+def _stride(data: bytes) -> int:
+    """The common record length of a block of message records, or 0 if they differ."""
+    if len(data) < 9 or data[0] != 0x05:
+        return 0
+    (length,) = struct.unpack_from("<Q", data, 1)
+    stride = 9 + length
+    if stride < 35 or len(data) % stride:
+        return 0
+    v = np.frombuffer(data, np.uint8).reshape(-1, stride)
+    if not (v[:, 0] == 0x05).all() or not (np.frombuffer(v[:, 1:9].tobytes(), "<u8") == length).all():
+        return 0
+    return stride
+
+
+@dataclass
+class _Part:
+    offset: int                 # the block's file offset
+    seq: np.ndarray
+    log: np.ndarray
+    values: Any                 # structured array (CDR) or list of payloads (others)
+    pos: np.ndarray             # each message's place in its block (file order across channels)
+
+
+class _Channels:
+    """Per channel: the decoded parts, block by block."""
+
+    def __init__(self, sc: Scan, wanted: set[int]) -> None:
+        self.sc = sc
+        self.wanted = wanted
+        self.parts: dict[int, list[_Part]] = {c: [] for c in wanted}
+        self.dtypes: dict[int, np.dtype | None] = {}
+        for c in wanted:
+            ch = sc.channels[c]
+            sch = sc.schemas.get(ch.schema_id)
+            dt = None
+            if ch.message_encoding == S.MESSAGE_ENCODING and sch is not None and sch.encoding == S.SCHEMA_ENCODING:
+                dt = S.cdr_dtype(sch.data.decode("utf-8", "replace"))
+            self.dtypes[c] = dt
+
+    def add(self, block: Block) -> None:
+        data = block.data
+        stride = _stride(data)
+        if stride:
+            hdr = _header_view(data, stride)
+            chans = np.unique(hdr["channel"])
+            if all(self.dtypes.get(int(c)) is not None and 35 + self.dtypes[int(c)].itemsize == stride
+                   for c in chans if int(c) in self.wanted):
+                for c in chans.tolist():
+                    if c not in self.wanted:
+                        continue
+                    rec = np.frombuffer(data, S.record_dtype(self.dtypes[c]))
+                    if len(chans) > 1:
+                        pos = np.flatnonzero(hdr["channel"] == c)
+                        rec = rec[pos]
+                    else:
+                        pos = np.arange(len(rec))
+                    if not (rec["cdr"] == S.CDR_MAGIC).all():
+                        raise ValueError(f"channel {self.sc.topic(c)}: not little-endian CDR")
+                    self.parts[c].append(_Part(block.offset, rec["seq"], rec["log"], rec["msg"], pos))
+                return
+        # general case: walk the records
+        per: dict[int, tuple[list, list, list, list]] = {}
+        pos, n, i = 0, len(data), 0
+        while pos < n:
+            op, length = struct.unpack_from("<BQ", data, pos)
+            if op == 0x05:
+                ch, seq, log, _ = struct.unpack_from("<HIQQ", data, pos + 9)
+                if ch in self.wanted:
+                    p = per.setdefault(ch, ([], [], [], []))
+                    p[0].append(seq)
+                    p[1].append(log)
+                    p[2].append(bytes(data[pos + 31:pos + 9 + length]))
+                    p[3].append(i)
+            pos += 9 + length
+            i += 1
+        for ch, (seqs, logs, payloads, places) in per.items():
+            dt = self.dtypes[ch]
+            values: Any = payloads
+            if dt is not None:
+                if any(len(p) != 4 + dt.itemsize or p[:4] != S.CDR_HEADER for p in payloads):
+                    raise ValueError(f"channel {self.sc.topic(ch)}: a message does not have its schema's layout")
+                values = np.frombuffer(b"".join(p[4:] for p in payloads), dt)
+            self.parts[ch].append(_Part(block.offset, np.array(seqs, np.int64), np.array(logs, np.int64), values,
+                                        np.array(places, np.int64)))
+
+    def check_sequences(self) -> int | None:
+        """Damage where a channel's sequence numbers are not 1, 2, 3, ...: the file offset to cut at."""
+        cut = None
+        for ch, parts in self.parts.items():
+            expect = 1
+            for p in parts:
+                seq = np.asarray(p.seq, np.int64)
+                if not len(seq):
+                    continue
+                good = seq == np.arange(expect, expect + len(seq))
+                if not good.all():
+                    i = int(np.argmin(good))
+                    got = int(seq[i])
+                    want = expect + i
+                    topic = self.sc.topic(ch)
+                    what = (f"{topic}: messages {want}–{got - 1} missing (chunk missing or skipped)" if got > want else
+                            f"{topic}: message {got} again where {want} was due (chunk duplicated or out of order)")
+                    self.sc.fail(p.offset, what)
+                    cut = p.offset if cut is None else min(cut, p.offset)
+                    break
+                expect += len(seq)
+        return cut
+
+    def check_counts(self) -> None:
+        """The summary's per-channel message counts against what the data section held."""
+        st = self.sc.statistics
+        if st is None or self.sc.damage:
+            return
+        for ch, parts in self.parts.items():
+            n = sum(len(p.seq) for p in parts)
+            want = st.channel_message_counts.get(ch)
+            if want is not None and want != n:
+                last = parts[-1].offset if parts else 8
+                self.sc.fail(last, f"{self.sc.topic(ch)}: the summary counts {want} messages, the data section "
+                                   f"holds {n} (a chunk after this one missing?)")
+
+    def drop_from(self, offset: int) -> None:
+        for ch in self.parts:
+            self.parts[ch] = [p for p in self.parts[ch] if p.offset < offset]
+
+
+def _scan(path: Path, topics: set[str] | None) -> Scan:
+    def wanted(ch) -> bool:
+        return ch is None or topics is None or ch.topic in topics
+    try:
+        sc = scan(str(path), wanted if topics is not None else None)
+    except OSError as exc:
+        raise SessionError(f"{path}: cannot open ({exc.strerror or exc})") from None
+    if sc.not_mcap:
+        raise SessionError(f"{path}: not a rig session file ({sc.not_mcap})")
+    return sc
+
+
+def _decode(path: Path, sc: Scan, topics: set[str]) -> _Channels:
+    ids = {c for c, ch in sc.channels.items() if ch.topic in topics}
+    chans = _Channels(sc, ids)
+    for block in sc.blocks:
+        if block.offset >= sc.good_bytes:
+            break
+        try:
+            chans.add(block)
+        except (ValueError, struct.error) as exc:
+            sc.fail(block.offset, f"chunk unreadable: {exc}")
+            break
+    cut = chans.check_sequences()
+    if cut is not None:
+        chans.drop_from(cut)
+    chans.drop_from(sc.good_bytes)
+    if cut is None:
+        chans.check_counts()
+    return chans
+
+
+def _state(sc: Scan) -> tuple[bool, str | None]:
+    complete = sc.complete and not sc.damage
+    if sc.damage or sc.tear:
+        return complete, sc.state()
+    return complete, None
+
+
+# -- the session --
+
+_REQUIRED = (("control", "loop", "period"), ("control", "loop", "settle_time"), ("control", "trajectory", "amplitude"),
+             ("control", "trajectory", "frequency"), ("control", "sensing"), ("control", "controller"),
+             ("can", "encoder_counts_per_rev"), ("plant",))
+
+
+def _check_config(path: Path, config: Any) -> None:
+    for keys in _REQUIRED:
+        node = config
+        for k in keys:
+            if not isinstance(node, dict) or k not in node:
+                raise SessionError(f"{path}: not a rig session file (its resolved config has no {'.'.join(keys)})")
+            node = node[k]
+        if keys[-1] in ("period", "amplitude", "frequency", "settle_time", "encoder_counts_per_rev"):
+            if isinstance(node, bool) or not isinstance(node, (int, float)) or not math.isfinite(node) or node < 0 \
+                    or (keys[-1] != "settle_time" and node == 0):
+                raise SessionError(f"{path}: not a rig session file ({'.'.join(keys)} = {str(node)[:40]!r})")
+
+
+def _rig_topic(sc: Scan, path: Path, topic: str, version: str) -> list[int]:
+    """The channel ids of ``topic``, checked to be rig's own encoding (else: not a rig session)."""
+    out = []
+    for cid, ch in sc.channels.items():
+        if ch.topic != topic:
+            continue
+        sch = sc.schemas.get(ch.schema_id)
+        name = sch.name if sch else "?"
+        ok = (ch.message_encoding == S.MESSAGE_ENCODING and name == S.TOPIC_SCHEMAS[topic]) if version == "2" else \
+            (ch.message_encoding == "json" and name in (S.JSON_FRAME, S.JSON_TICK, S.JSON_EVENT))
+        if not ok:
+            raise SessionError(f"{path}: not a rig session file (channel {topic} is {ch.message_encoding or '?'} "
+                               f"with schema {name!r})")
+        out.append(cid)
     return out
 
 
-def load_session(path: Path | str, frames: bool = False) -> Session:
-    path = Path(path)
-    try:
-        f = open(path, "rb")
-    except OSError as exc:
-        raise SessionError(f"{path}: cannot open ({exc.strerror or exc})") from None
-    sc = Scan()
-    rows: list[bytes] = []
-    events: list[dict[str, Any]] = []
-    frame_list: list[Frame] | None = [] if frames else None
-    counts: dict[str, int] = {}
-    with f:
-        size = path.stat().st_size
-        for channel_id, log_time, data in scan(f, sc):
-            topic = sc.topic(channel_id)
-            counts[topic] = counts.get(topic, 0) + 1
-            if topic == S.TOPIC_TICK:
-                rows.append(data)
-            elif topic == S.TOPIC_EVENT:
-                events.append(json.loads(data))
-            elif frame_list is not None and topic in S.FRAME_TOPICS:
-                frame_list.append(frame_from_payload(topic == S.TOPIC_TX, log_time, data))
-    meta = sc.metadata.get(S.META_SESSION)
+def _meta(sc: Scan, path: Path, name: str = S.META_SESSION) -> tuple[dict[str, str], str]:
+    meta = sc.metadata.get(name)
     if meta is None or meta.get("format") != S.FORMAT:
-        why = f" ({sc.tear})" if sc.tear and not sc.metadata else ""
+        why = f" ({sc.state()})" if (sc.tear or sc.damage) and not sc.metadata else ""
         raise SessionError(f"{path}: not a rig session file{why}")
+    version = meta.get("format_version", "")
+    if version not in S.READ_VERSIONS:
+        raise SessionError(f"{path}: rig session format version {version!r}; this rig reads "
+                           f"{', '.join(S.READ_VERSIONS)}")
+    return meta, version
+
+
+def _tick_arrays_v2(parts: list[_Part]) -> dict[str, np.ndarray]:
+    vals = [p.values for p in parts]
+    arr = np.concatenate(vals) if vals else np.zeros(0, S.TICK_DTYPE)
+    n = len(arr)
+    out: dict[str, np.ndarray] = {"k": arr["k"].astype(np.int64) if n else np.zeros(0, np.int64)}
+    for name, dtype in TICK_FIELDS.items():
+        if arr.dtype.names and name in arr.dtype.names:
+            out[name] = np.ascontiguousarray(arr[name], dtype=dtype)
+        else:                                   # a column this file's version did not have
+            out[name] = np.full(n, np.nan if dtype == "f8" else 0, dtype=dtype)
+    return out
+
+
+def _tick_arrays_v1(parts: list[_Part]) -> dict[str, np.ndarray]:
+    rows = [r for p in parts for r in p.values]
+    decoded = json.loads(b"[" + b",".join(rows) + b"]") if rows else []
+    out: dict[str, np.ndarray] = {"k": np.array([d["k"] for d in decoded], dtype=np.int64)}
+    for name, dtype in TICK_FIELDS.items():
+        col = [d.get(name) for d in decoded]
+        out[name] = np.array([math.nan if v is None else v for v in col] if dtype == "f8" else col, dtype=dtype)
+    return out
+
+
+def _frames_v2(chans: _Channels, sc: Scan, names: dict[int, str]) -> Frames:
+    """Frames of all frame channels, merged back into file order (block, then position)."""
+    pieces = []
+    for cid in chans.parts:
+        topic = sc.topic(cid)
+        if topic not in S.FRAME_TOPICS:
+            continue
+        for p in chans.parts[cid]:
+            pieces.append((p.offset, p, topic in S.TX_TOPICS))
+    if not pieces:
+        return Frames({k: np.zeros(0) for k in FRAME_COLUMNS}, np.zeros((0, 64), np.uint8), names)
+    cols: dict[str, list] = {k: [] for k in FRAME_COLUMNS}
+    datas, order_keys = [], []
+    for off, p, tx in pieces:
+        v = p.values
+        n = len(v)
+        cols["tx"].append(np.full(n, tx))
+        cols["log"].append(np.asarray(p.log, np.int64))
+        for k in FRAME_COLUMNS[2:]:
+            cols[k].append(v[k])
+        d = np.zeros((n, 64), np.uint8)
+        d[:, :v["data"].shape[1]] = v["data"]
+        datas.append(d)
+        order_keys.append(np.stack([np.full(n, off, np.int64), np.asarray(p.pos, np.int64)]))
+    merged = {k: np.concatenate(v) for k, v in cols.items()}
+    data = np.concatenate(datas)
+    if len(pieces) > 1:
+        key = np.concatenate(order_keys, axis=1)
+        order = np.lexsort((key[1], key[0]))     # file order: block, then place in the block
+        merged = {k: v[order] for k, v in merged.items()}
+        data = data[order]
+    merged["len"] = np.minimum(merged["len"], 64)
+    return Frames(merged, data, names)
+
+
+def _frames_v1(chans: _Channels, sc: Scan) -> list[Frame]:
+    items = []
+    for cid, parts in chans.parts.items():
+        topic = sc.topic(cid)
+        if topic not in S.FRAME_TOPICS:
+            continue
+        for p in parts:
+            for i, log, payload in zip(p.pos.tolist(), p.log.tolist(), p.values):
+                items.append((p.offset, i, topic == S.TOPIC_TX, log, payload))
+    items.sort(key=lambda x: (x[0], x[1]))
+    out = []
+    for _, _, tx, log, payload in items:
+        d = S.decode_json_frame(payload)
+        out.append(Frame(tx, log, d["timestamp"], d["id"], d.get("name"), d["extended"], d["remote"], d["error"],
+                         d["fd"], d["brs"], d["esi"], d["dlc"], d["data"]))
+    return out
+
+
+def frame_names(meta: dict[str, str]) -> dict[int, str]:
+    try:
+        return {int(k): str(v) for k, v in json.loads(meta.get("frame_names", "{}")).items()}
+    except (ValueError, AttributeError, TypeError):
+        return {}
+
+
+def load_session(path: Path | str, frames: bool = False, ticks: bool = True, events: bool = True) -> Session:
+    """The session in ``path``; ``frames``: also its frames (list of Frame; ``frame_table`` as columns)."""
+    path = Path(path)
+    topics = set()
+    if ticks:
+        topics.add(S.TOPIC_TICK)
+    if events:
+        topics.add(S.TOPIC_EVENT)
+    if frames:
+        topics.update(S.FRAME_TOPICS)
+    sc = _scan(path, topics)
+    meta, version = _meta(sc, path)
     try:
         config = json.loads(sc.metadata[S.META_CONFIG]["resolved"])
     except (KeyError, ValueError):
         raise SessionError(f"{path}: session has no resolved config record") from None
-    return Session(path=path, meta=meta, config=config, result=sc.metadata.get(S.META_RESULT),
-                   ticks=_tick_arrays(rows), events=events, frames=frame_list,
+    _check_config(path, config)
+    for t in topics:
+        _rig_topic(sc, path, t, version)
+    try:
+        chans = _decode(path, sc, topics)
+        by_topic: dict[str, list[_Part]] = {}
+        for cid, parts in chans.parts.items():
+            by_topic.setdefault(sc.topic(cid), []).extend(parts)
+        tick_parts = by_topic.get(S.TOPIC_TICK, [])
+        tick_arrays = (_tick_arrays_v2 if version == "2" else _tick_arrays_v1)(tick_parts)
+        if len(tick_arrays["k"]) and not np.array_equal(tick_arrays["k"], np.arange(len(tick_arrays["k"]))):
+            raise SessionError(f"{path}: tick rows are not consecutive from 0 (not a file rig wrote?)")
+        event_list = []
+        for p in sorted(by_topic.get(S.TOPIC_EVENT, []), key=lambda p: p.offset):
+            for payload in p.values:
+                event_list.append(S.decode_event(payload) if version == "2" else S.decode_json_event(payload))
+        frame_list, table = None, None
+        if frames:
+            if version == "2":
+                table = _frames_v2(chans, sc, frame_names(meta))
+                frame_list = table.to_list()
+            else:
+                frame_list = _frames_v1(chans, sc)
+    except (ValueError, KeyError, TypeError, struct.error) as exc:
+        raise SessionError(f"{path}: not a readable rig session ({type(exc).__name__}: {str(exc)[:80]})") from None
+    counts = {sc.topic(c): sum(len(p.seq) for p in parts) for c, parts in chans.parts.items()}
+    complete, tear = _state(sc)
+    result = sc.metadata.get(S.META_RESULT)
+    return Session(path=path, meta=meta, config=config, result=result,
+                   ticks=tick_arrays, events=event_list, frames=frame_list,
                    attachments={name: a.data for name, a in sc.attachments.items()},
-                   complete=sc.complete, tear=sc.tear, good_bytes=sc.good_bytes, file_size=size,
-                   message_counts=counts)
+                   complete=complete, tear=tear, good_bytes=sc.good_bytes, file_size=sc.file_size,
+                   message_counts=counts, damage=list(sc.damage), frame_table=table)
+
+
+def read_frames(path: Path | str, need_session: bool = False) -> tuple[Scan, Frames | list[Frame]]:
+    """The frames of a rig session or can log (rig.session.canio.McapWriter), as columns (format 2)
+    or a list (format 1), with the scan that says whether the file is complete."""
+    path = Path(path)
+    sc = _scan(path, set(S.FRAME_TOPICS))
+    meta = sc.metadata.get(S.META_SESSION)
+    if meta is None and not need_session:
+        meta = sc.metadata.get(S.META_CAN_LOG)
+    if meta is None or meta.get("format") != S.FORMAT:
+        why = f" ({sc.state()})" if (sc.tear or sc.damage) and not sc.metadata else ""
+        raise SessionError(f"{path}: not a rig session or rig CAN log{why}")
+    version = meta.get("format_version", "")
+    if version not in S.READ_VERSIONS:
+        raise SessionError(f"{path}: rig format version {version!r}; this rig reads {', '.join(S.READ_VERSIONS)}")
+    for t in S.FRAME_TOPICS:
+        _rig_topic(sc, path, t, version)
+    try:
+        chans = _decode(path, sc, set(S.FRAME_TOPICS))
+        if version == "2":
+            return sc, _frames_v2(chans, sc, frame_names(meta))
+        return sc, _frames_v1(chans, sc)
+    except (ValueError, KeyError, TypeError, struct.error) as exc:
+        raise SessionError(f"{path}: frames unreadable ({type(exc).__name__}: {str(exc)[:80]})") from None
 
 
 def iter_frames(path: Path | str, scan_result: Scan | None = None) -> Iterator[Frame]:
-    """The frames of a session (or of any file with /can/tx, /can/rx channels) in file order, streamed."""
-    sc = scan_result if scan_result is not None else Scan()
-    with open(path, "rb") as f:
-        for channel_id, log_time, data in scan(f, sc):
-            topic = sc.topic(channel_id)
-            if topic in S.FRAME_TOPICS:
-                yield frame_from_payload(topic == S.TOPIC_TX, log_time, data)
+    """The frames of a session (or of a rig CAN log) in file order. ``scan_result`` gets the
+    scan's findings (tear, damage) copied in."""
+    sc, fr = read_frames(path)
+    if scan_result is not None:
+        scan_result.__dict__.update(sc.__dict__)
+    yield from (fr.to_list() if isinstance(fr, Frames) else fr)

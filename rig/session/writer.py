@@ -4,8 +4,9 @@ The 1 kHz loop calls frame()/tick()/event(); each is an append to a deque (frame
 fields of the reused driver Message objects) or an integer store. A feeder thread wakes
 every ``poll`` s, takes the frames from a preallocated ring and the tick rows that are final (a row is
 final a few ticks after it was written, when its late status/truth frames are in), and
-sends them, pickled, to the writer process (writer_proc.py), which encodes JSON, builds
-zstd MCAP chunks (64 KiB, or every ``flush_interval`` s) and writes the file.
+sends them, pickled, to the writer process (writer_proc.py), which encodes CDR (numpy, a
+batch at a time), builds zstd MCAP chunks (4 MiB, or every ``flush_interval`` s) and
+writes the file.
 
 Why a process: Python threads share one interpreter lock, and measured on a busy 2-core
 machine a writer *thread* (bursts capped at 0.3 ms) tripled the loop's missed deadlines,
@@ -20,8 +21,10 @@ readable up to its last complete chunk. close() drains everything, adds the run'
 and finishes the file (summary, indexes, footer).
 
 Log times: in ``real`` clock mode the wall clock (frames: when the rig sent/received them;
-ticks: their SYNC); in lockstep (``sim``) the simulated timeline start + k·T, so Foxglove
-shows a lockstep session at its true 1 kHz pace. Each frame also keeps its bus timestamp.
+ticks: their SYNC); in lockstep (``sim``) the simulated timeline start + k·T (a SYNC
+and its answers share their tick's time), so Foxglove shows a lockstep session at
+its true 1 kHz pace. Each frame also keeps its bus timestamp: for a sent frame the instant
+before it was sent (rig/sink.py TappedBus), so no answer is stamped before its request.
 """
 from __future__ import annotations
 
@@ -54,6 +57,8 @@ RING_FRAMES = 1 << 18      # frames the ring holds (24 MB: ~50 s of real-clock t
 FEED_FRAMES = 4096         # the feeder sends at most this many frames / tick rows at a time ...
 FEED_PAUSE_S = 0.0002      # ... and sleeps between such pieces, so it never holds the interpreter lock long
 FULL_WAIT_S = 0.0005       # lockstep only: a full ring makes the loop wait (no deadlines, and no gaps)
+FLUSH_REAL_S = 0.25        # real clock: a crash of the writer loses at most this much
+FLUSH_SIM_S = 2.0          # lockstep (wall s): the run is deterministic, a re-run recovers it
 _REPO = Path(__file__).resolve().parents[2]
 _START_TIMEOUT_S = 60.0
 
@@ -99,7 +104,7 @@ class SessionWriter:
 
     def __init__(self, path: Path | str, cfg: RigConfig, *, iface: str | None = None,
                  overrides: dict[str, dict[str, Any]] | None = None, argv: list[str] | None = None,
-                 flush_interval: float = 0.25, poll: float = 0.05, ring_frames: int = RING_FRAMES,
+                 flush_interval: float | None = None, poll: float = 0.05, ring_frames: int = RING_FRAMES,
                  chunk_size: int = CHUNK_SIZE) -> None:
         if ring_frames < 1 or ring_frames & (ring_frames - 1):
             raise ValueError("ring_frames must be a power of two")
@@ -107,6 +112,8 @@ class SessionWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         open(self.path, "wb").close()             # fail here, in the caller, if it cannot be written
         c = cfg.control
+        if flush_interval is None:      # lockstep: bigger chunks compress better; a re-run recovers a crash
+            flush_interval = FLUSH_REAL_S if c.loop.clock == "real" else FLUSH_SIM_S
         self.poll = poll
         self.start_ns = time.time_ns()
         start = _dt.datetime.fromtimestamp(self.start_ns / 1e9, _dt.timezone.utc)
@@ -119,7 +126,8 @@ class SessionWriter:
                 "host": socket.gethostname(), "platform": platform.platform(),
                 "software": S.to_json(software_version()),
                 "argv": S.to_json(argv if argv is not None else sys.argv),
-                "overrides": S.to_json(overrides or {}), "config_dir": str(cfg.config_dir)},
+                "overrides": S.to_json(overrides or {}), "config_dir": str(cfg.config_dir),
+                "frame_names": S.to_json({str(codec.cob_id): name for name, codec in cfg.layout.codecs.items()})},
             S.META_CONFIG: {"resolved": S.to_json(cfg.resolved())},
         }
         setup = {"chunk_size": chunk_size, "flush_interval": flush_interval, "clock": c.loop.clock,
@@ -206,7 +214,7 @@ class SessionWriter:
             return
         now = time.time()
         data = msg.data
-        self._pack(self._ring, (h & self._mask) * self._size, now, now if tx else msg.timestamp,
+        self._pack(self._ring, (h & self._mask) * self._size, now, msg.timestamp if msg.timestamp or not tx else now,
                    msg.arbitration_id, msg.is_extended_id | msg.is_remote_frame << 1 | msg.is_error_frame << 2
                    | msg.is_fd << 3 | msg.bitrate_switch << 4 | msg.error_state_indicator << 5 | tx << 6,
                    msg.dlc, len(data), self._ticks, data)

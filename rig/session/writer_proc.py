@@ -1,4 +1,4 @@
-"""The session writer's own process: JSON encoding, MCAP chunks, zstd, the file.
+"""The session writer's own process: CDR encoding (vectorised), MCAP chunks, zstd, the file.
 
 It receives batches from SessionWriter's feeder thread over a pipe and does all the
 per-message work, so none of it competes with the 1 kHz loop for the parent's interpreter
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import signal
+import struct
 import sys
 import time
 from multiprocessing.connection import Connection
@@ -22,9 +23,70 @@ import numpy as np
 
 from ..records import TICK_FIELDS
 from . import schema as S
-from .mcapfile import open_writer
+from .mcapfile import McapFile
 
 ORPHANED = "unknown: the rig process ended without closing the session (killed?)"
+_EVENT_HEAD = struct.Struct("<BQHIQQ")
+
+
+def open_session_mcap(stream, chunk_size: int) -> tuple[McapFile, dict[str, int]]:
+    """An MCAP file with the session's ros2msg schemas and CDR channels; topic → channel id."""
+    mcap = McapFile(stream, S.PROFILE, chunk_size)
+    sids = {name: mcap.add_schema(name, S.SCHEMA_ENCODING, text.encode()) for name, text in S.SCHEMAS.items()}
+    return mcap, {topic: mcap.add_channel(topic, S.MESSAGE_ENCODING, sids[name])
+                  for topic, name in S.TOPIC_SCHEMAS.items()}
+
+
+class FrameLog:
+    """Frames (RING_DTYPE rows) → CDR message records with causal, monotonic log times.
+
+    Log times: real clock, when the rig saw the frame (its wall clock, never decreasing);
+    lockstep, the simulated timeline start + k·T of the tick in which the rig saw it (a
+    SYNC and its answers share their tick's time; an answer read at the next tick's start
+    gets that tick's). Never before its request, never decreasing. (Spreading a tick's
+    frames 1 ns apart would cost 3.5 bytes per frame after zstd.) Sequence numbers run
+    1, 2, ... per channel, so a reader finds a missing or repeated chunk."""
+
+    def __init__(self, mcap: McapFile, ch: dict[str, int], real: bool, start_ns: int, period_ns: int) -> None:
+        self.mcap, self.real, self.start_ns, self.period_ns = mcap, real, start_ns, period_ns
+        self.classic = (ch[S.TOPIC_TX], ch[S.TOPIC_RX])
+        self.fd = (ch[S.TOPIC_FD_TX], ch[S.TOPIC_FD_RX])
+        self.seq = {self.classic: (0, 0), self.fd: (0, 0)}
+        self.last_log = 0
+        self.count = 0
+
+    def log_times(self, ring: np.ndarray) -> np.ndarray:
+        n = len(ring)
+        if self.real:
+            log = np.round(ring["wall"] * 1e9).astype(np.int64)
+        else:
+            log = self.start_ns + ring["k"].astype(np.int64) * self.period_ns
+        np.maximum.accumulate(np.maximum(log, self.last_log), out=log)
+        if n:
+            self.last_log = int(log[-1])
+        return log
+
+    def add(self, records: bytes) -> np.ndarray:
+        ring = np.frombuffer(records, S.RING_DTYPE)
+        if not len(ring):
+            return np.zeros(0, np.int64)
+        log = self.log_times(ring)
+        fd = ring["n"] > 8
+        if not fd.any():
+            self._add(ring, log, self.classic, False)
+        else:                               # runs of classic and FD frames, in order
+            cuts = np.flatnonzero(np.diff(fd.astype(np.int8))) + 1
+            for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(ring)]):
+                self._add(ring[a:b], log[a:b], self.fd if fd[a] else self.classic, bool(fd[a]))
+        self.count += len(ring)
+        return log
+
+    def _add(self, ring: np.ndarray, log: np.ndarray, channels: tuple[int, int], fd: bool) -> None:
+        seq0 = self.seq[channels]
+        data, seq1 = S.frame_records(ring, channels, seq0, log, fd=fd)
+        self.seq[channels] = seq1
+        counts = {channels[0]: seq1[0] - seq0[0], channels[1]: seq1[1] - seq0[1]}
+        self.mcap.add_records("frames", data, counts, int(log[0]), int(log[-1]))
 
 
 class SessionFile:
@@ -32,57 +94,66 @@ class SessionFile:
 
     def __init__(self, path: str, setup: dict[str, Any]) -> None:
         self.file = open(path, "wb")
-        self.mcap, self.ch = open_writer(self.file, setup["chunk_size"])
+        self.mcap, self.ch = open_session_mcap(self.file, setup["chunk_size"])
         self.real = setup["clock"] == "real"
         self.start_ns, self.period_ns = setup["start_ns"], setup["period_ns"]
-        self.name_of = setup["names"].get
         self.sync_id = setup["sync_id"]
         for name, data in setup["metadata"].items():
             self.mcap.add_metadata(name, data)
         for name, (media, data) in setup["attachments"].items():
             self.mcap.add_attachment(self.start_ns, self.start_ns, name, media, data)
-        self.seq = dict.fromkeys(self.ch.values(), 0)
+        self.frame_log = FrameLog(self.mcap, self.ch, self.real, self.start_ns, self.period_ns)
         self.sync_ns: dict[int, int] = {}
-        self.frames = self.events = self.ticks = 0
+        self.event_seq = 0
+        self.last_tick_log = self.last_event_log = 0
+        self.events = self.ticks = 0
+
+    @property
+    def frames(self) -> int:
+        return self.frame_log.count
 
     def frames_from(self, records: bytes) -> None:
         """Frames packed as schema.FRAME_RECORD, in the order the rig saw them."""
-        add = self.mcap.add_message
-        ch_tx, ch_rx = self.ch[S.TOPIC_TX], self.ch[S.TOPIC_RX]
-        seq, name_of, sync_id, encode_frame = self.seq, self.name_of, self.sync_id, S.encode_frame
-        real, start, period = self.real, self.start_ns, self.period_ns
-        for wall, ts, cob, flags, dlc, n, k, data in S.FRAME_RECORD.iter_unpack(records):
-            tx, ext = bool(flags & S.F_TX), bool(flags & S.F_EXT)
-            log = round(wall * 1e9) if real else start + k * period
-            if tx and cob == sync_id and not ext:
-                self.sync_ns[k] = log        # a real-clock tick is logged at its SYNC
-            ch = ch_tx if tx else ch_rx
-            seq[ch] += 1
-            add(ch, log, encode_frame(ts, cob, None if ext else name_of(cob), ext, bool(flags & S.F_RTR),
-                                      bool(flags & S.F_ERR), bool(flags & S.F_FD), bool(flags & S.F_BRS),
-                                      bool(flags & S.F_ESI), dlc, data[:n]), log, seq[ch])
-            self.frames += 1
+        log = self.frame_log.add(records)
+        if self.real and len(log):          # a real-clock tick is logged at its SYNC
+            ring = np.frombuffer(records, S.RING_DTYPE)
+            sync = np.flatnonzero((ring["id"] == self.sync_id) & ((ring["flags"] & (S.F_TX | S.F_EXT)) == S.F_TX))
+            self.sync_ns.update(zip(ring["k"][sync].tolist(), log[sync].tolist()))
 
     def events_from(self, events: list[tuple]) -> None:
-        add, ch = self.mcap.add_message, self.ch[S.TOPIC_EVENT]
+        ch = self.ch[S.TOPIC_EVENT]
+        out = bytearray()
+        t0 = t1 = None
         for wall, t, kind, data in events:
             log = round(wall * 1e9) if self.real else self.start_ns + round(t * 1e9)
-            self.seq[ch] += 1
-            add(ch, log, S.encode_event(t, kind, data), log, self.seq[ch])
+            log = self.last_event_log = max(log, self.last_event_log)
+            self.event_seq += 1
+            payload = S.encode_event(t, kind, data)
+            out += _EVENT_HEAD.pack(0x05, 22 + len(payload), ch, self.event_seq, log, log) + payload
+            t0 = log if t0 is None else t0
+            t1 = log
             self.events += 1
+        if out:
+            self.mcap.add_records("events", bytes(out), {ch: len(events)}, t0, t1)
 
     def tick_rows(self, first: int, raw: dict[str, bytes]) -> None:
         columns = {name: np.frombuffer(raw[name], dtype=dtype) for name, dtype in TICK_FIELDS.items()}
-        ch = self.ch[S.TOPIC_TICK]
-        add, sync_ns, real = self.mcap.add_message, self.sync_ns, self.real
-        base, period = self.start_ns, self.period_ns
         n = len(columns["t"])
-        for k, payload in enumerate(S.encode_ticks(columns, 0, n, first_k=first), start=first):
-            log = sync_ns.pop(k, None) if real else None
-            if log is None:
-                log = base + k * period
-            add(ch, log, payload, log, k + 1)
+        if not n:
+            return
+        ks = np.arange(first, first + n, dtype=np.int64)
+        log = self.start_ns + ks * self.period_ns
+        if self.real:
+            pop = self.sync_ns.pop
+            log = np.array([pop(k, int(v)) for k, v in zip(ks.tolist(), log.tolist())], dtype=np.int64)
+        np.maximum.accumulate(np.maximum(log, self.last_tick_log), out=log)
+        self.last_tick_log = int(log[-1])
+        ch = self.ch[S.TOPIC_TICK]
+        self.mcap.add_records("ticks", S.tick_records(columns, first, ch, log), {ch: n}, int(log[0]), int(log[-1]))
         self.ticks += n
+
+    def flush(self) -> None:
+        self.mcap.flush()
 
     def finish(self, result: dict[str, str]) -> None:
         self.mcap.add_metadata(S.META_RESULT, result)
@@ -126,7 +197,7 @@ def child_main(conn: Connection, path: str, setup: dict[str, Any]) -> None:
                 out.tick_rows(first, columns)
             now = time.monotonic()
             if now - last_flush >= flush_every:   # a crash of this process loses at most this much
-                out.mcap.flush()
+                out.flush()
                 last_flush = now
     except BaseException as exc:
         error = f"{type(exc).__name__}: {exc}"

@@ -31,9 +31,13 @@ def sessions(tmp_path_factory):
 
 
 def independent_error(path: Path) -> np.ndarray:
-    """The steady-state encoder error, from the file via the mcap library, without rig's code."""
+    """The steady-state encoder error, from the file via the mcap library and the schema's own
+    CDR decoder (mcap-ros2-support), without rig's code."""
+    from mcap_ros2.decoder import DecoderFactory
     with open(path, "rb") as f:
-        rows = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[S.TOPIC_TICK])]
+        rows = [vars(d) if not hasattr(d, "__slots__") else {k: getattr(d, k) for k in d.__slots__}
+                for _, _, _, d in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                    topics=[S.TOPIC_TICK])]
     n = len(rows)
     T, settle, freq = 1e-3, 2.0, 2.0                         # configs/control.yaml
     cycles = math.floor((n * T - settle) * freq + 1e-9)

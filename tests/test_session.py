@@ -95,26 +95,68 @@ def test_lockstep_session_round_trips(session) -> None:
     assert s.result["dropped"] == "0"
 
 
-def test_file_opens_with_the_mcap_library_reader(session) -> None:
+def test_every_channel_decodes_through_the_schema_in_the_file(session) -> None:
+    """What Foxglove does: the mcap library's reader and mcap-ros2-support's decoder built from
+    the ros2msg schema text in the file (not rig's reader), for every message of every channel."""
+    from mcap_ros2.decoder import DecoderFactory
     path, _, result, frames = session
     with open(path, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
         topics = {c.id: c.topic for c in summary.channels.values()}
         counts = {topics[i]: n for i, n in summary.statistics.channel_message_counts.items()}
         assert counts[S.TOPIC_TICK] == 1000 and counts[S.TOPIC_TX] + counts[S.TOPIC_RX] == len(frames)
-        assert all(summary.schemas[c.schema_id].encoding == "jsonschema" for c in summary.channels.values())
-        assert all(c.message_encoding == "json" for c in summary.channels.values())
+        assert all(summary.schemas[c.schema_id].encoding == "ros2msg" for c in summary.channels.values())
+        assert all(c.message_encoding == "cdr" for c in summary.channels.values())
         assert all(ci.compression == "zstd" for ci in summary.chunk_indexes)
-        rows = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=[S.TOPIC_TICK])]
+        by_topic: dict[str, list] = {}
+        for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+            by_topic.setdefault(channel.topic, []).append((message, decoded))
         names = {m.name for m in reader.iter_metadata()}
         attachments = {a.name for a in reader.iter_attachments()}
     assert names == {S.META_SESSION, S.META_CONFIG, S.META_RESULT}
     assert attachments == {"configs/control.yaml", "configs/rig.yaml", "configs/can.yaml", "configs/sim.yaml"}
-    assert [r["k"] for r in rows] == list(range(1000))
-    required = S.TICK_SCHEMA["required"]
-    assert all(set(r) == set(required) for r in rows)
-    assert [r["theta_raw"] for r in rows] == result.records["theta_raw"].tolist()
+    ticks = [d for _, d in by_topic[S.TOPIC_TICK]]
+    assert [t.k for t in ticks] == list(range(1000))
+    for name in TICK_FIELDS:                   # /loop/state.<field>, what the Plot panel plots
+        got = np.array([getattr(t, name) for t in ticks], dtype=TICK_FIELDS[name])
+        assert np.array_equal(got, result.records[name], equal_nan=True), name
+    # frames: tx and rx in file order, each with the logged id and payload
+    decoded = []
+    for topic in (S.TOPIC_TX, S.TOPIC_RX):
+        for m, d in by_topic[topic]:
+            assert d.len <= 8 and bytes(d.data[d.len:]) == bytes(8 - d.len)
+            decoded.append((m.log_time, m.sequence, topic == S.TOPIC_TX, d.id, bytes(d.data[:d.len])))
+    assert sorted(x[2:] for x in decoded) == sorted(frames)
+    events = [d for _, d in by_topic[S.TOPIC_EVENT]]
+    assert [e.kind for e in events] == ["boot_up", "boot_up", "start", "stop"]
+    assert json.loads(events[-1].data)["reason"] == "completed"
+
+
+def test_log_times_are_monotonic_and_causal(session) -> None:
+    """Lockstep: every channel's log times never decrease and are the simulated timeline; a
+    SYNC's encoder answer is stamped neither before the SYNC in log time nor in bus time."""
+    path, cfg, _, _ = session
+    s = load_session(path, frames=True)
+    start = int(s.meta["start_ns"])
+    for tx in (True, False):
+        logs = np.array([f.log_time for f in s.frames if f.tx is tx])
+        assert (np.diff(logs) >= 0).all()
+        assert ((logs - start) % 1_000_000 == 0).all()
+        bus = np.array([f.timestamp for f in s.frames if f.tx is tx])
+        assert (np.diff(bus) >= 0).all()
+    sync_id = cfg.layout.sync.cob_id
+    enc_id = cfg.layout.codecs["encoder_position"].cob_id
+    last_sync = None
+    answered = 0
+    for f in s.frames:
+        if f.tx and f.arbitration_id == sync_id:
+            last_sync = f
+        elif not f.tx and f.arbitration_id == enc_id:
+            assert f.log_time >= last_sync.log_time and f.timestamp >= last_sync.timestamp
+            assert f.data[4] == last_sync.data[0]          # the answer echoes this SYNC's counter
+            answered += 1
+    assert answered == 1000
 
 
 def test_mcap_plugin_reader_yields_the_frames(session) -> None:
@@ -193,7 +235,7 @@ def _chunk_ends(path: Path) -> list[tuple[int, dict[str, int]]]:
 def test_truncated_session_is_readable_up_to_the_tear(tmp_path) -> None:
     path = tmp_path / "full.mcap"
     # a small chunk size gives many chunks, as a long real-clock session has
-    _, result, frames = record_session(path, duration=2.0, chunk_size=32 * 1024)
+    _, result, frames = record_session(path, duration=2.0, chunk_size=16 * 1024)
     full = load_session(path, frames=True)
     chunks = _chunk_ends(path)
     assert len(chunks) > 10

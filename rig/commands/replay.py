@@ -14,8 +14,7 @@ from pathlib import Path
 from rig.drivers.bus import open_bus
 
 from ..sensing import SCHEMES
-from ..session.reader import SessionError, iter_frames, load_session
-from ..session.mcapfile import Scan
+from ..session.reader import Frames, SessionError, load_session, read_frames
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,9 +52,16 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
 
 
+def _note(path: Path, state: str | None) -> None:
+    """A torn or damaged file: one line saying so and where (the work goes on up to there)."""
+    if state:
+        print(f"{path}: {state}", file=sys.stderr)
+
+
 def _to_bus(args: argparse.Namespace) -> int:
     from ..session.replay import play
-    sc = Scan()
+    sc, frames = read_frames(args.session)        # before the bus: a file that is no session opens nothing
+    _note(args.session, sc.state() if (sc.tear or sc.damage) else None)
     bus = open_bus(args.to)
     t0 = time.perf_counter()
     try:
@@ -66,7 +72,8 @@ def _to_bus(args: argparse.Namespace) -> int:
                 sys.stderr.write(f"\rreplay: {n} frames, {t:.2f} s of the log")
                 sys.stderr.flush()
         try:
-            n = play(iter_frames(args.session, sc), bus, args.speed, args.timeline, args.frames, progress)
+            n = play(frames.to_list() if isinstance(frames, Frames) else frames, bus, args.speed, args.timeline,
+                     args.frames, progress)
         except KeyboardInterrupt:
             print("\nreplay: interrupted", file=sys.stderr)
             return 130
@@ -76,16 +83,24 @@ def _to_bus(args: argparse.Namespace) -> int:
         sys.stderr.write("\n")
     print(f"replayed {n} frames ({args.frames}) of {args.session} to {args.to} in "
           f"{time.perf_counter() - t0:.2f} s (speed {args.speed:g}, {args.timeline} timeline)")
-    if sc.tear:
-        print(f"note: the file is torn after byte {sc.good_bytes} ({sc.tear}); replayed up to there")
+    if sc.tear or sc.damage:
+        print(f"note: the file is {sc.state()}; replayed up to there")
     return 0
 
 
 def _rerun(args: argparse.Namespace) -> int:
     from ..session.replay import rerun
     session = load_session(args.session, frames=True)
+    _note(args.session, session.tear)
     _, cmp = rerun(session, args.out)
     frames = ", ".join(f"{n} {d}" for d, n in cmp.frames.items())
+    if not session.complete:
+        verdict = "identical" if cmp.identical else "DIFFERENT"
+        print(f"rerun of {args.session}: {session.state}; what it holds ({cmp.ticks} ticks, frames {frames}) is "
+              f"{verdict} to the re-run's start" + ("" if cmp.identical else ":"))
+        for d in cmp.differences:
+            print(f"  {d}")
+        return 1
     if cmp.identical:
         print(f"rerun of {args.session}: identical — {cmp.ticks} ticks × {len(cmp.columns)} state columns "
               f"({', '.join(cmp.columns)}) and frames ({frames}) equal bit for bit")
@@ -100,7 +115,14 @@ def _sensing(args: argparse.Namespace) -> int:
     from ..session.replay import offline_sensing
     schemes = SCHEMES if "all" in args.sensing else tuple(dict.fromkeys(args.sensing))
     session = load_session(args.session)
-    res = offline_sensing(session, schemes)
+    _note(args.session, session.tear)
+    if session.n == 0:
+        raise SessionError(f"{args.session}: no tick rows to re-run the sensing on ({session.state})")
+    try:
+        res = offline_sensing(session, schemes)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SessionError(f"{args.session}: its config cannot drive the sensing schemes "
+                           f"({type(exc).__name__}: {str(exc)[:80]})") from None
     t = session.ticks["t"]
     w = res.window
     if w.stop <= w.start:

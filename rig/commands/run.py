@@ -22,6 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_run_arguments(p)
     p.add_argument("--out", type=Path, default=None, metavar="PATH",
                    help="session file (MCAP); default sessions/<UTC time>_<scheme>.mcap")
+    p.add_argument("--force", action="store_true", help="with --out: overwrite an existing session file")
     p.add_argument("--no-log", action="store_true", help="do not log the session")
     p.add_argument("--quiet", action="store_true", help="no live status line")
 
@@ -122,8 +123,13 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     return result
 
 
-def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict) -> SessionWriter:
+def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict,
+                 force: bool = True) -> SessionWriter:
+    """``force`` False: an existing file is refused (rig run --out); rig experiment passes True
+    (it decides itself which sessions to run again)."""
     from ..cli import UserError
+    if path is not None and not force and path.exists():
+        raise UserError(f"{path}: exists; a session is never overwritten silently (--force overwrites it)")
     path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
     try:
         return SessionWriter(path, cfg, iface=iface, overrides=overrides)
@@ -152,7 +158,7 @@ def close_session(writer: SessionWriter) -> str:
 
 def main(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
-    writer = None if args.no_log else open_session(cfg, args.out, args.iface, cli_overrides(args))
+    writer = None if args.no_log else open_session(cfg, args.out, args.iface, cli_overrides(args), args.force)
     try:
         result = execute(cfg, args.iface, args.quiet, writer)
     finally:

@@ -97,9 +97,11 @@ class Comparison:
 
 
 def compare_sessions(a: Session, b: Session) -> Comparison:
-    """Bit-for-bit comparison of two sessions' tick states (not wall-clock columns) and frames."""
+    """Bit-for-bit comparison of two sessions' tick states (not wall-clock columns) and frames.
+    A torn or damaged ``a`` is compared as the prefix it is."""
     diffs: list[str] = []
-    if a.n != b.n:
+    prefix = not a.complete
+    if a.n != b.n and not (prefix and a.n <= b.n):
         diffs.append(f"ticks: {a.n} vs {b.n}")
     n = min(a.n, b.n)
     columns = [c for c in TICK_FIELDS if c not in WALL_CLOCK_COLUMNS]
@@ -114,6 +116,8 @@ def compare_sessions(a: Session, b: Session) -> Comparison:
         for label, tx in (("tx", True), ("rx", False)):
             fa = [(f.arbitration_id, f.data) for f in a.frames if f.tx is tx]
             fb = [(f.arbitration_id, f.data) for f in b.frames if f.tx is tx]
+            if prefix:
+                fb = fb[:len(fa)]
             counted[label] = min(len(fa), len(fb))
             if fa != fb:
                 i = next((i for i, (p, q) in enumerate(zip(fa, fb)) if p != q), min(len(fa), len(fb)))
@@ -125,12 +129,18 @@ def rerun(session: Session, out: Path | None = None) -> tuple[Session, Compariso
     """Run a lockstep session's config again on the embedded simulator; compare with the original."""
     from ..commands.run import execute          # the same run path as `rig run`
     from .writer import SessionWriter
+    if session.n == 0:
+        raise SessionError(f"{session.path}: no tick rows to compare a re-run with ({session.state})")
     if session.clock != "sim" or session.meta.get("iface") != "embedded":
         raise SessionError(f"{session.path}: only lockstep sessions on the embedded simulated device are "
                            f"deterministic (this one: clock {session.clock}, iface {session.meta.get('iface')})")
     if session.frames is None:
         session = load_session(session.path, frames=True)
-    cfg, overrides = session_config(session)
+    try:
+        cfg, overrides = session_config(session)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SessionError(f"{session.path}: its config does not load ({type(exc).__name__}: {str(exc)[:80]})") \
+            from None
     with tempfile.TemporaryDirectory(prefix="rig-rerun-") as d:
         path = out if out is not None else Path(d) / "rerun.mcap"
         writer = SessionWriter(path, cfg, iface=None, overrides=overrides, argv=["rig", "replay", "--rerun"])

@@ -82,6 +82,11 @@ class FrameLog:
         return log
 
     def _add(self, ring: np.ndarray, log: np.ndarray, channels: tuple[int, int], fd: bool) -> None:
+        step = max(1, self.mcap.chunk_size // (S.FD_FRAME_REC if fd else S.FRAME_REC).itemsize)
+        for a in range(0, len(ring), step):        # chunks close near chunk_size, whatever the batch size
+            self._add_piece(ring[a:a + step], log[a:a + step], channels, fd)
+
+    def _add_piece(self, ring: np.ndarray, log: np.ndarray, channels: tuple[int, int], fd: bool) -> None:
         seq0 = self.seq[channels]
         data, seq1 = S.frame_records(ring, channels, seq0, log, fd=fd)
         self.seq[channels] = seq1
@@ -149,7 +154,11 @@ class SessionFile:
         np.maximum.accumulate(np.maximum(log, self.last_tick_log), out=log)
         self.last_tick_log = int(log[-1])
         ch = self.ch[S.TOPIC_TICK]
-        self.mcap.add_records("ticks", S.tick_records(columns, first, ch, log), {ch: n}, int(log[0]), int(log[-1]))
+        step = max(1, self.mcap.chunk_size // S.TICK_REC.itemsize)
+        for a in range(0, n, step):
+            b = min(n, a + step)
+            self.mcap.add_records("ticks", S.tick_records({k: v[a:b] for k, v in columns.items()}, first + a, ch,
+                                                          log[a:b]), {ch: b - a}, int(log[a]), int(log[b - 1]))
         self.ticks += n
 
     def flush(self) -> None:

@@ -30,3 +30,10 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if "socketcan" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture(autouse=True)
+def _run_in_a_temporary_directory(tmp_path, monkeypatch):
+    """Tests write only to temporary directories: a `rig run` without --out logs to
+    ./sessions/, which is then this test's own tmp_path, never the checkout or the user's."""
+    monkeypatch.chdir(tmp_path)

@@ -466,9 +466,9 @@ def load_session(path: Path | str, frames: bool = False, ticks: bool = True, eve
     try:
         config = json.loads(sc.metadata[S.META_CONFIG]["resolved"])
     except (KeyError, ValueError):
-        raise SessionError(f"{path}: session has no resolved config record") from None
+        raise SessionError(f"{path}: not a rig session file (no resolved config record)") from None
     _check_config(path, config)
-    for t in topics:
+    for t in S.TOPIC_SCHEMAS:
         _rig_topic(sc, path, t, version)
     try:
         chans = _decode(path, sc, topics)
@@ -516,7 +516,7 @@ def read_frames(path: Path | str, need_session: bool = False) -> tuple[Scan, Fra
     version = meta.get("format_version", "")
     if version not in S.READ_VERSIONS:
         raise SessionError(f"{path}: rig format version {version!r}; this rig reads {', '.join(S.READ_VERSIONS)}")
-    for t in S.FRAME_TOPICS:
+    for t in S.TOPIC_SCHEMAS:                 # every rig topic of the file is rig's own encoding
         _rig_topic(sc, path, t, version)
     try:
         chans = _decode(path, sc, set(S.FRAME_TOPICS))

@@ -1,0 +1,148 @@
+"""Ways to damage a session file, for the property tests and ``tools/fuzz.py sessions``.
+
+Each damage class takes the file's bytes, its chunk layout and a seeded RNG and returns the
+damaged bytes. ``check`` reads a damaged file the way every command does and sorts the
+outcome: *handled* (reported damaged, torn or not a session with one clear line; or read
+data equal to the original's) or *mishandled* (a traceback, or a silent wrong result).
+"""
+from __future__ import annotations
+
+import random
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .mcapfile import scan
+
+
+@dataclass(frozen=True)
+class Layout:
+    size: int
+    chunks: list[tuple[int, int]]        # (offset, length)
+    data_end: int                        # offset of the DataEnd record
+
+
+def layout(data: bytes) -> Layout:
+    sc = scan(data)
+    chunks = [(c[0], c[1]) for c in sc.chunk_offsets]
+    summary = chunks[-1][0] + chunks[-1][1] if chunks else 8
+    return Layout(len(data), chunks, summary)
+
+
+def _flip(data: bytes, lay: Layout, rng: random.Random) -> bytes:
+    b = bytearray(data)
+    i = rng.randrange(len(b))
+    b[i] ^= 1 << rng.randrange(8)
+    return bytes(b)
+
+
+def _flip_opcode(data: bytes, lay: Layout, rng: random.Random) -> bytes:
+    off, _ = rng.choice(lay.chunks)
+    b = bytearray(data)
+    b[off] = rng.choice([v for v in range(256) if v != b[off]])
+    return bytes(b)
+
+
+def _truncate(data: bytes, lay: Layout, rng: random.Random) -> bytes:
+    return data[:rng.randrange(len(data))]
+
+
+def _drop_chunk(data: bytes, lay: Layout, rng: random.Random) -> bytes:
+    off, n = rng.choice(lay.chunks)
+    return data[:off] + data[off + n:]
+
+
+def _duplicate_chunk(data: bytes, lay: Layout, rng: random.Random) -> bytes:
+    off, n = rng.choice(lay.chunks)
+    return data[:off + n] + data[off:off + n] + data[off + n:]
+
+
+def _swap_chunks(data: bytes, lay: Layout, rng: random.Random) -> bytes:
+    if len(lay.chunks) < 2:
+        return _drop_chunk(data, lay, rng)
+    i = rng.randrange(len(lay.chunks) - 1)
+    (a, na), (b, nb) = lay.chunks[i], lay.chunks[i + 1]
+    if a + na != b:
+        return _drop_chunk(data, lay, rng)
+    return data[:a] + data[b:b + nb] + data[a:a + na] + data[b + nb:]
+
+
+def _zero_range(data: bytes, lay: Layout, rng: random.Random) -> bytes:
+    i = rng.randrange(len(data))
+    n = rng.randrange(1, 4096)
+    return data[:i] + bytes(min(n, len(data) - i)) + data[i + n:]
+
+
+def _garbage_tail(data: bytes, lay: Layout, rng: random.Random) -> bytes:
+    cut = rng.randrange(len(data))
+    return data[:cut] + rng.randbytes(rng.randrange(1, 2000))
+
+
+def _chunk_length(data: bytes, lay: Layout, rng: random.Random) -> bytes:
+    off, n = rng.choice(lay.chunks)
+    b = bytearray(data)
+    struct.pack_into("<Q", b, off + 1, rng.choice([0, n // 2, n * 2, 1 << 40, rng.randrange(1 << 63)]))
+    return bytes(b)
+
+
+DAMAGE: dict[str, Callable[[bytes, Layout, random.Random], bytes]] = {
+    "bit flip": _flip, "chunk opcode": _flip_opcode, "truncated": _truncate, "chunk removed": _drop_chunk,
+    "chunk duplicated": _duplicate_chunk, "chunks swapped": _swap_chunks, "bytes zeroed": _zero_range,
+    "garbage tail": _garbage_tail, "chunk length": _chunk_length,
+}
+
+
+def _prefix_equal(got: dict[str, np.ndarray], full: dict[str, np.ndarray]) -> bool:
+    n = len(got["k"])
+    return n <= len(full["k"]) and all(np.array_equal(got[c], full[c][:n], equal_nan=True) for c in got)
+
+
+def check(path: Path, original) -> str:
+    """``'handled: …'`` or ``'MISHANDLED: …'`` for one damaged file against the original Session
+    (loaded with frames=True). Runs the readers behind report, replay and can.LogReader."""
+    from .canio import McapReader
+    from .reader import SessionError, load_session
+    notes = []
+    try:
+        s = load_session(path, frames=True)
+    except SessionError as exc:
+        msg = str(exc)
+        if "\n" in msg or not msg:
+            return f"MISHANDLED: multi-line error {msg[:80]!r}"
+        notes.append("refused")
+    else:
+        same_ticks = _prefix_equal(s.ticks, original.ticks)
+        same_frames = s.frames == original.frames[:len(s.frames)]
+        whole = s.n == original.n and len(s.frames) == len(original.frames)
+        if not s.complete:
+            if not s.tear:
+                return "MISHANDLED: incomplete but no reason given"
+            notes.append("reported")
+        elif not (same_ticks and same_frames and whole):
+            return "MISHANDLED: reads as complete but its data differ from the original"
+        if not (same_ticks and same_frames):
+            return "MISHANDLED: data read differ from the original's prefix"
+    try:
+        r = McapReader(str(path))
+        msgs = []
+        try:
+            for m in r:
+                msgs.append((not m.is_rx, m.arbitration_id, bytes(m.data)))
+        except ValueError as exc:
+            if "\n" in str(exc):
+                return "MISHANDLED: plugin multi-line error"
+            notes.append("plugin reported")
+        else:
+            want = [(f.tx, f.arbitration_id, f.data) for f in original.frames]
+            if msgs != want:
+                return "MISHANDLED: plugin read silently differs from the original"
+        if msgs != [(f.tx, f.arbitration_id, f.data) for f in original.frames][:len(msgs)]:
+            return "MISHANDLED: plugin frames before the report differ from the original"
+    except ValueError as exc:
+        if "\n" in str(exc):
+            return "MISHANDLED: plugin multi-line error"
+        notes.append("plugin refused")
+    return "handled: " + ", ".join(notes or ["read equal"])

@@ -6,6 +6,8 @@ speed, report speed and session size. Prints a table with percentiles; ``--json`
     python tools/bench.py --duration 600        # the 10-minute real-time run
     python tools/bench.py --quick               # 5 s runs, to check the tool itself
     python tools/bench.py --fifo 50 --cpu 1     # ask for SCHED_FIFO 50 pinned to CPU 1
+    python tools/bench.py --sessions-only --baseline /tmp/rig-72a4433   # session-file figures only,
+                                                # beside a checkout of an older commit (its own .venv)
 
 Targets (issue #6) are printed beside each figure; they are for this benchmark, never for
 unit tests. Run it on an idle machine: anything else on the cores shows up in the tails.
@@ -78,6 +80,108 @@ def lockstep_speed(duration: float) -> dict:
     return out
 
 
+# -- session files: size and read speed beside python-can's BLF of the same frames --
+
+_LOGREADER = ("import can, sys, time\n"
+              "t = time.perf_counter(); n = 0\n"
+              "with can.LogReader(sys.argv[1]) as r:\n"
+              "    for m in r: n += 1\n"
+              "print(time.perf_counter() - t, n)")
+_LOAD = ("import sys, time\n"
+         "from rig.session.reader import load_session\n"
+         "t = time.perf_counter()\n"
+         "s = load_session(sys.argv[1])\n"
+         "print(time.perf_counter() - t, s.n)")     # the loading, not the imports (the report has them anyway)
+
+
+def _timed(python: str, script: str, path: Path, cwd: Path) -> tuple[float, int]:
+    out = subprocess.run([python, "-c", script, str(path)], capture_output=True, text=True, check=True, cwd=cwd)
+    secs, n = out.stdout.split()
+    return float(secs), int(n)
+
+
+def _frame_bytes(path: Path) -> int:
+    """Bytes of the frame chunks of a format-2 session (what the frames cost in the file)."""
+    from rig.session import schema as S
+    from rig.session.mcapfile import scan
+    sc = scan(str(path))
+    frame_channels = {c for c, ch in sc.channels.items() if ch.topic in S.FRAME_TOPICS}
+    return sum(length for (off, length, *_), b in zip(sc.chunk_offsets, sc.blocks) if b.first_channel in frame_channels)
+
+
+def session_file_figures(duration: float, baseline: Path | None, runs: int) -> dict:
+    """A lockstep foh session recorded by this checkout (and by ``baseline``'s), the BLF of the
+    same frames (python-can's BLFWriter, default compression), and the median of ``runs``
+    interleaved reads of each: can.LogReader over every file, load_session over each session."""
+    import can
+    here = sys.executable
+    old = None
+    if baseline is not None:
+        old = str(baseline / ".venv" / "bin" / "python")
+        if not Path(old).exists():
+            raise SystemExit(f"--baseline {baseline}: no .venv/bin/python there (python3 -m venv .venv && "
+                             f".venv/bin/pip install -e . in that checkout)")
+    out: dict = {"duration_s": duration, "runs": runs}
+    with tempfile.TemporaryDirectory(prefix="rig-bench-sessions-") as tmp:
+        t = Path(tmp)
+        files = {"new": t / "new.mcap"}
+        if old:
+            files["old"] = t / "old.mcap"
+        for label, path in files.items():
+            print(f"recording a {duration:g} s lockstep foh session ({label}) ...", file=sys.stderr)
+            subprocess.run([here if label == "new" else old, "-m", "rig.cli", "run", "--clock", "sim", "--duration",
+                            str(duration), "--sensing", "foh", "--quiet", "--out", str(path)], check=True,
+                           capture_output=True, cwd=baseline if label == "old" else ROOT)
+        blf = t / "same_frames.blf"
+        with can.LogReader(str(files["new"])) as r, can.BLFWriter(str(blf)) as w:
+            n_frames = 0
+            for m in r:
+                w.on_message_received(m)
+                n_frames += 1
+        out["frames"] = n_frames
+        out["size"] = {k: p.stat().st_size for k, p in files.items()} | {"blf": blf.stat().st_size}
+        out["frame_bytes_new"] = _frame_bytes(files["new"])
+        reads: dict[str, list[float]] = {}
+        loads: dict[str, list[float]] = {}
+        for i in range(runs):
+            print(f"reads, round {i + 1} of {runs} ...", file=sys.stderr)
+            for label, path in list(files.items()) + [("blf", blf)]:
+                python = old if label == "old" else here
+                secs, n = _timed(python, _LOGREADER, path, baseline if label == "old" else ROOT)
+                assert n == n_frames, (label, n, n_frames)
+                reads.setdefault(label, []).append(secs)
+            for label, path in files.items():
+                python = old if label == "old" else here
+                secs, _ = _timed(python, _LOAD, path, baseline if label == "old" else ROOT)
+                loads.setdefault(label, []).append(secs)
+        out["logreader_s"] = {k: float(np.median(v)) for k, v in reads.items()}
+        out["load_s"] = {k: float(np.median(v)) for k, v in loads.items()}
+        out["logreader_all_s"], out["load_all_s"] = reads, loads
+    return out
+
+
+def session_rows(f: dict) -> list[str]:
+    mb = {k: v / 1e6 for k, v in f["size"].items()}
+    per = 60.0 / f["duration_s"]
+    fb = f["frame_bytes_new"]
+    r, ld = f["logreader_s"], f["load_s"]
+    old = "old" in mb
+    rows = [row(f"session file, {f['duration_s']:g} s lockstep foh ({f['frames']} frames)",
+                f"{mb['new']:.2f} MB" + (f" (before: {mb['old']:.2f} MB)" if old else ""),
+                "≤ 6 MB per 60 s, every channel", mb["new"] * per <= 6.0),
+            row("frames in it vs python-can BLF of the same frames",
+                f"{fb / 1e6:.2f} MB vs {mb['blf']:.2f} MB ({fb / f['size']['blf']:.2f}×; "
+                f"{fb / f['frames']:.1f} vs {f['size']['blf'] / f['frames']:.1f} B/frame)",
+                "≤ 1.2 × BLF", fb <= 1.2 * f["size"]["blf"]),
+            row(f"can.LogReader over it vs over the BLF (median of {f['runs']})",
+                f"{r['new']:.3f} s vs {r['blf']:.3f} s" + (f" (before: {r['old']:.3f} s)" if old else ""),
+                "≤ BLF", r["new"] <= r["blf"]),
+            row(f"load_session (ticks, events; imports not counted) (median of {f['runs']})",
+                f"{ld['new']:.3f} s" + (f" (before: {ld['old']:.3f} s)" if old else ""),
+                "a small fraction of 1 s", None)]
+    return rows
+
+
 def machine() -> dict:
     cpu = ""
     try:
@@ -105,7 +209,20 @@ def main() -> int:
     ap.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU")
     ap.add_argument("--quick", action="store_true", help="5 s runs")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    ap.add_argument("--sessions-only", action="store_true", help="only the session-file figures")
+    ap.add_argument("--session-duration", type=float, default=60.0, help="lockstep session for the file figures, s")
+    ap.add_argument("--baseline", type=Path, default=None, metavar="CHECKOUT",
+                    help="an older checkout (with its own .venv) to measure beside this one")
+    ap.add_argument("--runs", type=int, default=5, help="interleaved read runs (median)")
     args = ap.parse_args()
+    if args.sessions_only:
+        res = {"machine": machine(), "sessions": session_file_figures(args.session_duration, args.baseline, args.runs)}
+        print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
+              f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}\n")
+        print("\n".join(["| figure | measured | target | |", "|---|---|---|---|"] + session_rows(res["sessions"])))
+        if args.json:
+            args.json.write_text(json.dumps(res, indent=2))
+        return 0
     dur = 5.0 if args.quick else args.duration
     res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
     with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
@@ -127,6 +244,7 @@ def main() -> int:
         res["report_inprocess_s"] = time.perf_counter() - t0
     print(f"lockstep runs, {args.lockstep_duration:g} s each ...", file=sys.stderr)
     res["lockstep"] = lockstep_speed(args.lockstep_duration)
+    res["sessions"] = session_file_figures(args.session_duration, args.baseline, args.runs)
     rt, rtl = res["realtime"], res["realtime_logged"]
     j, l, c = rt["jitter_us"], rt["latency_us"], rt["cpu_us"]
     lines = ["| figure | measured | target | |", "|---|---|---|---|",
@@ -151,6 +269,7 @@ def main() -> int:
     for scheme, s in res["lockstep"].items():
         lines.append(row(f"lockstep speed, {scheme}", f"{s['x_realtime']:.0f}× ({s['wall_s']:.3f} s wall)",
                          "≥ 100×", s["x_realtime"] >= 100))
+    lines += session_rows(res["sessions"])
     table = "\n".join(lines)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}")

@@ -29,8 +29,7 @@ sys.path.insert(0, str(REPO))
 
 from rig.commands.run import execute  # noqa: E402
 from rig.config import load_config  # noqa: E402
-from rig.session.mcapfile import Scan, scan  # noqa: E402
-from rig.session.reader import load_session  # noqa: E402
+from rig.session.reader import SessionError, load_session  # noqa: E402
 from rig.session import schema as S  # noqa: E402
 from rig.session.writer import SessionWriter  # noqa: E402
 from rig.sink import NullSink  # noqa: E402
@@ -61,10 +60,15 @@ class CrashProbe(threading.Thread):
         while not self.done.wait(self.every):
             k = self.writer.ticks_seen
             data = self.writer.path.read_bytes()
-            sc = Scan()
-            ticks = sum(1 for ch, _, _ in scan(io.BytesIO(data), sc) if sc.topic(ch) == S.TOPIC_TICK)
-            if k > 0 and not sc.complete:
-                self.lost_s.append((k - ticks) * self.period)
+            with tempfile.NamedTemporaryFile(suffix=".mcap") as f:     # what a crash would leave, read as then
+                f.write(data)
+                f.flush()
+                try:
+                    s = load_session(f.name)
+                except SessionError:
+                    continue
+            if k > 0 and not s.complete:
+                self.lost_s.append((k - s.n) * self.period)
 
 
 def bench_config(duration: float, tolerant: bool):
@@ -130,34 +134,36 @@ def hot_path_cost(n: int = 200_000) -> tuple[float, float, float]:
 
 
 def encoding_cost(path: Path) -> tuple[float, float, float, float]:
-    """µs per message: JSON-encoding a frame, a tick row, a binary struct pack of the same frame,
-    and the mcap library's add_message (what any encoding pays)."""
-    import struct
-    from rig.session.mcapfile import open_writer
+    """µs per message in the writer process: CDR records of frames (numpy, a batch at a time),
+    of tick rows, zstd of the frame records, and the whole frame path of writer_proc."""
+    from rig.session.mcapfile import McapFile
+    from rig.session.writer_proc import FrameLog, open_session_mcap
     s = load_session(path, frames=True)
-    frames = s.frames[:20000]
+    fr = s.frame_table
+    n = min(len(fr), 100_000)
+    ring = np.zeros(n, S.RING_DTYPE)
+    ring["ts"], ring["wall"], ring["id"] = fr.columns["timestamp"][:n], fr.columns["timestamp"][:n], fr.columns["id"][:n]
+    ring["n"], ring["dlc"], ring["data"] = fr.columns["len"][:n], fr.columns["dlc"][:n], fr.data[:n]
+    ring["flags"] = np.where(fr.columns["tx"][:n], S.F_TX, 0)
+    log = np.arange(n, dtype=np.int64)
     t0 = time.perf_counter()
-    payloads = [S.encode_frame(f.timestamp, f.arbitration_id, f.name, f.extended, f.remote, f.error, f.fd, f.brs,
-                               f.esi, f.dlc, f.data) for f in frames]
-    t_json = (time.perf_counter() - t0) / len(frames)
-    packer = struct.Struct("<dIB?8s").pack
+    recs, _ = S.frame_records(ring, (1, 2), (0, 0), log)
+    t_frame = (time.perf_counter() - t0) / n
+    m = min(s.n, 60_000)
     t0 = time.perf_counter()
-    for f in frames:
-        packer(f.timestamp, f.arbitration_id, f.dlc, f.extended, f.data)
-    t_bin = (time.perf_counter() - t0) / len(frames)
-    cols = {k: v for k, v in s.ticks.items()}
-    n = min(s.n, 20000)
+    S.tick_records({k: v[:m] for k, v in s.ticks.items()}, 0, 3, np.arange(m, dtype=np.int64))
+    t_tick = (time.perf_counter() - t0) / m
+    import zstandard
     t0 = time.perf_counter()
-    S.encode_ticks(cols, 0, n)
-    t_tick = (time.perf_counter() - t0) / n
-    w, ch = open_writer(io.BytesIO())
-    add, c = w.add_message, ch[S.TOPIC_RX]
+    zstandard.ZstdCompressor(level=3).compress(recs)
+    t_zstd = (time.perf_counter() - t0) / n
+    mcap, ch = open_session_mcap(io.BytesIO(), 4 << 20)
+    log_ = FrameLog(mcap, ch, True, 0, 0)
     t0 = time.perf_counter()
-    for i, p in enumerate(payloads):
-        add(c, i, p, i, i)
-    w.finish()
-    t_add = (time.perf_counter() - t0) / len(payloads)
-    return t_json * 1e6, t_tick * 1e6, t_bin * 1e6, t_add * 1e6
+    log_.add(ring.tobytes())
+    mcap.finish()
+    t_all = (time.perf_counter() - t0) / n
+    return t_frame * 1e6, t_tick * 1e6, t_zstd * 1e6, t_all * 1e6
 
 
 def main() -> int:
@@ -214,8 +220,8 @@ def main() -> int:
     null_ns, frame_ns, tick_ns = hot_path_cost()
     print(f"hot path: sink.frame() {frame_ns:.0f} ns per call (NullSink {null_ns:.0f} ns), sink.tick() {tick_ns:.0f} ns")
     j, tk, b, add = encoding_cost(last.path)
-    print(f"writer cost per message: JSON frame {j:.2f} µs, JSON tick row {tk:.2f} µs (a binary struct.pack of a "
-          f"frame: {b:.2f} µs), mcap add_message incl. chunking/zstd {add:.2f} µs")
+    print(f"writer cost per message: CDR frame record {j:.3f} µs, CDR tick record {tk:.3f} µs, zstd of a frame "
+          f"record {b:.3f} µs, the whole frame path with chunks {add:.3f} µs")
     t0 = time.perf_counter()
     s = load_session(last.path)
     t_load = time.perf_counter() - t0

@@ -453,9 +453,14 @@ def scan(source: str | IO[bytes] | bytes, wanted: Callable[[Channel | None], boo
             break
         pos += 9 + length
     if ok is False:
-        # said last: the checks above name the damaged record where they can
-        where = "" if res.damage else "; no chunk or index check locates it (a byte outside the chunks' data)"
-        res.damage.append(f"data section CRC mismatch: {why}{where}")
+        # said last: the checks above name the damaged record where they can. If none does, the
+        # damage is in a record outside the chunks (schemas, channels, metadata, attachments), which
+        # carry no CRC of their own: nothing of the file can be trusted then.
+        if res.damage:
+            res.damage.append(f"data section CRC mismatch: {why}")
+        else:
+            res.fail(8, f"data section CRC mismatch: {why}, outside the chunks (schemas, channels, metadata or "
+                        f"attachments damaged): nothing is used")
     return res
 
 

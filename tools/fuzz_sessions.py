@@ -1,0 +1,97 @@
+"""``tools/fuzz.py sessions``: damaged session files against every reader (issue 11).
+
+Records one lockstep session (small chunks, so every damage class has chunks to hit), then
+for N seeded rounds picks a damage class (rig/session/damage.py), damages a copy and reads
+it the way ``rig report``, ``rig replay`` and ``can.LogReader`` do. Each outcome is
+*handled* (reported damaged, torn or not a session in one line, or read equal to the
+original) or *mishandled* (a traceback or a silent wrong result); a round that takes longer
+than --timeout s counts as a hang. Prints tried / handled per class.
+"""
+from __future__ import annotations
+
+import argparse
+import random
+import signal
+import sys
+import tempfile
+import time
+import traceback
+from collections import Counter
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rounds", type=int, default=1000, help="damaged files to try (default 1000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, default=0.5, help="s of lockstep session to damage")
+    p.add_argument("--chunk-size", type=int, default=8 * 1024)
+    p.add_argument("--timeout", type=float, default=10.0, help="s per round before it counts as a hang")
+    p.add_argument("--show", type=int, default=5, help="mishandled cases to print")
+
+
+class _Hang(Exception):
+    pass
+
+
+def _alarm(signum, frame):
+    raise _Hang()
+
+
+def record(path: Path, duration: float, chunk_size: int) -> None:
+    from rig.commands.run import execute
+    from rig.config import load_config
+    from rig.session.writer import SessionWriter
+    cfg = load_config().replace(loop={"clock": "sim", "duration": duration}, sensing={"scheme": "foh"})
+    w = SessionWriter(path, cfg, chunk_size=chunk_size)
+    try:
+        execute(cfg, None, quiet=True, sink=w)
+    finally:
+        w.close()
+
+
+def main(args: argparse.Namespace) -> int:
+    from rig.session.damage import DAMAGE, check, layout
+    from rig.session.reader import load_session
+    with tempfile.TemporaryDirectory(prefix="rig-fuzz-sessions-") as d:
+        path = Path(d) / "s.mcap"
+        record(path, args.duration, args.chunk_size)
+        original = load_session(path, frames=True)
+        data = path.read_bytes()
+        lay = layout(data)
+        rng = random.Random(args.seed)
+        tried, handled, shown = Counter(), Counter(), 0
+        verdicts: Counter = Counter()
+        signal.signal(signal.SIGALRM, _alarm)
+        t0 = time.perf_counter()
+        kinds = sorted(DAMAGE)
+        for i in range(args.rounds):
+            kind = kinds[i % len(kinds)]
+            seed = rng.randrange(1 << 32)
+            bad = Path(d) / "bad.mcap"
+            bad.write_bytes(DAMAGE[kind](data, lay, random.Random(seed)))
+            tried[kind] += 1
+            signal.setitimer(signal.ITIMER_REAL, args.timeout)
+            try:
+                verdict = check(bad, original)
+            except _Hang:
+                verdict = f"MISHANDLED: hang (> {args.timeout:g} s)"
+            except Exception:                   # noqa: BLE001 - a traceback is what this tool counts
+                verdict = "MISHANDLED: traceback " + traceback.format_exc().strip().splitlines()[-1][:100]
+            finally:
+                signal.setitimer(signal.ITIMER_REAL, 0)
+            verdicts[verdict.split(":")[0] + ": " + verdict.split(": ", 1)[1].split(",")[0]] += 1
+            if verdict.startswith("handled"):
+                handled[kind] += 1
+            elif shown < args.show:
+                shown += 1
+                print(f"  {kind} (seed {seed}): {verdict}", file=sys.stderr)
+        wall = time.perf_counter() - t0
+    print(f"session damage: {args.rounds} rounds, seed {args.seed}, {args.duration:g} s lockstep session "
+          f"({len(data)} bytes, {len(lay.chunks)} chunks), {wall:.1f} s")
+    print("| damage class | tried | handled |")
+    print("|---|--:|--:|")
+    for kind in kinds:
+        print(f"| {kind} | {tried[kind]} | {handled[kind]} |")
+    print(f"| **all** | **{sum(tried.values())}** | **{sum(handled.values())}** |")
+    print("\noutcomes: " + ", ".join(f"{k} {v}" for k, v in verdicts.most_common()))
+    return 0 if sum(handled.values()) == sum(tried.values()) else 1

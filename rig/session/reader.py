@@ -409,10 +409,12 @@ def _frames_v2(chans: _Channels, sc: Scan, names: dict[int, str]) -> Frames:
         n = len(v)
         cols["tx"].append(np.full(n, tx))
         cols["log"].append(np.asarray(p.log, np.int64))
-        for k in FRAME_COLUMNS[2:]:
+        for k in FRAME_COLUMNS[2:-1]:
             cols[k].append(v[k])
+        width = v["data"].shape[1]
+        cols["len"].append(np.minimum(v["len"], width))     # never past the payload's own bytes
         d = np.zeros((n, 64), np.uint8)
-        d[:, :v["data"].shape[1]] = v["data"]
+        d[:, :width] = v["data"]
         datas.append(d)
         order_keys.append(np.stack([np.full(n, off, np.int64), np.asarray(p.pos, np.int64)]))
     merged = {k: np.concatenate(v) for k, v in cols.items()}
@@ -422,7 +424,6 @@ def _frames_v2(chans: _Channels, sc: Scan, names: dict[int, str]) -> Frames:
         order = np.lexsort((key[1], key[0]))     # file order: block, then place in the block
         merged = {k: v[order] for k, v in merged.items()}
         data = data[order]
-    merged["len"] = np.minimum(merged["len"], 64)
     return Frames(merged, data, names)
 
 

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from rig.cli import main
 from rig.session import schema as S
 from rig.session.canio import McapReader
-from rig.session.damage import DAMAGE, check, layout
+from rig.session.damage import DAMAGE, check, check_commands, layout
 from rig.session.reader import SessionError, load_session
 from tests.test_session import record_session
 
@@ -191,3 +191,16 @@ def test_damaged_sessions_are_reported_or_read_equal(small, tmp_path, kind, seed
     bad = DAMAGE[kind](data, layout(data), random.Random(seed))
     verdict = check(_damaged(tmp_path, bad, f"{seed}.mcap"), original)
     assert verdict.startswith("handled"), f"{kind} seed {seed}: {verdict}"
+
+
+@settings(max_examples=10, derandomize=True, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(kind=st.sampled_from(sorted(DAMAGE)), seed=st.integers(0, 2 ** 32 - 1))
+def test_damaged_sessions_through_every_command(small, tmp_path, kind, seed) -> None:
+    """The commands themselves (report, replay --sensing all / --rerun / --to): exit 0, 1 or 2,
+    never a traceback; a refusal is one line; an incomplete file is said to be torn or damaged."""
+    path, _ = small
+    data = path.read_bytes()
+    bad = _damaged(tmp_path, DAMAGE[kind](data, layout(data), random.Random(seed)), f"c{seed}.mcap")
+    verdict = check_commands(bad, tmp_path / f"r{seed}")
+    assert verdict == "handled", f"{kind} seed {seed}: {verdict}"

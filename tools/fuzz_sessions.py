@@ -2,7 +2,8 @@
 
 Records one lockstep session (small chunks, so every damage class has chunks to hit), then
 for N seeded rounds picks a damage class (rig/session/damage.py), damages a copy and reads
-it the way ``rig report``, ``rig replay`` and ``can.LogReader`` do. Each outcome is
+it the way ``rig report``, ``rig replay`` and ``can.LogReader`` do (every N-th file also
+through the commands themselves: report, replay --sensing all, --rerun, --to). Each outcome is
 *handled* (reported damaged, torn or not a session in one line, or read equal to the
 original) or *mishandled* (a traceback or a silent wrong result); a round that takes longer
 than --timeout s counts as a hang. Prints tried / handled per class.
@@ -27,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--chunk-size", type=int, default=8 * 1024)
     p.add_argument("--timeout", type=float, default=10.0, help="s per round before it counts as a hang")
     p.add_argument("--show", type=int, default=5, help="mishandled cases to print")
+    p.add_argument("--commands-every", type=int, default=10, metavar="N",
+                   help="every N-th damaged file also goes through rig report / replay --sensing / --rerun / --to "
+                        "(0: never)")
 
 
 class _Hang(Exception):
@@ -50,7 +54,7 @@ def record(path: Path, duration: float, chunk_size: int) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rig.session.damage import DAMAGE, check, layout
+    from rig.session.damage import DAMAGE, check, check_commands, layout
     from rig.session.reader import load_session
     with tempfile.TemporaryDirectory(prefix="rig-fuzz-sessions-") as d:
         path = Path(d) / "s.mcap"
@@ -73,6 +77,9 @@ def main(args: argparse.Namespace) -> int:
             signal.setitimer(signal.ITIMER_REAL, args.timeout)
             try:
                 verdict = check(bad, original)
+                if verdict.startswith("handled") and args.commands_every and i % args.commands_every == 0:
+                    commands = check_commands(bad, Path(d) / "report")
+                    verdict = verdict if commands.startswith("handled") else commands
             except _Hang:
                 verdict = f"MISHANDLED: hang (> {args.timeout:g} s)"
             except Exception:                   # noqa: BLE001 - a traceback is what this tool counts

@@ -146,3 +146,40 @@ def check(path: Path, original) -> str:
             return "MISHANDLED: plugin multi-line error"
         notes.append("plugin refused")
     return "handled: " + ", ".join(notes or ["read equal"])
+
+
+COMMANDS = (("report",), ("replay", "--sensing", "all"), ("replay", "--rerun"), ("replay", "--to", "virtual:fuzz",
+                                                                                  "--speed", "0"))
+
+
+def check_commands(path: Path, out_dir: Path) -> str:
+    """Every command on one damaged file through rig's CLI entry: exit 0/1/2 and no traceback; a
+    refusal is one line; a file that is not complete is said to be torn or damaged."""
+    import contextlib
+    import io
+    from rig.cli import main
+    from .reader import SessionError, load_session
+    try:
+        complete = load_session(path).complete
+    except SessionError:
+        complete = None                         # not a session: every command must refuse it
+    for cmd in COMMANDS:
+        args = [cmd[0], str(path), *cmd[1:]] + (["-o", str(out_dir)] if cmd[0] == "report" else [])
+        out, err = io.StringIO(), io.StringIO()
+        try:
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                code = main(args)
+        except BaseException as exc:           # noqa: BLE001 - any escape is what this check reports
+            return f"MISHANDLED: {' '.join(cmd)}: {type(exc).__name__}: {str(exc)[:80]}"
+        text = out.getvalue() + err.getvalue()
+        if code not in (0, 1, 2) or "Traceback" in text:
+            return f"MISHANDLED: {' '.join(cmd)}: exit {code}"
+        if code == 2 and err.getvalue().count("rig: error:") != 1:
+            return f"MISHANDLED: {' '.join(cmd)}: refusal is not one line"
+        if complete is None and code != 2 and "torn" not in text and "damaged" not in text:
+            return f"MISHANDLED: {' '.join(cmd)}: a file that is not a session gave exit {code}"
+        if complete is False and code != 2:
+            said = text + ((out_dir / "report.md").read_text() if cmd[0] == "report" else "")
+            if "torn" not in said and "damaged" not in said:
+                return f"MISHANDLED: {' '.join(cmd)}: an incomplete file not said to be torn or damaged"
+    return "handled"

@@ -467,6 +467,8 @@ def load_session(path: Path | str, frames: bool = False, ticks: bool = True, eve
     try:
         config = json.loads(sc.metadata[S.META_CONFIG]["resolved"])
     except (KeyError, ValueError):
+        if sc.tear or sc.damage:
+            raise SessionError(f"{path}: {sc.state()}, before its config record") from None
         raise SessionError(f"{path}: not a rig session file (no resolved config record)") from None
     _check_config(path, config)
     for t in S.TOPIC_SCHEMAS:

@@ -411,3 +411,25 @@ def test_real_clock_writer_process_runs_at_idle_priority(tmp_path) -> None:
         finally:
             w.close()
         assert load_session(tmp_path / f"{clock}.mcap").complete
+
+
+def test_plugin_round_trips_fd_remote_and_error_frames_in_order(tmp_path) -> None:
+    """Classic and CAN FD frames (own channels, /can/fd/*) interleaved keep their file order."""
+    log = tmp_path / "fd.mcap"
+    sent = [can.Message(arbitration_id=0x123, data=bytes(range(i % 9)), is_extended_id=False, timestamp=10.0 + i)
+            for i in range(20)]
+    sent += [can.Message(arbitration_id=0x1ABCDEF0, data=bytes(range(64)), is_fd=True, bitrate_switch=True,
+                         is_extended_id=True, timestamp=40.0),
+             can.Message(arbitration_id=0x7FF, is_remote_frame=True, dlc=8, timestamp=41.0, is_rx=False),
+             can.Message(arbitration_id=0x20000080, is_error_frame=True, data=bytes(8), timestamp=42.0),
+             can.Message(arbitration_id=0x10, data=bytes(12), is_fd=True, error_state_indicator=True, timestamp=43.0),
+             can.Message(arbitration_id=0x11, data=b"\x01", timestamp=44.0)]
+    with can.Logger(str(log)) as logger:
+        for m in sent:
+            logger.on_message_received(m)
+    with can.LogReader(str(log)) as reader:
+        back = list(reader)
+    fields = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "is_fd",
+              "bitrate_switch", "error_state_indicator", "dlc", "is_rx")
+    assert [tuple(getattr(m, f) for f in fields) + (bytes(m.data),) for m in back] == \
+        [tuple(getattr(m, f) for f in fields) + (bytes(m.data),) for m in sent]

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
 from typing import IO, Callable
 
+import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.exceptions import McapError
@@ -478,7 +479,7 @@ def _first_channel(data: bytes) -> int:
 
 def _inner_records(data: bytes, res: Scan, offset: int) -> None:
     """Schemas and channels a chunk may hold (other writers put them there); checks its framing."""
-    if len(data) and data[0] == Opcode.MESSAGE and _fixed_stride(data):
+    if fixed_stride(data):
         return
     pos, n = 0, len(data)
     while pos < n:
@@ -498,18 +499,18 @@ def _inner_records(data: bytes, res: Scan, offset: int) -> None:
         pos += 9 + length
 
 
-def _fixed_stride(data: bytes) -> bool:
-    """All records the same length (the fast path's layout)?"""
+def fixed_stride(data: bytes) -> int:
+    """The common length of a block's message records (the fast path's layout), or 0 if they differ."""
+    if len(data) < 9 or data[0] != Opcode.MESSAGE:
+        return 0
     (length,) = struct.unpack_from("<Q", data, 1)
     stride = 9 + length
-    if stride <= 9 or len(data) % stride:
-        return False
-    import numpy as np
+    if stride < 31 or len(data) % stride:
+        return 0
     v = np.frombuffer(data, np.uint8).reshape(-1, stride)
     if not (v[:, 0] == Opcode.MESSAGE).all():
-        return False
-    lengths = np.frombuffer(v[:, 1:9].tobytes(), "<u8")
-    return bool((lengths == length).all())
+        return 0
+    return stride if bool((np.frombuffer(v[:, 1:9].tobytes(), "<u8") == length).all()) else 0
 
 
 def _check_summary(res: Scan, summary_start: int | None) -> None:

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..records import TICK_FIELDS
 from . import schema as S
-from .mcapfile import Block, Scan, scan
+from .mcapfile import Block, Scan, fixed_stride, scan
 
 
 class SessionError(Exception):
@@ -154,20 +154,6 @@ def _header_view(data: bytes, stride: int) -> np.ndarray:
     return np.frombuffer(data, dt)
 
 
-def _stride(data: bytes) -> int:
-    """The common record length of a block of message records, or 0 if they differ."""
-    if len(data) < 9 or data[0] != 0x05:
-        return 0
-    (length,) = struct.unpack_from("<Q", data, 1)
-    stride = 9 + length
-    if stride < 35 or len(data) % stride:
-        return 0
-    v = np.frombuffer(data, np.uint8).reshape(-1, stride)
-    if not (v[:, 0] == 0x05).all() or not (np.frombuffer(v[:, 1:9].tobytes(), "<u8") == length).all():
-        return 0
-    return stride
-
-
 @dataclass
 class _Part:
     offset: int                 # the block's file offset
@@ -195,8 +181,8 @@ class _Channels:
 
     def add(self, block: Block) -> None:
         data = block.data
-        stride = _stride(data)
-        if stride:
+        stride = fixed_stride(data)
+        if stride >= 35:
             hdr = _header_view(data, stride)
             chans = np.unique(hdr["channel"])
             if all(self.dtypes.get(int(c)) is not None and 35 + self.dtypes[int(c)].itemsize == stride

@@ -1,7 +1,6 @@
 """rig report / replay / experiment on known lockstep sessions."""
 from __future__ import annotations
 
-import json
 import math
 import re
 from pathlib import Path

@@ -18,7 +18,7 @@ from rig.cli import main
 from rig.session import schema as S
 from rig.session.canio import McapReader
 from rig.session.damage import DAMAGE, check, check_commands, layout
-from rig.session.reader import SessionError, load_session
+from rig.session.reader import load_session
 from tests.test_session import record_session
 
 REPO = Path(__file__).resolve().parents[1]

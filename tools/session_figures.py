@@ -136,7 +136,6 @@ def hot_path_cost(n: int = 200_000) -> tuple[float, float, float]:
 def encoding_cost(path: Path) -> tuple[float, float, float, float]:
     """µs per message in the writer process: CDR records of frames (numpy, a batch at a time),
     of tick rows, zstd of the frame records, and the whole frame path of writer_proc."""
-    from rig.session.mcapfile import McapFile
     from rig.session.writer_proc import FrameLog, open_session_mcap
     s = load_session(path, frames=True)
     fr = s.frame_table

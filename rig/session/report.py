@@ -181,7 +181,7 @@ def _table(figs: list[SessionFigures]) -> list[str]:
     for f in figs:
         s = f.session
         lines.append(
-            f"| {s.name}{'' if s.complete else ' (torn)'} | {s.scheme} | {s.clock} | {s.meta.get('iface', '?')} "
+            f"| {s.name}{'' if s.complete else ' (damaged)' if s.damaged else ' (torn)'} | {s.scheme} | {s.clock} | {s.meta.get('iface', '?')} "
             f"| {s.n} | {f.cycles} | {_fmt(f.encoder.pp_percent if f.encoder else None, '.4f')} "
             f"| {_fmt(f.true.pp_percent if f.true else None, '.4f')} "
             f"| {_fmt(f.encoder.rms if f.encoder else None, '.3e')} | {f.missed_deadlines} | {f.lost_frames} "
@@ -197,7 +197,7 @@ def _session_notes(figs: list[SessionFigures]) -> list[str]:
         t = s.ticks["t"]
         win = (f"t = {t[f.window.start]:.3f}–{t[f.window.stop - 1] + s.period:.3f} s"
                if f.window.stop > f.window.start else "none")
-        state = "complete" if s.complete else f"torn ({s.tear}); read up to byte {s.good_bytes} of {s.file_size}"
+        state = "complete" if s.complete else f"{s.tear} (of {s.file_size} bytes)"
         reason = s.result.get("reason", "?") if s.result else "no result record (the run did not end cleanly)"
         c = s.counters()
         counters = ", ".join(f"{k} {v}" for k, v in c.items() if k in (

@@ -204,3 +204,19 @@ def test_damaged_sessions_through_every_command(small, tmp_path, kind, seed) -> 
     bad = _damaged(tmp_path, DAMAGE[kind](data, layout(data), random.Random(seed)), f"c{seed}.mcap")
     verdict = check_commands(bad, tmp_path / f"r{seed}")
     assert verdict == "handled", f"{kind} seed {seed}: {verdict}"
+
+
+def test_a_damaged_frame_chunk_is_found_by_a_reader_of_the_ticks_only(small, tmp_path) -> None:
+    """The tick reader skips the frame chunks only while the data-section CRC vouches for them."""
+    path, original = small
+    data = bytearray(path.read_bytes())
+    fine = load_session(path)
+    assert fine.complete and fine.n == original.n
+    from rig.session.mcapfile import scan
+    sc = scan(str(path), lambda ch: ch is None or ch.topic == S.TOPIC_TICK)
+    assert sc.skipped_chunks > 0                       # the frame chunks were not decompressed
+    frame_chunk = next(off for (off, n, *_), b in zip(scan(str(path)).chunk_offsets, scan(str(path)).blocks)
+                       if sc.topic(b.first_channel) in (S.TOPIC_TX, S.TOPIC_RX))
+    data[frame_chunk + 200] ^= 0x10
+    s = load_session(_damaged(tmp_path, bytes(data)))
+    assert not s.complete and s.damaged and f"byte {frame_chunk}:" in s.tear

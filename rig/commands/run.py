@@ -22,7 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_run_arguments(p)
     p.add_argument("--out", type=Path, default=None, metavar="PATH",
                    help="session file (MCAP); default sessions/<UTC time>_<scheme>.mcap")
-    p.add_argument("--force", action="store_true", help="with --out: overwrite an existing session file")
+    p.add_argument("--force", action="store_true",
+                   help="with --out: overwrite an existing session file (rig experiment rewrites its own "
+                        "sessions/ on every run)")
     p.add_argument("--no-log", action="store_true", help="do not log the session")
     p.add_argument("--quiet", action="store_true", help="no live status line")
 

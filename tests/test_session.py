@@ -133,6 +133,22 @@ def test_every_channel_decodes_through_the_schema_in_the_file(session) -> None:
     assert json.loads(events[-1].data)["reason"] == "completed"
 
 
+def test_the_mcap_library_validates_the_chunk_and_data_section_crcs(session) -> None:
+    """An independent check of the CRCs rig writes (DataEnd's was 0 before format 2)."""
+    import io
+    from mcap.records import DataEnd, Footer
+    from mcap.stream_reader import CRCValidationError, StreamReader
+    path = session[0]
+    with open(path, "rb") as f:
+        records = list(StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=True).records)
+    assert next(r for r in records if isinstance(r, DataEnd)).data_section_crc != 0
+    assert next(r for r in records if isinstance(r, Footer)).summary_crc != 0
+    damaged = bytearray(path.read_bytes())
+    damaged[500] ^= 1                                  # inside the metadata: no chunk CRC covers it
+    with pytest.raises(CRCValidationError, match="DataEnd"):
+        list(StreamReader(io.BytesIO(bytes(damaged)), skip_magic=False, validate_crcs=True).records)
+
+
 def test_log_times_are_monotonic_and_causal(session) -> None:
     """Lockstep: every channel's log times never decrease and are the simulated timeline; a
     SYNC's encoder answer is stamped neither before the SYNC in log time nor in bus time."""

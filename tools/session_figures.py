@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import io
+import math
 import os
 import statistics
 import subprocess
@@ -79,7 +80,8 @@ def bench_config(duration: float, tolerant: bool):
         # distribution is measured (the safety stops would end it at the first long stall)
         loop["max_missed_in_row"] = 10 ** 9
         cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, master_timeout_ms=1e9))
-        return cfg.replace(loop=loop, safety={"angle_limit": 1e9}), {"loop": loop, "safety": {"angle_limit": 1e9}}
+        safety = {"angle_limit": math.pi}          # the widest the config allows
+        return cfg.replace(loop=loop, safety=safety), {"loop": loop, "safety": safety}
     return cfg.replace(loop=loop), {"loop": loop}
 
 

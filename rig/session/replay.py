@@ -22,6 +22,7 @@ import numpy as np
 
 from rig.sim_device.plant import PendulumParams
 
+from ..control_law import hold_prediction
 from ..config import CONFIG_FILES, RigConfig, SensingSection, load_config
 from ..records import TICK_FIELDS
 from ..sensing import SCHEMES, SensingConfig, StateSensing, make_sensing
@@ -71,17 +72,27 @@ def session_config(session: Session) -> tuple[RigConfig, dict]:
     """The RigConfig a session ran with, rebuilt from its config attachments and overrides."""
     with tempfile.TemporaryDirectory(prefix="rig-session-config-") as d:
         for name in CONFIG_FILES:
-            data = session.attachments.get(f"configs/{name}")
-            if data is None:
+            if f"configs/{name}" not in session.attachments:
                 raise SessionError(f"{session.path}: no configs/{name} attachment")
-            (Path(d) / name).write_bytes(data)
+        for key, data in session.attachments.items():      # the four, and a profile's own file
+            name = key.removeprefix("configs/")
+            if key.startswith("configs/") and name and "/" not in name and not name.startswith("."):
+                (Path(d) / name).write_bytes(data)
         cfg = load_config(d)
     overrides = json.loads(session.meta.get("overrides", "{}"))
     cfg = cfg.replace(**overrides) if overrides else cfg
-    if json.loads(S.to_json(cfg.resolved())) != session.config:
+    if not _reproduces(session.config, json.loads(S.to_json(cfg.resolved()))):
         raise SessionError(f"{session.path}: its config attachments and overrides do not reproduce the "
                            f"logged resolved config")
     return cfg, overrides
+
+
+def _reproduces(logged: object, now: object) -> bool:
+    """Every logged value is what the attachments give now. Fields added since the session was
+    written (absent from its log) take their defaults, since its files could not set them."""
+    if isinstance(logged, dict) and isinstance(now, dict):
+        return all(k in now and _reproduces(v, now[k]) for k, v in logged.items())
+    return logged == now
 
 
 @dataclass
@@ -155,13 +166,13 @@ def rerun(session: Session, out: Path | None = None) -> tuple[Session, Compariso
 # -- offline sensing --
 
 def loop_input(theta_raw: np.ndarray) -> np.ndarray:
-    """The angle the loop fed its sensing stage: a missing sample (NaN) is replaced the way
-    rig/loop.py does (extrapolate the last two, 2·x[k−1] − x[k−2]; the last one; 0 at the start)."""
+    """The angle the loop fed its sensing stage: a missing sample (NaN) is replaced by the loop's
+    own rule (:func:`rig.control_law.hold_prediction`)."""
     out = np.empty_like(theta_raw)
     prev = last = math.nan
     for k, x in enumerate(theta_raw.tolist()):
         if x != x:
-            x = 0.0 if last != last else last if prev != prev else 2.0 * last - prev
+            x = hold_prediction(last, prev)
         out[k] = x
         prev, last = last, x
     return out

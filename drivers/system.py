@@ -46,6 +46,9 @@ class Sample:
     valid: bool = False          # received, and the encoder flags the position valid
     timestamp: float = 0.0       # reception time of the answer (bus timestamp), s
     late: int = 0                # answers to earlier ticks seen during this read (counted stale)
+    sync_lateness: float = 0.0   # kernel SYNC: its reception − (first reception + k·T), s
+    sync_time: float = 0.0       # kernel SYNC: its kernel receive timestamp (time.time() base), s
+    sync_clock: float = 0.0      # kernel SYNC: time.perf_counter() when the rig received it, s
 
 
 @dataclass(slots=True)
@@ -84,6 +87,8 @@ class SystemTiming:
     lockstep: bool                # simulated clock: wait as long as it takes (lockstep_timeout)
     answer_timeout: float         # s after the trigger to wait for the encoder answer
     startup_timeout: float        # s for boot-up and enable at bring-up
+    kernel_sync: bool = False     # SYNC sent by the kernel (SocketCAN BCM); read() waits for its reception
+    n_ticks: int = 0              # ticks in the run (preallocation)
 
 
 class SystemObserver(Protocol):

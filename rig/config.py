@@ -43,6 +43,9 @@ class LoopConfig:
     overrun_budget: int | None = None  # overruns (command after the next tick's start) tolerated; None: no limit
     realtime_priority: int = 0       # SCHED_FIFO priority for the run (0: normal scheduling)
     cpu: int | None = None           # pin the run to this CPU (None: let the OS choose)
+    # python: the loop sends each SYNC on its own schedule | kernel: SocketCAN's broadcast manager
+    # sends them (a 240-frame sequence, one per period) and the loop paces itself on their reception
+    sync_source: Literal["python", "kernel"] = "python"
 
     def validate(self) -> None:
         if not 1e-5 <= self.period <= 0.1:
@@ -67,6 +70,9 @@ class LoopConfig:
             raise ValueError("realtime_priority: must be 0..99")
         if self.cpu is not None and self.cpu < 0:
             raise ValueError("cpu: must not be negative")
+        if self.sync_source == "kernel" and self.clock == "sim":
+            raise ValueError("sync_source: kernel SYNC is timed by the kernel's clock; lockstep (clock sim) "
+                             "needs the loop's own SYNC (sync_source: python)")
 
 
 @dataclass(frozen=True)

@@ -17,4 +17,5 @@ def make_system(cfg: RigConfig, bus: can.BusABC, timing: SystemTiming, observer:
 
 def rig_filters(cfg: RigConfig) -> list[dict]:
     """Kernel receive filters for the frames the rig consumes under the run's profile."""
-    return load_profile(cfg.hardware).rig_filters(cfg.hardware_config)
+    return load_profile(cfg.hardware).rig_filters(cfg.hardware_config,
+                                                  kernel_sync=cfg.control.loop.sync_source == "kernel")

@@ -57,6 +57,7 @@ class RunResult:
     shutdown_ok: bool = True
     realtime: str = ""             # what the OS granted for the run (rig.realtime), if set up
     hardware: dict[str, Any] = field(default_factory=dict)   # what the profile found at bring-up
+    sync_stamps: Any = None        # kernel SYNC: each tick's SYNC kernel receive time (s), else None
 
 
 class _Observer:
@@ -94,12 +95,16 @@ class ControlLoop:
         lockstep = c.loop.clock == "sim"
         timing = SystemTiming(period=self.period, lockstep=lockstep,
                               answer_timeout=c.loop.lockstep_timeout if lockstep else c.loop.encoder_timeout,
-                              startup_timeout=c.loop.startup_timeout)
+                              startup_timeout=c.loop.startup_timeout,
+                              kernel_sync=c.loop.sync_source == "kernel", n_ticks=self.n_ticks)
         observer = _Observer(self.recorder)
         self.system: SystemInterface = make_system(cfg, bus, timing, observer, self.counters)
         self.safety = SafetyChecks(cfg, self.counters, self.recorder.v_a, self.system.command_unit)
         observer.drive_check = self.safety.drive
-        self.pacer = RealTimePacer(self.period, c.loop.spin_us) if not lockstep else LockstepPacer(self.period)
+        # kernel SYNC: the system's read waits for the SYNC the kernel sends; no schedule of our own
+        self.kernel_sync = timing.kernel_sync
+        self.pacer = LockstepPacer(self.period) if lockstep or self.kernel_sync else \
+            RealTimePacer(self.period, c.loop.spin_us)
         self.k = 0                       # current tick, read by the status thread
         self.last_error = float("nan")   # read by the status thread
 
@@ -143,9 +148,11 @@ class ControlLoop:
         if not ok:
             self.event("stop_failed", error=shutdown)
         self.event("stop", reason=reason, shutdown=shutdown)
+        stamps = getattr(self.system, "sync_stamps", None)
         return RunResult(self.records, self.counters, reason, code, self.scheme, c.loop.clock, self.period,
                          time.perf_counter() - wall0, self.events, shutdown, ok,
-                         hardware=self.system.describe())
+                         hardware=self.system.describe(),
+                         sync_stamps=None if stamps is None else stamps[:self.counters.ticks])
 
     def _loop(self) -> None:
         T = self.period
@@ -158,6 +165,7 @@ class ControlLoop:
             rec.v_d, rec.v_a, rec.lateness, rec.latency, rec.missed, rec.cpu)
         alim = safety.angle_limit
         model_based = law.observer is not None
+        kernel_sync = self.kernel_sync
         clock = time.perf_counter
         pacer.start()
         for k in range(self.n_ticks):
@@ -170,6 +178,8 @@ class ControlLoop:
             t_sync = clock()
             sample = system.read(k)           # read: SYNC k and its encoder answer
             t_sample = clock()
+            if kernel_sync:                   # tick start = the kernel SYNC's reception
+                lateness, t_sync = sample.sync_lateness, sample.sync_clock
             th_d = law.reference(k)
             try:
                 ok = safety.sample(k, sample)

@@ -22,6 +22,10 @@ EMBEDDED = "embedded"                 # simulated device inline on an in-process
 EMBEDDED_THREAD = "embedded:virtual"  # simulated device in a thread on python-can's virtual bus
 
 
+KERNEL_SYNC_NEEDS_SOCKETCAN = ("loop.sync_source: kernel needs a SocketCAN interface (vcan0, can0): the kernel's "
+                               "broadcast manager sends the SYNC; embedded and other buses use sync_source: python")
+
+
 def needs_device_thread(cfg: RigConfig) -> bool:
     """Real clock with encoder latency/jitter injected: the delayed answers need the device's timer."""
     f = cfg.sim.faults
@@ -38,6 +42,9 @@ def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
     device has not (it acts only when a frame arrives): then, or with 'embedded:virtual', the
     device runs in its own thread on python-can's virtual bus.
     """
+    kernel_sync = cfg.control.loop.sync_source == "kernel"
+    if kernel_sync and iface in (None, EMBEDDED, EMBEDDED_THREAD):
+        raise BusOpenError(KERNEL_SYNC_NEEDS_SOCKETCAN)
     if iface in (None, EMBEDDED) and not needs_device_thread(cfg):
         wire = InProcessWire("rig-embedded", closed=True)
         bus = wire.bus(can_filters=rig_filters(cfg))
@@ -63,6 +70,9 @@ def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
             sim_bus.shutdown()
     else:
         bus = open_bus(iface, can_filters=rig_filters(cfg), bitrate=load_profile(cfg.hardware).bitrate(cfg.hardware_config))
+        if kernel_sync and type(bus).__name__ != "SocketcanBus":
+            bus.shutdown()
+            raise BusOpenError(KERNEL_SYNC_NEEDS_SOCKETCAN)
         try:
             yield bus
         finally:

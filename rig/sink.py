@@ -51,5 +51,9 @@ class TappedBus:
             self.sink.frame(msg, False)
         return msg
 
+    def send_periodic(self, msgs, period: float, *args, **kwargs):
+        # frames the bus sends itself (kernel SYNC) come back through recv and are logged there
+        return self.bus.send_periodic(msgs, period, *args, **kwargs)
+
     def shutdown(self) -> None:
         self.bus.shutdown()

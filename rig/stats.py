@@ -37,6 +37,27 @@ def overrun(lateness, latency, period: float):
     return lateness + latency - period
 
 
+@dataclass(frozen=True)
+class SyncJitter:
+    mean_us: float            # mean period between SYNCs as received
+    p50_us: float             # |period − T| percentiles
+    p99_us: float
+    max_us: float
+    periods: int
+
+
+def sync_period_jitter(stamps: np.ndarray, period: float) -> SyncJitter | None:
+    """The SYNC period as seen on the bus, from the SYNCs' receive timestamps (kernel SYNC)."""
+    s = np.asarray(stamps, dtype=float)
+    s = s[np.isfinite(s)]
+    if len(s) < 3:
+        return None
+    d = np.diff(s)
+    dev = np.abs(d - period) * 1e6
+    return SyncJitter(float(d.mean() * 1e6), float(np.percentile(dev, 50)), float(np.percentile(dev, 99)),
+                      float(dev.max()), int(len(d)))
+
+
 def steady_state_slice(t: np.ndarray, settle_time: float, frequency: float, period: float) -> slice:
     """Indices of the last whole reference cycles after settle_time (empty if none fit)."""
     n = len(t)

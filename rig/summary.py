@@ -5,7 +5,7 @@ import numpy as np
 
 from .config import RigConfig
 from .loop import RunResult
-from .stats import error_stats, steady_state_slice, timing_stats
+from .stats import error_stats, steady_state_slice, timing_stats, sync_period_jitter
 
 
 def format_summary(result: RunResult, cfg: RigConfig) -> str:
@@ -37,6 +37,11 @@ def format_summary(result: RunResult, cfg: RigConfig) -> str:
         lines.append(f"timing: period jitter p50 {ts.lateness_p50_us:.1f} µs, p99 {ts.lateness_p99_us:.1f} µs, "
                      f"max {ts.lateness_max_us:.1f} µs | SYNC→command p50 {ts.latency_p50_us:.1f} µs, "
                      f"p99 {ts.latency_p99_us:.1f} µs, max {ts.latency_max_us:.1f} µs")
+        sj = sync_period_jitter(result.sync_stamps, result.period) if result.sync_stamps is not None else None
+        if sj is not None:
+            lines.append(f"kernel SYNC on the bus (receive timestamps): period {sj.mean_us:.1f} µs mean, "
+                         f"|period − T| p50 {sj.p50_us:.1f} µs, p99 {sj.p99_us:.1f} µs, max {sj.max_us:.1f} µs "
+                         f"over {sj.periods} periods")
         if result.realtime:
             lines.append(f"real-time aids: {result.realtime}")
     elif ts is not None:

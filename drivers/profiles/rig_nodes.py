@@ -7,11 +7,13 @@ configured over SDO: bring-up is NMT reset communication, both boot-ups, NMT sta
 from __future__ import annotations
 
 import functools
+import math
 import time
 from pathlib import Path
 from typing import Any
 
 import can
+import numpy as np
 
 from ..amplifier import AmplifierDriver
 from ..bus import bus_error_text, id_filters
@@ -38,10 +40,11 @@ def load_config(path: Path | str) -> CanLayout:
     return load_layout(path)
 
 
-def rig_filters(layout: CanLayout) -> list[dict]:
-    """Kernel filters for the frames the rig consumes."""
-    return id_filters(layout.ids("encoder_position", "encoder_emcy", "encoder_heartbeat",
-                                 "amplifier_status", "amplifier_emcy", "amplifier_heartbeat", "sim_truth"))
+def rig_filters(layout: CanLayout, kernel_sync: bool = False) -> list[dict]:
+    """Kernel filters for the frames the rig consumes (with kernel SYNC, the SYNC itself)."""
+    names = ["encoder_position", "encoder_emcy", "encoder_heartbeat", "amplifier_status", "amplifier_emcy",
+             "amplifier_heartbeat", "sim_truth"] + (["sync"] if kernel_sync else [])
+    return id_filters(layout.ids(*names))
 
 
 def bitrate(layout: CanLayout) -> int:
@@ -80,6 +83,10 @@ class System(SystemInterface):
         self.status_seen = -1            # tick of the last amplifier status received
         self._counter = 0                # SYNC counter of the current tick
         self._hb_every = max(1, round(layout.spec.heartbeat_period_ms / 1000.0 / timing.period))
+        self._sync_id = layout.sync.cob_id
+        self._sync_task = None
+        self._first_sync = math.nan
+        self.sync_stamps = np.full(timing.n_ticks, np.nan) if timing.kernel_sync else None
         self._dispatch = {layout.codecs[name].cob_id: (name, layout.codecs[name].dlc, handler) for name, handler in (
             ("amplifier_status", self._on_amp_status),
             ("amplifier_emcy", functools.partial(self._on_emcy, "amplifier")),
@@ -123,10 +130,18 @@ class System(SystemInterface):
         self.master.heartbeat(STATE_OPERATIONAL)
         self.master.nmt(NMT_START, 0)
         self.amp.enable(0.0)
+        if self.timing.kernel_sync:
+            self._sync_task = self.master.start_kernel_sync(self.timing.period)
 
     def deactivate(self) -> tuple[bool, str]:
         """Amplifier off, NMT stop, stopped heartbeat; each step tried even if one before failed."""
         failed = []
+        if self._sync_task is not None:
+            try:
+                self._sync_task.stop()          # the producer first: a lost disable then trips the watchdog
+            except (can.CanError, OSError) as exc:
+                failed.append(f"kernel SYNC not stopped ({bus_error_text(exc)})")
+            self._sync_task = None
         for attempt in range(DISABLE_ATTEMPTS):
             try:
                 self.amp.disable()
@@ -156,7 +171,7 @@ class System(SystemInterface):
 
     def read(self, k: int) -> Sample:
         """SYNC k (and the master heartbeat when due), then this SYNC's encoder answer."""
-        counter = self._counter = self.master.sync()
+        counter = self._counter = self.master.sync() if self._sync_task is None else self._kernel_sync(k)
         self._status_tick = k
         if k % self._hb_every == 0 and k:
             self.master.heartbeat(STATE_OPERATIONAL)
@@ -166,7 +181,7 @@ class System(SystemInterface):
         lockstep = timing.lockstep
         clock, recv, enc_id, dlc, unpack = time.perf_counter, self.bus.recv, self._enc_id, self._enc_dlc, \
             self._enc_unpack
-        deadline = clock() + timing.answer_timeout
+        deadline = (clock() if self._sync_task is None else s.sync_clock) + timing.answer_timeout
         while True:
             remaining = deadline - clock()
             if remaining <= 0.0 and not lockstep:
@@ -200,6 +215,30 @@ class System(SystemInterface):
     def write(self, command: float) -> None:
         self.amp.send(command)
 
+    def _kernel_sync(self, k: int) -> int:
+        """Wait for the kernel's next SYNC (the loop paces itself on it); its counter."""
+        recv, clock, s = self.bus.recv, time.perf_counter, self.sample
+        deadline = clock() + (self.timing.startup_timeout if k == 0 else 20.0 * self.timing.period)
+        while True:
+            remaining = deadline - clock()
+            msg = recv(remaining) if remaining > 0.0 else None
+            if msg is None:
+                raise HardwareFault(f"kernel SYNC not received for {self.timing.startup_timeout if k == 0 else 20} "
+                                    f"{'s' if k == 0 else 'periods'}: is the interface a SocketCAN one, and up?")
+            if msg.arbitration_id == self._sync_id and not (msg.is_error_frame or msg.is_remote_frame
+                                                           or msg.is_extended_id) and len(msg.data) == 1:
+                break
+            self._leftover(msg)
+        s.sync_clock = clock()
+        t = s.sync_time = msg.timestamp
+        if k == 0:
+            self._first_sync = t
+        s.sync_lateness = t - (self._first_sync + k * self.timing.period)
+        if k < len(self.sync_stamps):
+            self.sync_stamps[k] = t
+        self.master.counter = msg.data[0]
+        return msg.data[0]
+
     def finish(self) -> None:
         """The device sends the amplifier status last, so in lockstep wait for the last tick's
         (another process may be slow); then take whatever else is queued."""
@@ -215,7 +254,8 @@ class System(SystemInterface):
         self.poll()
 
     def describe(self) -> dict[str, Any]:
-        return {"profile": self.name, "layout": self.layout.source}
+        return {"profile": self.name, "layout": self.layout.source,
+                "sync_source": "kernel" if self.timing.kernel_sync else "python"}
 
     # -- frames --
     def _position(self, msg: can.Message):

@@ -110,7 +110,8 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
             sink.attach(loop.records)
         with StopSignals(loop), RealtimeSetup(lc.realtime_priority if lc.clock == "real" else 0, lc.cpu) as rt:
             print(f"rig run: sensing {loop.scheme}, clock {lc.clock}, {lc.duration:g} s on "
-                  f"{iface or 'the embedded simulated device'}; Ctrl-C stops safely", file=sys.stderr, flush=True)
+                  f"{iface or 'the embedded simulated device'} (hardware {cfg.hardware}); Ctrl-C stops safely",
+                  file=sys.stderr, flush=True)
             if quiet:
                 result = loop.run()
             else:

@@ -24,6 +24,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import can
+import yaml
 import pytest
 
 from rig.drivers.amplifier import AmplifierDriver
@@ -430,3 +431,42 @@ def test_kernel_error_frames_reach_the_rig_decoded_and_bus_off_stops_it(tmp_path
     assert "CAN error frames 3: error-passive 2, counters 1, bus-off 1" in out, out
     assert "  last: bus-off" in out, out
     assert dev.stop() == 0, dev.output
+
+
+def test_kernel_sync_paces_the_loop_from_the_broadcast_manager(tmp_path, sim_device) -> None:
+    """loop.sync_source: kernel — SocketCAN's BCM sends the 1..240 SYNC sequence, the rig paces
+    itself on the SYNCs it receives and reports their period as seen on the bus."""
+    config = _realtime_config(tmp_path, master_timeout_ms=2000.0)
+    control = config / "control.yaml"
+    data = yaml.safe_load(control.read_text())
+    data["loop"]["sync_source"] = "kernel"
+    control.write_text(yaml.safe_dump(data, sort_keys=False))
+    dev = sim_device(IFACE, "real", config)
+    mon = open_bus(IFACE, can_filters=_ids(load_config(config), "sync"))
+    rig = ForkedRig(["run", "--iface", IFACE, "--clock", "real", "--duration", "3", "--config", str(config),
+                     "--quiet"], tmp_path)
+    try:
+        assert rig.wait() == 0, rig.stdout + rig.stderr
+        out = rig.stdout
+        print(out)
+        assert "clock real, 300 ticks (3.000 s of 3.000 s)" in out and "completed" in out, out
+        m = re.search(r"kernel SYNC on the bus \(receive timestamps\): period ([0-9.]+) µs mean", out)
+        assert m, out
+        assert abs(float(m.group(1)) - RT_PERIOD * 1e6) < 0.05 * RT_PERIOD * 1e6, out
+        counters = [msg.data[0] for msg in iter(lambda: mon.recv(0.0), None)]
+        # the BCM's counter sequence, as CANopen's SYNC counter runs: each next one is +1 (mod 240)
+        assert len(counters) >= 290
+        assert all(b == a % 240 + 1 for a, b in zip(counters, counters[1:])), counters[:20]
+    finally:
+        mon.shutdown()
+    assert dev.stop() == 0, dev.output
+
+
+def test_kernel_sync_is_refused_on_a_non_socketcan_bus_and_in_lockstep(tmp_path) -> None:
+    config = config_dir_copy(tmp_path, control={"loop": {"sync_source": "kernel"}})
+    r = subprocess.run([sys.executable, "-m", "rig.cli", "run", "--iface", "virtual:x", "--clock", "real",
+                        "--duration", "1", "--config", str(config), "--no-log"], capture_output=True, text=True)
+    assert r.returncode == 1 and "needs a SocketCAN interface" in r.stderr, r.stderr
+    r = subprocess.run([sys.executable, "-m", "rig.cli", "run", "--clock", "sim", "--duration", "1",
+                        "--config", str(config), "--no-log"], capture_output=True, text=True)
+    assert r.returncode == 2 and "sync_source" in r.stderr, r.stderr

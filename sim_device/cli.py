@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    print(f"sim-device: serving {name} on {iface} (clock {args.clock}); Ctrl-C stops", file=sys.stderr, flush=True)
+    print(f"sim-device: serving on {iface} (hardware {name}, clock {args.clock}); Ctrl-C stops", file=sys.stderr, flush=True)
     try:
         runner.run()
     finally:

@@ -24,6 +24,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_run_arguments(p)
     p.add_argument("--out", type=Path, default=None, metavar="PATH",
                    help="session file (MCAP); default sessions/<UTC time>_<scheme>.mcap")
+    p.add_argument("--force", action="store_true",
+                   help="with --out: overwrite an existing session file (rig experiment rewrites its own "
+                        "sessions/ on every run)")
     p.add_argument("--no-log", action="store_true", help="do not log the session")
     p.add_argument("--quiet", action="store_true", help="no live status line")
 
@@ -120,7 +123,8 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
             sink.attach(loop.records)
         with StopSignals(loop), RealtimeSetup(lc.realtime_priority if lc.clock == "real" else 0, lc.cpu) as rt:
             print(f"rig run: sensing {loop.scheme}, clock {lc.clock}, {lc.duration:g} s on "
-                  f"{iface or 'the embedded simulated device'}; Ctrl-C stops safely", file=sys.stderr, flush=True)
+                  f"{iface or 'the embedded simulated device'} (hardware {cfg.hardware}); Ctrl-C stops safely",
+                  file=sys.stderr, flush=True)
             if quiet:
                 result = loop.run()
             else:
@@ -132,11 +136,16 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     return result
 
 
-def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict) -> "SessionWriter":
+def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict,
+                 force: bool = True) -> "SessionWriter":
     """The session writer; call it inside ``deferred_signals()`` and bind the result in the same
-    statement, so that a signal cannot leave an open writer nobody closes."""
+    statement, so that a signal cannot leave an open writer nobody closes. ``force`` False: an
+    existing file is refused (rig run --out); rig experiment passes True (it decides itself which
+    sessions to run again)."""
     from ..cli import UserError
     from ..session.writer import SessionWriter, default_session_path
+    if path is not None and not force and path.exists():
+        raise UserError(f"{path}: exists; a session is never overwritten silently (--force overwrites it)")
     path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
     try:
         return SessionWriter(path, cfg, iface=iface, overrides=overrides)
@@ -175,7 +184,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         if not args.no_log:
             with deferred_signals():
-                writer = open_session(cfg, args.out, args.iface, cli_overrides(args))
+                writer = open_session(cfg, args.out, args.iface, cli_overrides(args), args.force)
         result = execute(cfg, args.iface, args.quiet, writer)
     finally:
         session_line = close_session(writer) if writer is not None else None

@@ -244,7 +244,16 @@ class SecondOrderLowPass:
         if not (damping > 0.0 and math.isfinite(damping)):
             raise ValueError(f"filter_damping must be > 0, got {damping!r}")
         self.damping = damping
-        self.b, self.a = lowpass2_coefficients(self.period, self.cutoff_hz, damping)
+        # scipy's design, as every session so far was run with: the closed form above agrees to
+        # ~1e-16, but replay --rerun of a logged session must reproduce it bit for bit
+        from scipy import signal          # lazy: a config check must not pay scipy's import
+        fs = 1.0 / self.period
+        wa = 2.0 * fs * math.tan(math.pi * self.cutoff_hz * self.period)
+        b, a = signal.bilinear([wa * wa], [1.0, 2.0 * damping * wa, wa * wa], fs=fs)
+        b = np.asarray(b, dtype=float) / a[0]
+        a = np.asarray(a, dtype=float) / a[0]
+        self.b: tuple[float, float, float] = (float(b[0]), float(b[1]), float(b[2]))
+        self.a: tuple[float, float, float] = (1.0, float(a[1]), float(a[2]))
         self._b0, self._b1, self._b2 = self.b
         self._a1, self._a2 = self.a[1], self.a[2]
         self._dc_gain = sum(self.b) / sum(self.a)
@@ -454,7 +463,14 @@ class VelocityEstimator:
         self.source = cfg.source
         self._on_error = cfg.source == "error"
         # v[k] = -a1 v[k-1] + b0 x[k] + b1 x[k-1], with b1 = -b0 (pure derivative numerator)
-        self.b, self.a = derivative_coefficients(self.period, self.cutoff_hz)
+        from scipy import signal          # lazy, and scipy's design for bit-identical reruns (see above)
+        fs = 1.0 / self.period
+        wa = 2.0 * fs * math.tan(math.pi * self.cutoff_hz * self.period)
+        b, a = signal.bilinear([wa, 0.0], [1.0, wa], fs=fs)
+        b = np.asarray(b, dtype=float) / a[0]
+        a = np.asarray(a, dtype=float) / a[0]
+        self.b: tuple[float, float] = (float(b[0]), float(b[1]))
+        self.a: tuple[float, float] = (1.0, float(a[1]))
         self._b0 = self.b[0]
         self._a1 = self.a[1]
         self._x_prev = 0.0

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Callable, Protocol
 
 import can
 
@@ -114,6 +114,8 @@ class SystemInterface(ABC):
         self.fault: HardwareFault | None = None
         #: command units the drive takes, for the safety checks' messages ("V" or "V-equivalent")
         self.command_unit = "V"
+        #: called between the slices of every bring-up wait: raises to abort it (a stop request)
+        self.check_abort: Callable[[], None] = lambda: None
 
     def raise_fault(self, reason: str) -> None:
         """Record the first reported fault; the loop stops at the next tick boundary."""

@@ -101,6 +101,7 @@ class ControlLoop:
         self.system: SystemInterface = make_system(cfg, bus, timing, observer, self.counters)
         self.safety = SafetyChecks(cfg, self.counters, self.recorder.v_a, self.system.command_unit)
         observer.drive_check = self.safety.drive
+        self.system.check_abort = self._raise_pending
         # kernel SYNC: the system's read waits for the SYNC the kernel sends; no schedule of our own
         self.kernel_sync = timing.kernel_sync
         self.pacer = LockstepPacer(self.period) if lockstep or self.kernel_sync else \

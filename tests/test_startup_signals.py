@@ -120,3 +120,22 @@ def test_deferred_signal_is_delivered_after_the_block() -> None:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_during_the_boot_up_wait_stops_at_once(tmp_path, sig: int, code: int) -> None:
+    """No device on the bus and a long startup_timeout: the boot-up wait looks at the stop
+    request every 50 ms, so the run ends with 128 + signal, not after the timeout with 'no boot-up'."""
+    from tests.helpers import config_dir_copy
+    config = config_dir_copy(tmp_path, control={"loop": {"startup_timeout": 60.0}})
+    proc = subprocess.Popen([sys.executable, "-m", "rig.cli", "run", "--iface", "virtual:nobody-here",
+                             "--clock", "sim", "--duration", "1", "--no-log", "--quiet", "--config", str(config)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    line = proc.stderr.readline()            # the start line: the loop is past start-up, waiting for boot-up
+    assert line.startswith("rig run: "), line + proc.stderr.read()
+    t0 = time.monotonic()
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=50)
+    assert proc.returncode == code, err
+    assert time.monotonic() - t0 < 30, "waited out the startup timeout"
+    assert "no boot-up" not in out + err and "Traceback" not in err, out + err

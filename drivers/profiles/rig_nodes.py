@@ -28,7 +28,8 @@ from ..system import FrameStats, HardwareFault, Sample, SystemInterface, SystemO
 
 CONFIG_FILE = "can.yaml"
 DISABLE_ATTEMPTS, DISABLE_RETRY_S = 3, 0.005   # the amplifier-off command is retried on a bus error
-CAN_ERROR_EVENTS_PER_KIND = 20   # log this many error-frame events per kind, count the rest
+CAN_ERROR_EVENTS_PER_KIND = 20
+BRING_UP_SLICE_S = 0.05   # a bring-up wait looks at stop requests (signals) this often   # log this many error-frame events per kind, count the rest
 # statusword bits this layout defines (docs/protocol.md); any other bit set marks the frame malformed
 SW_DEFINED = SW_READY | SW_OPERATION_ENABLED | SW_FAULT | SW_WARNING | SW_VOLTAGE_LIMIT
 ENC_RESERVED = 0xFF & ~(ENC_READY | ENC_FAULT | ENC_INVALID)
@@ -112,8 +113,11 @@ class System(SystemInterface):
         self.master.nmt(NMT_RESET_COMM, 0)
         deadline = time.perf_counter() + timeout
         while pending:
+            self.check_abort()
             remaining = deadline - time.perf_counter()
-            msg = self.bus.recv(remaining) if remaining > 0.0 else None
+            msg = self.bus.recv(min(remaining, BRING_UP_SLICE_S)) if remaining > 0.0 else None
+            if msg is None and deadline - time.perf_counter() > 0.0:
+                continue
             if msg is None:
                 missing = ", ".join(f"{name} (node 0x{node:02X})" for name, node in pending.values())
                 raise HardwareFault(f"no boot-up from {missing} within loop.startup_timeout {timeout:g} s "
@@ -170,7 +174,12 @@ class System(SystemInterface):
             msg = recv(0.0)
 
     def read(self, k: int) -> Sample:
-        """SYNC k (and the master heartbeat when due), then this SYNC's encoder answer."""
+        """SYNC k (and the master heartbeat when due), then this SYNC's encoder answer.
+
+        Lockstep: the previous SYNC's status is waited for first when the drive has been
+        reporting, so each status is credited to its own SYNC however slow the device is."""
+        if self.timing.lockstep and self.status_seen == self._status_tick - 1 >= 0:
+            self._await_status()
         counter = self._counter = self.master.sync() if self._sync_task is None else self._kernel_sync(k)
         self._status_tick = k
         if k % self._hb_every == 0 and k:
@@ -243,15 +252,18 @@ class System(SystemInterface):
         """The device sends the amplifier status last, so in lockstep wait for the last tick's
         (another process may be slow); then take whatever else is queued."""
         if self.timing.lockstep:
-            clock, recv = time.perf_counter, self.bus.recv
-            deadline = clock() + self.timing.answer_timeout
-            while self.status_seen != self._status_tick:
-                remaining = deadline - clock()
-                msg = recv(remaining) if remaining > 0.0 else None
-                if msg is None:
-                    break
-                self._leftover(msg)
+            self._await_status()
         self.poll()
+
+    def _await_status(self) -> None:
+        clock, recv = time.perf_counter, self.bus.recv
+        deadline = clock() + self.timing.answer_timeout
+        while self.status_seen != self._status_tick:
+            remaining = deadline - clock()
+            msg = recv(remaining) if remaining > 0.0 else None
+            if msg is None:
+                break
+            self._leftover(msg)
 
     def describe(self) -> dict[str, Any]:
         return {"profile": self.name, "layout": self.layout.source,

@@ -41,8 +41,12 @@ class SimConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)   # fault injection (sim_device/faults.py)
 
     def validate(self) -> None:
-        if not self.voltage_limit > 0:
-            raise ValueError("voltage_limit: must be positive")
+        if not 0 < self.voltage_limit <= 1000:
+            raise ValueError("voltage_limit: must be in (0, 1000] V")
+        if not abs(self.initial_angle) <= math.pi:
+            raise ValueError("initial_angle: must be within ±pi rad of the hanging equilibrium")
+        if not abs(self.initial_velocity) <= 100:
+            raise ValueError("initial_velocity: must be within ±100 rad/s")
         if self.master_timeout_ms is not None and not 0 < self.master_timeout_ms <= 10_000:
             raise ValueError("master_timeout_ms: must be in (0, 10000] ms")
 
@@ -124,6 +128,8 @@ class SimDevice:
         self._enc_codec, self._amp_codec, self._truth_codec = layout.encoder_position, \
             layout.amplifier_status, layout.sim_truth
         self._emcy_codec = layout.amplifier_emcy
+        # raw counts per A and per V of the status frame: can.yaml's scales (1 mA/bit, 1 mV/bit by default)
+        self._per_amp, self._per_volt = 1.0 / layout.amplifier_status.scales[1], 1.0 / layout.amplifier_status.scales[2]
         c = layout.codecs
         # the SYNC path reads these directly (it runs for every tick)
         self._sim = clock == "sim"
@@ -235,8 +241,8 @@ class SimDevice:
                 sw |= SW_FAULT
             if applied != self.voltage_cmd and enabled and not fault:
                 sw |= SW_VOLTAGE_LIMIT
-            i_raw = round((applied - self._Kb * self.omega) / self._Ra * 1000.0)   # params.current, _sat16 inline
-            v_raw = round(applied * 1000.0)
+            i_raw = round((applied - self._Kb * self.omega) / self._Ra * self._per_amp)   # params.current, _sat16 inline
+            v_raw = round(applied * self._per_volt)
             self._amp_pack(self._amp_data, 0, sw, 32767 if i_raw > 32767 else -32768 if i_raw < -32768 else i_raw,
                            32767 if v_raw > 32767 else -32768 if v_raw < -32768 else v_raw)
             send(self._amp_msg)

@@ -11,7 +11,8 @@ from ..config import load_config
 from ..loop import EXIT_INTERRUPTED, EXIT_OK
 from ..session.experiment import config_dir, load_experiment, session_path
 from ..stats import error_stats, steady_state_slice
-from .common import add_hardware_argument
+from ..startup import deferred_signals
+from .common import add_hardware_argument, add_stability_argument, check_stable
 from .run import close_session, execute, open_session
 
 
@@ -25,6 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="override the file's output directory")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     add_hardware_argument(p)
+    add_stability_argument(p)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -42,10 +44,8 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(f"command line: {exc}") from None
     base = load_config(config_dir(exp, args.experiment))
-    paths: list[Path] = []
-    code = EXIT_OK
-    n = len(exp.schemes)
-    for i, scheme in enumerate(exp.schemes, start=1):
+    configs = []
+    for scheme in exp.schemes:            # every scheme's loop is checked before the first run starts
         overrides = {"loop": {"clock": exp.resolved_clock(), "duration": exp.duration}, "sensing": {"scheme": scheme}}
         if args.hardware:
             overrides["hardware"] = args.hardware
@@ -53,8 +53,15 @@ def main(args: argparse.Namespace) -> int:
             cfg = base.replace(**overrides)
         except ValueError as exc:
             raise UserError(f"command line: {exc}") from None
+        check_stable(cfg, args)
+        configs.append((scheme, overrides, cfg))
+    paths: list[Path] = []
+    code = EXIT_OK
+    n = len(exp.schemes)
+    for i, (scheme, overrides, cfg) in enumerate(configs, start=1):
         path = session_path(exp, i, scheme)
-        writer = open_session(cfg, path, exp.iface, overrides)
+        with deferred_signals():
+            writer = open_session(cfg, path, exp.iface, overrides)
         try:
             result = execute(cfg, exp.iface, args.quiet, writer, label=f"[{i}/{n}] ")
         finally:

@@ -1,0 +1,45 @@
+"""The lockstep fast path (wire routes, inline device/profile/law steps, record memoryviews)
+changes no bit of a run: a session written before it, with injected faults, reruns identically."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from rig.cli import main
+from rig.drivers.inproc import InProcessWire
+
+DATA = Path(__file__).resolve().parent / "data"
+# kalman, 1 s lockstep at commit f99f4b4 with sim.yaml faults: seed 7, 2 % rx/tx drops, 2 % mixed
+# corruption (dlc, payload, unknown id) and an amplifier fault at 0.8 s that stops the run at tick 801
+FAULTS = "old_session_f99f4b4_kalman_faults.mcap"
+
+
+def test_a_fault_injection_session_from_before_the_fast_path_reruns_identically(tmp_path, capsys) -> None:
+    path = tmp_path / FAULTS
+    shutil.copy(DATA / FAULTS, path)
+    code = main(["replay", str(path), "--rerun"])
+    out = capsys.readouterr()
+    assert code == 0, out.out + out.err
+    assert f"rerun of {path}: identical — 801 ticks" in out.out
+
+
+def test_wire_routes_follow_filter_changes_and_new_ends() -> None:
+    """The per-(sender, id) route table is rebuilt when an end's filters change or an end joins."""
+    import can
+    wire = InProcessWire("routes", closed=True)
+    a = wire.bus()
+    b = wire.bus(can_filters=[{"can_id": 0x100, "can_mask": 0x7FF, "extended": False}])
+    msg = can.Message(arbitration_id=0x100, is_extended_id=False, data=b"\x01")
+    a.send(msg)
+    assert b.recv(0.0).data == bytearray(b"\x01")
+    b.set_filters([{"can_id": 0x200, "can_mask": 0x7FF, "extended": False}])
+    a.send(msg)
+    assert b.recv(0.0) is None                        # the old route would still have delivered it
+    c = wire.bus()
+    a.send(msg)
+    got = c.recv(0.0)
+    assert got is not None and got is not msg and got.is_rx   # a receiver-owned copy
+    ext = can.Message(arbitration_id=0x100, is_extended_id=True, data=b"\x02")
+    b.set_filters([{"can_id": 0x100, "can_mask": 0x7FF, "extended": False}])
+    a.send(ext)
+    assert b.recv(0.0) is None and c.recv(0.0).is_extended_id   # same number, other kind: own route

@@ -111,18 +111,20 @@ with tempfile.TemporaryDirectory(prefix="rig-bench-lockstep-") as tmp:
 print(json.dumps(out))
 """
 
-def lockstep_plan(duration: float, logged_duration: float) -> list[list]:
+def lockstep_plan(duration: float, logged_duration: float, peer_schemes: tuple[str, ...] = SCHEMES) -> list[list]:
     """Every scheme on the in-process wire, logging off (``duration``) and on (``logged_duration``,
     timed until the file is closed); every scheme on python-can's virtual bus logging off, and
     foh logged (the virtual bus is ~20× slower: the other logged rows would take minutes)."""
     plan = [["embedded", s, logged, logged_duration if logged else duration]
             for s in SCHEMES for logged in (False, True)]
-    plan += [["embedded:virtual", s, False, duration] for s in SCHEMES]
-    plan.append(["embedded:virtual", "foh", True, logged_duration])
+    plan += [["embedded:virtual", s, False, duration] for s in peer_schemes]
+    if "foh" in peer_schemes:
+        plan.append(["embedded:virtual", "foh", True, logged_duration])
     return plan
 
 
-def lockstep_side_by_side(duration: float, logged_duration: float, runs: int, baseline: Path | None) -> dict:
+def lockstep_side_by_side(duration: float, logged_duration: float, runs: int, baseline: Path | None,
+                          peer_schemes: tuple[str, ...] = SCHEMES) -> dict:
     """Lockstep wall time of the :func:`lockstep_plan` runs in this checkout and (``baseline``) an
     older one: ``runs`` rounds, each a fresh process per checkout, the checkouts alternating
     round by round and the runs shuffled within a round. Medians per row."""
@@ -133,7 +135,7 @@ def lockstep_side_by_side(duration: float, logged_duration: float, runs: int, ba
         if not old.exists():
             raise SystemExit(f"--baseline {baseline}: no .venv/bin/python there")
         pythons["old"] = (str(old), baseline)
-    plan = lockstep_plan(duration, logged_duration)
+    plan = lockstep_plan(duration, logged_duration, peer_schemes)
     walls: dict[str, dict[str, list[float]]] = {label: {} for label in pythons}
     rng = random.Random(0)
     for r in range(runs):
@@ -174,6 +176,9 @@ def lockstep_rows(f: dict) -> list[str]:
                         f"logging {logging}" + (" (until the file is closed)" if logging == "on" else ""),
                         f"{x:.0f}× ({wall:.3f} s for {dur:g} s){before}",
                         f"≥ {target}×" if target else "(peer)", x >= target if target else None))
+    return rows
+
+
 # -- session files: size and read speed beside python-can's BLF of the same frames --
 
 _LOGREADER = ("import can, sys, time\n"
@@ -308,6 +313,8 @@ def main() -> int:
     ap.add_argument("--lockstep-runs", type=int, default=5, help="interleaved lockstep rounds (median)")
     ap.add_argument("--lockstep-logged-duration", type=float, default=60.0,
                     help="lockstep runs with logging on, s (the writer's start and close are fixed costs)")
+    ap.add_argument("--lockstep-peer-schemes", default=",".join(SCHEMES), metavar="S1,S2",
+                    help="schemes also run on python-can's virtual bus (the slow peer)")
     ap.add_argument("--lockstep-baseline", type=Path, default=None, metavar="CHECKOUT",
                     help="an older checkout (with its own .venv) whose lockstep speed is measured beside")
     ap.add_argument("--sessions-only", action="store_true", help="only the session-file figures")
@@ -386,13 +393,14 @@ def main() -> int:
 
 def lockstep_main(args: argparse.Namespace) -> int:
     res = {"machine": machine(), "lockstep_side_by_side": lockstep_side_by_side(
-        args.lockstep_duration, args.lockstep_logged_duration, args.lockstep_runs, args.lockstep_baseline)}
+        args.lockstep_duration, args.lockstep_logged_duration, args.lockstep_runs, args.lockstep_baseline,
+        tuple(args.lockstep_peer_schemes.split(",")))}
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2))
     m = res["machine"]
     print(f"\nmachine: {m['cpu']} ({m['cores']} cores), Python {m['python']}, load {m['loadavg_at_start'][0]:.2f}")
     print("\n".join(["| figure | measured | target | |", "|---|---|---|---|"]
                     + lockstep_rows(res["lockstep_side_by_side"])))
-    if args.json:
-        args.json.write_text(json.dumps(res, indent=2))
     return 0
 
 

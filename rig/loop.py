@@ -30,6 +30,7 @@ from .pacing import LockstepPacer, RealTimePacer
 from .records import TickRecords
 from .sensing import StateSensing, VelocityEstimator, make_sensing
 from .sink import NullSink, SessionSink, TappedBus
+from .tuning import EVENT_APPLIED, EVENT_REFUSED, TunableLaw, apply as apply_change
 
 EXIT_OK, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 130
 DISABLE_ATTEMPTS, DISABLE_RETRY_S = 3, 0.005   # the amplifier-off command is retried on a bus error
@@ -81,8 +82,10 @@ class RunResult:
 
 
 class ControlLoop:
-    def __init__(self, cfg: RigConfig, bus: can.BusABC, sink: SessionSink | None = None) -> None:
+    def __init__(self, cfg: RigConfig, bus: can.BusABC, sink: SessionSink | None = None,
+                 tuning: object | None = None) -> None:
         self.cfg = cfg
+        self.tuning = tuning             # rig.tuning.TuningInbox / ScheduledChanges, or None: no online tuning
         c = cfg.control
         self.sink = sink or NullSink()
         # without a sink, skip the tap: one call less per frame on the 1 kHz path
@@ -311,6 +314,8 @@ class ControlLoop:
             "v_d", "v_a", "lateness", "latency", "missed", "cpu"))
         traj, params = c.trajectory, self.cfg.plant
         k1, k2 = c.controller.gains if c.controller.feedback else (0.0, 0.0)
+        tuning = self.tuning
+        law = TunableLaw(c.controller.gains, c.controller.feedback, traj) if tuning is not None else None
         ff_on = c.controller.feedforward
         t_ref_offset = 0.5 * T if c.controller.feedforward_at == "mid" else 0.0
         vlim, alim = c.safety.voltage_limit, c.safety.angle_limit
@@ -336,6 +341,9 @@ class ControlLoop:
                 msg = recv(0.0)
             if self._fault is not None:
                 raise self._fault
+            if tuning is not None and k >= tuning.next_tick:   # online tuning, in the slack before SYNC
+                self._retune(tuning.poll(k), law, k * T)
+                (k1, k2), traj = law.k, law.trajectory
             lateness = pacer.wait(k)
             t_sync = clock()
             counter = master.sync()
@@ -451,6 +459,15 @@ class ControlLoop:
                 msg = recv(0.0)
         if self._fault is not None:
             raise self._fault
+
+    def _retune(self, changes: list, law: TunableLaw, t: float) -> None:
+        """Apply (or log the refusal of) the parameter changes that arrived, at this tick boundary."""
+        for ch in changes:
+            if not ch.ok:
+                self.event(EVENT_REFUSED, tick=self.k, name=ch.name, value=ch.value, reason=ch.reason)
+                continue
+            old, new = apply_change(ch, law, self.sensing, self.velocity, t)
+            self.event(EVENT_APPLIED, tick=self.k, name=ch.name, old=old, new=new)
 
     def _overrun(self, k: int, over: float, budget: int | None) -> None:
         """Tick k's command went out ``over`` s after tick k+1 was due: count, log, apply the budget."""

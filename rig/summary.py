@@ -6,6 +6,7 @@ import numpy as np
 from .config import RigConfig
 from .loop import RunResult
 from .stats import error_stats, steady_state_slice, timing_stats
+from .tuning import summary_lines as tuning_lines
 
 
 def format_summary(result: RunResult, cfg: RigConfig) -> str:
@@ -53,6 +54,7 @@ def format_summary(result: RunResult, cfg: RigConfig) -> str:
         last = next((data.get("text") for _, kind, data in reversed(result.events) if kind == "can_error"), None)
         if last:
             lines.append(f"  last: {last}")
+    lines += tuning_lines(result.events)
     if result.shutdown:
         lines.append(f"shutdown: {result.shutdown}")
     return "\n".join(lines)

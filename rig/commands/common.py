@@ -26,6 +26,33 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control")
 
 
+def add_live_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--live", nargs="?", const="127.0.0.1:8765", default=None, metavar="[HOST:]PORT",
+                   help="serve the run over the Foxglove WebSocket protocol (default 127.0.0.1:8765; "
+                        "no authentication: bind another address only on a network you trust)")
+    p.add_argument("--live-tune", action="store_true",
+                   help="with --live: let clients set the gains, filter cutoffs, reference and feedback "
+                        "switch (checked, applied at a tick boundary, logged); implies --live")
+    p.add_argument("--live-wait", type=float, default=0.0, metavar="S",
+                   help="wait up to S s for a client to subscribe to /live/state before the run starts")
+
+
+def live_options(args: argparse.Namespace):
+    """The LiveOptions the command line asks for, or None (no --live, no --live-tune)."""
+    from ..cli import UserError
+    from ..session.live import LiveOptions, parse_address
+    text = args.live
+    if text is None and not args.live_tune:
+        return None
+    try:
+        host, port = parse_address(text if text is not None else "127.0.0.1:8765")
+    except ValueError as exc:
+        raise UserError(f"command line: {exc}") from None
+    if not (args.live_wait >= 0 and args.live_wait < 1e6):
+        raise UserError("command line: --live-wait: must be a number of seconds >= 0")
+    return LiveOptions(host=host, port=port, tune=args.live_tune, wait=args.live_wait)
+
+
 def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
     """The control-section changes the command line asks for (recorded in sessions)."""
     loop: dict = {}

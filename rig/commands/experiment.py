@@ -11,6 +11,7 @@ from ..config import load_config
 from ..loop import EXIT_INTERRUPTED, EXIT_OK
 from ..session.experiment import config_dir, load_experiment, session_path
 from ..stats import error_stats, steady_state_slice
+from .common import add_live_arguments, live_options
 from .run import close_session, execute, open_session
 
 
@@ -23,6 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="override the file's duration")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="override the file's output directory")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
+    add_live_arguments(p)   # each scheme's session is served in turn on the same address
 
 
 def main(args: argparse.Namespace) -> int:
@@ -39,6 +41,7 @@ def main(args: argparse.Namespace) -> int:
         exp.validate()
     except ValueError as exc:
         raise UserError(f"command line: {exc}") from None
+    live = live_options(args)
     base = load_config(config_dir(exp, args.experiment))
     paths: list[Path] = []
     code = EXIT_OK
@@ -47,7 +50,7 @@ def main(args: argparse.Namespace) -> int:
         overrides = {"loop": {"clock": exp.resolved_clock(), "duration": exp.duration}, "sensing": {"scheme": scheme}}
         cfg = base.replace(**overrides)
         path = session_path(exp, i, scheme)
-        writer = open_session(cfg, path, exp.iface, overrides)
+        writer = open_session(cfg, path, exp.iface, overrides, live=live)
         try:
             result = execute(cfg, exp.iface, args.quiet, writer, label=f"[{i}/{n}] ")
         finally:

@@ -11,9 +11,10 @@ from ..config import RigConfig
 from ..loop import ControlLoop, RunResult
 from ..realtime import RealtimeSetup
 from ..runner import rig_bus
+from ..session.live import LiveError, LiveOptions
 from ..session.writer import SessionWriter, default_session_path
 from ..summary import format_summary
-from .common import add_run_arguments, cli_overrides, resolve_config
+from .common import add_live_arguments, add_run_arguments, cli_overrides, live_options, resolve_config
 
 STATUS_PERIOD_S = 0.25
 
@@ -24,6 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="session file (MCAP); default sessions/<UTC time>_<scheme>.mcap")
     p.add_argument("--no-log", action="store_true", help="do not log the session")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    add_live_arguments(p)
 
 
 class StatusLine:
@@ -101,11 +103,13 @@ class StopSignals:
             signal.signal(sig, previous)
 
 
-def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "") -> RunResult:
-    """One run; a sink with attach()/set_result() (the session writer) gets the records and the result."""
+def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "",
+            tuning=None) -> RunResult:
+    """One run; a sink with attach()/set_result() (the session writer) gets the records and the result.
+    Online tuning: ``tuning`` (e.g. a replay's logged changes), else the session writer's inbox."""
     lc = cfg.control.loop
     with rig_bus(cfg, iface) as bus:
-        loop = ControlLoop(cfg, bus, sink)
+        loop = ControlLoop(cfg, bus, sink, tuning if tuning is not None else getattr(sink, "tuning", None))
         if hasattr(sink, "attach"):
             sink.attach(loop.records)
         with StopSignals(loop), RealtimeSetup(lc.realtime_priority if lc.clock == "real" else 0, lc.cpu) as rt:
@@ -122,13 +126,26 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     return result
 
 
-def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict) -> SessionWriter:
+def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict,
+                 live: LiveOptions | None = None, log: bool = True) -> SessionWriter:
+    """The session writer: logging to ``path`` (default sessions/…) and/or serving ``live``;
+    ``log`` False: live only (the writer process still runs, but writes no file)."""
     from ..cli import UserError
-    path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
+    if log:
+        path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
+    else:
+        path = None
     try:
-        return SessionWriter(path, cfg, iface=iface, overrides=overrides)
+        writer = SessionWriter(path, cfg, iface=iface, overrides=overrides, live=live)
+    except LiveError as exc:
+        raise UserError(str(exc), code=2) from None
     except OSError as exc:
         raise UserError(f"{path}: cannot write session file ({exc.strerror or exc})", code=1) from None
+    if live is not None:
+        tune = ", parameters tunable" if live.tune else ""
+        print(f"live: Foxglove WebSocket on ws://{live.host}:{writer.live_port}{tune} (no authentication; "
+              f"in Foxglove: Open connection → Foxglove WebSocket)", file=sys.stderr, flush=True)
+    return writer
 
 
 def close_session(writer: SessionWriter) -> str:
@@ -140,10 +157,13 @@ def close_session(writer: SessionWriter) -> str:
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
-    size = writer.path.stat().st_size if writer.path.exists() else 0
-    line = (f"session: {writer.path} — {size / 1e6:.2f} MB, {writer.ticks_written} ticks, {writer.frames_written} frames, "
-            f"{writer.events_written} events (writer {writer.cpu_s:.2f} s CPU, max backlog {writer.max_backlog}, "
-            f"dropped {writer.dropped})")
+    if writer.path is None:
+        line = f"session: not logged (live only; writer {writer.cpu_s:.2f} s CPU, dropped {writer.dropped})"
+    else:
+        size = writer.path.stat().st_size if writer.path.exists() else 0
+        line = (f"session: {writer.path} — {size / 1e6:.2f} MB, {writer.ticks_written} ticks, "
+                f"{writer.frames_written} frames, {writer.events_written} events (writer {writer.cpu_s:.2f} s CPU, "
+                f"max backlog {writer.max_backlog}, dropped {writer.dropped})")
     if writer.error is not None:
         line += f"\nsession log FAILED: {writer.error!r}"
     return line
@@ -152,7 +172,9 @@ def close_session(writer: SessionWriter) -> str:
 
 def main(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
-    writer = None if args.no_log else open_session(cfg, args.out, args.iface, cli_overrides(args))
+    live = live_options(args)
+    writer = None if args.no_log and live is None else \
+        open_session(cfg, args.out, args.iface, cli_overrides(args), live=live, log=not args.no_log)
     try:
         result = execute(cfg, args.iface, args.quiet, writer)
     finally:

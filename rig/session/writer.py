@@ -43,6 +43,7 @@ import can
 from ..config import CONFIG_FILES, RigConfig
 from ..records import TickRecords
 from . import schema as S
+from .live import LiveError, LiveOptions, live_setup
 from .mcapfile import CHUNK_SIZE, library_id
 
 if TYPE_CHECKING:
@@ -58,16 +59,17 @@ _REPO = Path(__file__).resolve().parents[2]
 _START_TIMEOUT_S = 60.0
 
 
-def _start_writer_process() -> tuple[subprocess.Popen, Connection]:
+def _start_writer_process(extra_fds: tuple[int, ...] = ()) -> tuple[subprocess.Popen, Connection]:
     """``python -m rig.session.writer_proc`` on one end of a socket pair (a plain subprocess, not
-    multiprocessing's spawn, which would re-run the caller's main script in the child)."""
+    multiprocessing's spawn, which would re-run the caller's main script in the child);
+    ``extra_fds`` are inherited too (the live-tuning pipe)."""
     ours, theirs = socket.socketpair()
     env = dict(os.environ)
     env["PYTHONPATH"] = str(_REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     try:
         proc = subprocess.Popen([sys.executable, "-m", "rig.session.writer_proc", str(theirs.fileno())],
-                                pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                env=env, close_fds=True)
+                                pass_fds=[theirs.fileno(), *extra_fds], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, env=env, close_fds=True)
     finally:
         theirs.close()
     return proc, Connection(ours.detach())
@@ -95,17 +97,23 @@ def default_session_path(scheme: str, directory: Path | str = "sessions") -> Pat
 
 
 class SessionWriter:
-    """Logs one run to ``path``; pass it as the loop's sink, then attach() the loop's records."""
+    """Logs one run to ``path``; pass it as the loop's sink, then attach() the loop's records.
 
-    def __init__(self, path: Path | str, cfg: RigConfig, *, iface: str | None = None,
+    ``live``: the writer process also serves the session over the Foxglove WebSocket protocol
+    (rig/session/live.py); with ``path`` None it does only that. With ``live.tune`` the
+    writer's ``tuning`` inbox carries the accepted parameter changes to the loop.
+    """
+
+    def __init__(self, path: Path | str | None, cfg: RigConfig, *, iface: str | None = None,
                  overrides: dict[str, dict[str, Any]] | None = None, argv: list[str] | None = None,
                  flush_interval: float = 0.25, poll: float = 0.05, ring_frames: int = RING_FRAMES,
-                 chunk_size: int = CHUNK_SIZE) -> None:
+                 chunk_size: int = CHUNK_SIZE, live: LiveOptions | None = None) -> None:
         if ring_frames < 1 or ring_frames & (ring_frames - 1):
             raise ValueError("ring_frames must be a power of two")
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        open(self.path, "wb").close()             # fail here, in the caller, if it cannot be written
+        self.path = Path(path) if path is not None else None
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            open(self.path, "wb").close()         # fail here, in the caller, if it cannot be written
         c = cfg.control
         self.poll = poll
         self.start_ns = time.time_ns()
@@ -129,11 +137,18 @@ class SessionWriter:
                  "idle_priority": c.loop.clock == "real",   # real time: the writer runs only on idle CPU
                  "attachments": {f"configs/{n}": ("application/yaml", cfg.files[n].encode("utf-8"))
                                  for n in CONFIG_FILES if n in cfg.files}}
-        self._proc, self._conn = _start_writer_process()
+        self.tuning = None
+        tune_fd: tuple[int, ...] = ()
+        if live is not None:
+            setup["live"], self.tuning, tune_fd = live_setup(live, cfg)
+        self._proc, self._conn = _start_writer_process(tune_fd)
+        for fd in tune_fd:
+            os.close(fd)                        # the child's end of the tuning pipe
+        start_timeout = _START_TIMEOUT_S + (live.wait if live is not None else 0.0)
         try:
-            self._conn.send((str(self.path), setup))
-            if not self._conn.poll(_START_TIMEOUT_S):
-                raise OSError(f"session writer process did not start in {_START_TIMEOUT_S:g} s")
+            self._conn.send((None if self.path is None else str(self.path), setup))
+            if not self._conn.poll(start_timeout):
+                raise OSError(f"session writer process did not start in {start_timeout:g} s")
             kind, info = self._conn.recv()
         except (OSError, EOFError) as exc:
             self._proc.kill()
@@ -141,7 +156,10 @@ class SessionWriter:
             raise OSError(f"session writer process failed to start: {exc}") from None
         if kind != "ready":
             self._proc.wait()
+            if info.startswith("LiveError: "):
+                raise LiveError(info.removeprefix("LiveError: "))
             raise OSError(info)
+        self.live_port: int | None = info.get("live_port") if isinstance(info, dict) else None
         # hot-path state: frames go into a preallocated ring of FRAME_RECORDs (no allocation per
         # frame; the loop thread alone advances _head, the feeder alone _tail), events into a deque
         self._ring = bytearray(ring_frames * S.FRAME_RECORD.size)
@@ -191,6 +209,8 @@ class SessionWriter:
         self._closed = True
         self._stop.set()
         self._thread.join()
+        if self.tuning is not None:
+            self.tuning.close()
 
     def __enter__(self) -> "SessionWriter":
         return self

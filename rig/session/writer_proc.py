@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..records import TICK_FIELDS
+from . import live as L
 from . import schema as S
 from .mcapfile import open_writer
 
@@ -96,11 +97,12 @@ def child_main(conn: Connection, path: str, setup: dict[str, Any]) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
-        out = SessionFile(path, setup)
+        out = SessionFile(path, setup) if path is not None else L.NoFile()   # None: live only
+        live = L.start(setup)                                                  # None without --live
     except BaseException as exc:     # cannot create/write the file: tell the parent, which raises
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return
-    conn.send(("ready", os.getpid()))
+    conn.send(("ready", {"pid": os.getpid(), "live_port": live.port if live else None}))
     cpu0 = time.process_time()               # the work, not the start-up imports
     flush_every = setup["flush_interval"]
     last_flush = time.monotonic()
@@ -124,12 +126,19 @@ def child_main(conn: Connection, path: str, setup: dict[str, Any]) -> None:
                 out.events_from(events)
             if columns is not None:
                 out.tick_rows(first, columns)
+            if live is not None:
+                live.batch(frames, events, first, columns)
             now = time.monotonic()
             if now - last_flush >= flush_every:   # a crash of this process loses at most this much
                 out.mcap.flush()
                 last_flush = now
     except BaseException as exc:
         error = f"{type(exc).__name__}: {exc}"
+    if live is not None:
+        try:
+            live.close()
+        except BaseException as exc:
+            error = error or f"live: {type(exc).__name__}: {exc}"
     stats = {"frames": str(out.frames), "ticks": str(out.ticks), "events": str(out.events),
              "writer_cpu_s": f"{time.process_time() - cpu0:.3f}", "writer_error": error, **parent_stats}
     try:

@@ -1,0 +1,405 @@
+"""Live view (and, with --live-tune, online tuning) over the Foxglove WebSocket protocol.
+
+Runs inside the session writer process (writer_proc.py), never in the rig's: it sees the
+same batches the MCAP file gets (frames, events, final tick rows), so the 1 kHz loop pays
+nothing extra for it but the batches it already hands over, and the server's threads never
+touch the loop's interpreter lock. The server is foxglove-sdk's (Rust, its own threads).
+
+Channels (JSON + jsonschema, like the session file):
+
+* ``/live/state`` every tick, not decimated, batched: one message per ``STATE_BATCH`` ticks
+  (40 ticks = 25 messages per second at 1 kHz), each field an array over the batch, plus
+  ``voltage_limit`` for the clamp lines. Plot it with the x axis on the path ``/live/state.t[:]``.
+* ``/live/timing`` timing health, with each ``/live/state`` message: per-cycle rig CPU,
+  lateness and SYNC→command latency (µs), the overrun count (the loop's ``overrun`` events)
+  and, over the last second, percentiles and histograms.
+* ``/can/tx``, ``/can/rx`` every frame at full rate (the session file's frame schema); encoded
+  only while a client subscribes.
+* ``/events`` the session's events (as in the file); ``/live/log`` the same as foxglove.Log for
+  the Log panel.
+
+Tuning: the ``parameters`` capability offers rig.tuning.PARAMETERS. A set request is checked
+here (rig.tuning.check_change); an accepted one goes down a pipe to the rig process, whose
+loop applies it at the next tick boundary and logs a ``tune`` event; a refused one is also
+sent (the loop logs ``tune_refused``), the client gets the unchanged value back and a status
+message at level error with the reason (setParameters has no error reply).
+The protocol has no authentication: the server binds to 127.0.0.1 unless told otherwise.
+"""
+from __future__ import annotations
+
+import json
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+
+from ..records import TICK_FIELDS
+from . import schema as S
+
+DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
+STATE_BATCH = 40              # ticks per /live/state message: 25 messages/s at 1 kHz
+HEALTH_WINDOW = 1000          # ticks in the timing-health window ("the last second" at 1 kHz)
+BACKLOG = 1 << 14             # messages queued per client before the oldest data is dropped
+TOPIC_STATE, TOPIC_TIMING, TOPIC_LOG = "/live/state", "/live/timing", "/live/log"
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")   # the SDK 0.30 speaks protocol v1 as foxglove.sdk.v1
+DELAY_EDGES_US = tuple(range(0, 1001, 25))     # lateness and SYNC→command histograms, µs
+CPU_EDGES_US = tuple(range(0, 201, 5))         # rig CPU per tick histogram, µs
+
+
+class LiveError(OSError):
+    """The live server could not start (address in use, bad host): one line for the user."""
+
+
+@dataclass(frozen=True)
+class LiveOptions:
+    host: str = DEFAULT_HOST
+    port: int = DEFAULT_PORT      # 0: any free port (the bound one is reported back)
+    tune: bool = False
+    wait: float = 0.0             # s to wait for a client on /live/state before the run starts
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """``[HOST:]PORT`` → (host, port); the host defaults to 127.0.0.1. ValueError names the problem."""
+    host, sep, port_text = text.rpartition(":")
+    if not sep:
+        host = DEFAULT_HOST
+    host = host.strip("[]") or DEFAULT_HOST
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ValueError(f"--live {text!r}: expected [HOST:]PORT, e.g. 8765 or 127.0.0.1:8765") from None
+    if not 0 <= port <= 65535:
+        raise ValueError(f"--live {text!r}: port must be 0..65535")
+    return host, port
+
+
+def _array_schema(title: str, fields: dict[str, dict], description: str) -> dict[str, Any]:
+    return {"title": title, "description": description, "type": "object", "properties": fields}
+
+
+_NUMS = {"type": "array", "items": {"type": ["number", "null"]}}
+STATE_SCHEMA = _array_schema(
+    "rig.TickStateBatch",
+    {"k0": {"type": "integer", "description": "tick index of the first entry"},
+     "n": {"type": "integer", "description": "ticks in this message"},
+     "voltage_limit": {"type": "number", "description": "safety.voltage_limit, V (the clamp)"},
+     **{name: dict(_NUMS) for name in TICK_FIELDS}},
+    "Consecutive ticks of /loop/state (rig/records.py TICK_FIELDS), one array per field; null = no value.")
+_STATS = {"type": "object", "properties": {q: {"type": ["number", "null"]} for q in ("p50", "p99", "max")}}
+TIMING_SCHEMA = _array_schema(
+    "rig.TimingHealth",
+    {"k0": {"type": "integer"}, "t": dict(_NUMS),
+     "cpu_us": dict(_NUMS), "lateness_us": dict(_NUMS), "latency_us": dict(_NUMS),
+     "overruns": {"type": "integer", "description": "missed deadlines so far (the loop's overrun events)"},
+     "overruns_last_s": {"type": "integer"},
+     "window_ticks": {"type": "integer", "description": "ticks in the last-second window"},
+     "last_s": {"type": "object", "properties": {n: _STATS for n in ("cpu_us", "lateness_us", "latency_us")}},
+     "delay_edges_us": dict(_NUMS), "cpu_edges_us": dict(_NUMS),
+     "hist_lateness": dict(_NUMS), "hist_latency": dict(_NUMS), "hist_cpu": dict(_NUMS)},
+    "Loop timing per cycle and over the last second (histogram counts per bin; the last bin "
+    "also counts everything above it).")
+
+
+def _json_list(values: list[float]) -> str:
+    return "[" + ",".join("null" if v != v or v in (math.inf, -math.inf) else repr(v) for v in values) + "]"
+
+
+def _stats(x: np.ndarray) -> dict[str, float | None]:
+    x = x[np.isfinite(x)]
+    if not len(x):
+        return {"p50": None, "p99": None, "max": None}
+    p50, p99 = np.percentile(x, (50, 99))
+    return {"p50": round(float(p50), 2), "p99": round(float(p99), 2), "max": round(float(x.max()), 2)}
+
+
+def _hist(x: np.ndarray, edges: tuple[int, ...]) -> list[int]:
+    x = x[np.isfinite(x)]
+    return np.histogram(np.clip(x, edges[0], edges[-1]), bins=edges)[0].tolist()
+
+
+def _listener(live: "LiveServer") -> Any:
+    """foxglove-sdk's ServerListener (its defaults for the rest): subscriptions and parameters,
+    called on the SDK's threads."""
+    from foxglove.websocket import ServerListener
+
+    class Listener(ServerListener):
+        def on_subscribe(self, client: Any, channel: Any) -> None:
+            if channel.topic == TOPIC_STATE:
+                live.subscribed.set()
+
+        def on_get_parameters(self, client: Any, param_names: list[str], request_id: str | None = None) -> list:
+            return live.parameters(param_names)
+
+        def on_set_parameters(self, client: Any, parameters: list, request_id: str | None = None) -> list:
+            return live.set_parameters(parameters)
+
+    return Listener()
+
+
+class LiveServer:
+    """The WebSocket server and its channels, fed one writer batch at a time."""
+
+    def __init__(self, setup: dict[str, Any], opts: LiveOptions, tune_conn: Connection | None) -> None:
+        import foxglove
+        from foxglove.channels import LogChannel
+        from foxglove.websocket import Capability
+        self._fg = foxglove
+        self.real = setup["clock"] == "real"
+        self.start_ns, self.period_ns = setup["start_ns"], setup["period_ns"]
+        self.sync_id = setup["sync_id"]
+        self.name_of = setup["names"].get
+        self.voltage_limit = float(setup["live"]["voltage_limit"])
+        self.subscribed = threading.Event()
+        self.ctx = foxglove.Context()
+        ch = foxglove.Channel
+        self.ch_state = ch(TOPIC_STATE, schema=STATE_SCHEMA, message_encoding="json", context=self.ctx)
+        self.ch_timing = ch(TOPIC_TIMING, schema=TIMING_SCHEMA, message_encoding="json", context=self.ctx)
+        frame_schema = foxglove.Schema(name="rig.CanFrame", encoding="jsonschema",
+                                       data=S.schema_bytes("rig.CanFrame"))
+        event_schema = foxglove.Schema(name="rig.Event", encoding="jsonschema", data=S.schema_bytes("rig.Event"))
+        self.ch_tx = ch(S.TOPIC_TX, schema=frame_schema, message_encoding="json", context=self.ctx)
+        self.ch_rx = ch(S.TOPIC_RX, schema=frame_schema, message_encoding="json", context=self.ctx)
+        self.ch_event = ch(S.TOPIC_EVENT, schema=event_schema, message_encoding="json", context=self.ctx)
+        self.ch_log = LogChannel(TOPIC_LOG, context=self.ctx)
+        # tuning: the writer's view of the config, including changes sent but not yet applied
+        self._tune_conn = tune_conn
+        self._lock = threading.Lock()
+        if opts.tune:
+            t = setup["live"]["tuning"]
+            from rig.drivers.protocol import CanLayout
+            self._control, self._plant = t["control"], t["plant"]
+            self._layout = CanLayout(spec=t["layout_spec"], source="can.yaml")
+        caps = [Capability.Parameters] if opts.tune else []
+        self.server = foxglove.start_server(
+            name=f"rig {setup['live'].get('scheme', '')}".strip(), host=opts.host, port=opts.port,
+            capabilities=caps, server_listener=_listener(self), context=self.ctx,
+            message_backlog_size=BACKLOG)
+        self.port = self.server.port
+        # tick rows not yet sent (fewer than STATE_BATCH), per-tick SYNC times, health window
+        self._pending: dict[str, list] = {name: [] for name in TICK_FIELDS}
+        self._k0 = 0
+        self._sync_ns: dict[int, int] = {}
+        self._window = {n: deque(maxlen=HEALTH_WINDOW) for n in ("cpu", "lateness", "latency")}
+        self._overrun_ticks: deque[int] = deque()
+        self.overruns = 0
+        self.state_messages = 0
+
+    # -- parameters (SDK threads) --
+    def _param(self, name: str, value: Any) -> Any:
+        from foxglove.websocket import Parameter, ParameterType
+        if isinstance(value, bool):
+            return Parameter(name, value=value)
+        if isinstance(value, tuple):
+            return Parameter(name, value=[float(v) for v in value], type=ParameterType.Float64Array)
+        return Parameter(name, value=float(value), type=ParameterType.Float64)
+
+    def parameters(self, names: list[str] | None = None) -> list:
+        from rig.tuning import current_values
+        if self._tune_conn is None:
+            return []
+        with self._lock:
+            values = current_values(self._control)
+        return [self._param(n, v) for n, v in values.items() if not names or n in names]
+
+    def set_parameters(self, parameters: list) -> list:
+        from foxglove import StatusLevel
+        from rig.tuning import ParamChange, TuningError, check_change, current_values
+        if self._tune_conn is None:
+            return []
+        out = []
+        with self._lock:
+            for p in parameters:
+                value = p.get_value()
+                try:
+                    self._control, value = check_change(self._control, self._plant, self._layout, p.name, value)
+                    change = ParamChange(p.name, value)
+                except TuningError as exc:
+                    change = ParamChange(p.name, value if _plainable(value) else repr(value), ok=False,
+                                         reason=str(exc))
+                    self.server.publish_status(f"refused: {exc}", StatusLevel.Error, id=f"tune-{p.name}")
+                try:
+                    self._tune_conn.send(change)
+                except (OSError, ValueError):
+                    self.server.publish_status("the run has ended: nothing to tune", StatusLevel.Error)
+                current = current_values(self._control)
+                if p.name in current:
+                    out.append(self._param(p.name, current[p.name]))
+        return out
+
+    # -- data (the writer's main thread) --
+    def batch(self, frames: bytes, events: list[tuple], first: int, columns: dict[str, bytes] | None) -> None:
+        if frames:
+            self._frames(frames)
+        if events:
+            self._events(events)
+        if columns is not None:
+            self._ticks(first, columns)
+
+    def _frames(self, records: bytes) -> None:
+        tx_on, rx_on = self.ch_tx.has_sinks(), self.ch_rx.has_sinks()
+        sync_id, real, start, period = self.sync_id, self.real, self.start_ns, self.period_ns
+        log_tx, log_rx, name_of, enc = self.ch_tx.log, self.ch_rx.log, self.name_of, S.encode_frame
+        for wall, ts, cob, flags, dlc, n, k, data in S.FRAME_RECORD.iter_unpack(records):
+            tx, ext = bool(flags & S.F_TX), bool(flags & S.F_EXT)
+            log = round(wall * 1e9) if real else start + k * period
+            if tx and cob == sync_id and not ext and real:
+                self._sync_ns[k] = log
+            if (tx and tx_on) or (not tx and rx_on):
+                payload = enc(ts, cob, None if ext else name_of(cob), ext, bool(flags & S.F_RTR),
+                              bool(flags & S.F_ERR), bool(flags & S.F_FD), bool(flags & S.F_BRS),
+                              bool(flags & S.F_ESI), dlc, data[:n])
+                (log_tx if tx else log_rx)(payload, log_time=log)
+
+    def _events(self, events: list[tuple]) -> None:
+        from foxglove.messages import Log, LogLevel
+        from foxglove.schemas import Timestamp
+        for wall, t, kind, data in events:
+            log = round(wall * 1e9) if self.real else self.start_ns + round(t * 1e9)
+            self.ch_event.log(S.encode_event(t, kind, data), log_time=log)
+            level = LogLevel.Info
+            if kind == "overrun":
+                self.overruns += 1
+                self._overrun_ticks.append(int(data.get("tick", 0)))
+                level = LogLevel.Warning
+            elif kind in ("emcy", "stop_failed", "can_error", "tune_refused", "malformed_frame"):
+                level = LogLevel.Error if kind != "malformed_frame" else LogLevel.Warning
+            text = f"t={t:.3f} s {kind} " + json.dumps(S._plain(data), separators=(",", ":"))
+            self.ch_log.log(Log(timestamp=Timestamp(log // 1_000_000_000, log % 1_000_000_000), level=level,
+                                message=text, name="rig"), log_time=log)
+            if kind in ("tune", "tune_refused"):
+                from foxglove import StatusLevel
+                if kind == "tune":
+                    self.server.publish_status(f"applied at tick {data.get('tick')}: {data.get('name')} "
+                                               f"{data.get('old')} → {data.get('new')}", StatusLevel.Info,
+                                               id=f"tune-{data.get('name')}")
+
+    def _ticks(self, first: int, raw: dict[str, bytes]) -> None:
+        cols = {name: np.frombuffer(raw[name], dtype=dtype).tolist() for name, dtype in TICK_FIELDS.items()}
+        pending = self._pending
+        if not pending["t"]:
+            self._k0 = first
+        for name in TICK_FIELDS:
+            pending[name].extend(cols[name])
+        while len(pending["t"]) >= STATE_BATCH:
+            self._emit(STATE_BATCH)
+
+    def flush(self) -> None:
+        """Send the last, partial batch (end of the run)."""
+        if self._pending["t"]:
+            self._emit(len(self._pending["t"]))
+
+    def _emit(self, n: int) -> None:
+        pending, k0 = self._pending, self._k0
+        part = {name: pending[name][:n] for name in TICK_FIELDS}
+        for name in TICK_FIELDS:
+            del pending[name][:n]
+        self._k0 = k0 + n
+        log = None
+        if self.real:
+            log = self._sync_ns.get(k0)
+            for k in range(k0, k0 + n):
+                self._sync_ns.pop(k, None)
+        if log is None:
+            log = self.start_ns + k0 * self.period_ns
+        body = ",".join(f'"{name}":' + (_json_list(v) if TICK_FIELDS[name] == "f8" else json.dumps(v))
+                        for name, v in part.items())
+        self.ch_state.log(f'{{"k0":{k0},"n":{n},"voltage_limit":{self.voltage_limit!r},{body}}}'.encode(),
+                          log_time=log)
+        self.state_messages += 1
+        self._health(k0, n, part, log)
+
+    def _health(self, k0: int, n: int, part: dict[str, list], log: int) -> None:
+        us = {name: [v * 1e6 for v in part[name]] for name in ("cpu", "lateness", "latency")}
+        w = self._window
+        for name in w:
+            w[name].extend(us[name])
+        k_last = k0 + n - 1
+        while self._overrun_ticks and self._overrun_ticks[0] <= k_last - HEALTH_WINDOW:
+            self._overrun_ticks.popleft()
+        arrays = {name: np.fromiter(w[name], dtype=float, count=len(w[name])) for name in w}
+        msg = {"k0": k0, "t": part["t"], "cpu_us": us["cpu"], "lateness_us": us["lateness"],
+               "latency_us": us["latency"], "overruns": self.overruns, "overruns_last_s": len(self._overrun_ticks),
+               "window_ticks": len(arrays["cpu"]),
+               "last_s": {f"{name}_us": _stats(a) for name, a in arrays.items()},
+               "delay_edges_us": list(DELAY_EDGES_US[:-1]), "cpu_edges_us": list(CPU_EDGES_US[:-1]),
+               "hist_lateness": _hist(arrays["lateness"], DELAY_EDGES_US),
+               "hist_latency": _hist(arrays["latency"], DELAY_EDGES_US),
+               "hist_cpu": _hist(arrays["cpu"], CPU_EDGES_US)}
+        self.ch_timing.log(json.dumps(S._plain(msg), separators=(",", ":")).encode(), log_time=log)
+
+    def close(self) -> None:
+        self.flush()
+        if self._tune_conn is not None:
+            try:
+                self._tune_conn.close()
+            except OSError:
+                pass
+        self.server.stop()
+
+
+def _plainable(value: Any) -> bool:
+    return value is None or isinstance(value, (bool, int, float, str, list, tuple))
+
+
+def live_setup(opts: LiveOptions, cfg: Any) -> tuple[dict[str, Any], Any, tuple[int, ...]]:
+    """(rig process) What the writer process needs to serve ``cfg``'s session: the setup entry,
+    the loop's TuningInbox (None without tuning) and the fd the child inherits for it."""
+    import dataclasses
+    import socket
+    entry: dict[str, Any] = {"options": dataclasses.asdict(opts), "scheme": cfg.control.sensing.scheme,
+                             "voltage_limit": cfg.control.safety.voltage_limit, "tune_fd": None}
+    if not opts.tune:
+        return entry, None, ()
+    from multiprocessing.connection import Connection as _Conn
+
+    from rig.tuning import TuningInbox
+    ours, theirs = socket.socketpair()
+    fd = theirs.detach()
+    entry["tune_fd"] = fd
+    entry["tuning"] = {"control": cfg.control, "plant": cfg.plant, "layout_spec": cfg.layout.spec}
+    return entry, TuningInbox(_Conn(ours.detach())), (fd,)
+
+
+def start(setup: dict[str, Any]) -> LiveServer | None:
+    """The live server a session's setup asks for (None without --live); with ``wait``, returns
+    once a client subscribes to /live/state or the wait is over."""
+    live = setup.get("live")
+    if not live:
+        return None
+    opts = LiveOptions(**live["options"])
+    tune_conn = Connection(live["tune_fd"]) if live.get("tune_fd") is not None else None
+    try:
+        server = LiveServer(setup, opts, tune_conn)
+    except Exception as exc:
+        raise LiveError(f"--live {opts.host}:{opts.port}: cannot serve ({exc})") from None
+    if opts.wait > 0:
+        server.subscribed.wait(opts.wait)
+    return server
+
+
+class NoFile:
+    """Stands in for the session file when the run is live only (--live with --no-log)."""
+
+    frames = events = ticks = 0
+
+    class _Mcap:
+        def flush(self) -> None:
+            pass
+
+    mcap = _Mcap()
+
+    def frames_from(self, records: bytes) -> None:
+        pass
+
+    def events_from(self, events: list[tuple]) -> None:
+        pass
+
+    def tick_rows(self, first: int, raw: dict[str, bytes]) -> None:
+        pass
+
+    def finish(self, result: dict[str, str]) -> None:
+        pass

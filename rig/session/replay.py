@@ -3,7 +3,8 @@
 * ``play``: its frames back onto a bus with their original spacing (or F times faster),
   like can.player, to drive another tool or test a driver.
 * ``rerun``: the lockstep session's own config again, logged to a new file and compared
-  state by state and frame by frame with the original (a lockstep run is deterministic).
+  state by state and frame by frame with the original (a lockstep run is deterministic);
+  online-tuning changes it logged are applied again at the ticks they were logged at.
 * ``offline_sensing``: a sensing scheme re-run on the logged encoder stream, and what it
   would have estimated against the logged truth and reference (Table 2-style, on real data).
 """
@@ -26,6 +27,7 @@ from ..config import CONFIG_FILES, RigConfig, SensingSection, load_config
 from ..records import TICK_FIELDS
 from ..sensing import SCHEMES, SensingConfig, StateSensing, make_sensing
 from ..stats import error_stats, steady_state_slice
+from ..tuning import ScheduledChanges, logged_changes
 from . import schema as S
 from .reader import Frame, Session, SessionError, load_session
 
@@ -134,8 +136,9 @@ def rerun(session: Session, out: Path | None = None) -> tuple[Session, Compariso
     with tempfile.TemporaryDirectory(prefix="rig-rerun-") as d:
         path = out if out is not None else Path(d) / "rerun.mcap"
         writer = SessionWriter(path, cfg, iface=None, overrides=overrides, argv=["rig", "replay", "--rerun"])
+        changes = logged_changes(session.events)       # online tuning: the same changes at the same ticks
         try:
-            execute(cfg, None, quiet=True, sink=writer)
+            execute(cfg, None, quiet=True, sink=writer, tuning=ScheduledChanges(changes) if changes else None)
         finally:
             writer.close()
         again = load_session(path, frames=True)

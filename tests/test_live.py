@@ -1,0 +1,196 @@
+"""`rig run --live`: a real WebSocket client speaking the Foxglove protocol against the running rig.
+
+Lockstep runs wait (--live-wait) until the client subscribes, so every tick's state can be
+counted; nothing sleeps and hopes: the client reads until the data it waits for has come
+or the server has closed, with generous timeouts.
+"""
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from rig.records import TICK_FIELDS
+from rig.session.live import STATE_BATCH, TOPIC_STATE, TOPIC_TIMING
+from rig.session.reader import load_session
+from rig.session.replay import rerun
+
+from live_client import Client, free_port, start_rig
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+def _finish(proc) -> tuple[int, str, str]:
+    out, err = proc.communicate(timeout=180)
+    return proc.returncode, out, err
+
+
+def test_every_tick_state_arrives_batched_at_25_per_simulated_second(tmp_path):
+    port = free_port()
+    proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "3", "--out", "s.mcap")
+
+    async def client():
+        c = await Client.connect(port, proc)
+        assert c.ws.subprotocol == "foxglove.sdk.v1"      # protocol v1 under the SDK's current name
+        assert {TOPIC_STATE, TOPIC_TIMING, "/can/tx", "/can/rx", "/events", "/live/log"} <= set(c.channels)
+        await c.subscribe(TOPIC_STATE, TOPIC_TIMING)
+        await c.until(lambda c: False)                  # until the server closes at the end of the run
+        return c
+
+    c = asyncio.run(client())
+    code, out, err = _finish(proc)
+    assert code == 0, err
+    states = c.messages[TOPIC_STATE]
+    ks = [k for m in states for k in range(m.data["k0"], m.data["k0"] + m.data["n"])]
+    assert ks == list(range(3000))                      # every tick once, in order, none decimated
+    assert all(m.data["n"] == STATE_BATCH == len(m.data["v_a"]) for m in states)
+    # log times on the session timeline: 25 messages and 1000 ticks in each simulated second
+    start = states[0].log_time
+    per_second = np.bincount([(m.log_time - start) // 1_000_000_000 for m in states])
+    assert per_second.tolist() == [25, 25, 25]
+    assert [sum(m.data["n"] for m in states if (m.log_time - start) // 10**9 == s) for s in range(3)] == [1000] * 3
+    # the same values the session file logged, bit for bit (NaN as null)
+    logged = load_session(tmp_path / "s.mcap").ticks
+    for name in TICK_FIELDS:
+        live = np.array([np.nan if v is None else v for m in states for v in m.data[name]], dtype=float)
+        assert np.array_equal(live, logged[name].astype(float), equal_nan=True), name
+    # timing health beside each state message: per-cycle figures and last-second histograms
+    timing = c.messages[TOPIC_TIMING]
+    assert len(timing) == len(states)
+    last = timing[-1].data
+    assert last["window_ticks"] == 1000
+    assert sum(last["hist_latency"]) == sum(last["hist_cpu"]) == 1000
+    assert last["cpu_us"] == pytest.approx([v * 1e6 for v in logged["cpu"][-STATE_BATCH:]])
+    assert last["overruns"] == 0                         # lockstep has no deadlines
+
+
+def test_tuning_takes_effect_in_the_logged_ticks_and_refusals_get_an_error_status(tmp_path):
+    """Real clock (paced 1 kHz): the change lands mid-run, wherever the client's request arrives."""
+    port = free_port()
+    proc = start_rig(tmp_path, port, "--clock", "real", "--duration", "4", "--out", "t.mcap", "--live-tune")
+
+    async def client():
+        c = await Client.connect(port, proc)
+        assert "parameters" in c.server_info["capabilities"]
+        await c.get_parameters("get")
+        await c.until(lambda c: c.reply("get") is not None)
+        values = {p["name"]: p["value"] for p in c.reply("get")["parameters"]}
+        assert values["controller.gains"] == [940.51, 23.028] and values["controller.feedback"] is True
+        await c.subscribe(TOPIC_STATE)
+        await c.until(lambda c: len(c.messages.get(TOPIC_STATE, [])) >= 2)
+        await c.set_parameters("bad-range", controller__gains=[-1.0, 23.028])
+        await c.set_parameters("unstable", controller__gains=[94051.0, 23.028])
+        await c.set_parameters("off", controller__feedback=False)
+        await c.until(lambda c: all(c.reply(i) for i in ("bad-range", "unstable", "off"))
+                      and sum(s["level"] == 2 for s in c.statuses) >= 2
+                      and any(s["message"].startswith("applied") for s in c.statuses))
+        return c
+
+    c = asyncio.run(client())
+    code, out, err = _finish(proc)
+    assert code == 0, err
+    # refused: the unchanged value comes back, and a status at level error (2) says why
+    for rid in ("bad-range", "unstable"):
+        assert c.reply(rid)["parameters"] == [{"name": "controller.gains", "value": [940.51, 23.028],
+                                               "type": "float64_array"}]
+    errors = [s["message"] for s in c.statuses if s["level"] == 2]
+    assert any("gains: must not be negative" in m for m in errors), errors
+    assert any("unstable" in m and "phase margin" in m for m in errors), errors
+    assert c.reply("off")["parameters"][0]["value"] is False
+    # logged: the applied change with old and new value at its tick, the refusals too
+    s = load_session(tmp_path / "t.mcap")
+    tunes = [e["data"] for e in s.events if e["kind"] == "tune"]
+    assert [(d["name"], d["old"], d["new"]) for d in tunes] == [("controller.feedback", True, False)]
+    assert len([e for e in s.events if e["kind"] == "tune_refused"]) == 2
+    k = tunes[0]["tick"]
+    assert 0 < k < s.n - 1
+    v_a, v_d = s.ticks["v_a"], s.ticks["v_d"]
+    assert np.all(v_a[k:] == v_d[k:])                    # feedback off from tick k on: V_a = V_d exactly
+    assert np.any(v_a[:k] != v_d[:k])                    # and on before it
+    assert "online tuning: 1 change(s) applied, 2 refused" in out
+    assert "controller.feedback on → off" in out
+
+
+def test_rerun_of_a_tuned_lockstep_session_applies_the_logged_changes_bit_identically(tmp_path):
+    port = free_port()
+    proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "20", "--out", "r.mcap", "--live-tune",
+                     "--sensing", "foh+filter")
+
+    async def client():
+        c = await Client.connect(port, proc)
+        # sent before the subscription that starts the run: these land at its first ticks
+        await c.set_parameters("a", controller__gains=[700.0, 20.0], sensing__filter_cutoff_hz=150,
+                               sensing__velocity_cutoff_hz=30.0, trajectory__frequency=2.5,
+                               trajectory__amplitude=0.12)
+        await c.until(lambda c: c.reply("a") is not None)
+        await c.subscribe(TOPIC_STATE)
+        await c.until(lambda c: False)
+        return c
+
+    c = asyncio.run(client())
+    code, out, err = _finish(proc)
+    assert code == 0, err
+    original = load_session(tmp_path / "r.mcap")
+    tunes = [e["data"] for e in original.events if e["kind"] == "tune"]
+    assert [d["name"] for d in tunes] == ["controller.gains", "sensing.filter_cutoff_hz", "sensing.velocity_cutoff_hz",
+                                          "trajectory.frequency", "trajectory.amplitude"]
+    k = tunes[-1]["tick"]
+    # the reference continues at 2.5 Hz, 0.12 rad after the change (phase-continuous)
+    thd = original.ticks["theta_d"][k + 1:]
+    assert np.max(np.abs(thd)) == pytest.approx(0.12, rel=1e-3)
+    again, cmp = rerun(original, tmp_path / "again.mcap")
+    assert cmp.identical, cmp.differences
+    assert [e["data"] for e in again.events if e["kind"] == "tune"] == tunes
+
+
+def test_an_abrupt_disconnect_leaves_the_run_going(tmp_path):
+    port = free_port()
+    proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "20", "--out", "d.mcap")
+
+    async def client():
+        c = await Client.connect(port, proc)
+        await c.subscribe(TOPIC_STATE, "/can/tx", "/can/rx")
+        await c.until(lambda c: len(c.messages.get(TOPIC_STATE, [])) >= 1)
+        c.abort()
+
+    asyncio.run(client())
+    code, out, err = _finish(proc)
+    assert code == 0, err
+    assert "20000 ticks (20.000 s of 20.000 s)" in out and "completed" in out
+    assert load_session(tmp_path / "d.mcap").n == 20000
+
+
+def test_live_only_without_a_session_file(tmp_path):
+    port = free_port()
+    proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "1", "--no-log")
+
+    async def client():
+        c = await Client.connect(port, proc)
+        await c.subscribe(TOPIC_STATE)
+        await c.until(lambda c: False)
+        return c
+
+    c = asyncio.run(client())
+    code, out, err = _finish(proc)
+    assert code == 0, err
+    assert sum(m.data["n"] for m in c.messages[TOPIC_STATE]) == 1000
+    assert "session: not logged (live only" in out
+    assert not list(tmp_path.rglob("*.mcap"))
+
+
+def test_bad_live_address_or_busy_port_is_one_line_exit_2(tmp_path):
+    import socket
+    import subprocess
+    from live_client import RIG
+    cmd = [*RIG, "run", "--clock", "sim", "--duration", "0.1", "--no-log", "--quiet", "--live"]
+    r = subprocess.run([*cmd, "host:notaport"], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr and "expected [HOST:]PORT" in r.stderr
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        r = subprocess.run([*cmd, f"127.0.0.1:{port}"], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and f"--live 127.0.0.1:{port}: cannot serve" in r.stderr

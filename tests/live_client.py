@@ -55,8 +55,9 @@ class Client:
     closed: bool = False
 
     @classmethod
-    async def connect(cls, port: int, proc: subprocess.Popen, timeout: float = 120.0) -> "Client":
-        """Connect once the rig's writer process listens (retrying until ``timeout``)."""
+    async def connect(cls, port: int, proc: subprocess.Popen | None = None, timeout: float = 120.0) -> "Client":
+        """Connect once the rig's writer process listens (retrying until ``timeout``; ``proc``: give up
+        early when that rig process has exited)."""
         deadline = time.monotonic() + timeout
         while True:
             try:
@@ -64,9 +65,9 @@ class Client:
                                               max_size=None)
                 break
             except OSError:
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise AssertionError(f"rig exited ({proc.returncode}) or never listened: "
-                                         f"{proc.stderr.read() if proc.poll() is not None else ''}")
+                if (proc is not None and proc.poll() is not None) or time.monotonic() > deadline:
+                    raise AssertionError(f"rig exited or never listened on port {port}: "
+                                         f"{proc.stderr.read() if proc is not None and proc.poll() is not None else ''}")
                 await asyncio.sleep(0.05)
         client = cls(ws)
         await client.until(lambda c: bool(c.channels) and bool(c.server_info), timeout)

@@ -6,6 +6,7 @@ speed, report speed and session size. Prints a table with percentiles; ``--json`
     python tools/bench.py --duration 600        # the 10-minute real-time run
     python tools/bench.py --quick               # 5 s runs, to check the tool itself
     python tools/bench.py --fifo 50 --cpu 1     # ask for SCHED_FIFO 50 pinned to CPU 1
+    python tools/bench.py --live-cost           # only: live view + logging on vs both off (issue #14)
 
 Targets (issue #6) are printed beside each figure; they are for this benchmark, never for
 unit tests. Run it on an idle machine: anything else on the cores shows up in the tails.
@@ -16,6 +17,7 @@ import argparse
 import json
 import os
 import platform
+import socket
 import subprocess
 import sys
 import tempfile
@@ -78,6 +80,81 @@ def lockstep_speed(duration: float) -> dict:
     return out
 
 
+def _loop_figures(result) -> dict:
+    rec = result.records
+    late, lat, cpu_t = (rec[n][np.isfinite(rec[n])] * 1e6 for n in ("lateness", "latency", "cpu"))
+    return {"cpu_p99": pct(cpu_t, 99), "jitter_p99": pct(late, 99), "latency_p99": pct(lat, 99),
+            "missed": result.counters.missed_deadlines, "ticks": result.counters.ticks}
+
+
+LIVE_KINDS = ("off", "on", "on_client_normal")
+
+
+def _idle() -> None:
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+
+
+def live_cost(rounds: int, duration: float, tmp: Path) -> dict:
+    """Issue #14: the loop's cost of `--live` plus logging, against both off, under normal scheduling.
+
+    Interleaved real-clock runs of ``duration`` s, the order rotated each round: "off" (no
+    logging, no live view); "on" (MCAP logging and the live view with a client subscribed to
+    every channel, tools/live_subscribe.py, at idle CPU priority: a Foxglove app that does not
+    take the rig's CPU, e.g. on another machine); "on_client_normal" (the same client at normal
+    priority on this machine: it competes with the loop for the cores). Medians over the runs of
+    each kind of rig CPU per tick p99, period jitter p99 and SYNC→command p99.
+    """
+    from rig.session.live import LiveOptions
+    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000})
+    runs: dict[str, list[dict]] = {k: [] for k in LIVE_KINDS}
+    clients: dict[str, list[dict]] = {k: [] for k in LIVE_KINDS[1:]}
+    n = 0
+    for i in range(rounds):
+        order = LIVE_KINDS[i % 3:] + LIVE_KINDS[:i % 3]
+        for kind in order:
+            n += 1
+            print(f"live cost: run {n}/{3 * rounds} ({kind}), {duration:g} s ...", file=sys.stderr)
+            if kind == "off":
+                runs["off"].append(_loop_figures(execute(cfg, None, quiet=True)))
+                continue
+            with socket.socket() as sock:
+                sock.bind(("127.0.0.1", 0))
+                port = sock.getsockname()[1]
+            sub = subprocess.Popen([sys.executable, str(ROOT / "tools" / "live_subscribe.py"), str(port)],
+                                   stdout=subprocess.PIPE, text=True, preexec_fn=_idle if kind == "on" else None)
+            writer = SessionWriter(tmp / f"live{n}.mcap", cfg, iface=None, live=LiveOptions(port=port, wait=120.0))
+            try:
+                result = execute(cfg, None, quiet=True, sink=writer)
+            finally:
+                writer.close()
+            out, _ = sub.communicate(timeout=300)
+            clients[kind].append(json.loads(out) | {"rig_ticks": result.counters.ticks})
+            runs[kind].append(_loop_figures(result))
+    med = {kind: {k: float(np.median([r[k] for r in rs])) for k in ("cpu_p99", "jitter_p99", "latency_p99")}
+           for kind, rs in runs.items()}
+    return {"rounds": rounds, "duration_s": duration, "runs": runs, "median": med, "clients": clients,
+            "delta": {kind: {k: med[kind][k] - med["off"][k] for k in med["off"]} for kind in LIVE_KINDS[1:]}}
+
+
+def live_cost_table(lc: dict) -> str:
+    off = lc["median"]["off"]
+    lines = ["| figure (median of runs) | both off | live + logging on, client idle | on − off | "
+             "live + logging on, client normal priority | on − off | target |", "|---|---|---|---|---|---|---|"]
+    for key, name, target in (("cpu_p99", "rig CPU per tick p99", 5.0), ("jitter_p99", "period jitter p99", 10.0),
+                              ("latency_p99", "SYNC→command p99", 10.0)):
+        cells = []
+        for kind in LIVE_KINDS[1:]:
+            d = lc["delta"][kind][key]
+            cells += [f"{lc['median'][kind][key]:.1f} µs", f"{d:+.1f} µs {'ok' if d <= target else 'MISSED'}"]
+        lines.append(f"| {name} | {off[key]:.1f} µs | {' | '.join(cells)} | ≤ +{target:g} µs |")
+    miss = {k: ", ".join(str(r["missed"]) for r in lc["runs"][k]) for k in LIVE_KINDS}
+    lines.append(f"| missed deadlines, each run | {miss['off']} | {miss['on']} | | {miss['on_client_normal']} | | |")
+    every = {k: all(c["contiguous"] and c["ticks"] == c["rig_ticks"] for c in lc["clients"][k]) for k in lc["clients"]}
+    lines.append(f"| client got every tick's state | | {'yes' if every['on'] else 'NO'} | | "
+                 f"{'yes' if every['on_client_normal'] else 'NO'} | | |")
+    return "\n".join(lines)
+
+
 def machine() -> dict:
     cpu = ""
     try:
@@ -105,7 +182,13 @@ def main() -> int:
     ap.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU")
     ap.add_argument("--quick", action="store_true", help="5 s runs")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    ap.add_argument("--live-cost", action="store_true",
+                    help="only the live-view cost: interleaved real-time runs, live + logging on vs both off")
+    ap.add_argument("--rounds", type=int, default=5, help="--live-cost: rounds of (off, on, on with a "
+                                                             "normal-priority client) runs")
     args = ap.parse_args()
+    if args.live_cost:
+        return live_cost_main(args)
     dur = 5.0 if args.quick else args.duration
     res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
     with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
@@ -156,6 +239,21 @@ def main() -> int:
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}")
     print(f"real-time aids: {rt['realtime_aids']}; run: {rt['reason']}\n")
     print(table)
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2))
+        print(f"\nwrote {args.json}")
+    return 0
+
+
+def live_cost_main(args: argparse.Namespace) -> int:
+    dur = 5.0 if args.quick else min(args.duration, 20.0) if args.duration == 60.0 else args.duration
+    res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
+    with tempfile.TemporaryDirectory(prefix="rig-bench-live-") as tmp:
+        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp))
+    print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
+          f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}; "
+          f"{args.rounds} rounds of {dur:g} s real-time runs, normal scheduling\n")
+    print(live_cost_table(res["live_cost"]))
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))
         print(f"\nwrote {args.json}")

@@ -104,6 +104,21 @@ TIMING_SCHEMA = _array_schema(
     "also counts everything above it).")
 
 
+# foxglove.Log (the Log panel's schema), JSON-encoded like the other channels
+LOG_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.Log", "description": "A log message", "type": "object",
+    "properties": {
+        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0},
+                                                       "nsec": {"type": "integer", "minimum": 0}}},
+        "level": {"type": "integer", "description": "0 unknown, 1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
+        "message": {"type": "string"}, "name": {"type": "string"}, "file": {"type": "string"},
+        "line": {"type": "integer", "minimum": 0}}}
+LOG_INFO, LOG_WARNING, LOG_ERROR = 2, 3, 4
+_LOG_LEVELS = {"overrun": LOG_WARNING, "malformed_frame": LOG_WARNING, "unknown_frame": LOG_WARNING,
+               "encoder_missing": LOG_WARNING, "emcy": LOG_ERROR, "stop_failed": LOG_ERROR,
+               "can_error": LOG_ERROR, "tune_refused": LOG_ERROR}
+
+
 def _json_list(values: list[float]) -> str:
     return "[" + ",".join("null" if v != v or v in (math.inf, -math.inf) else repr(v) for v in values) + "]"
 
@@ -145,7 +160,6 @@ class LiveServer:
 
     def __init__(self, setup: dict[str, Any], opts: LiveOptions, tune_conn: Connection | None) -> None:
         import foxglove
-        from foxglove.channels import LogChannel
         from foxglove.websocket import Capability
         self._fg = foxglove
         self.real = setup["clock"] == "real"
@@ -164,7 +178,9 @@ class LiveServer:
         self.ch_tx = ch(S.TOPIC_TX, schema=frame_schema, message_encoding="json", context=self.ctx)
         self.ch_rx = ch(S.TOPIC_RX, schema=frame_schema, message_encoding="json", context=self.ctx)
         self.ch_event = ch(S.TOPIC_EVENT, schema=event_schema, message_encoding="json", context=self.ctx)
-        self.ch_log = LogChannel(TOPIC_LOG, context=self.ctx)
+        log_schema = foxglove.Schema(name="foxglove.Log", encoding="jsonschema",
+                                     data=json.dumps(LOG_SCHEMA).encode())
+        self.ch_log = ch(TOPIC_LOG, schema=log_schema, message_encoding="json", context=self.ctx)
         # tuning: the writer's view of the config, including changes sent but not yet applied
         self._tune_conn = tune_conn
         self._lock = threading.Lock()
@@ -255,27 +271,21 @@ class LiveServer:
                 (log_tx if tx else log_rx)(payload, log_time=log)
 
     def _events(self, events: list[tuple]) -> None:
-        from foxglove.messages import Log, LogLevel
-        from foxglove.schemas import Timestamp
+        from foxglove import StatusLevel
         for wall, t, kind, data in events:
             log = round(wall * 1e9) if self.real else self.start_ns + round(t * 1e9)
             self.ch_event.log(S.encode_event(t, kind, data), log_time=log)
-            level = LogLevel.Info
             if kind == "overrun":
                 self.overruns += 1
                 self._overrun_ticks.append(int(data.get("tick", 0)))
-                level = LogLevel.Warning
-            elif kind in ("emcy", "stop_failed", "can_error", "tune_refused", "malformed_frame"):
-                level = LogLevel.Error if kind != "malformed_frame" else LogLevel.Warning
-            text = f"t={t:.3f} s {kind} " + json.dumps(S._plain(data), separators=(",", ":"))
-            self.ch_log.log(Log(timestamp=Timestamp(log // 1_000_000_000, log % 1_000_000_000), level=level,
-                                message=text, name="rig"), log_time=log)
-            if kind in ("tune", "tune_refused"):
-                from foxglove import StatusLevel
-                if kind == "tune":
-                    self.server.publish_status(f"applied at tick {data.get('tick')}: {data.get('name')} "
-                                               f"{data.get('old')} → {data.get('new')}", StatusLevel.Info,
-                                               id=f"tune-{data.get('name')}")
+            text = f"t={t:.3f} s {kind} " + json.dumps(S._plain(data), separators=(",", ":"), ensure_ascii=False)
+            self.ch_log.log(json.dumps({"timestamp": {"sec": log // 10**9, "nsec": log % 10**9},
+                                        "level": _LOG_LEVELS.get(kind, LOG_INFO), "message": text,
+                                        "name": "rig", "file": "", "line": 0}).encode(), log_time=log)
+            if kind == "tune":
+                self.server.publish_status(f"applied at tick {data.get('tick')}: {data.get('name')} "
+                                           f"{data.get('old')} → {data.get('new')}", StatusLevel.Info,
+                                           id=f"tune-{data.get('name')}")
 
     def _ticks(self, first: int, raw: dict[str, bytes]) -> None:
         cols = {name: np.frombuffer(raw[name], dtype=dtype).tolist() for name, dtype in TICK_FIELDS.items()}

@@ -1,0 +1,33 @@
+#!/usr/bin/env python3
+"""Subscribe to every channel of a `rig run --live` server and count what arrives, like a
+Foxglove app with all panels open (used by tools/bench.py's live-cost runs).
+
+    python tools/live_subscribe.py PORT        # waits for the server, reads until it closes
+
+Prints one JSON line: messages per topic, ticks carried by /live/state, whether they were
+contiguous from tick 0.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tests.live_client import Client  # noqa: E402
+
+
+async def main(port: int) -> dict:
+    c = await Client.connect(port, timeout=300)
+    await c.subscribe(*sorted(c.channels))
+    await c.until(lambda c: False, timeout=24 * 3600)
+    states = c.messages.get("/live/state", [])
+    ks = [k for m in states for k in range(m.data["k0"], m.data["k0"] + m.data["n"])]
+    return {"messages": {t: len(v) for t, v in c.messages.items()}, "ticks": len(ks),
+            "contiguous": ks == list(range(len(ks)))}
+
+
+if __name__ == "__main__":
+    print(json.dumps(asyncio.run(main(int(sys.argv[1])))), flush=True)

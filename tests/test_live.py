@@ -194,3 +194,32 @@ def test_bad_live_address_or_busy_port_is_one_line_exit_2(tmp_path):
         r = subprocess.run([*cmd, f"127.0.0.1:{port}"], capture_output=True, text=True, cwd=tmp_path, timeout=60)
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr and f"--live 127.0.0.1:{port}: cannot serve" in r.stderr
+
+
+def test_the_shipped_layout_plots_only_fields_the_live_server_sends():
+    import json
+    import re
+    from pathlib import Path
+
+    from rig.config import load_config
+    from rig.session.live import STATE_SCHEMA, TIMING_SCHEMA, TOPIC_LOG
+    layout = json.loads((Path(__file__).parents[1] / "docs" / "foxglove" / "rig-layout.json").read_text())
+    schemas = {TOPIC_STATE: STATE_SCHEMA, TOPIC_TIMING: TIMING_SCHEMA}
+    vlim = load_config().control.safety.voltage_limit
+    seen = set()
+    for panel, config in layout["configById"].items():
+        if panel.startswith("Plot!"):
+            paths = [p["value"] for p in config["paths"]] + ([config["xAxisPath"]["value"]] if "xAxisPath" in config else [])
+            for value in paths:
+                if re.fullmatch(r"-?[0-9.]+", value):               # a reference line: the clamp
+                    assert abs(float(value)) == vlim, value
+                    continue
+                topic, _, rest = value.partition(".")
+                node = schemas[topic]
+                for part in re.sub(r"\[:\]$", "", rest).split("."):
+                    node = node["properties"][part]
+                seen.add(topic)
+        elif panel.startswith("RosOut!"):
+            assert config["topicToRender"] == TOPIC_LOG
+    assert seen == {TOPIC_STATE, TOPIC_TIMING}
+    assert any(p.startswith("Parameters!") for p in layout["configById"])

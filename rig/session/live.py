@@ -161,7 +161,6 @@ class LiveServer:
     def __init__(self, setup: dict[str, Any], opts: LiveOptions, tune_conn: Connection | None) -> None:
         import foxglove
         from foxglove.websocket import Capability
-        self._fg = foxglove
         self.real = setup["clock"] == "real"
         self.start_ns, self.period_ns = setup["start_ns"], setup["period_ns"]
         self.sync_id = setup["sync_id"]
@@ -203,6 +202,7 @@ class LiveServer:
         self._overrun_ticks: deque[int] = deque()
         self.overruns = 0
         self.state_messages = 0
+        self.error: str | None = None
 
     # -- parameters (SDK threads) --
     def _param(self, name: str, value: Any) -> Any:
@@ -248,12 +248,20 @@ class LiveServer:
 
     # -- data (the writer's main thread) --
     def batch(self, frames: bytes, events: list[tuple], first: int, columns: dict[str, bytes] | None) -> None:
-        if frames:
-            self._frames(frames)
-        if events:
-            self._events(events)
-        if columns is not None:
-            self._ticks(first, columns)
+        """One writer batch. A failure here ends the live view, never the session file."""
+        if self.error is not None:
+            return
+        try:
+            if frames:
+                self._frames(frames)
+            if events:
+                self._events(events)
+            if columns is not None:
+                self._ticks(first, columns)
+        except Exception as exc:
+            from foxglove import StatusLevel
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.server.publish_status(f"live view stopped: {self.error}", StatusLevel.Error)
 
     def _frames(self, records: bytes) -> None:
         tx_on, rx_on = self.ch_tx.has_sinks(), self.ch_rx.has_sinks()
@@ -342,7 +350,8 @@ class LiveServer:
         self.ch_timing.log(json.dumps(S._plain(msg), separators=(",", ":")).encode(), log_time=log)
 
     def close(self) -> None:
-        self.flush()
+        if self.error is None:
+            self.flush()
         if self._tune_conn is not None:
             try:
                 self._tune_conn.close()

@@ -167,7 +167,7 @@ def test_live_only_without_a_session_file(tmp_path):
 
     async def client():
         c = await Client.connect(port, proc)
-        await c.subscribe(TOPIC_STATE)
+        await c.subscribe(TOPIC_STATE, "/can/tx", "/can/rx")
         await c.until(lambda c: False)
         return c
 
@@ -175,6 +175,11 @@ def test_live_only_without_a_session_file(tmp_path):
     code, out, err = _finish(proc)
     assert code == 0, err
     assert sum(m.data["n"] for m in c.messages[TOPIC_STATE]) == 1000
+    # frames at full rate: a SYNC and a command sent, an encoder answer received per tick (+ enable, shutdown)
+    tx = [m.data["name"] for m in c.messages["/can/tx"]]
+    rx = [m.data["name"] for m in c.messages["/can/rx"]]
+    assert tx.count("sync") == rx.count("encoder_position") == 1000
+    assert tx.count("amplifier_command") == 1000 + 2
     assert "session: not logged (live only" in out
     assert not list(tmp_path.rglob("*.mcap"))
 

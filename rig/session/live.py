@@ -13,10 +13,9 @@ Channels (JSON + jsonschema, like the session file):
 * ``/live/timing`` timing health, with each ``/live/state`` message: per-cycle rig CPU,
   lateness and SYNC→command latency (µs), the overrun count (the loop's ``overrun`` events)
   and, over the last second, percentiles and histograms.
-* ``/can/tx``, ``/can/rx`` every frame at full rate (the session file's frame schema); encoded
-  only while a client subscribes.
-* ``/events`` the session's events (as in the file); ``/live/log`` the same as foxglove.Log for
-  the Log panel.
+* ``/can/tx``, ``/can/rx`` every frame at full rate, JSON (python-can Message fields, the
+  frame's name from can.yaml); encoded only while a client subscribes.
+* ``/events`` the session's events; ``/live/log`` the same as foxglove.Log for the Log panel.
 
 Tuning: the ``parameters`` capability offers rig.tuning.PARAMETERS. A set request is checked
 here (rig.tuning.check_change); an accepted one goes down a pipe to the rig process, whose
@@ -104,6 +103,35 @@ TIMING_SCHEMA = _array_schema(
     "also counts everything above it).")
 
 
+# frames and events as JSON (the live view's own encoding, whatever the session file uses)
+FRAME_SCHEMA: dict[str, Any] = {
+    "title": "rig.CanFrame", "description": "One CAN frame as it crossed the bus (python-can Message fields).",
+    "type": "object",
+    "properties": {"timestamp": {"type": "number", "description": "bus timestamp, s"},
+                   "id": {"type": "integer", "description": "arbitration id"},
+                   "name": {"type": ["string", "null"], "description": "frame name in configs/can.yaml"},
+                   **{f: {"type": "boolean"} for f in ("extended", "remote", "error", "fd", "brs", "esi")},
+                   "dlc": {"type": "integer"}, "data": {"type": "string", "description": "payload bytes, hex"}}}
+EVENT_SCHEMA: dict[str, Any] = {
+    "title": "rig.Event", "type": "object",
+    "properties": {"t": {"type": "number", "description": "session time of the event, s (tick k at k·T)"},
+                   "kind": {"type": "string"}, "data": {"type": "object"}}}
+_FRAME_JSON = ('{"timestamp":%r,"id":%d,"name":%s,"extended":%s,"remote":%s,"error":%s,'
+               '"fd":%s,"brs":%s,"esi":%s,"dlc":%d,"data":"%s"}')
+_BOOL = ("false", "true")
+
+
+def encode_frame(ts: float, cob: int, name: str | None, flags: int, dlc: int, data: bytes) -> bytes:
+    return (_FRAME_JSON % (ts, cob, "null" if name is None else json.dumps(name), _BOOL[bool(flags & S.F_EXT)],
+                           _BOOL[bool(flags & S.F_RTR)], _BOOL[bool(flags & S.F_ERR)], _BOOL[bool(flags & S.F_FD)],
+                           _BOOL[bool(flags & S.F_BRS)], _BOOL[bool(flags & S.F_ESI)], dlc, data.hex())).encode()
+
+
+def encode_event(t: float, kind: str, data: dict[str, Any]) -> bytes:
+    return json.dumps({"t": S._plain(float(t)), "kind": kind, "data": S._plain(data)}, separators=(",", ":"),
+                      ensure_ascii=False).encode()
+
+
 # foxglove.Log (the Log panel's schema), JSON-encoded like the other channels
 LOG_SCHEMA: dict[str, Any] = {
     "title": "foxglove.Log", "description": "A log message", "type": "object",
@@ -172,8 +200,8 @@ class LiveServer:
         self.ch_state = ch(TOPIC_STATE, schema=STATE_SCHEMA, message_encoding="json", context=self.ctx)
         self.ch_timing = ch(TOPIC_TIMING, schema=TIMING_SCHEMA, message_encoding="json", context=self.ctx)
         frame_schema = foxglove.Schema(name="rig.CanFrame", encoding="jsonschema",
-                                       data=S.schema_bytes("rig.CanFrame"))
-        event_schema = foxglove.Schema(name="rig.Event", encoding="jsonschema", data=S.schema_bytes("rig.Event"))
+                                       data=json.dumps(FRAME_SCHEMA).encode())
+        event_schema = foxglove.Schema(name="rig.Event", encoding="jsonschema", data=json.dumps(EVENT_SCHEMA).encode())
         self.ch_tx = ch(S.TOPIC_TX, schema=frame_schema, message_encoding="json", context=self.ctx)
         self.ch_rx = ch(S.TOPIC_RX, schema=frame_schema, message_encoding="json", context=self.ctx)
         self.ch_event = ch(S.TOPIC_EVENT, schema=event_schema, message_encoding="json", context=self.ctx)
@@ -266,23 +294,21 @@ class LiveServer:
     def _frames(self, records: bytes) -> None:
         tx_on, rx_on = self.ch_tx.has_sinks(), self.ch_rx.has_sinks()
         sync_id, real, start, period = self.sync_id, self.real, self.start_ns, self.period_ns
-        log_tx, log_rx, name_of, enc = self.ch_tx.log, self.ch_rx.log, self.name_of, S.encode_frame
+        log_tx, log_rx, name_of = self.ch_tx.log, self.ch_rx.log, self.name_of
         for wall, ts, cob, flags, dlc, n, k, data in S.FRAME_RECORD.iter_unpack(records):
             tx, ext = bool(flags & S.F_TX), bool(flags & S.F_EXT)
             log = round(wall * 1e9) if real else start + k * period
             if tx and cob == sync_id and not ext and real:
                 self._sync_ns[k] = log
             if (tx and tx_on) or (not tx and rx_on):
-                payload = enc(ts, cob, None if ext else name_of(cob), ext, bool(flags & S.F_RTR),
-                              bool(flags & S.F_ERR), bool(flags & S.F_FD), bool(flags & S.F_BRS),
-                              bool(flags & S.F_ESI), dlc, data[:n])
+                payload = encode_frame(ts, cob, None if ext else name_of(cob), flags, dlc, data[:n])
                 (log_tx if tx else log_rx)(payload, log_time=log)
 
     def _events(self, events: list[tuple]) -> None:
         from foxglove import StatusLevel
         for wall, t, kind, data in events:
             log = round(wall * 1e9) if self.real else self.start_ns + round(t * 1e9)
-            self.ch_event.log(S.encode_event(t, kind, data), log_time=log)
+            self.ch_event.log(encode_event(t, kind, data), log_time=log)
             if kind == "overrun":
                 self.overruns += 1
                 self._overrun_ticks.append(int(data.get("tick", 0)))

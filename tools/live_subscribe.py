@@ -25,8 +25,15 @@ async def main(port: int) -> dict:
     await c.until(lambda c: False, timeout=24 * 3600)
     states = c.messages.get("/live/state", [])
     ks = [k for m in states for k in range(m.data["k0"], m.data["k0"] + m.data["n"])]
+    # messages and ticks per whole second of their log time (the SYNC time of each batch's first tick)
+    t0 = states[0].log_time if states else 0
+    secs = [(m.log_time - t0) // 1_000_000_000 for m in states]
+    whole = range(max(secs) if secs else 0)          # the last, partial second left out
+    per_s = [sum(1 for s in secs if s == i) for i in whole]
+    ticks_s = [sum(m.data["n"] for m, s in zip(states, secs) if s == i) for i in whole]
     return {"messages": {t: len(v) for t, v in c.messages.items()}, "ticks": len(ks),
-            "contiguous": ks == list(range(len(ks)))}
+            "contiguous": ks == list(range(len(ks))),
+            "min_messages_per_s": min(per_s, default=0), "min_ticks_per_s": min(ticks_s, default=0)}
 
 
 if __name__ == "__main__":

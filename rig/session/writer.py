@@ -141,9 +141,11 @@ class SessionWriter:
         tune_fd: tuple[int, ...] = ()
         if live is not None:
             setup["live"], self.tuning, tune_fd = live_setup(live, cfg)
-        self._proc, self._conn = _start_writer_process(tune_fd)
-        for fd in tune_fd:
-            os.close(fd)                        # the child's end of the tuning pipe
+        try:
+            self._proc, self._conn = _start_writer_process(tune_fd)
+        finally:
+            for fd in tune_fd:
+                os.close(fd)                    # the child's end of the tuning pipe (inherited by now)
         start_timeout = _START_TIMEOUT_S + (live.wait if live is not None else 0.0)
         try:
             self._conn.send((None if self.path is None else str(self.path), setup))

@@ -120,6 +120,16 @@ class Client:
     async def get_parameters(self, request_id: str, *names: str) -> None:
         await self.ws.send(json.dumps({"op": "getParameters", "parameterNames": list(names), "id": request_id}))
 
+    @property
+    def ended(self) -> bool:
+        """The run's final /live/state message has arrived (or the server closed)."""
+        return self.closed or any(m.data.get("final") for m in self.messages.get("/live/state", []))
+
+    async def read_to_the_end(self, timeout: float = 300.0) -> None:
+        """Read until the run's final state message, then leave (the server stops once we have)."""
+        await self.until(lambda c: c.ended, timeout)
+        await self.ws.close()
+
     def reply(self, request_id: str) -> dict[str, Any] | None:
         return next((p for p in self.parameter_values if p.get("id") == request_id), None)
 

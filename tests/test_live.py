@@ -35,13 +35,16 @@ def test_every_tick_state_arrives_batched_at_25_per_simulated_second(tmp_path):
         assert c.ws.subprotocol == "foxglove.sdk.v1"      # protocol v1 under the SDK's current name
         assert {TOPIC_STATE, TOPIC_TIMING, "/can/tx", "/can/rx", "/events", "/live/log"} <= set(c.channels)
         await c.subscribe(TOPIC_STATE, TOPIC_TIMING)
-        await c.until(lambda c: False)                  # until the server closes at the end of the run
+        await c.read_to_the_end()
         return c
 
     c = asyncio.run(client())
     code, out, err = _finish(proc)
     assert code == 0, err
     states = c.messages[TOPIC_STATE]
+    assert states[-1].data["final"] and states[-1].data["n"] == 0          # 3000 = 75 whole batches
+    assert not any(m.data["final"] for m in states[:-1])
+    states = states[:-1]
     ks = [k for m in states for k in range(m.data["k0"], m.data["k0"] + m.data["n"])]
     assert ks == list(range(3000))                      # every tick once, in order, none decimated
     assert all(m.data["n"] == STATE_BATCH == len(m.data["v_a"]) for m in states)
@@ -85,6 +88,7 @@ def test_tuning_takes_effect_in_the_logged_ticks_and_refusals_get_an_error_statu
         await c.until(lambda c: all(c.reply(i) for i in ("bad-range", "unstable", "off"))
                       and sum(s["level"] == 2 for s in c.statuses) >= 2
                       and any(s["message"].startswith("applied") for s in c.statuses))
+        await c.ws.close()
         return c
 
     c = asyncio.run(client())
@@ -125,7 +129,7 @@ def test_rerun_of_a_tuned_lockstep_session_applies_the_logged_changes_bit_identi
                                trajectory__amplitude=0.12)
         await c.until(lambda c: c.reply("a") is not None)
         await c.subscribe(TOPIC_STATE)
-        await c.until(lambda c: False)
+        await c.read_to_the_end()
         return c
 
     c = asyncio.run(client())
@@ -168,7 +172,7 @@ def test_live_only_without_a_session_file(tmp_path):
     async def client():
         c = await Client.connect(port, proc)
         await c.subscribe(TOPIC_STATE, "/can/tx", "/can/rx")
-        await c.until(lambda c: False)
+        await c.read_to_the_end()
         return c
 
     c = asyncio.run(client())

@@ -40,7 +40,7 @@ async def collect(duration: float, tmp: Path) -> tuple[Client, str]:
     await c.set_parameters("amp", trajectory__amplitude=0.12)
     await c.set_parameters("bad", controller__gains=[94051.0, 23.028])
     await c.get_parameters("params")
-    await c.until(lambda c: False, timeout=duration + 60)
+    await c.read_to_the_end(timeout=duration + 60)
     out, _ = proc.communicate(timeout=60)
     return c, out
 
@@ -58,7 +58,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         c, summary = asyncio.run(collect(args.duration, Path(d)))
     titles = {k: v.get("foxglovePanelTitle", k) for k, v in json.loads(LAYOUT.read_text())["configById"].items()}
-    st, tm, logs = c.messages["/live/state"], c.messages["/live/timing"], c.messages.get("/live/log", [])
+    st = [m for m in c.messages["/live/state"] if m.data["n"]]
+    tm, logs = c.messages["/live/timing"], c.messages.get("/live/log", [])
     t = cat(st, "t")
     view = t >= t[-1] - 2.0                      # the last 2 s, as a following view would show
     fig = plt.figure(figsize=(15, 9.5), facecolor="#15151f")

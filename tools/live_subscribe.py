@@ -22,8 +22,8 @@ from tests.live_client import Client  # noqa: E402
 async def main(port: int) -> dict:
     c = await Client.connect(port, timeout=300)
     await c.subscribe(*sorted(c.channels))
-    await c.until(lambda c: False, timeout=24 * 3600)
-    states = c.messages.get("/live/state", [])
+    await c.read_to_the_end(timeout=24 * 3600)
+    states = [m for m in c.messages.get("/live/state", []) if m.data["n"]]
     ks = [k for m in states for k in range(m.data["k0"], m.data["k0"] + m.data["n"])]
     # messages and ticks per whole second of their log time (the SYNC time of each batch's first tick)
     t0 = states[0].log_time if states else 0

@@ -43,6 +43,7 @@ DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
 STATE_BATCH = 40              # ticks per /live/state message: 25 messages/s at 1 kHz
 HEALTH_WINDOW = 1000          # ticks in the timing-health window ("the last second" at 1 kHz)
 BACKLOG = 1 << 14             # messages queued per client before the oldest data is dropped
+LINGER_S = 2.0                # after the run, keep serving up to this long while clients are subscribed
 TOPIC_STATE, TOPIC_TIMING, TOPIC_LOG = "/live/state", "/live/timing", "/live/log"
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")   # the SDK 0.30 speaks protocol v1 as foxglove.sdk.v1
 DELAY_EDGES_US = tuple(range(0, 1001, 25))     # lateness and SYNC→command histograms, µs
@@ -85,6 +86,7 @@ STATE_SCHEMA = _array_schema(
     "rig.TickStateBatch",
     {"k0": {"type": "integer", "description": "tick index of the first entry"},
      "n": {"type": "integer", "description": "ticks in this message"},
+     "final": {"type": "boolean", "description": "the run's last message (it may carry no ticks)"},
      "voltage_limit": {"type": "number", "description": "safety.voltage_limit, V (the clamp)"},
      **{name: dict(_NUMS) for name in TICK_FIELDS}},
     "Consecutive ticks of /loop/state (rig/records.py TICK_FIELDS), one array per field; null = no value.")
@@ -172,7 +174,11 @@ def _listener(live: "LiveServer") -> Any:
     class Listener(ServerListener):
         def on_subscribe(self, client: Any, channel: Any) -> None:
             if channel.topic == TOPIC_STATE:
-                live.subscribed.set()
+                live.subscriber(+1)
+
+        def on_unsubscribe(self, client: Any, channel: Any) -> None:   # also on a disconnect
+            if channel.topic == TOPIC_STATE:
+                live.subscriber(-1)
 
         def on_get_parameters(self, client: Any, param_names: list[str], request_id: str | None = None) -> list:
             return live.parameters(param_names)
@@ -194,7 +200,9 @@ class LiveServer:
         self.sync_id = setup["sync_id"]
         self.name_of = setup["names"].get
         self.voltage_limit = float(setup["live"]["voltage_limit"])
-        self.subscribed = threading.Event()
+        self.subscribed = threading.Event()      # a client has subscribed to /live/state (--live-wait)
+        self._subscribers = 0
+        self._gone = threading.Condition()
         self.ctx = foxglove.Context()
         ch = foxglove.Channel
         self.ch_state = ch(TOPIC_STATE, schema=STATE_SCHEMA, message_encoding="json", context=self.ctx)
@@ -231,6 +239,13 @@ class LiveServer:
         self.overruns = 0
         self.state_messages = 0
         self.error: str | None = None
+
+    def subscriber(self, step: int) -> None:
+        with self._gone:
+            self._subscribers += step
+            self._gone.notify_all()
+        if step > 0:
+            self.subscribed.set()
 
     # -- parameters (SDK threads) --
     def _param(self, name: str, value: Any) -> Any:
@@ -332,11 +347,10 @@ class LiveServer:
             self._emit(STATE_BATCH)
 
     def flush(self) -> None:
-        """Send the last, partial batch (end of the run)."""
-        if self._pending["t"]:
-            self._emit(len(self._pending["t"]))
+        """Send the last batch (end of the run), marked final even when it carries no ticks."""
+        self._emit(len(self._pending["t"]), final=True)
 
-    def _emit(self, n: int) -> None:
+    def _emit(self, n: int, final: bool = False) -> None:
         pending, k0 = self._pending, self._k0
         part = {name: pending[name][:n] for name in TICK_FIELDS}
         for name in TICK_FIELDS:
@@ -349,12 +363,14 @@ class LiveServer:
                 self._sync_ns.pop(k, None)
         if log is None:
             log = self.start_ns + k0 * self.period_ns
-        body = ",".join(f'"{name}":' + (_json_list(v) if TICK_FIELDS[name] == "f8" else json.dumps(v))
-                        for name, v in part.items())
-        self.ch_state.log(f'{{"k0":{k0},"n":{n},"voltage_limit":{self.voltage_limit!r},{body}}}'.encode(),
-                          log_time=log)
+        if self.ch_state.has_sinks():          # nobody subscribed: nothing to encode
+            body = ",".join(f'"{name}":' + (_json_list(v) if TICK_FIELDS[name] == "f8" else json.dumps(v))
+                            for name, v in part.items())
+            self.ch_state.log(f'{{"k0":{k0},"n":{n},"final":{_BOOL[final]},"voltage_limit":{self.voltage_limit!r},'
+                              f'{body}}}'.encode(), log_time=log)
         self.state_messages += 1
-        self._health(k0, n, part, log)
+        if n:
+            self._health(k0, n, part, log)
 
     def _health(self, k0: int, n: int, part: dict[str, list], log: int) -> None:
         us = {name: [v * 1e6 for v in part[name]] for name in ("cpu", "lateness", "latency")}
@@ -364,6 +380,8 @@ class LiveServer:
         k_last = k0 + n - 1
         while self._overrun_ticks and self._overrun_ticks[0] <= k_last - HEALTH_WINDOW:
             self._overrun_ticks.popleft()
+        if not self.ch_timing.has_sinks():
+            return
         arrays = {name: np.fromiter(w[name], dtype=float, count=len(w[name])) for name in w}
         msg = {"k0": k0, "t": part["t"], "cpu_us": us["cpu"], "lateness_us": us["lateness"],
                "latency_us": us["latency"], "overruns": self.overruns, "overruns_last_s": len(self._overrun_ticks),
@@ -376,8 +394,12 @@ class LiveServer:
         self.ch_timing.log(json.dumps(S._plain(msg), separators=(",", ":")).encode(), log_time=log)
 
     def close(self) -> None:
+        """Send the final batch, give subscribed clients up to LINGER_S to take what is queued for
+        them (a client that has read the final message can simply leave), then stop."""
         if self.error is None:
             self.flush()
+            with self._gone:
+                self._gone.wait_for(lambda: self._subscribers <= 0, LINGER_S)
         if self._tune_conn is not None:
             try:
                 self._tune_conn.close()

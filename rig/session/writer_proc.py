@@ -134,17 +134,17 @@ def child_main(conn: Connection, path: str, setup: dict[str, Any]) -> None:
                 last_flush = now
     except BaseException as exc:
         error = f"{type(exc).__name__}: {exc}"
-    if live is not None:
-        try:
-            live.close()
-        except BaseException as exc:
-            error = error or f"live: {type(exc).__name__}: {exc}"
     stats = {"frames": str(out.frames), "ticks": str(out.ticks), "events": str(out.events),
              "writer_cpu_s": f"{time.process_time() - cpu0:.3f}", "writer_error": error, **parent_stats}
     try:
         out.finish({**result, **stats})
     except BaseException as exc:
         error = error or f"{type(exc).__name__}: {exc}"
+    if live is not None:                     # after the file is safe: the live view may linger
+        try:
+            live.close()
+        except BaseException as exc:
+            error = error or f"live: {type(exc).__name__}: {exc}"
     try:
         conn.send(("done", {**stats, "writer_error": error}))
     except (OSError, ValueError):

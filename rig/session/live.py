@@ -42,7 +42,7 @@ from . import schema as S
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
 STATE_BATCH = 40              # ticks per /live/state message: 25 messages/s at 1 kHz
 HEALTH_WINDOW = 1000          # ticks in the timing-health window ("the last second" at 1 kHz)
-BACKLOG = 1 << 14             # messages queued per client before the oldest data is dropped
+BACKLOG = 1 << 16             # messages queued per client (≈ 13 s of all channels) before the oldest data is dropped
 LINGER_S = 2.0                # after the run, keep serving up to this long while clients are subscribed
 TOPIC_STATE, TOPIC_TIMING, TOPIC_LOG = "/live/state", "/live/timing", "/live/log"
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")   # the SDK 0.30 speaks protocol v1 as foxglove.sdk.v1

@@ -84,10 +84,10 @@ def _loop_figures(result) -> dict:
     rec = result.records
     late, lat, cpu_t = (rec[n][np.isfinite(rec[n])] * 1e6 for n in ("lateness", "latency", "cpu"))
     return {"cpu_p99": pct(cpu_t, 99), "jitter_p99": pct(late, 99), "latency_p99": pct(lat, 99),
-            "missed": result.counters.missed_deadlines, "ticks": result.counters.ticks}
+            "missed": result.counters.missed_deadlines, "ticks": result.counters.ticks, "reason": result.reason}
 
 
-LIVE_KINDS = ("off", "on", "on_client_normal")
+LIVE_KINDS = ("off", "on", "on_client_normal", "log_only")
 
 
 def _idle() -> None:
@@ -102,20 +102,29 @@ def live_cost(rounds: int, duration: float, tmp: Path) -> dict:
     every channel, tools/live_subscribe.py, at idle CPU priority: a Foxglove app that does not
     take the rig's CPU, e.g. on another machine); "on_client_normal" (the same client at normal
     priority on this machine: it competes with the loop for the cores). Medians over the runs of
-    each kind of rig CPU per tick p99, period jitter p99 and SYNC→command p99.
+    each kind of rig CPU per tick p99, period jitter p99 and SYNC→command p99. "log_only" (MCAP
+    logging, no live view) shows what the live view adds to the writer process's CPU.
     """
     from rig.session.live import LiveOptions
     cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000})
     runs: dict[str, list[dict]] = {k: [] for k in LIVE_KINDS}
-    clients: dict[str, list[dict]] = {k: [] for k in LIVE_KINDS[1:]}
-    n = 0
+    clients: dict[str, list[dict]] = {k: [] for k in ("on", "on_client_normal")}
+    n, m = 0, len(LIVE_KINDS)
     for i in range(rounds):
-        order = LIVE_KINDS[i % 3:] + LIVE_KINDS[:i % 3]
+        order = LIVE_KINDS[i % m:] + LIVE_KINDS[:i % m]
         for kind in order:
             n += 1
-            print(f"live cost: run {n}/{3 * rounds} ({kind}), {duration:g} s ...", file=sys.stderr)
+            print(f"live cost: run {n}/{m * rounds} ({kind}), {duration:g} s ...", file=sys.stderr)
             if kind == "off":
                 runs["off"].append(_loop_figures(execute(cfg, None, quiet=True)))
+                continue
+            if kind == "log_only":
+                writer = SessionWriter(tmp / f"log{n}.mcap", cfg, iface=None)
+                try:
+                    result = execute(cfg, None, quiet=True, sink=writer)
+                finally:
+                    writer.close()
+                runs[kind].append(_loop_figures(result) | {"writer_cpu_s": writer.cpu_s})
                 continue
             with socket.socket() as sock:
                 sock.bind(("127.0.0.1", 0))
@@ -129,11 +138,14 @@ def live_cost(rounds: int, duration: float, tmp: Path) -> dict:
                 writer.close()
             out, _ = sub.communicate(timeout=300)
             clients[kind].append(json.loads(out) | {"rig_ticks": result.counters.ticks})
-            runs[kind].append(_loop_figures(result))
+            runs[kind].append(_loop_figures(result) | {"writer_cpu_s": writer.cpu_s})
     med = {kind: {k: float(np.median([r[k] for r in rs])) for k in ("cpu_p99", "jitter_p99", "latency_p99")}
            for kind, rs in runs.items()}
     return {"rounds": rounds, "duration_s": duration, "runs": runs, "median": med, "clients": clients,
-            "delta": {kind: {k: med[kind][k] - med["off"][k] for k in med["off"]} for kind in LIVE_KINDS[1:]}}
+            "delta": {kind: {k: med[kind][k] - med["off"][k] for k in med["off"]} for kind in LIVE_KINDS[1:]},
+            "writer_cpu_per_s": {kind: float(np.median([r["writer_cpu_s"] / max(r["ticks"], 1) * 1000
+                                                         for r in runs[kind]]))
+                                 for kind in ("on", "on_client_normal", "log_only")}}
 
 
 def live_cost_table(lc: dict) -> str:
@@ -143,11 +155,21 @@ def live_cost_table(lc: dict) -> str:
     for key, name, target in (("cpu_p99", "rig CPU per tick p99", 5.0), ("jitter_p99", "period jitter p99", 10.0),
                               ("latency_p99", "SYNC→command p99", 10.0)):
         cells = []
-        for kind in LIVE_KINDS[1:]:
+        for kind in ("on", "on_client_normal"):
             d = lc["delta"][kind][key]
             cells += [f"{lc['median'][kind][key]:.1f} µs", f"{d:+.1f} µs {'ok' if d <= target else 'MISSED'}"]
         lines.append(f"| {name} | {off[key]:.1f} µs | {' | '.join(cells)} | ≤ +{target:g} µs |")
-    miss = {k: ", ".join(str(r["missed"]) for r in lc["runs"][k]) for k in LIVE_KINDS}
+    w = lc["writer_cpu_per_s"]
+    lines.append(f"| writer process CPU per second of run (logging only: {w['log_only'] * 1e3:.0f} ms/s) | | "
+                 f"{w['on'] * 1e3:.0f} ms/s | | {w['on_client_normal'] * 1e3:.0f} ms/s | | |")
+    done = {k: sum(r["reason"] == "completed" for r in lc["runs"][k]) for k in LIVE_KINDS}
+    lines.append(f"| runs completed (the rest stopped early, e.g. the amplifier's master watchdog) | "
+                 f"{done['off']}/{len(lc['runs']['off'])} | {done['on']}/{len(lc['runs']['on'])} | | "
+                 f"{done['on_client_normal']}/{len(lc['runs']['on_client_normal'])} | | all |")
+    lines.append(f"| median of each kind's p99s in µs: logging only, no live view | "
+                 f"CPU {lc['median']['log_only']['cpu_p99']:.1f}, jitter {lc['median']['log_only']['jitter_p99']:.1f}, "
+                 f"SYNC→cmd {lc['median']['log_only']['latency_p99']:.1f} | | | | | |")
+    miss = {k: ", ".join(str(r["missed"]) for r in lc["runs"][k]) for k in LIVE_KINDS[:3]}
     lines.append(f"| missed deadlines, each run | {miss['off']} | {miss['on']} | | {miss['on_client_normal']} | | |")
     every = {k: all(c["contiguous"] and c["ticks"] == c["rig_ticks"] for c in lc["clients"][k]) for k in lc["clients"]}
     lines.append(f"| client got every tick's state | | {'yes' if every['on'] else 'NO'} | | "
@@ -256,7 +278,8 @@ def live_cost_main(args: argparse.Namespace) -> int:
         res["live_cost"] = live_cost(args.rounds, dur, Path(tmp))
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}; "
-          f"{args.rounds} rounds of {dur:g} s real-time runs, normal scheduling\n")
+          f"{args.rounds} rounds of {dur:g} s real-time runs, normal scheduling; load at the end "
+          f"{os.getloadavg()[0]:.2f}\n")
     print(live_cost_table(res["live_cost"]))
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))

@@ -174,10 +174,11 @@ def live_cost_table(lc: dict) -> str:
     every = {k: all(c["contiguous"] and c["ticks"] == c["rig_ticks"] for c in lc["clients"][k]) for k in lc["clients"]}
     lines.append(f"| client got every tick's state | | {'yes' if every['on'] else 'NO'} | | "
                  f"{'yes' if every['on_client_normal'] else 'NO'} | | |")
-    rate = {k: (min(c["min_messages_per_s"] for c in lc["clients"][k]), min(c["min_ticks_per_s"] for c in lc["clients"][k]))
-            for k in lc["clients"]}
-    lines.append(f"| /live/state, fewest in any whole second | | {rate['on'][0]} msgs, {rate['on'][1]} ticks | | "
-                 f"{rate['on_client_normal'][0]} msgs, {rate['on_client_normal'][1]} ticks | | ≥ 25 msgs, 1000 ticks |")
+    rate = {k: (min(c["min_messages_per_s"] for c in lc["clients"][k]), min(c["min_ticks_per_s"] for c in lc["clients"][k]),
+                min(c["mean_messages_per_s"] for c in lc["clients"][k])) for k in lc["clients"]}
+    lines.append(f"| /live/state: fewest in any whole second of log time; lowest run mean | | {rate['on'][0]} msgs, "
+                 f"{rate['on'][1]} ticks; {rate['on'][2]:.2f} msgs/s | | {rate['on_client_normal'][0]} msgs, "
+                 f"{rate['on_client_normal'][1]} ticks; {rate['on_client_normal'][2]:.2f} msgs/s | | ≥ 25 msgs, 1000 ticks |")
     return "\n".join(lines)
 
 

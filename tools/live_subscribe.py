@@ -33,7 +33,8 @@ async def main(port: int) -> dict:
     ticks_s = [sum(m.data["n"] for m, s in zip(states, secs) if s == i) for i in whole]
     return {"messages": {t: len(v) for t, v in c.messages.items()}, "ticks": len(ks),
             "contiguous": ks == list(range(len(ks))),
-            "min_messages_per_s": min(per_s, default=0), "min_ticks_per_s": min(ticks_s, default=0)}
+            "min_messages_per_s": min(per_s, default=0), "min_ticks_per_s": min(ticks_s, default=0),
+            "mean_messages_per_s": (len(states) - 1) / ((states[-1].log_time - t0) * 1e-9) if len(states) > 1 else 0.0}
 
 
 if __name__ == "__main__":

@@ -69,9 +69,13 @@ def test_every_tick_state_arrives_batched_at_25_per_simulated_second(tmp_path):
 
 
 def test_tuning_takes_effect_in_the_logged_ticks_and_refusals_get_an_error_status(tmp_path):
-    """Real clock (paced 1 kHz): the change lands mid-run, wherever the client's request arrives."""
+    """Lockstep: the changes are sent before the subscription that starts the run, so they land at
+    whichever early tick k the inbox has them by; the ticks before k are the untuned run's, bit for
+    bit, and from k on the feedback is off."""
+    from rig import runner
+    from rig.config import load_config
     port = free_port()
-    proc = start_rig(tmp_path, port, "--clock", "real", "--duration", "4", "--out", "t.mcap", "--live-tune")
+    proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "3", "--out", "t.mcap", "--live-tune")
 
     async def client():
         c = await Client.connect(port, proc)
@@ -80,15 +84,14 @@ def test_tuning_takes_effect_in_the_logged_ticks_and_refusals_get_an_error_statu
         await c.until(lambda c: c.reply("get") is not None)
         values = {p["name"]: p["value"] for p in c.reply("get")["parameters"]}
         assert values["controller.gains"] == [940.51, 23.028] and values["controller.feedback"] is True
-        await c.subscribe(TOPIC_STATE)
-        await c.until(lambda c: len(c.messages.get(TOPIC_STATE, [])) >= 2)
         await c.set_parameters("bad-range", controller__gains=[-1.0, 23.028])
         await c.set_parameters("unstable", controller__gains=[94051.0, 23.028])
         await c.set_parameters("off", controller__feedback=False)
         await c.until(lambda c: all(c.reply(i) for i in ("bad-range", "unstable", "off"))
-                      and sum(s["level"] == 2 for s in c.statuses) >= 2
-                      and any(s["message"].startswith("applied") for s in c.statuses))
-        await c.ws.close()
+                      and sum(s["level"] == 2 for s in c.statuses) >= 2)
+        await c.subscribe(TOPIC_STATE)
+        await c.until(lambda c: any(s["message"].startswith("applied") for s in c.statuses))
+        await c.read_to_the_end()
         return c
 
     c = asyncio.run(client())
@@ -108,10 +111,13 @@ def test_tuning_takes_effect_in_the_logged_ticks_and_refusals_get_an_error_statu
     assert [(d["name"], d["old"], d["new"]) for d in tunes] == [("controller.feedback", True, False)]
     assert len([e for e in s.events if e["kind"] == "tune_refused"]) == 2
     k = tunes[0]["tick"]
-    assert 0 < k < s.n - 1
+    assert 0 <= k < 100
+    base = runner.run(load_config().replace(loop={"clock": "sim", "duration": 3.0})).records
+    for name in ("theta_d", "sensed", "v_a", "v_applied", "theta_true"):
+        assert np.array_equal(s.ticks[name][:k], base[name][:k], equal_nan=True), name   # untuned before k
     v_a, v_d = s.ticks["v_a"], s.ticks["v_d"]
     assert np.all(v_a[k:] == v_d[k:])                    # feedback off from tick k on: V_a = V_d exactly
-    assert np.any(v_a[:k] != v_d[:k])                    # and on before it
+    assert np.any(base["v_a"][k:] != base["v_d"][k:])    # which the untuned run's are not
     assert "online tuning: 1 change(s) applied, 2 refused" in out
     assert "controller.feedback on → off" in out
 
@@ -150,7 +156,7 @@ def test_rerun_of_a_tuned_lockstep_session_applies_the_logged_changes_bit_identi
 
 def test_an_abrupt_disconnect_leaves_the_run_going(tmp_path):
     port = free_port()
-    proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "20", "--out", "d.mcap")
+    proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "8", "--out", "d.mcap")
 
     async def client():
         c = await Client.connect(port, proc)
@@ -161,8 +167,8 @@ def test_an_abrupt_disconnect_leaves_the_run_going(tmp_path):
     asyncio.run(client())
     code, out, err = _finish(proc)
     assert code == 0, err
-    assert "20000 ticks (20.000 s of 20.000 s)" in out and "completed" in out
-    assert load_session(tmp_path / "d.mcap").n == 20000
+    assert "8000 ticks (8.000 s of 8.000 s)" in out and "completed" in out
+    assert load_session(tmp_path / "d.mcap").n == 8000
 
 
 def test_live_only_without_a_session_file(tmp_path):

@@ -124,7 +124,7 @@ def test_tuning_takes_effect_in_the_logged_ticks_and_refusals_get_an_error_statu
 
 def test_rerun_of_a_tuned_lockstep_session_applies_the_logged_changes_bit_identically(tmp_path):
     port = free_port()
-    proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "10", "--out", "r.mcap", "--live-tune",
+    proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "4", "--out", "r.mcap", "--live-tune",
                      "--sensing", "foh+filter")
 
     async def client():

@@ -23,6 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_run_arguments(p)
     p.add_argument("--out", type=Path, default=None, metavar="PATH",
                    help="session file (MCAP); default sessions/<UTC time>_<scheme>.mcap")
+    p.add_argument("--force", action="store_true",
+                   help="with --out: overwrite an existing session file (rig experiment rewrites its own "
+                        "sessions/ on every run)")
     p.add_argument("--no-log", action="store_true", help="do not log the session")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     add_live_arguments(p)
@@ -114,7 +117,8 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
             sink.attach(loop.records)
         with StopSignals(loop), RealtimeSetup(lc.realtime_priority if lc.clock == "real" else 0, lc.cpu) as rt:
             print(f"rig run: sensing {loop.scheme}, clock {lc.clock}, {lc.duration:g} s on "
-                  f"{iface or 'the embedded simulated device'}; Ctrl-C stops safely", file=sys.stderr, flush=True)
+                  f"{iface or 'the embedded simulated device'} (hardware {cfg.hardware}); Ctrl-C stops safely",
+                  file=sys.stderr, flush=True)
             if quiet:
                 result = loop.run()
             else:
@@ -127,10 +131,14 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
 
 
 def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict,
-                 live: LiveOptions | None = None, log: bool = True) -> SessionWriter:
-    """The session writer: logging to ``path`` (default sessions/…) and/or serving ``live``;
-    ``log`` False: live only (the writer process still runs, but writes no file)."""
+                 force: bool = True, live: LiveOptions | None = None, log: bool = True) -> SessionWriter:
+    """The session writer: logging to ``path`` (default sessions/…) and/or serving ``live``; ``log``
+    False: live only (the writer process still runs, but writes no file). ``force`` False: an
+    existing file is refused (rig run --out); rig experiment passes True (it decides itself which
+    sessions to run again)."""
     from ..cli import UserError
+    if log and path is not None and not force and path.exists():
+        raise UserError(f"{path}: exists; a session is never overwritten silently (--force overwrites it)")
     if log:
         path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
     else:
@@ -174,7 +182,7 @@ def main(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
     live = live_options(args)
     writer = None if args.no_log and live is None else \
-        open_session(cfg, args.out, args.iface, cli_overrides(args), live=live, log=not args.no_log)
+        open_session(cfg, args.out, args.iface, cli_overrides(args), args.force, live=live, log=not args.no_log)
     try:
         result = execute(cfg, args.iface, args.quiet, writer)
     finally:

@@ -453,11 +453,8 @@ class NoFile:
 
     frames = events = ticks = 0
 
-    class _Mcap:
-        def flush(self) -> None:
-            pass
-
-    mcap = _Mcap()
+    def flush(self) -> None:
+        pass
 
     def frames_from(self, records: bytes) -> None:
         pass

@@ -57,6 +57,10 @@ def main() -> int:
     import tempfile
     with tempfile.TemporaryDirectory() as d:
         c, summary = asyncio.run(collect(args.duration, Path(d)))
+    first = summary.strip().splitlines()[0] if summary.strip() else "no summary"
+    if not first.endswith("completed"):
+        print(f"the run did not complete, no preview written: {first}", file=sys.stderr)
+        return 1
     titles = {k: v.get("foxglovePanelTitle", k) for k, v in json.loads(LAYOUT.read_text())["configById"].items()}
     st = [m for m in c.messages["/live/state"] if m.data["n"]]
     tm, logs = c.messages["/live/timing"], c.messages.get("/live/log", [])

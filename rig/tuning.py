@@ -5,8 +5,9 @@ Three pieces, so that the 1 kHz loop does none of the checking:
 * ``check_change`` (run in the session writer process, where the live server lives): a
   requested change is checked with the config's own rules (the section's ``validate()`` and
   ``cross_check``), the reference amplitude against ``safety.angle_limit``, and closed-loop
-  stability on the same linear loop model as ``rig/study/margins.py`` (phase margin of
-  L = P·S·(K1 + K2·D) at its gain crossover; feedback off: the open-loop plant's poles).
+  stability on the config's own model, ``rig/study/margins.py``'s loop_model (every pole of
+  the whole sampled loop inside the unit circle). Schemes without a model (edge, kalman):
+  gain and cutoff changes are refused, since nothing can check them while a motor runs.
 * ``TuningInbox`` (rig process): a reader thread blocks on the pipe from the writer process
   and queues what arrives; the loop tests one integer per tick (``next_tick``) and calls
   ``poll`` only when something is there, so a tick with nothing to apply allocates nothing.
@@ -41,7 +42,6 @@ AMPLITUDE = "trajectory.amplitude"
 FREQUENCY = "trajectory.frequency"
 PARAMETERS = (GAINS, FEEDBACK, FILTER_CUTOFF, VELOCITY_CUTOFF, AMPLITUDE, FREQUENCY)
 _STABILITY = (GAINS, FEEDBACK, FILTER_CUTOFF, VELOCITY_CUTOFF)   # changes that move the loop's poles
-LINEAR_SCHEMES = ("zoh", "foh", "zoh+filter", "foh+filter")      # the ones margins.py models
 
 EVENT_APPLIED = "tune"             # logged by the loop: name, old, new
 EVENT_REFUSED = "tune_refused"     # logged by the loop: name, value, reason
@@ -96,25 +96,26 @@ def coerce(name: str, value: Any) -> Any:
 # -- checking (writer process) --
 
 def loop_stability(control: ControlFile, plant: PendulumParams, period: float) -> str | None:
-    """Why the loop with these settings would not be stable, or None when it is."""
+    """Why the loop with these settings would not be stable, or None when it is: the poles of the
+    whole sampled closed loop on rig/study/margins.py's model (the config's own start-up check)."""
     import numpy as np
 
-    from .model import discretise
-    from .study.margins import loop_margin
+    from .study.margins import LINEAR_SCHEMES as MODELLED, loop_model
     c, s = control.controller, control.sensing
-    if not c.feedback:
+    if s.scheme in MODELLED:
+        poles = loop_model(plant, period, c.gains, s.scheme, s.foh_lead, s.filter_cutoff_hz, s.filter_damping,
+                           s.velocity_cutoff_hz, c.feedback).closed_loop_poles()
+        r = float(np.max(np.abs(poles)))
+        if r < 1.0:
+            return None
+        return f"closed loop unstable: pole at |z| = {r:.4f} >= 1 (rig/study/margins.py model)"
+    if not c.feedback:                    # open loop: the plant alone decides
+        from .model import discretise
         phi, _ = discretise(plant, period)
         r = float(max(abs(np.linalg.eigvals(phi))))
         return None if r < 1.0 else f"feedback off: the open-loop plant is not stable (|z| = {r:.6f})"
-    if s.scheme not in LINEAR_SCHEMES:
-        return (f"no linear loop model for sensing scheme {s.scheme} (rig/study/margins.py models "
-                f"{', '.join(LINEAR_SCHEMES)}): stability cannot be checked")
-    m = loop_margin(plant, period, c.gains, s.scheme, s.foh_lead, s.filter_cutoff_hz, s.filter_damping,
-                    s.velocity_cutoff_hz)
-    if m.phase_margin_deg == m.phase_margin_deg and m.phase_margin_deg <= 0.0:
-        return (f"closed loop unstable: phase margin {m.phase_margin_deg:.1f}° at the "
-                f"{m.crossover_hz:.1f} Hz gain crossover (rig/study/margins.py model)")
-    return None
+    return (f"no linear loop model for sensing scheme {s.scheme} (rig/study/margins.py models "
+            f"{', '.join(MODELLED)}): stability cannot be checked")
 
 
 def check_change(control: ControlFile, plant: PendulumParams, layout: CanLayout, name: str,

@@ -103,7 +103,7 @@ def test_tuning_takes_effect_in_the_logged_ticks_and_refusals_get_an_error_statu
                                                "type": "float64_array"}]
     errors = [s["message"] for s in c.statuses if s["level"] == 2]
     assert any("gains: must not be negative" in m for m in errors), errors
-    assert any("unstable" in m and "phase margin" in m for m in errors), errors
+    assert any("closed loop unstable: pole at |z|" in m for m in errors), errors
     assert c.reply("off")["parameters"][0]["value"] is False
     # logged: the applied change with old and new value at its tick, the refusals too
     s = load_session(tmp_path / "t.mcap")

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 import socket
 from multiprocessing.connection import Connection
 
@@ -38,21 +39,21 @@ def test_accepted_changes_come_back_as_the_configs_types(cfg):
     (GAINS, [1.0], "must be two numbers"),
     (GAINS, [math.inf, 1.0], "finite"),
     (FEEDBACK, 1, "must be true or false"),
-    (FILTER_CUTOFF, 0.0, "sensing.filter_cutoff_hz: must be positive"),
+    (FILTER_CUTOFF, 0.0, "sensing.filter_cutoff_hz: must be at least 0.01 Hz"),
     (FILTER_CUTOFF, 600.0, "below the Nyquist frequency 500 Hz"),
     (VELOCITY_CUTOFF, "40", "must be a number"),
-    (AMPLITUDE, 0.0, "trajectory.amplitude: must be positive"),
+    (AMPLITUDE, 0.0, "trajectory.amplitude: must be in (0, pi] rad"),
     (AMPLITUDE, 0.6, "below safety.angle_limit 0.5 rad"),
     (FREQUENCY, 500.0, "Nyquist"),
     ("loop.period", 0.002, "not a tunable parameter"),
 ])
 def test_the_configs_rules_refuse_bad_values_with_the_field_named(cfg, name, value, reason):
-    with pytest.raises(TuningError, match=reason.replace("(", r"\(").replace(".", r"\.")):
+    with pytest.raises(TuningError, match=re.escape(reason)):
         check(cfg, name, value)
 
 
 def test_changes_that_destabilise_the_loop_are_refused(cfg):
-    with pytest.raises(TuningError, match="closed loop unstable: phase margin"):
+    with pytest.raises(TuningError, match=r"closed loop unstable: pole at \|z\|"):
         check(cfg, GAINS, [94051.0, 23.028])            # 100x the angle gain
     with pytest.raises(TuningError, match="closed loop unstable"):
         check(cfg, FILTER_CUTOFF, 20.0)                  # docs: 25 Hz already unstable

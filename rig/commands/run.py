@@ -7,14 +7,16 @@ import sys
 import threading
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from ..config import RigConfig
-from ..loop import ControlLoop, RunResult
-from ..realtime import RealtimeSetup
-from ..runner import rig_bus
-from ..session.live import LiveError, LiveOptions
-from ..session.writer import SessionWriter, default_session_path
-from ..summary import format_summary
+from ..startup import deferred_signals
 from .common import add_live_arguments, add_run_arguments, cli_overrides, live_options, resolve_config
+
+if TYPE_CHECKING:     # imported where used: a bad config is rejected without loading the loop
+    from ..loop import ControlLoop, RunResult
+    from ..session.live import LiveOptions
+    from ..session.writer import SessionWriter
 
 STATUS_PERIOD_S = 0.25
 
@@ -34,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 class StatusLine:
     """Prints the loop's progress from its own thread, so the 1 kHz path does no terminal I/O."""
 
-    def __init__(self, loop: ControlLoop, cfg: RigConfig, stream=sys.stderr, label: str = "") -> None:
+    def __init__(self, loop: "ControlLoop", cfg: RigConfig, stream=sys.stderr, label: str = "") -> None:
         self.loop, self.cfg, self.stream, self.label = loop, cfg, stream, label
         self.tty = stream.isatty()
         self._stop = threading.Event()
@@ -83,7 +85,7 @@ class StopSignals:
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self, loop: ControlLoop) -> None:
+    def __init__(self, loop: "ControlLoop") -> None:
         self.loop = loop
         self.received: list[int] = []
         self._previous: dict[int, object] = {}
@@ -106,10 +108,18 @@ class StopSignals:
             signal.signal(sig, previous)
 
 
+def rig_bus(cfg: RigConfig, iface: str | None):
+    """rig.runner.rig_bus, imported when a run starts (python-can is not needed to reject a config)."""
+    from ..runner import rig_bus as open_rig_bus
+    return open_rig_bus(cfg, iface)
+
+
 def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "",
-            tuning=None) -> RunResult:
+            tuning=None) -> "RunResult":
     """One run; a sink with attach()/set_result() (the session writer) gets the records and the result.
     Online tuning: ``tuning`` (e.g. a replay's logged changes), else the session writer's inbox."""
+    from ..loop import ControlLoop
+    from ..realtime import RealtimeSetup
     lc = cfg.control.loop
     with rig_bus(cfg, iface) as bus:
         loop = ControlLoop(cfg, bus, sink, tuning if tuning is not None else getattr(sink, "tuning", None))
@@ -131,12 +141,15 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
 
 
 def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict,
-                 force: bool = True, live: LiveOptions | None = None, log: bool = True) -> SessionWriter:
-    """The session writer: logging to ``path`` (default sessions/…) and/or serving ``live``; ``log``
-    False: live only (the writer process still runs, but writes no file). ``force`` False: an
-    existing file is refused (rig run --out); rig experiment passes True (it decides itself which
-    sessions to run again)."""
+                 force: bool = True, live: "LiveOptions | None" = None, log: bool = True) -> "SessionWriter":
+    """The session writer, logging to ``path`` (default sessions/…) and/or serving ``live``; ``log``
+    False: live only (the writer process still runs, but writes no file). Call it inside
+    ``deferred_signals()`` and bind the result in the same statement, so that a signal cannot leave
+    an open writer nobody closes. ``force`` False: an existing file is refused (rig run --out);
+    rig experiment passes True (it decides itself which sessions to run again)."""
     from ..cli import UserError
+    from ..session.live import LiveError
+    from ..session.writer import SessionWriter, default_session_path
     if log and path is not None and not force and path.exists():
         raise UserError(f"{path}: exists; a session is never overwritten silently (--force overwrites it)")
     if log:
@@ -156,7 +169,7 @@ def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides
     return writer
 
 
-def close_session(writer: SessionWriter) -> str:
+def close_session(writer: "SessionWriter") -> str:
     """Finish the file even if Ctrl-C comes again meanwhile; one line for the summary."""
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
@@ -178,16 +191,27 @@ def close_session(writer: SessionWriter) -> str:
 
 
 
+def defaults_line(cfg: RigConfig) -> str:
+    """The values the run took from the dataclass defaults, because no file set them."""
+    return "config defaults used (not set in the files): " + ", ".join(cfg.defaults)
+
+
 def main(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
+    from ..summary import format_summary
     live = live_options(args)
-    writer = None if args.no_log and live is None else \
-        open_session(cfg, args.out, args.iface, cli_overrides(args), args.force, live=live, log=not args.no_log)
+    writer = None
     try:
+        if not args.no_log or live is not None:
+            with deferred_signals():
+                writer = open_session(cfg, args.out, args.iface, cli_overrides(args), args.force, live=live,
+                                      log=not args.no_log)
         result = execute(cfg, args.iface, args.quiet, writer)
     finally:
         session_line = close_session(writer) if writer is not None else None
     print(format_summary(result, cfg))
+    if cfg.defaults:
+        print(defaults_line(cfg))
     if session_line:
         print(session_line)
     return result.exit_code

@@ -99,7 +99,8 @@ class ControlLoop:
                               kernel_sync=c.loop.sync_source == "kernel", n_ticks=self.n_ticks)
         observer = _Observer(self.recorder)
         self.system: SystemInterface = make_system(cfg, bus, timing, observer, self.counters)
-        self.safety = SafetyChecks(cfg, self.counters, self.recorder.v_a, self.system.command_unit)
+        self.safety = SafetyChecks(cfg, self.counters, self.recorder.v_a, self.system.command_unit,
+                                   self.recorder.lateness, self.recorder.latency)
         observer.drive_check = self.safety.drive
         # kernel SYNC: the system's read waits for the SYNC the kernel sends; no schedule of our own
         self.kernel_sync = timing.kernel_sync

@@ -25,7 +25,8 @@ class StopRun(Exception):
 class SafetyChecks:
     """Encoder loss, angle limit, drive state and applied-vs-commanded, overrun budget."""
 
-    def __init__(self, cfg, counters, commands: np.ndarray, unit: str = "V") -> None:
+    def __init__(self, cfg, counters, commands: np.ndarray, unit: str = "V",
+                 lateness: np.ndarray | None = None, latency: np.ndarray | None = None) -> None:
         c = cfg.control
         self.counters = counters
         self.period = c.loop.period
@@ -39,6 +40,7 @@ class SafetyChecks:
         self.mismatch_limit = s.applied_mismatch_ticks
         self.silent_limit = s.drive_silent_ticks
         self.commands = commands          # the recorder's v_a column: the command of each tick
+        self.lateness, self.latency = lateness, latency   # ... and when it went out (real clock)
         self.unit = unit
         self.pending: StopRun | None = None
         self._stale_at_streak = 0         # stale answers counted when the current miss streak began
@@ -97,7 +99,11 @@ class SafetyChecks:
             self._mismatch = 0
             return
         # the status sent at SYNC k reports what was applied during tick k-1 (0 before the first tick)
-        cmd = self.commands[d.tick - 1].item() if d.tick >= 1 else 0.0
+        j = d.tick - 1
+        if j >= 0 and not self.lockstep and self.lateness is not None and \
+                self.lateness[j] + self.latency[j] > self.period:
+            return      # tick j's command went out after SYNC j+1: which command applied is unknown
+        cmd = self.commands[j].item() if j >= 0 else 0.0
         diff = d.applied - cmd
         if diff > self.tolerance or diff < -self.tolerance:
             self._mismatch += 1

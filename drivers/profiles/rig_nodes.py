@@ -85,6 +85,7 @@ class System(SystemInterface):
         self._hb_every = max(1, round(layout.spec.heartbeat_period_ms / 1000.0 / timing.period))
         self._sync_id = layout.sync.cob_id
         self._sync_task = None
+        self._pending_sync: can.Message | None = None
         self._first_sync = math.nan
         self.sync_stamps = np.full(timing.n_ticks, np.nan) if timing.kernel_sync else None
         self._dispatch = {layout.codecs[name].cob_id: (name, layout.codecs[name].dlc, handler) for name, handler in (
@@ -164,10 +165,30 @@ class System(SystemInterface):
     # -- per tick --
     def poll(self) -> None:
         recv = self.bus.recv
+        if self._sync_task is not None:
+            self._poll_to_sync()
+            return
         msg = recv(0.0)
         while msg is not None:
             self._leftover(msg)
             msg = recv(0.0)
+
+    def _poll_to_sync(self) -> None:
+        """Kernel SYNC: handle what is queued up to the next SYNC, which starts the next tick (a
+        loop that fell behind takes the SYNCs in order, each with its own answers)."""
+        recv = self.bus.recv
+        while self._pending_sync is None:
+            msg = recv(0.0)
+            if msg is None:
+                return
+            if self._is_sync(msg):
+                self._pending_sync = msg
+            else:
+                self._leftover(msg)
+
+    def _is_sync(self, msg: can.Message) -> bool:
+        return msg.arbitration_id == self._sync_id and not (msg.is_error_frame or msg.is_remote_frame
+                                                            or msg.is_extended_id) and len(msg.data) == 1
 
     def read(self, k: int) -> Sample:
         """SYNC k (and the master heartbeat when due), then this SYNC's encoder answer."""
@@ -219,16 +240,16 @@ class System(SystemInterface):
         """Wait for the kernel's next SYNC (the loop paces itself on it); its counter."""
         recv, clock, s = self.bus.recv, time.perf_counter, self.sample
         deadline = clock() + (self.timing.startup_timeout if k == 0 else 20.0 * self.timing.period)
-        while True:
+        msg, self._pending_sync = self._pending_sync, None
+        while msg is None:
             remaining = deadline - clock()
             msg = recv(remaining) if remaining > 0.0 else None
             if msg is None:
                 raise HardwareFault(f"kernel SYNC not received for {self.timing.startup_timeout if k == 0 else 20} "
                                     f"{'s' if k == 0 else 'periods'}: is the interface a SocketCAN one, and up?")
-            if msg.arbitration_id == self._sync_id and not (msg.is_error_frame or msg.is_remote_frame
-                                                           or msg.is_extended_id) and len(msg.data) == 1:
-                break
-            self._leftover(msg)
+            if not self._is_sync(msg):
+                self._leftover(msg)
+                msg = None
         s.sync_clock = clock()
         t = s.sync_time = msg.timestamp
         if k == 0:

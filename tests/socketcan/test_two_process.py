@@ -436,11 +436,12 @@ def test_kernel_error_frames_reach_the_rig_decoded_and_bus_off_stops_it(tmp_path
 def test_kernel_sync_paces_the_loop_from_the_broadcast_manager(tmp_path, sim_device) -> None:
     """loop.sync_source: kernel — SocketCAN's BCM sends the 1..240 SYNC sequence, the rig paces
     itself on the SYNCs it receives and reports their period as seen on the bus."""
-    config = _realtime_config(tmp_path, master_timeout_ms=2000.0)
-    control = config / "control.yaml"
-    data = yaml.safe_load(control.read_text())
-    data["loop"]["sync_source"] = "kernel"
-    control.write_text(yaml.safe_dump(data, sort_keys=False))
+    period = 0.05        # the emulated guest needs ~10 ms per tick; the BCM does not wait for it
+    config = config_dir_copy(tmp_path, control={
+        "loop": {"period": period, "encoder_timeout": 0.8 * period, "startup_timeout": 60.0,
+                 "max_missed_in_row": 50, "sync_source": "kernel"},
+        "controller": {"feedback": False}, "sensing": {"filter_cutoff_hz": 0.2 / period},
+        "safety": {"angle_limit": 3.0}}, sim={"master_timeout_ms": 2000.0})
     dev = sim_device(IFACE, "real", config)
     mon = open_bus(IFACE, can_filters=_ids(load_config(config), "sync"))
     rig = ForkedRig(["run", "--iface", IFACE, "--clock", "real", "--duration", "3", "--config", str(config),
@@ -449,13 +450,14 @@ def test_kernel_sync_paces_the_loop_from_the_broadcast_manager(tmp_path, sim_dev
         assert rig.wait() == 0, rig.stdout + rig.stderr
         out = rig.stdout
         print(out)
-        assert "clock real, 300 ticks (3.000 s of 3.000 s)" in out and "completed" in out, out
+        assert "clock real, 60 ticks (3.000 s of 3.000 s)" in out and "completed" in out, out
         m = re.search(r"kernel SYNC on the bus \(receive timestamps\): period ([0-9.]+) µs mean", out)
         assert m, out
-        assert abs(float(m.group(1)) - RT_PERIOD * 1e6) < 0.05 * RT_PERIOD * 1e6, out
+        assert abs(float(m.group(1)) - period * 1e6) < 0.05 * period * 1e6, out
+        assert "unknown 0 " in out, out          # the SYNCs it received were ticks, not strays
         counters = [msg.data[0] for msg in iter(lambda: mon.recv(0.0), None)]
         # the BCM's counter sequence, as CANopen's SYNC counter runs: each next one is +1 (mod 240)
-        assert len(counters) >= 290
+        assert len(counters) >= 59
         assert all(b == a % 240 + 1 for a, b in zip(counters, counters[1:])), counters[:20]
     finally:
         mon.shutdown()

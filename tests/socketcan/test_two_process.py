@@ -445,7 +445,8 @@ def test_kernel_sync_paces_the_loop_from_the_broadcast_manager(tmp_path, sim_dev
     config = config_dir_copy(tmp_path, control={
         "loop": {"period": period, "encoder_timeout": 0.8 * period, "startup_timeout": 60.0,
                  "max_missed_in_row": 50, "sync_source": "kernel"},
-        "controller": {"feedback": False}, "sensing": {"filter_cutoff_hz": 0.2 / period},
+        "controller": {"feedback": False},
+        "sensing": {"filter_cutoff_hz": 0.2 / period, "velocity_cutoff_hz": 0.2 / period},
         "safety": {"angle_limit": 3.0}}, sim={"master_timeout_ms": 2000.0})
     dev = sim_device(IFACE, "real", config)
     mon = open_bus(IFACE, can_filters=_ids(load_config(config), "sync"))

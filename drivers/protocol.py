@@ -211,9 +211,12 @@ class CanLayout:
 def load_layout(path: Path | str | None = None) -> CanLayout:
     """Load and validate a CAN layout file (default: the repository's configs/can.yaml)."""
     path = Path(path) if path is not None else DEFAULT_LAYOUT
-    data = read_yaml(path)
-    spec = load_dataclass(LayoutSpec, data, str(path))
-    return CanLayout(spec=spec, source=str(path))
+    return layout_from_mapping(read_yaml(path), str(path))
 
 
-__all__ = ["CanLayout", "ConfigError", "FrameCodec", "load_layout", "emcy_text"]
+def layout_from_mapping(data: dict, source: str) -> CanLayout:
+    """A layout from can.yaml's parsed mapping (``source`` names the file in errors)."""
+    return CanLayout(spec=load_dataclass(LayoutSpec, data, source), source=source)
+
+
+__all__ = ["CanLayout", "ConfigError", "FrameCodec", "layout_from_mapping", "load_layout", "emcy_text"]

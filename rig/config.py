@@ -13,19 +13,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rig.configs import CONFIG_DIR
-from typing import Any, Literal
+from typing import Any, Literal, Mapping
 
-from rig.drivers.protocol import CanLayout, load_layout
-from rig.drivers.strict_config import ConfigError, load_dataclass, read_yaml
+from rig.drivers.protocol import CanLayout, layout_from_mapping
+from rig.drivers.strict_config import ConfigError, load_dataclass
 from rig.sim_device.device import SimConfig
 from rig.sim_device.plant import PendulumParams
-from rig.sim_device.runner import load_params, load_sim_config
+from rig.sim_device.runner import params_from_mapping
 
 from .model import Trajectory
 from .sensing import SCHEMES, SensingConfig, VelocityConfig
+from .overrides import CONFIG_FILES, ConfigFiles, attribute
 
 DEFAULT_CONFIG_DIR = CONFIG_DIR
-CONFIG_FILES = ("control.yaml", "rig.yaml", "can.yaml", "sim.yaml")
 
 
 @dataclass(frozen=True)
@@ -200,18 +200,27 @@ def cross_check(control: ControlFile, layout: CanLayout) -> tuple[str, str] | No
     return None
 
 
-def load_config(config_dir: Path | str | None = None) -> RigConfig:
-    """Load the four config files of a directory; every error names its file and field."""
-    d = Path(config_dir) if config_dir is not None else DEFAULT_CONFIG_DIR
-    if not d.is_dir():
-        raise ConfigError(str(d), "", "config directory not found")
-    control_path = d / "control.yaml"
-    control = load_dataclass(ControlFile, read_yaml(control_path), str(control_path))
-    plant = load_params(d / "rig.yaml")
-    layout = load_layout(d / "can.yaml")
-    sim = load_sim_config(d / "sim.yaml")
-    problem = cross_check(control, layout)
-    if problem:
-        raise ConfigError(str(control_path), *problem)
-    files = {name: (d / name).read_text(encoding="utf-8") for name in CONFIG_FILES}
-    return RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=files)
+def load_config(config_dir: Path | str | None = None, overrides: Mapping[str, Any] | None = None, *,
+                files: ConfigFiles | None = None) -> RigConfig:
+    """Load the four config files of a directory; every error names its file and field.
+
+    ``overrides`` (dotted path → value, rig.overrides) are applied to the files' YAML mappings
+    before the strict loading, so they are checked exactly like the files. ``files``: the
+    directory already read (a sweep reads it once and ships it to its workers).
+    """
+    if files is None:
+        files = ConfigFiles.read(config_dir if config_dir is not None else DEFAULT_CONFIG_DIR)
+    try:
+        raw = files.resolved(overrides)
+        control_path = files.source("control.yaml")
+        control = load_dataclass(ControlFile, raw["control.yaml"], control_path)
+        plant = params_from_mapping(raw["rig.yaml"], files.source("rig.yaml"))
+        layout = layout_from_mapping(raw["can.yaml"], files.source("can.yaml"))
+        sim = load_dataclass(SimConfig, raw["sim.yaml"], files.source("sim.yaml"))
+        problem = cross_check(control, layout)
+        if problem:
+            raise ConfigError(control_path, *problem)
+    except ConfigError as exc:
+        raise attribute(exc, overrides, files.mappings) from None
+    return RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=files.directory,
+                     files=dict(files.texts))

@@ -21,7 +21,7 @@ from rig.drivers.protocol import (CW_ENABLE_OPERATION, CW_FAULT_RESET, EMCY_MAST
                               CanLayout)
 
 from .faults import FaultConfig, FaultInjector
-from .plant import PendulumParams, make_plant
+from .plant import PendulumParams, PlantOverride, make_plant
 
 ClockMode = Literal["sim", "real"]
 
@@ -38,6 +38,7 @@ class SimConfig:
     truth_output: bool = True            # send the sim_truth frame (unquantised angle) after each sample
     master_timeout_ms: float | None = None   # None: the layout's amplifier_master_timeout_ms
     faults: FaultConfig = field(default_factory=FaultConfig)   # fault injection (sim_device/faults.py)
+    plant: PlantOverride = field(default_factory=PlantOverride)  # physics differing from rig.yaml's model
 
     def validate(self) -> None:
         if not self.voltage_limit > 0:
@@ -84,6 +85,7 @@ class SimDevice:
         self.on_event = on_event
         self.events: list[tuple[float, str, dict]] = []   # rare: faults raised, master lost
         self.now = 0.0                    # device time of the event being handled
+        params = cfg.plant.apply(params)     # sim.yaml's plant section: simulated physics only
         self.plant = make_plant(params, cfg.nonlinear)
         self.params = params
         self.theta, self.omega = cfg.initial_angle, cfg.initial_velocity

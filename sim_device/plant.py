@@ -6,6 +6,7 @@ nonlinear model (sin θ gravity term) uses fixed-step RK4 at ≤ 0.1 ms sub-step
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -53,6 +54,31 @@ class PendulumParams:
     def current(self, voltage: float, velocity: float) -> float:
         """Armature current with the inductance neglected, as eq. 8 does."""
         return (voltage - self.Kb * velocity) / self.Ra
+
+
+@dataclass(frozen=True)
+class PlantOverride:
+    """sim.yaml's optional ``plant:`` section: fields that make the *simulated* physics differ
+    from rig.yaml's plant (which the rig's model uses), for model-mismatch studies."""
+
+    m: float | None = None
+    l: float | None = None
+    g: float | None = None
+    J: float | None = None
+    Ra: float | None = None
+    Kb: float | None = None
+    Ki: float | None = None
+    b: float | None = None
+
+    def changes(self) -> dict[str, float]:
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+    def validate(self) -> None:
+        dataclasses.replace(PendulumParams(), **self.changes()).validate()
+
+    def apply(self, params: PendulumParams) -> PendulumParams:
+        changes = self.changes()
+        return dataclasses.replace(params, **changes) if changes else params
 
 
 class LinearPlant:

@@ -25,10 +25,14 @@ def load_sim_config(path: Path | str) -> SimConfig:
 
 
 def load_params(path: Path | str) -> PendulumParams:
-    data = read_yaml(path)
+    return params_from_mapping(read_yaml(path), str(path))
+
+
+def params_from_mapping(data: dict, source: str) -> PendulumParams:
+    """The plant from rig.yaml's parsed mapping (``source`` names the file in errors)."""
     if "plant" not in data or not isinstance(data["plant"], dict):
-        raise ConfigError(str(path), "plant", "missing required section")
-    return load_dataclass(PendulumParams, data["plant"], str(path), "plant")
+        raise ConfigError(source, "plant", "missing required section")
+    return load_dataclass(PendulumParams, data["plant"], source, "plant")
 
 
 class DeviceRunner:

@@ -24,6 +24,20 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clock", choices=("real", "sim"), default=None,
                    help="real: wall-clock 1 kHz; sim: lockstep, each SYNC advances exactly T (default: control.yaml)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control")
+    p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", dest="settings",
+                   help="override any config field, e.g. sensing.filter_cutoff_hz=100, plant.J=0.005 (model "
+                        "and simulator), sim.plant.J=0.005 (simulated physics only); repeatable; checked "
+                        "like the files (README: Overrides). --sensing/--clock/--duration apply after it")
+
+
+def cli_settings(args: argparse.Namespace) -> dict[str, object]:
+    """The ``--set`` overrides, dotted path → value (recorded in sessions as ``set``)."""
+    from ..cli import UserError
+    from ..overrides import OverrideError, parse_assignments
+    try:
+        return parse_assignments(getattr(args, "settings", None) or [])
+    except OverrideError as exc:
+        raise UserError(f"--set {exc}") from None
 
 
 def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
@@ -41,7 +55,11 @@ def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
 
 def resolve_config(args: argparse.Namespace) -> RigConfig:
     from ..cli import UserError
-    cfg = load_config(args.config)
+    from ..overrides import OverrideError
+    try:
+        cfg = load_config(args.config, overrides=cli_settings(args) or None)
+    except OverrideError as exc:
+        raise UserError(f"--set {exc}") from None
     changes = cli_overrides(args)
     try:
         return cfg.replace(**changes) if changes else cfg

@@ -13,7 +13,7 @@ from ..realtime import RealtimeSetup
 from ..runner import rig_bus
 from ..session.writer import SessionWriter, default_session_path
 from ..summary import format_summary
-from .common import add_run_arguments, cli_overrides, resolve_config
+from .common import add_run_arguments, cli_overrides, cli_settings, resolve_config
 
 STATUS_PERIOD_S = 0.25
 
@@ -122,11 +122,12 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     return result
 
 
-def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict) -> SessionWriter:
+def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict,
+                 settings: dict | None = None) -> SessionWriter:
     from ..cli import UserError
     path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
     try:
-        return SessionWriter(path, cfg, iface=iface, overrides=overrides)
+        return SessionWriter(path, cfg, iface=iface, overrides=overrides, settings=settings)
     except OSError as exc:
         raise UserError(f"{path}: cannot write session file ({exc.strerror or exc})", code=1) from None
 
@@ -152,7 +153,7 @@ def close_session(writer: SessionWriter) -> str:
 
 def main(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
-    writer = None if args.no_log else open_session(cfg, args.out, args.iface, cli_overrides(args))
+    writer = None if args.no_log else open_session(cfg, args.out, args.iface, cli_overrides(args), cli_settings(args))
     try:
         result = execute(cfg, args.iface, args.quiet, writer)
     finally:

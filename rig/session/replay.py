@@ -67,21 +67,23 @@ def play(frames: Iterable[Frame], bus: can.BusABC, speed: float = 1.0, timeline:
     return n
 
 
-def session_config(session: Session) -> tuple[RigConfig, dict]:
-    """The RigConfig a session ran with, rebuilt from its config attachments and overrides."""
+def session_config(session: Session) -> tuple[RigConfig, dict, dict]:
+    """The RigConfig a session ran with, rebuilt from its config attachments and overrides:
+    (config, command-line flag overrides by section, ``--set`` overrides by dotted path)."""
     with tempfile.TemporaryDirectory(prefix="rig-session-config-") as d:
         for name in CONFIG_FILES:
             data = session.attachments.get(f"configs/{name}")
             if data is None:
                 raise SessionError(f"{session.path}: no configs/{name} attachment")
             (Path(d) / name).write_bytes(data)
-        cfg = load_config(d)
+        settings = json.loads(session.meta.get("set", "{}"))
+        cfg = load_config(d, overrides=settings or None)
     overrides = json.loads(session.meta.get("overrides", "{}"))
     cfg = cfg.replace(**overrides) if overrides else cfg
     if json.loads(S.to_json(cfg.resolved())) != session.config:
         raise SessionError(f"{session.path}: its config attachments and overrides do not reproduce the "
                            f"logged resolved config")
-    return cfg, overrides
+    return cfg, overrides, settings
 
 
 @dataclass
@@ -130,10 +132,11 @@ def rerun(session: Session, out: Path | None = None) -> tuple[Session, Compariso
                            f"deterministic (this one: clock {session.clock}, iface {session.meta.get('iface')})")
     if session.frames is None:
         session = load_session(session.path, frames=True)
-    cfg, overrides = session_config(session)
+    cfg, overrides, settings = session_config(session)
     with tempfile.TemporaryDirectory(prefix="rig-rerun-") as d:
         path = out if out is not None else Path(d) / "rerun.mcap"
-        writer = SessionWriter(path, cfg, iface=None, overrides=overrides, argv=["rig", "replay", "--rerun"])
+        writer = SessionWriter(path, cfg, iface=None, overrides=overrides, settings=settings,
+                               argv=["rig", "replay", "--rerun"])
         try:
             execute(cfg, None, quiet=True, sink=writer)
         finally:

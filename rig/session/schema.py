@@ -26,7 +26,7 @@ TOPIC_EVENT = "/events"      # start, stop, faults, limits, lost samples
 FRAME_TOPICS = (TOPIC_TX, TOPIC_RX)
 
 # MCAP metadata record names
-META_SESSION = "session"     # scheme, clock, host, versions, start time, overrides
+META_SESSION = "session"     # scheme, clock, host, versions, start time, overrides (flags; "set": --set paths)
 META_CONFIG = "config"       # the fully resolved configuration (JSON)
 META_RESULT = "result"       # written at the end: reason, exit code, counters, writer statistics
 

@@ -98,7 +98,8 @@ class SessionWriter:
     """Logs one run to ``path``; pass it as the loop's sink, then attach() the loop's records."""
 
     def __init__(self, path: Path | str, cfg: RigConfig, *, iface: str | None = None,
-                 overrides: dict[str, dict[str, Any]] | None = None, argv: list[str] | None = None,
+                 overrides: dict[str, dict[str, Any]] | None = None, settings: dict[str, Any] | None = None,
+                 argv: list[str] | None = None,
                  flush_interval: float = 0.25, poll: float = 0.05, ring_frames: int = RING_FRAMES,
                  chunk_size: int = CHUNK_SIZE) -> None:
         if ring_frames < 1 or ring_frames & (ring_frames - 1):
@@ -119,7 +120,8 @@ class SessionWriter:
                 "host": socket.gethostname(), "platform": platform.platform(),
                 "software": S.to_json(software_version()),
                 "argv": S.to_json(argv if argv is not None else sys.argv),
-                "overrides": S.to_json(overrides or {}), "config_dir": str(cfg.config_dir)},
+                "overrides": S.to_json(overrides or {}), "set": S.to_json(settings or {}),
+                "config_dir": str(cfg.config_dir)},
             S.META_CONFIG: {"resolved": S.to_json(cfg.resolved())},
         }
         setup = {"chunk_size": chunk_size, "flush_interval": flush_interval, "clock": c.loop.clock,

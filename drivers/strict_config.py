@@ -9,6 +9,7 @@ range checks and reach the bus).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -116,13 +117,20 @@ def _convert(value: Any, tp: Any, source: str, field: str) -> Any:
     raise TypeError(f"strict_config cannot load type {tp!r} (field {field})")
 
 
+@functools.lru_cache(maxsize=None)
+def _type_hints(cls: type) -> dict[str, Any]:
+    """typing.get_type_hints, once per class: it re-evaluates every annotation string each call,
+    which was most of a config load (a sweep loads one per run)."""
+    return typing.get_type_hints(cls)
+
+
 def load_dataclass(cls: type[T], data: dict[str, Any], source: str, prefix: str = "") -> T:
     """Build ``cls`` from ``data``; every key must be a field and every value the field's type.
 
     After construction, a ``validate()`` method on the dataclass (if any) may raise ValueError;
     its message is re-raised as a ConfigError naming the file and the dataclass's path.
     """
-    hints = typing.get_type_hints(cls)
+    hints = _type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in data:
         if key not in fields:

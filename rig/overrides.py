@@ -24,6 +24,7 @@ Every path is unique: the first part is either a control.yaml section, ``plant``
 from __future__ import annotations
 
 import dataclasses
+import functools
 import types
 import typing
 from dataclasses import dataclass
@@ -54,6 +55,7 @@ class Target:
     type: Any
 
 
+@functools.lru_cache(maxsize=None)
 def _schemas() -> dict[str, tuple[str, Any, bool]]:
     """First path part → (file, schema type, whether the first part is a key in the file)."""
     from rig.config import ControlFile
@@ -68,6 +70,11 @@ def _schemas() -> dict[str, tuple[str, Any, bool]]:
     out["sim"] = ("sim.yaml", SimConfig, False)
     out["can"] = ("can.yaml", LayoutSpec, False)
     return out
+
+
+@functools.lru_cache(maxsize=None)
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
 
 
 def _unwrap(tp: Any) -> Any:
@@ -107,7 +114,7 @@ def resolve_path(path: str, mappings: Mapping[str, Mapping[str, Any]] | None = N
         if isinstance(tp, _Section):
             tp = tp.type
         elif dataclasses.is_dataclass(tp):
-            hints = typing.get_type_hints(tp)
+            hints = _hints(tp)
             names = [f.name for f in dataclasses.fields(tp) if f.init]
             if key not in names:
                 raise OverrideError(path, f"unknown field {key!r} of {walked or file} "

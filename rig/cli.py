@@ -16,6 +16,7 @@ COMMANDS = {
     "replay": "Replay a logged session: onto a bus, re-run it, or re-sense it offline.",
     "report": "Table 4-style report (table, Fig. 8 DFT, time plots) from session files.",
     "experiment": "Run every sensing scheme in turn (logged), then write the report.",
+    "sweep": "Run a sweep file's lockstep runs (grid, random, repeats) locally or on Ray → results.csv.",
 }
 
 

@@ -1,0 +1,153 @@
+"""Where a sweep's batches run: a local process pool (default) or Ray core tasks.
+
+Runs go in batches so that a worker's start-up and imports, and the per-task overhead of the
+engine (about 1 ms for a Ray task), are paid per batch and not per 0.1 s run. Both engines run
+the same batches through the same `rig.sweep.worker.run_batch`, and the sweep orders results by
+run id, so results.csv does not depend on the engine, the worker count or completion order.
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+from ..overrides import ConfigFiles
+from .plan import Task
+from .worker import Evaluate, OnCrash, run_batch
+
+MAX_BATCH = 25            # runs per batch at most (progress granularity, load balance at the end)
+BATCHES_PER_WORKER = 4    # at least this many batches per worker when there are enough runs
+RAY_MAX_RETRIES = 3       # a batch whose worker process died is run again this many times
+RAY_INFLIGHT_PER_CPU = 2  # backpressure: batches submitted ahead of the results, per CPU
+RAY_INSTALL = "pip install 'rig[ray]'  (or: pip install ray)"
+
+Batch = list[tuple[str, Any, float]]
+
+
+class EngineError(Exception):
+    """The engine cannot run (not installed, cannot connect): one line for the user."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """What every batch needs besides its tasks (plain data and module-level functions: pickles)."""
+
+    files: ConfigFiles
+    evaluate: Evaluate
+    log_dir: str | None = None
+    on_crash: OnCrash | None = None
+
+
+def default_jobs() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def make_batches(tasks: Sequence[Task], workers: int) -> list[list[Task]]:
+    """Longest runs first (the last batches are short, so workers finish together), in batches of
+    at most MAX_BATCH and at least BATCHES_PER_WORKER per worker."""
+    if not tasks:
+        return []
+    order = sorted(tasks, key=lambda t: -t.weight)
+    size = max(1, min(MAX_BATCH, math.ceil(len(order) / (max(1, workers) * BATCHES_PER_WORKER))))
+    return [order[i:i + size] for i in range(0, len(order), size)]
+
+
+def _run(job: Job, tasks: list[Task]) -> Batch:
+    return run_batch(job.files, tasks, job.evaluate, job.log_dir, job.on_crash)
+
+
+class LocalEngine:
+    """A process pool, one worker per core (``jobs`` 1: in this process, no pool)."""
+
+    name = "local"
+
+    def __init__(self, jobs: int | None = None) -> None:
+        self.jobs = max(1, jobs or default_jobs())
+
+    def run(self, job: Job, tasks: Sequence[Task], on_batch: Callable[[Batch], None]) -> None:
+        workers = min(self.jobs, len(tasks))
+        batches = make_batches(tasks, workers)
+        if workers <= 1:
+            for batch in batches:
+                on_batch(_run(job, batch))
+            return
+        # forkserver: workers fork from a server that imported the rig once, without inheriting
+        # this process's threads; spawn where there is no forkserver
+        methods = multiprocessing.get_all_start_methods()
+        ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+        if ctx.get_start_method() == "forkserver":
+            ctx.set_forkserver_preload(["rig.sweep.worker"])
+        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+            pending = {pool.submit(_run, job, b) for b in batches}
+            try:
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        on_batch(f.result())
+            except BaseException:
+                for f in pending:
+                    f.cancel()
+                raise
+
+
+class RayEngine:
+    """The same batches as Ray core tasks: on a cluster (``address``) or a local, loopback-only Ray."""
+
+    name = "ray"
+
+    def __init__(self, jobs: int | None = None, address: str | None = None) -> None:
+        self.jobs, self.address = jobs, address
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise EngineError(f"--engine ray needs Ray, which is not installed: {RAY_INSTALL}") from None
+
+    def _init(self) -> bool:
+        import ray
+        if ray.is_initialized():
+            return False
+        opts: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+        try:
+            if self.address:
+                ray.init(address=self.address, **opts)
+            else:
+                ray.init(address=None, num_cpus=self.jobs or default_jobs(), _node_ip_address="127.0.0.1",
+                         object_store_memory=100 * 1024 * 1024, **opts)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            where = self.address or "a local Ray"
+            raise EngineError(f"--engine ray: cannot start or connect to {where}: {str(exc).splitlines()[0]}") \
+                from None
+        return True
+
+    def run(self, job: Job, tasks: Sequence[Task], on_batch: Callable[[Batch], None]) -> None:
+        import ray
+        started = self._init()
+        try:
+            cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+            batches = make_batches(tasks, cpus)
+            remote = ray.remote(num_cpus=1, max_retries=RAY_MAX_RETRIES)(_run)
+            job_ref = ray.put(job)
+            limit = cpus * RAY_INFLIGHT_PER_CPU
+            queue, inflight = list(reversed(batches)), []
+            while queue or inflight:
+                while queue and len(inflight) < limit:
+                    inflight.append(remote.remote(job_ref, queue.pop()))
+                done, inflight = ray.wait(inflight, num_returns=1)
+                for ref in done:
+                    on_batch(ray.get(ref))
+        finally:
+            if started:
+                ray.shutdown()
+
+
+def make_engine(name: str, jobs: int | None, address: str | None):
+    if name == "local":
+        if address:
+            raise EngineError("--address needs --engine ray")
+        return LocalEngine(jobs)
+    if name == "ray":
+        return RayEngine(jobs, address)
+    raise EngineError(f"unknown engine {name!r} (local or ray)")

@@ -11,7 +11,8 @@ import pytest
 from rig.cli import main
 from rig.commands.study import Report, section_fig3
 from rig.config import load_config
-from rig.study.closed_loop import RunSpec, design_gains, run_specs
+from rig.study.closed_loop import StudySweep, design_gains, run_sweeps
+from rig.sweep.spec import SweepSpec
 from rig.study.margins import loop_margin
 from rig.study.sensing_only import SensingOnlySetup, sensing_only_row
 from rig.sim_device.plant import PendulumParams
@@ -79,22 +80,30 @@ def test_table2_window_is_periodic(setup: SensingOnlySetup) -> None:
 # ---------------------------------------------------------------- Table 3 / sweeps
 
 
-SHORT = {"loop": {"settle_time": 1.0}}
+SHORT = {"loop.settle_time": 1.0}
 
 
 def test_table3_runs_follow_the_config() -> None:
     cfg = load_config()
     d = design_gains(cfg, 0.012)
-    specs = [RunSpec("a", "foh", 2.0, SHORT, keep_error=True),
-             RunSpec("b", "foh", 2.0, SHORT | {"controller": {"gains": list(d.gains)}}),
-             RunSpec("c", "foh", 2.0, SHORT | {"sensing": {"velocity_source": "angle"}}),
-             RunSpec("d", "kalman", 2.0, SHORT)]
-    a, b, c, k = run_specs(None, specs, jobs=1)
+    sweeps = [StudySweep("a", SweepSpec(2.0, SHORT, {"sensing.scheme": ["foh"]}), keep_error=True),
+              StudySweep("b", SweepSpec(2.0, SHORT, {"controller.gains": [list(d.gains)], "sensing.scheme": ["foh"]})),
+              StudySweep("c", SweepSpec(2.0, SHORT, {"sensing.velocity_source": ["angle"], "sensing.scheme": ["foh"]})),
+              StudySweep("d", SweepSpec(2.0, SHORT, {"sensing.scheme": ["kalman"]}))]
+    res = run_sweeps(None, sweeps, jobs=1)
+    (_, a), (_, b), (_, c), (_, k) = (res[n][0] for n in "abcd")
     assert all(o.exit_code == 0 for o in (a, b, c, k))
     assert a.cycles == 2 and a.error_true is not None and len(a.error_true) == 1000
+    assert b.error_true is None                                     # kept only where asked (Fig. 8)
     assert len({round(o.pp_true, 6) for o in (a, b, c)}) == 3      # each change moves the number
     assert c.pp_true > 2 * a.pp_true     # differentiating the angle feeds its lag back (1.45 V)
     assert k.pp_true < a.pp_true         # the model-based observer beats the FOH
+
+
+def test_study_sweeps_refuse_a_point_before_any_run() -> None:
+    bad = StudySweep("x", SweepSpec(2.0, SHORT, {"loop.period": [0.001, 0.004], "sensing.filter_cutoff_hz": [100.0, 200.0]}))
+    with pytest.raises(ValueError, match="Nyquist"):
+        run_sweeps(None, [bad], jobs=1)
 
 
 def test_design_gains_matches_rig_gains_at_the_configured_weight() -> None:

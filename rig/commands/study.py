@@ -1,7 +1,8 @@
 """``rig study``: regenerate the paper's Fig. 3, Tables 2-3 and Fig. 8 from the model and configs.
 
 Prints every table (markdown) and writes them with the PNGs and a JSON of the numbers to
-``--out``.  Closed-loop numbers are lockstep runs of the full rig over CAN, two at a time.
+``--out``.  Closed-loop numbers are lockstep runs of the full rig over CAN, planned and run as
+sweeps (rig.sweep: one batched worker per core).
 """
 from __future__ import annotations
 
@@ -16,8 +17,10 @@ from ..config import RigConfig, load_config
 from ..sensing import SCHEMES
 from ..spectrum import SpectrumComparison, compare_spectra
 from ..study import fig3, paper
-from ..study.closed_loop import RunOutcome, RunSpec, design_gains, run_specs
+from ..overrides import flatten
+from ..study.closed_loop import RunOutcome, StudySweep, design_gains, run_sweeps
 from ..study.sensing_only import SensingOnlySetup, table2
+from ..sweep.spec import SweepSpec
 from .common import add_config_arguments
 
 FILTERED = ("zoh+filter", "foh+filter")
@@ -253,34 +256,43 @@ def section_margins(cfg: RigConfig, rep: Report) -> None:
 
 # ---------------------------------------------------------------- sweeps
 
-def sweep_specs(cfg: RigConfig, duration: float) -> tuple[list[RunSpec], dict[str, object]]:
-    specs: list[RunSpec] = []
-    for fc in FILTER_CUTOFFS:
-        for s in FILTERED:
-            specs.append(RunSpec(f"fc={fc:g}", s, duration, {"sensing": {"filter_cutoff_hz": fc}}))
-    for vc in VELOCITY_CUTOFFS:
-        for pl in ("angle", "error"):
-            for s in ("zoh", "foh"):
-                specs.append(RunSpec(f"vc={vc:g}/{pl}", s, duration,
-                                     {"sensing": {"velocity_cutoff_hz": vc, "velocity_source": pl}}))
+def sweep_specs(cfg: RigConfig, duration: float) -> tuple[list[StudySweep], dict[str, object]]:
+    """The closed-loop sweeps, as sweep grids (rig.sweep plans and runs them)."""
     designs = [design_gains(cfg, a) for a in ANGLE_ERRORS]
-    for d in designs:
-        for s in ("zoh", "foh", "kalman"):
-            specs.append(RunSpec(f"K={d.gains}", s, duration, {"controller": {"gains": list(d.gains)}}))
-    return specs, {"designs": designs}
+    sweeps = [
+        StudySweep("fc", SweepSpec(duration=duration, grid={"sensing.filter_cutoff_hz": list(FILTER_CUTOFFS),
+                                                           "sensing.scheme": list(FILTERED)})),
+        StudySweep("vc", SweepSpec(duration=duration, grid={"sensing.velocity_cutoff_hz": list(VELOCITY_CUTOFFS),
+                                                           "sensing.velocity_source": ["angle", "error"],
+                                                           "sensing.scheme": ["zoh", "foh"]})),
+        StudySweep("K", SweepSpec(duration=duration, grid={"controller.gains": [list(d.gains) for d in designs],
+                                                          "sensing.scheme": ["zoh", "foh", "kalman"]})),
+    ]
+    return sweeps, {"designs": designs}
 
 
-def section_sweeps(cfg: RigConfig, specs: list[RunSpec], res: list[RunOutcome], meta: dict, duration: float,
+def _sweep_label(name: str, v: dict[str, object]) -> str:
+    if name == "fc":
+        return f"fc={v['sensing.filter_cutoff_hz']:g}"
+    if name == "vc":
+        return f"vc={v['sensing.velocity_cutoff_hz']:g}/{v['sensing.velocity_source']}"
+    return f"K={tuple(v['controller.gains'])}"
+
+
+def section_sweeps(cfg: RigConfig, res: dict[str, list[tuple[dict, RunOutcome]]], meta: dict, duration: float,
                    rep: Report) -> None:
-    by = {(s.label, s.scheme): o for s, o in zip(specs, res)}
+    fc_by = {(v["sensing.filter_cutoff_hz"], v["sensing.scheme"]): o for v, o in res["fc"]}
+    vc_by = {(v["sensing.velocity_cutoff_hz"], v["sensing.velocity_source"], v["sensing.scheme"]): o
+             for v, o in res["vc"]}
+    k_by = {(tuple(v["controller.gains"]), v["sensing.scheme"]): o for v, o in res["K"]}
     cell = lambda o: f"{o.pp_true:.3f} / {o.clamped_steady}" if o.exit_code == 0 else f"stopped: {o.reason}"  # noqa: E731
     c = cfg.control
     note = (f"Each run {duration:g} s (steady state after {c.loop.settle_time:g} s); cells: pp error vs true θ (%) / "
             f"ticks at the voltage limit in the window.")
-    rows = [[f"{fc:g}"] + [cell(by[(f"fc={fc:g}", s)]) for s in FILTERED] for fc in FILTER_CUTOFFS]
+    rows = [[f"{fc:g}"] + [cell(fc_by[(fc, s)]) for s in FILTERED] for fc in FILTER_CUTOFFS]
     rep.add(f"## Sweep: filter cutoff (closed loop, filter on {c.sensing.filter_input})\n\n{note}\n\n"
             + _table(["cutoff Hz", "ZOH+filter", "FOH+filter"], rows))
-    rows = [[f"{vc:g}"] + [cell(by[(f"vc={vc:g}/{pl}", s)]) for pl in ("angle", "error") for s in ("zoh", "foh")]
+    rows = [[f"{vc:g}"] + [cell(vc_by[(vc, pl, s)]) for pl in ("angle", "error") for s in ("zoh", "foh")]
             for vc in VELOCITY_CUTOFFS]
     k2 = c.controller.gains[1]
     rows_hdr = ["velocity cutoff Hz", "ZOH, from angle", "FOH, from angle", "ZOH, from error", "FOH, from error"]
@@ -297,11 +309,12 @@ def section_sweeps(cfg: RigConfig, specs: list[RunSpec], res: list[RunOutcome], 
                         sc.filter_damping, sc.velocity_cutoff_hz)
         rows.append([f"{d.max_angle_error * 1e3:g}", f"[{d.gains[0]:g}, {d.gains[1]:g}]",
                      f"{p.real:.1f} ± {abs(p.imag):.1f}j", f"{m.phase_margin_deg:.1f}°"]
-                    + [cell(by[(f"K={d.gains}", s)]) for s in ("zoh", "foh", "kalman")])
+                    + [cell(k_by[(tuple(d.gains), s)]) for s in ("zoh", "foh", "kalman")])
     rep.add("## Sweep: gains (`rig gains` with another Bryson max angle error)\n\n" + note + "\n\n"
             + _table(["max angle error mrad", "K", "design poles 1/s", "ZOH loop PM", "ZOH", "FOH", "kalman"], rows))
-    rep.data["sweeps"] = [{"label": s.label, "scheme": s.scheme, "pp_true": o.pp_true, "clamped": o.clamped_steady,
-                           "exit_code": o.exit_code} for s, o in zip(specs, res)]
+    rep.data["sweeps"] = [{"label": _sweep_label(name, v), "scheme": o.scheme, "pp_true": o.pp_true,
+                           "clamped": o.clamped_steady, "exit_code": o.exit_code}
+                          for name in ("fc", "vc", "K") for v, o in res[name]]
 
 
 def _count_spike(cfg: RigConfig, fc: float) -> float:
@@ -348,27 +361,28 @@ def main(args: argparse.Namespace) -> int:
 
     dur = cfg.control.loop.duration
     here = cfg.control.sensing.filter_input
-    specs = [RunSpec(s, s, dur, keep_error=True) for s in SCHEMES]
-    alt_over = _placement_overrides(_other(here))
-    specs += [RunSpec(f"{s}/alt", s, dur, alt_over, keep_error=True) for s in SCHEMES]
+    schemes = {"sensing.scheme": list(SCHEMES)}
+    table3 = [StudySweep("table3", SweepSpec(duration=dur, grid=schemes), keep_error=True),
+              StudySweep("table3_alt", SweepSpec(duration=dur, fixed=flatten(_placement_overrides(_other(here))),
+                                                 grid=schemes), keep_error=True)]
     sweep, meta = ([], {}) if args.no_sweeps else sweep_specs(cfg, args.sweep_duration)
     try:
-        res = run_specs(args.config, specs + sweep, args.jobs)
+        res = run_sweeps(args.config, table3 + sweep, args.jobs)
     except ValueError as exc:
         raise UserError(f"study: {exc}") from None
-    t3 = {s: o for s, o in zip(SCHEMES, res[:len(SCHEMES)])}
-    alt = {s: o for s, o in zip(SCHEMES, res[len(SCHEMES):2 * len(SCHEMES)])}
+    t3 = {o.scheme: dataclasses.replace(o, label=o.scheme) for _, o in res["table3"]}
+    alt = {o.scheme: dataclasses.replace(o, label=f"{o.scheme}/alt") for _, o in res["table3_alt"]}
     section_table3(cfg, t3, alt, rep)
     section_fig8(cfg, t3, alt, rep, out_dir)
     if sweep:
-        section_sweeps(cfg, sweep, res[2 * len(SCHEMES):], meta, args.sweep_duration, rep)
+        section_sweeps(cfg, res, meta, args.sweep_duration, rep)
     section_summary(cfg, t2, t3, alt, rep)
-    n_runs = len(specs) + len(sweep)
+    n_runs = sum(len(v) for v in res.values())
     rep.add(f"rig study: {n_runs} lockstep runs, {time.perf_counter() - t_start:.1f} s wall; "
             f"written {out_dir / 'study.md'}, {out_dir / 'results.json'}")
     (out_dir / "study.md").write_text("# rig study\n\n" + "\n\n".join(rep.parts) + "\n", encoding="utf-8")
     (out_dir / "results.json").write_text(json.dumps(rep.data, indent=1, default=_json_default), encoding="utf-8")
-    return 0 if all(o.exit_code == 0 for o in res[:2 * len(SCHEMES)]) else 1
+    return 0 if all(o.exit_code == 0 for o in (*t3.values(), *alt.values())) else 1
 
 
 def _json_default(o: object) -> object:

@@ -1,35 +1,37 @@
 """Table 3 and the sweeps: lockstep runs of the full rig (loop, CAN frames, simulated device).
 
-Each run is ``rig.runner.run`` on a config with some fields replaced, in lockstep so it is
-deterministic; runs go to a small process pool (a run is CPU-bound Python, so processes are
-what uses both cores).  Workers load the config directory themselves: a resolved RigConfig
-holds struct codecs that do not pickle.
+The study's closed-loop runs are sweeps (rig.sweep): each table is a SweepSpec (fixed values
+and a grid), planned and run on the sweep engine's batched worker pool like `rig sweep`, with
+this module's evaluator, which keeps what the study's tables need (clamping and feedback
+voltage in the window, the error array for Fig. 8).
 """
 from __future__ import annotations
 
-import multiprocessing
-import os
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+import dataclasses
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ..config import RigConfig, load_config
+from ..config import DEFAULT_CONFIG_DIR, RigConfig
+from ..loop import RunResult
 from ..model import closed_loop_poles, lqr_gains
-from ..runner import run
+from ..overrides import ConfigFiles
 from ..stats import error_stats, steady_state_slice
+from ..sweep.engines import Job, LocalEngine
+from ..sweep.execute import run_tasks
+from ..sweep.plan import Task, plan
+from ..sweep.spec import SweepSpec
 
 
 @dataclass(frozen=True)
-class RunSpec:
-    """One lockstep run: the scheme plus control.yaml fields to replace, by section."""
+class StudySweep:
+    """One table's runs: a sweep, and whether to keep each run's steady-state error (Fig. 8)."""
 
-    label: str
-    scheme: str
-    duration: float
-    overrides: dict[str, dict[str, object]] = field(default_factory=dict)
-    keep_error: bool = False          # return the steady-state error array (for Fig. 8)
+    name: str
+    spec: SweepSpec
+    keep_error: bool = False
 
 
 @dataclass(frozen=True)
@@ -48,16 +50,8 @@ class RunOutcome:
     error_true: np.ndarray | None = None
 
 
-def spec_config(base: RigConfig, spec: RunSpec) -> RigConfig:
-    sections = {k: dict(v) for k, v in spec.overrides.items()}
-    sections.setdefault("loop", {}).update({"clock": "sim", "duration": spec.duration})
-    sections.setdefault("sensing", {})["scheme"] = spec.scheme
-    return base.replace(**sections)
-
-
-def evaluate(cfg: RigConfig, spec: RunSpec) -> RunOutcome:
-    """Run one spec in this process."""
-    result = run(cfg)
+def outcome(cfg: RigConfig, result: RunResult, task: Task) -> RunOutcome:
+    """The study's evaluator (runs in the sweep's workers); ``task.tag`` True keeps the error array."""
     c = cfg.control
     rec = result.records
     T = c.loop.period
@@ -71,33 +65,36 @@ def evaluate(cfg: RigConfig, spec: RunSpec) -> RunOutcome:
     lim = c.safety.voltage_limit
     n = window.stop - window.start
     return RunOutcome(
-        label=spec.label, scheme=spec.scheme, exit_code=result.exit_code, reason=result.reason,
+        label=task.run_id, scheme=c.sensing.scheme, exit_code=result.exit_code, reason=result.reason,
         pp_true=st.pp_percent if st else nan, pp_encoder=se.pp_percent if se else nan,
         rms_true=st.rms if st else nan,
         clamped_steady=int(np.count_nonzero(np.abs(v_a) >= lim)) if n else 0,
         peak_feedback_v=float(np.max(np.abs(v_a - v_d))) if n else nan,
         cycles=round(n * T * c.trajectory.frequency), wall_s=result.wall_time,
-        error_true=e_true.copy() if spec.keep_error and np.all(np.isfinite(e_true)) else None)
+        error_true=e_true.copy() if task.tag and np.all(np.isfinite(e_true)) else None)
 
 
-def _worker(config_dir: str | None, spec: RunSpec) -> RunOutcome:
-    return evaluate(spec_config(load_config(config_dir), spec), spec)
+def run_sweeps(config_dir: Path | None, sweeps: list[StudySweep], jobs: int | None = None
+               ) -> dict[str, list[tuple[dict[str, Any], RunOutcome]]]:
+    """Every sweep's (swept values, outcome) in plan order; all runs share one worker pool.
 
-
-def run_specs(config_dir: Path | None, specs: list[RunSpec], jobs: int | None = None) -> list[RunOutcome]:
-    """All specs, in order; ``jobs`` processes (default: the CPU count, at most the number of runs)."""
-    base = load_config(config_dir)
-    for spec in specs:                       # bad overrides fail here, before any run starts
-        spec_config(base, spec)
-    jobs = max(1, min(jobs or os.cpu_count() or 1, len(specs)))
-    cdir = str(config_dir) if config_dir is not None else None
-    if jobs == 1:
-        return [evaluate(spec_config(base, s), s) for s in specs]
-    # longest first keeps both workers busy to the end
-    order = sorted(range(len(specs)), key=lambda i: -specs[i].duration)
-    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {i: pool.submit(_worker, cdir, specs[i]) for i in order}
-        return [futures[i].result() for i in range(len(specs))]
+    Raises ValueError (before any run) for a bad sweep or a point the config checks refuse:
+    the study's own grids must all be runnable.
+    """
+    files = ConfigFiles.read(config_dir if config_dir is not None else DEFAULT_CONFIG_DIR)
+    planned = {}
+    tasks = []
+    for sw in sweeps:
+        runs = plan(sw.spec, files, f"study sweep {sw.name}", tag=sw.keep_error)
+        for r in runs:
+            if r.task is None:
+                raise ValueError(f"{sw.name} {r.values}: {r.refused}")
+        runs = [dataclasses.replace(r, task=dataclasses.replace(r.task, run_id=f"{sw.name}/{r.run_id}"))
+                for r in runs]
+        planned[sw.name] = runs
+        tasks += [r.task for r in runs]
+    done = run_tasks(tasks, Job(files, outcome), LocalEngine(jobs))
+    return {name: [(r.values, done[r.task.run_id][0]) for r in runs] for name, runs in planned.items()}
 
 
 @dataclass(frozen=True)

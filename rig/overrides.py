@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import re
 import types
 import typing
 from dataclasses import dataclass
@@ -157,7 +158,20 @@ def parse_value(text: str, path: str = "") -> Any:
     except yaml.YAMLError as exc:
         raise OverrideError(path, f"value {text!r} is not valid YAML ({getattr(exc, 'problem', None) or exc})") \
             from None
+    value = exponent_floats(value)
     check_value(value, path)
+    return value
+
+
+_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
+def exponent_floats(value: Any) -> Any:
+    """``5e-3`` as the number it looks like: YAML 1.1 (PyYAML) reads it as a string without a dot."""
+    if isinstance(value, str) and _EXPONENT.fullmatch(value):
+        return float(value)
+    if isinstance(value, list):
+        return [exponent_floats(v) for v in value]
     return value
 
 

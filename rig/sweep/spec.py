@@ -24,7 +24,7 @@ from typing import Any, Mapping
 
 import yaml
 
-from ..overrides import OverrideError, check_value, resolve_path
+from ..overrides import OverrideError, check_value, exponent_floats, resolve_path
 
 SEED_PATH = "sim.faults.seed"
 TOP_KEYS = ("duration", "fixed", "grid", "random", "repeat", "log")
@@ -111,6 +111,7 @@ def _path(path: Any, source: str, where: str, mappings: Mapping[str, Any] | None
 
 
 def _value(value: Any, source: str, where: str) -> Any:
+    value = exponent_floats(value)
     try:
         check_value(value)
     except OverrideError as exc:
@@ -136,9 +137,7 @@ def parse_sweep(data: Any, source: str, mappings: Mapping[str, Any] | None = Non
             raise SweepFileError(source, f"grid.{p}", f"expected a list of values, got {values!r}")
         if not values:
             raise SweepFileError(source, f"grid.{p}", "empty list: nothing to sweep")
-        for i, v in enumerate(values):
-            _value(v, source, f"grid.{p}[{i}]")
-        grid[p] = list(values)
+        grid[p] = [_value(v, source, f"grid.{p}[{i}]") for i, v in enumerate(values)]
     rnd = _mapping(data.get("random"), source, "random")
     for key in rnd:
         if key not in ("n", "seed", "ranges"):
@@ -153,7 +152,8 @@ def parse_sweep(data: Any, source: str, mappings: Mapping[str, Any] | None = Non
                 raise SweepFileError(source, f"{where}.{key}", "unknown key (expected one of: low, high, log)")
         if "low" not in r or "high" not in r:
             raise SweepFileError(source, where, "needs low and high")
-        low, high = _number(r["low"], source, f"{where}.low"), _number(r["high"], source, f"{where}.high")
+        low = _number(exponent_floats(r["low"]), source, f"{where}.low")
+        high = _number(exponent_floats(r["high"]), source, f"{where}.high")
         log = r.get("log", False)
         if not isinstance(log, bool):
             raise SweepFileError(source, f"{where}.log", f"expected true or false, got {log!r}")

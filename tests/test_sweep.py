@@ -1,0 +1,233 @@
+"""rig sweep: deterministic results.csv (reruns, engines), resume, refused points, bad files, seeds."""
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from rig.cli import main
+from rig.config import DEFAULT_CONFIG_DIR
+from rig.overrides import ConfigFiles
+from rig.sweep.engines import LocalEngine, make_batches
+from rig.sweep.metrics import METRICS
+from rig.sweep.plan import plan, points, repeat_seed
+from rig.sweep.spec import SweepFileError, parse_sweep
+
+SHORT = {"loop.settle_time": 1.0}       # 1.5 s runs: one whole reference cycle of steady state
+FOUR = {"duration": 1.5, "fixed": SHORT,
+        "grid": {"sensing.scheme": ["zoh", "foh"], "sensing.velocity_cutoff_hz": [20, 40]}}
+HAVE_RAY = importlib.util.find_spec("ray") is not None
+
+
+def _write(tmp_path: Path, data: dict, name: str = "sweep.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
+    return p
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _sweep(capsys, *args: str) -> tuple[int, str, str]:
+    code = main(["sweep", *args, "--quiet"])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_four_run_sweep_is_byte_identical_across_reruns_and_worker_counts(tmp_path, capsys) -> None:
+    f = _write(tmp_path, FOUR)
+    code, out, _ = _sweep(capsys, str(f), "--out", str(tmp_path / "a"), "--jobs", "2")
+    assert code == 0, out
+    assert _sweep(capsys, str(f), "--out", str(tmp_path / "b"), "--jobs", "1")[0] == 0
+    a, b = (tmp_path / "a" / "results.csv").read_bytes(), (tmp_path / "b" / "results.csv").read_bytes()
+    assert a == b
+    rows = _rows(tmp_path / "a" / "results.csv")
+    assert list(rows[0]) == ["run_id", "sensing.scheme", "sensing.velocity_cutoff_hz", *METRICS]
+    assert [(r["run_id"], r["sensing.scheme"], r["sensing.velocity_cutoff_hz"]) for r in rows] == [
+        ("0000", "zoh", "20"), ("0001", "zoh", "40"), ("0002", "foh", "20"), ("0003", "foh", "40")]
+    assert all(r["exit_code"] == "0" and r["reason"] == "completed" and r["cycles"] == "1" for r in rows)
+    pp = [float(r["pp_true_pct"]) for r in rows]
+    assert len(set(pp)) == 4 and all(0 < x < 20 for x in pp)          # every axis moves the figure
+    timings = _rows(tmp_path / "a" / "timings.csv")
+    assert [t["status"] for t in timings] == ["ran"] * 4 and all(float(t["wall_s"]) > 0 for t in timings)
+    summary = (tmp_path / "a" / "summary.md").read_text()
+    assert "4 runs: 4 completed" in summary and "plot_sensing.velocity_cutoff_hz.png" in summary
+    assert (tmp_path / "a" / "plot_sensing.velocity_cutoff_hz.png").stat().st_size > 5000
+
+
+@pytest.mark.skipif(not HAVE_RAY, reason="ray is not installed (pip install 'rig[ray]')")
+def test_ray_engine_gives_the_same_results_csv(tmp_path, capsys) -> None:
+    f = _write(tmp_path, FOUR)
+    assert _sweep(capsys, str(f), "--out", str(tmp_path / "local"), "--jobs", "1")[0] == 0
+    code, out, err = _sweep(capsys, str(f), "--out", str(tmp_path / "ray"), "--engine", "ray", "--jobs", "2")
+    assert code == 0, err
+    assert (tmp_path / "ray" / "results.csv").read_bytes() == (tmp_path / "local" / "results.csv").read_bytes()
+
+
+def test_ray_engine_without_ray_says_how_to_install(tmp_path, capsys, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)        # import ray → ImportError
+    f = _write(tmp_path, FOUR)
+    code, _, err = _sweep(capsys, str(f), "--out", str(tmp_path / "o"), "--engine", "ray")
+    assert code == 2 and err.count("\n") == 1 and "pip install 'rig[ray]'" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_rerun_skips_finished_runs_keyed_on_the_resolved_config(tmp_path, capsys) -> None:
+    f = _write(tmp_path, FOUR)
+    out = tmp_path / "o"
+    assert _sweep(capsys, str(f), "--out", str(out), "--jobs", "1")[0] == 0
+    first = (out / "results.csv").read_bytes()
+    code, text, _ = _sweep(capsys, str(f), "--out", str(out), "--jobs", "1")
+    assert code == 0 and "0 run now, 4 resumed" in text
+    assert (out / "results.csv").read_bytes() == first
+    assert [t["status"] for t in _rows(out / "timings.csv")] == ["resumed"] * 4
+    # one more axis value: only its two runs are new; a changed fixed value changes every key
+    f2 = _write(tmp_path, FOUR | {"grid": FOUR["grid"] | {"sensing.velocity_cutoff_hz": [20, 40, 80]}})
+    code, text, _ = _sweep(capsys, str(f2), "--out", str(out), "--jobs", "1")
+    assert code == 0 and "2 run now, 4 resumed" in text
+    rows = _rows(out / "results.csv")
+    assert len(rows) == 6 and {r["sensing.velocity_cutoff_hz"] for r in rows} == {"20", "40", "80"}
+    f3 = _write(tmp_path, FOUR | {"fixed": SHORT | {"sensing.foh_lead": 0.25}})
+    assert "4 run now, 0 resumed" in _sweep(capsys, str(f3), "--out", str(out), "--jobs", "1")[1]
+
+
+def test_a_torn_resume_log_line_is_ignored(tmp_path, capsys) -> None:
+    f = _write(tmp_path, FOUR)
+    out = tmp_path / "o"
+    assert _sweep(capsys, str(f), "--out", str(out), "--jobs", "1")[0] == 0
+    log = out / "runs.jsonl"
+    lines = log.read_text().splitlines(keepends=True)
+    log.write_text("".join(lines[:3]) + lines[3][: len(lines[3]) // 2])     # killed mid-write
+    assert "1 run now, 3 resumed" in _sweep(capsys, str(f), "--out", str(out), "--jobs", "1")[1]
+
+
+def test_a_point_the_config_checks_refuse_is_a_row_with_its_reason(tmp_path, capsys) -> None:
+    # 200 Hz is fine at T = 1 ms but above the Nyquist frequency of a 4 ms loop
+    f = _write(tmp_path, {"duration": 1.5, "fixed": SHORT | {"sensing.scheme": "foh+filter"},
+                          "grid": {"loop.period": [0.001, 0.004], "sensing.filter_cutoff_hz": [100, 200]}})
+    code, out, _ = _sweep(capsys, str(f), "--out", str(tmp_path / "o"), "--jobs", "1")
+    assert code == 0 and "1 refused" in out
+    rows = _rows(tmp_path / "o" / "results.csv")
+    assert [r["exit_code"] for r in rows] == ["0", "0", "0", "2"]
+    bad = rows[3]
+    assert (bad["loop.period"], bad["sensing.filter_cutoff_hz"]) == ("0.004", "200")
+    assert bad["reason"].startswith("refused: ") and "Nyquist frequency 125 Hz" in bad["reason"]
+    assert bad["pp_true_pct"] == "" and rows[2]["pp_true_pct"] != ""
+    assert "Refused by the config checks" in (tmp_path / "o" / "summary.md").read_text()
+
+
+@pytest.mark.parametrize("data, expect", [
+    ({"grid": {"sensing.filtr_cutoff_hz": [100]}}, r"grid\.sensing\.filtr_cutoff_hz: unknown field"),
+    ({"grid": {"nope.x": [1]}}, r"grid\.nope\.x: unknown config section"),
+    ({"grid": {"sensing.scheme": []}}, r"grid\.sensing\.scheme: empty list"),
+    ({"grid": {}}, r"grid: empty: nothing to sweep"),
+    ({"grid": {"sensing.scheme": "zoh"}}, r"grid\.sensing\.scheme: expected a list"),
+    ({"grid": {"sensing.scheme": ["zoh", "cubic"]}}, r"grid\.sensing\.scheme\[1\]: 'cubic' is refused in every run"),
+    ({"grid": {"sensing.filter_cutoff_hz": [100, "fast"]}}, r"\[1\]: 'fast' is refused in every run.*expected a number"),
+    ({"grid": {"sensing.scheme": ["zoh"]}, "fixed": {"sensing.filter_cutoff_hz": -1}}, r"every run is refused"),
+    ({"grid": {"sensing.scheme": ["zoh"]}, "duration": -1}, r"duration: must be positive"),
+    ({"grid": {"sensing.scheme": ["zoh"]}, "repeats": 2}, r"repeats: unknown key"),
+    ({"grid": {"sensing.scheme": ["zoh"]}, "repeat": 0}, r"repeat: expected an integer >= 1"),
+    ({"random": {"n": 3, "ranges": {"plant.J": {"low": 0.005, "high": 0.004}}}}, r"low \(0\.005\) must be below"),
+    ({"random": {"n": 3, "ranges": {"plant.J": {"low": 0, "high": 0.004, "log": True}}}}, r"log range needs low > 0"),
+    ({"random": {"n": 0, "ranges": {"plant.J": {"low": 0.004, "high": 0.005}}}}, r"random\.n: ranges given but n is 0"),
+    ({"grid": {"loop.clock": ["real"]}}, r"loop\.clock: a sweep runs lockstep"),
+    ({"grid": {"sim.faults.seed": [1, 2]}, "repeat": 2}, r"repeat > 1 derives sim\.faults\.seed"),
+])
+def test_bad_sweep_file_is_one_line_exit_2_before_any_run(tmp_path, capsys, data: dict, expect: str) -> None:
+    import re
+    f = _write(tmp_path, data)
+    code, out, err = _sweep(capsys, str(f), "--out", str(tmp_path / "o"))
+    assert code == 2
+    assert err.count("\n") == 1 and re.search(expect, err) and str(f) in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_yaml_error_in_sweep_file_names_the_line(tmp_path, capsys) -> None:
+    f = tmp_path / "s.yaml"
+    f.write_text("grid:\n  sensing.scheme: [zoh\n")
+    code, _, err = _sweep(capsys, str(f), "--out", str(tmp_path / "o"))
+    assert code == 2 and "invalid YAML" in err and err.count("\n") == 1
+
+
+def test_repeat_seeds_derive_from_the_sweep_seed_and_run_id(tmp_path, capsys) -> None:
+    data = {"duration": 1.5, "fixed": SHORT | {"sim.faults.drop_tx_rate": 0.05},
+            "grid": {"sensing.scheme": ["foh"]}, "repeat": 3, "random": {"seed": 7}}
+    files = ConfigFiles.read(DEFAULT_CONFIG_DIR)
+    runs = plan(parse_sweep(data, "s", files.mappings), files)
+    assert [r.run_id for r in runs] == ["0000.0", "0000.1", "0000.2"]
+    seeds = [r.task.overrides["sim.faults.seed"] for r in runs]
+    assert seeds == [repeat_seed(7, r.run_id) for r in runs] and len(set(seeds)) == 3
+    again = plan(parse_sweep(data | {"random": {"seed": 8}}, "s", files.mappings), files)
+    assert not {r.task.overrides["sim.faults.seed"] for r in again} & set(seeds)
+    f = _write(tmp_path, data)
+    assert _sweep(capsys, str(f), "--out", str(tmp_path / "o"), "--jobs", "1")[0] == 0
+    rows = _rows(tmp_path / "o" / "results.csv")
+    assert [int(r["seed"]) for r in rows] == seeds and [r["repeat"] for r in rows] == ["0", "1", "2"]
+    lost = [int(r["lost_frames"]) for r in rows]
+    assert all(n > 0 for n in lost) and len(set(lost)) > 1         # the seeds reach the simulator's faults
+
+
+def test_random_samples_are_deterministic_and_in_range() -> None:
+    spec = parse_sweep({"grid": {"sensing.scheme": ["zoh", "foh"]},
+                        "random": {"n": 50, "seed": 3, "ranges": {"plant.J": {"low": 0.004, "high": 0.005},
+                                                                  "sim.plant.b": {"low": 1e-3, "high": 1e-1,
+                                                                                  "log": True}}}}, "s")
+    pts = points(spec)
+    assert len(pts) == 100 and pts == points(spec)
+    assert pts[:50] == [p | {"sensing.scheme": "zoh"} for p in pts[50:]] or \
+        [{k: v for k, v in p.items() if k != "sensing.scheme"} for p in pts[:50]] == \
+        [{k: v for k, v in p.items() if k != "sensing.scheme"} for p in pts[50:]]
+    js, bs = [p["plant.J"] for p in pts], [p["sim.plant.b"] for p in pts]
+    assert all(0.004 <= j < 0.005 for j in js) and all(1e-3 <= b < 1e-1 for b in bs)
+    # log-uniform: about half the samples below the geometric midpoint 1e-2
+    assert 15 <= sum(b < 1e-2 for b in bs[:50]) <= 35
+
+
+def test_batches_cover_every_task_once_longest_first() -> None:
+    files = ConfigFiles.read(DEFAULT_CONFIG_DIR)
+    spec = parse_sweep({"grid": {"loop.duration": [1.5, 3.0, 2.0], "sensing.scheme": ["zoh", "foh", "edge"]},
+                        "fixed": SHORT, "repeat": 5}, "s", files.mappings)
+    tasks = [r.task for r in plan(spec, files)]
+    batches = make_batches(tasks, 2)
+    flat = [t.run_id for b in batches for t in b]
+    assert sorted(flat) == sorted(t.run_id for t in tasks) and len(batches) == 8
+    assert [t.weight for b in batches for t in b] == sorted((t.weight for t in tasks), reverse=True)
+
+
+def test_local_engine_in_process_and_pool_agree() -> None:
+    from rig.sweep.engines import Job
+    from rig.sweep.execute import run_tasks
+    from rig.sweep.metrics import run_metrics
+    files = ConfigFiles.read(DEFAULT_CONFIG_DIR)
+    spec = parse_sweep(FOUR, "s", files.mappings)
+    tasks = [r.task for r in plan(spec, files)]
+    one = run_tasks(tasks, Job(files, run_metrics), LocalEngine(1))
+    two = run_tasks(tasks, Job(files, run_metrics), LocalEngine(2))
+    assert {k: v[0] for k, v in one.items()} == {k: v[0] for k, v in two.items()}
+    assert all(not math.isnan(v[0]["pp_true_pct"]) for v in one.values())
+
+
+def test_log_true_writes_a_session_per_run(tmp_path, capsys) -> None:
+    from rig.session.reader import load_session
+    f = _write(tmp_path, {"duration": 1.5, "fixed": SHORT, "grid": {"sensing.scheme": ["zoh", "foh"]}, "log": True})
+    assert _sweep(capsys, str(f), "--out", str(tmp_path / "o"), "--jobs", "1")[0] == 0
+    path = tmp_path / "o" / "sessions" / "0001.mcap"
+    s = load_session(path)
+    assert s.meta["scheme"] == "foh" and json.loads(s.meta["set"])["sensing.scheme"] == "foh"
+    capsys.readouterr()
+    assert main(["replay", str(path), "--rerun"]) == 0           # the session reproduces its run
+    assert "identical" in capsys.readouterr().out
+
+
+def test_sweep_errors_name_the_file(tmp_path) -> None:
+    with pytest.raises(SweepFileError, match=r"^x\.yaml: fixed\.sensing\.nope: unknown field"):
+        parse_sweep({"fixed": {"sensing.nope": 1}, "grid": {"sensing.scheme": ["zoh"]}}, "x.yaml")

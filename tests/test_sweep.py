@@ -231,3 +231,30 @@ def test_log_true_writes_a_session_per_run(tmp_path, capsys) -> None:
 def test_sweep_errors_name_the_file(tmp_path) -> None:
     with pytest.raises(SweepFileError, match=r"^x\.yaml: fixed\.sensing\.nope: unknown field"):
         parse_sweep({"fixed": {"sensing.nope": 1}, "grid": {"sensing.scheme": ["zoh"]}}, "x.yaml")
+
+
+def _die_once(cfg, result, task):
+    """Evaluator that kills its worker process the first time (a node lost mid-batch)."""
+    import os
+    from rig.sweep.metrics import run_metrics
+    marker = Path(task.tag)
+    if not marker.exists():
+        marker.write_text("died")
+        os._exit(1)
+    return run_metrics(cfg, result, task)
+
+
+@pytest.mark.skipif(not HAVE_RAY, reason="ray is not installed (pip install 'rig[ray]')")
+def test_ray_retries_the_batch_of_a_dying_worker(tmp_path) -> None:
+    import dataclasses
+    import ray
+    from rig.sweep.engines import Job, RayEngine
+    from rig.sweep.execute import run_tasks
+    from rig.sweep.metrics import run_metrics
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])    # workers need not import tests/
+    files = ConfigFiles.read(DEFAULT_CONFIG_DIR)
+    tasks = [dataclasses.replace(r.task, tag=str(tmp_path / "died")) for r in plan(parse_sweep(FOUR, "s"), files)]
+    got = run_tasks(tasks, Job(files, _die_once), RayEngine(jobs=2))
+    want = run_tasks(tasks, Job(files, run_metrics), LocalEngine(1))
+    assert (tmp_path / "died").exists()                                 # a worker did die ...
+    assert {k: v[0] for k, v in got.items()} == {k: v[0] for k, v in want.items()}   # ... and nothing was lost

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
+import threading
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -74,13 +75,7 @@ class LocalEngine:
             for batch in batches:
                 on_batch(_run(job, batch))
             return
-        # forkserver: workers fork from a server that imported the rig once, without inheriting
-        # this process's threads; spawn where there is no forkserver
-        methods = multiprocessing.get_all_start_methods()
-        ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
-        if ctx.get_start_method() == "forkserver":
-            ctx.set_forkserver_preload(["rig.sweep.worker"])
-        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        with ProcessPoolExecutor(workers, mp_context=pool_context()) as pool:
             pending = {pool.submit(_run, job, b) for b in batches}
             try:
                 while pending:
@@ -91,6 +86,20 @@ class LocalEngine:
                 for f in pending:
                     f.cancel()
                 raise
+
+
+def pool_context() -> multiprocessing.context.BaseContext:
+    """fork while this process has one thread: the workers start with the rig already imported
+    (its imports, scipy's above all, are most of a worker's start-up). With other threads
+    running, forkserver (one server imports the rig, workers fork from it); else spawn."""
+    methods = multiprocessing.get_all_start_methods()
+    if "fork" in methods and threading.active_count() == 1:
+        return multiprocessing.get_context("fork")
+    if "forkserver" in methods:
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["rig.sweep.worker"])
+        return ctx
+    return multiprocessing.get_context("spawn")
 
 
 class RayEngine:

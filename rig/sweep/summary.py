@@ -80,8 +80,8 @@ def plot_axis(path: Path, axis: str, rows: list[dict[str, Any]], random_axis: bo
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
         ax.legend(title="scheme", fontsize=8)
-    fig.suptitle(f"{axis}: mean over the other axes and repeats (band: min–max), completed runs only",
-                 fontsize=9)
+    what = "each point a random sample" if random_axis else "band: min–max"
+    fig.suptitle(f"{axis}: mean over the other axes and repeats ({what}), completed runs only", fontsize=9)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -47,6 +47,8 @@ def main(args: argparse.Namespace) -> int:
         rep = run_sweep(spec, runs, files, args.out, engine, str(args.file), show_progress=not args.quiet)
     except EngineError as exc:
         raise UserError(str(exc), code=1) from None
+    except OSError as exc:
+        raise UserError(f"{exc.filename or args.out}: cannot write ({exc.strerror or exc})", code=1) from None
     except KeyboardInterrupt:
         raise UserError(f"interrupted; finished runs are kept in {args.out}/runs.jsonl — the same command "
                         f"resumes", code=130) from None

@@ -12,6 +12,7 @@ import multiprocessing
 import os
 import threading
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -82,6 +83,10 @@ class LocalEngine:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for f in done:
                         on_batch(f.result())
+            except BrokenProcessPool as exc:
+                for f in pending:
+                    f.cancel()
+                raise EngineError(f"a sweep worker process died ({exc}); the finished runs are kept") from None
             except BaseException:
                 for f in pending:
                     f.cancel()
@@ -146,7 +151,12 @@ class RayEngine:
                     inflight.append(remote.remote(job_ref, queue.pop()))
                 done, inflight = ray.wait(inflight, num_returns=1)
                 for ref in done:
-                    on_batch(ray.get(ref))
+                    try:
+                        batch = ray.get(ref)
+                    except ray.exceptions.RayError as exc:
+                        raise EngineError(f"a Ray batch failed (after up to {RAY_MAX_RETRIES} retries): "
+                                          f"{str(exc).splitlines()[0]}; the finished runs are kept") from None
+                    on_batch(batch)
         finally:
             if started:
                 ray.shutdown()

@@ -258,3 +258,10 @@ def test_ray_retries_the_batch_of_a_dying_worker(tmp_path) -> None:
     want = run_tasks(tasks, Job(files, run_metrics), LocalEngine(1))
     assert (tmp_path / "died").exists()                                 # a worker did die ...
     assert {k: v[0] for k, v in got.items()} == {k: v[0] for k, v in want.items()}   # ... and nothing was lost
+
+
+@pytest.mark.skipif(not HAVE_RAY, reason="ray is not installed (pip install 'rig[ray]')")
+def test_ray_address_nobody_answers_is_one_line(tmp_path, capsys) -> None:
+    f = _write(tmp_path, FOUR)
+    code, _, err = _sweep(capsys, str(f), "--out", str(tmp_path / "o"), "--engine", "ray", "--address", "127.0.0.1:1")
+    assert code == 1 and err.count("\n") == 1 and "--address 127.0.0.1:1: nothing answers there" in err

@@ -126,6 +126,7 @@ class RayEngine:
         opts: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
         try:
             if self.address:
+                _check_reachable(self.address)
                 ray.init(address=self.address, **opts)
             else:
                 ray.init(address=None, num_cpus=self.jobs or default_jobs(), _node_ip_address="127.0.0.1",
@@ -160,6 +161,20 @@ class RayEngine:
         finally:
             if started:
                 ray.shutdown()
+
+
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail fast on a HOST:PORT nobody listens on (Ray itself retries connecting for minutes)."""
+    import socket
+    target = address.removeprefix("ray://")
+    host, sep, port = target.rpartition(":")
+    if not sep or not port.isdigit():
+        return                      # "auto", a bare host: leave it to Ray
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise EngineError(f"--address {address}: nothing answers there ({exc.strerror or exc}); "
+                          f"is the Ray head running (ray start --head)?") from None
 
 
 def make_engine(name: str, jobs: int | None, address: str | None):

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -75,7 +76,7 @@ def test_rig_run_set_is_validated_like_the_files(capsys, args: list[str], expect
     code = main(["run", "--clock", "sim", "--duration", "0.1", "--quiet", "--no-log", *args])
     err = capsys.readouterr().err
     assert code == 2
-    assert err.count("\n") == 1 and __import__("re").search(expect, err), err
+    assert err.count("\n") == 1 and re.search(expect, err), err
 
 
 def test_plant_changes_model_and_simulator_sim_plant_only_the_simulator() -> None:

@@ -22,8 +22,8 @@ from rig.sim_device.plant import PendulumParams
 from rig.sim_device.runner import params_from_mapping
 
 from .model import Trajectory
-from .sensing import SCHEMES, SensingConfig, VelocityConfig
 from .overrides import CONFIG_FILES, ConfigFiles, attribute
+from .sensing import SCHEMES, SensingConfig, VelocityConfig
 
 DEFAULT_CONFIG_DIR = CONFIG_DIR
 

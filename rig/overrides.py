@@ -4,22 +4,17 @@ An override is applied to the *raw YAML mapping* of its file before the strict d
 loading of rig.config, so a value set on the command line is checked exactly like the same
 value written into the file. Which file a path refers to follows from its first part:
 
-=====================================================  ==============  =====================
-path                                                   file            e.g.
-=====================================================  ==============  =====================
-``loop.*`` ``controller.*`` ``sensing.*``               control.yaml    ``sensing.filter_cutoff_hz``
-``trajectory.*`` ``safety.*``
-``plant.*``                                            rig.yaml        ``plant.J`` (the rig's model
-                                                                       *and* the simulator)
-``sim.*`` (the file's top-level keys)                  sim.yaml        ``sim.faults.seed``
-``sim.plant.*``                                        sim.yaml        ``sim.plant.J`` (simulated
-                                                                       physics only: model mismatch)
-``can.*`` (the file's top-level keys)                  can.yaml        ``can.encoder_counts_per_rev``
-=====================================================  ==============  =====================
+- ``loop.*``, ``controller.*``, ``sensing.*``, ``trajectory.*``, ``safety.*`` → control.yaml
+  (e.g. ``sensing.filter_cutoff_hz``)
+- ``plant.*`` → rig.yaml: the plant of the rig's model *and* of the simulator (``plant.J``)
+- ``sim.*`` → sim.yaml's top-level keys (``sim.faults.seed``, ``sim.nonlinear``)
+- ``sim.plant.*`` → sim.yaml's ``plant:`` section: the simulated physics only, the rig's
+  model stays rig.yaml's (model-mismatch studies)
+- ``can.*`` → can.yaml's top-level keys (``can.encoder_counts_per_rev``)
 
-Every path is unique: the first part is either a control.yaml section, ``plant``, ``sim`` or
-``can``, and none of these names is used twice. Values are YAML scalars or lists
-(``yaml.safe_load`` of the text after ``=``).
+Every path is unique: the first part is a control.yaml section, ``plant``, ``sim`` or ``can``,
+and no name is used twice. Values are YAML scalars or lists (``yaml.safe_load`` of the text
+after ``=``).
 """
 from __future__ import annotations
 

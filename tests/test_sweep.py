@@ -265,3 +265,12 @@ def test_ray_address_nobody_answers_is_one_line(tmp_path, capsys) -> None:
     f = _write(tmp_path, FOUR)
     code, _, err = _sweep(capsys, str(f), "--out", str(tmp_path / "o"), "--engine", "ray", "--address", "127.0.0.1:1")
     assert code == 1 and err.count("\n") == 1 and "--address 127.0.0.1:1: nothing answers there" in err
+
+
+def test_the_readme_sweep_example_is_a_valid_sweep_file() -> None:
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = readme.split("runs many lockstep runs from one file:", 1)[1].split("```yaml\n", 1)[1].split("```", 1)[0]
+    files = ConfigFiles.read(DEFAULT_CONFIG_DIR)
+    spec = parse_sweep(yaml.safe_load(block), "README.md", files.mappings)
+    runs = plan(spec, files)
+    assert len(runs) == 2 * 2 * spec.random.n * spec.repeat and all(r.task is not None for r in runs)

@@ -67,6 +67,9 @@ def plot_axis(path: Path, axis: str, rows: list[dict[str, Any]], random_axis: bo
             mean = [p[1][0] for p in pts]
             if random_axis:
                 ax.plot(px, mean, "o", ms=3, label=s)
+            elif len(pts) == 1:         # e.g. the scheme axis: one point per scheme, bar = min–max
+                (m, lo, hi, _), = [p[1] for p in pts]
+                ax.errorbar(px, [m], yerr=[[m - lo], [hi - m]], fmt="o", capsize=4, label=s)
             else:
                 line, = ax.plot(px, mean, "o-", label=s)
                 lo, hi = [p[1][1] for p in pts], [p[1][2] for p in pts]
@@ -100,13 +103,13 @@ def write_summary(out_dir: Path, spec: SweepSpec, source: str, rows: list[dict[s
              "reading and against the simulator's true angle. Plots and tables: mean over the other axes and "
              "repeats, completed runs only (band: min–max).", ""]
     random_axes = set(spec.random.ranges)
-    plotted = [a for a in spec.axes if a != SCHEME]
+    plotted = [a for a in spec.axes if a != SCHEME] + [a for a in spec.axes if a == SCHEME]
     for axis in plotted:
         png = f"plot_{_slug(axis)}.png"
         plot_axis(out_dir / png, axis, rows, axis in random_axes,
                   spec.random.ranges[axis].log if axis in random_axes else False)
         lines += [f"## {axis}", "", f"![{axis}]({png})", ""]
-        if axis not in random_axes:
+        if axis not in random_axes and axis != SCHEME:
             xs, schemes, stats = axis_table(axis, rows, "pp_true_pct")
             lines.append("| " + axis + " | " + " | ".join(f"{s} (pp vs true θ, %)" for s in schemes) + " |")
             lines.append("|---" * (len(schemes) + 1) + "|")
@@ -114,7 +117,7 @@ def write_summary(out_dir: Path, spec: SweepSpec, source: str, rows: list[dict[s
                 cells = [f"{stats[(_key(x), s)][0]:.4f}" if (_key(x), s) in stats else "—" for s in schemes]
                 lines.append(f"| {_fmt(x)} | " + " | ".join(cells) + " |")
             lines.append("")
-    if not plotted:        # only the scheme is swept
+    if plotted == [SCHEME]:        # only the scheme is swept
         lines += ["| scheme | pp vs encoder (%) | pp vs true θ (%) |", "|---|---|---|"]
         for r in rows:
             m = r["metrics"]

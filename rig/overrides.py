@@ -6,13 +6,14 @@ value written into the file. Which file a path refers to follows from its first 
 
 - ``loop.*``, ``controller.*``, ``sensing.*``, ``trajectory.*``, ``safety.*`` → control.yaml
   (e.g. ``sensing.filter_cutoff_hz``)
-- ``plant.*`` → rig.yaml: the plant of the rig's model *and* of the simulator (``plant.J``)
+- ``plant.*`` → rig.yaml: the plant of the rig's model *and* of the simulator (``plant.J``);
+  ``hardware`` → rig.yaml's device profile
 - ``sim.*`` → sim.yaml's top-level keys (``sim.faults.seed``, ``sim.nonlinear``)
 - ``sim.plant.*`` → sim.yaml's ``plant:`` section: the simulated physics only, the rig's
   model stays rig.yaml's (model-mismatch studies)
 - ``can.*`` → can.yaml's top-level keys (``can.encoder_counts_per_rev``)
 
-Every path is unique: the first part is a control.yaml section, ``plant``, ``sim`` or ``can``,
+Every path is unique: the first part is a control.yaml section, ``plant``, ``hardware``, ``sim`` or ``can``,
 and no name is used twice. Values are YAML scalars or lists (``yaml.safe_load`` of the text
 after ``=``).
 """
@@ -63,6 +64,7 @@ def _schemas() -> dict[str, tuple[str, Any, bool]]:
         f.name: ("control.yaml", typing.get_type_hints(ControlFile)[f.name], True)
         for f in dataclasses.fields(ControlFile)}
     out["plant"] = ("rig.yaml", PendulumParams, True)
+    out["hardware"] = ("rig.yaml", str, True)           # the device profile (rig.drivers.profiles)
     out["sim"] = ("sim.yaml", SimConfig, False)
     out["can"] = ("can.yaml", LayoutSpec, False)
     return out

@@ -28,6 +28,13 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="override any config field, e.g. sensing.filter_cutoff_hz=100, plant.J=0.005 (model "
                         "and simulator), sim.plant.J=0.005 (simulated physics only); repeatable; checked "
                         "like the files (README: Overrides). --sensing/--clock/--duration apply after it")
+    add_hardware_argument(p)
+
+
+def add_hardware_argument(p: argparse.ArgumentParser) -> None:
+    from rig.drivers.profiles import available
+    p.add_argument("--hardware", default=None, metavar="NAME",
+                   help=f"device profile: {', '.join(available())} (default: rig.yaml's hardware, rig_nodes)")
 
 
 def cli_settings(args: argparse.Namespace) -> dict[str, object]:
@@ -50,7 +57,10 @@ def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
         loop["duration"] = args.duration
     if getattr(args, "sensing", None):
         sensing["scheme"] = args.sensing
-    return {k: v for k, v in (("loop", loop), ("sensing", sensing)) if v}
+    out: dict = {k: v for k, v in (("loop", loop), ("sensing", sensing)) if v}
+    if getattr(args, "hardware", None):
+        out["hardware"] = args.hardware
+    return out
 
 
 def resolve_config(args: argparse.Namespace) -> RigConfig:

@@ -274,3 +274,14 @@ def test_the_readme_sweep_example_is_a_valid_sweep_file() -> None:
     spec = parse_sweep(yaml.safe_load(block), "README.md", files.mappings)
     runs = plan(spec, files)
     assert len(runs) == 2 * 2 * spec.random.n * spec.repeat and all(r.task is not None for r in runs)
+
+
+def test_summary_plot_of_equal_values_per_scheme(tmp_path) -> None:
+    # zoh ignores the filter cutoff: equal figures, whose mean rounds past their min/max
+    from rig.sweep.summary import plot_axis
+    m = {"exit_code": 0, "pp_encoder_pct": 0.1, "pp_true_pct": 0.1}
+    rows = [{"values": {"sensing.scheme": "zoh", "sensing.filter_cutoff_hz": fc}, "scheme": "zoh", "metrics": m}
+            for fc in (100, 200, 300)]
+    assert sum([0.1] * 3) / 3 > 0.1
+    plot_axis(tmp_path / "p.png", "sensing.scheme", rows, False, False)
+    assert (tmp_path / "p.png").stat().st_size > 5000

@@ -69,7 +69,8 @@ def plot_axis(path: Path, axis: str, rows: list[dict[str, Any]], random_axis: bo
                 ax.plot(px, mean, "o", ms=3, label=s)
             elif len(pts) == 1:         # e.g. the scheme axis: one point per scheme, bar = min–max
                 (m, lo, hi, _), = [p[1] for p in pts]
-                ax.errorbar(px, [m], yerr=[[m - lo], [hi - m]], fmt="o", capsize=4, label=s)
+                # max(0, ·): the mean of equal values may round past them
+                ax.errorbar(px, [m], yerr=[[max(0.0, m - lo)], [max(0.0, hi - m)]], fmt="o", capsize=4, label=s)
             else:
                 line, = ax.plot(px, mean, "o-", label=s)
                 lo, hi = [p[1][1] for p in pts], [p[1][2] for p in pts]

@@ -37,7 +37,7 @@ def run_tasks(tasks: Sequence[Task], job: Job, engine: Any = None,
 @dataclass
 class SweepReport:
     results: Path
-    summary: Path
+    summary: Path | str      # the file, or why it could not be written
     rows: int
     ran: int
     resumed: int
@@ -97,8 +97,12 @@ def run_sweep(spec: SweepSpec, runs: list[PlannedRun], files: ConfigFiles, out_d
     write_csv(out_dir / "timings.csv", ["run_id", "status", "wall_s"], timings)
     n_refused = sum(r.task is None for r in runs)
     wall = time.perf_counter() - t0
-    summary = write_summary(out_dir, spec, source, summary_rows,
-                            {"ran": len(fresh), "resumed": len(runs) - n_refused - len(fresh), "out": out_dir,
-                             "engine": engine.name, "jobs": getattr(engine, "jobs", None) or "all", "wall_s": wall})
+    try:
+        summary: Path | str = write_summary(
+            out_dir, spec, source, summary_rows,
+            {"ran": len(fresh), "resumed": len(runs) - n_refused - len(fresh), "out": out_dir,
+             "engine": engine.name, "jobs": getattr(engine, "jobs", None) or "all", "wall_s": wall})
+    except Exception as exc:     # noqa: BLE001 - results.csv is written; say what failed, do not lose it
+        summary = f"summary.md NOT written ({type(exc).__name__}: {exc})"
     return SweepReport(out_dir / "results.csv", summary, len(runs), len(fresh), len(runs) - n_refused - len(fresh),
                        n_refused, failed, wall, parquet)

@@ -22,6 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_run_arguments(p)
     p.add_argument("--out", type=Path, default=None, metavar="PATH",
                    help="session file (MCAP); default sessions/<UTC time>_<scheme>.mcap")
+    p.add_argument("--force", action="store_true",
+                   help="with --out: overwrite an existing session file (rig experiment rewrites its own "
+                        "sessions/ on every run)")
     p.add_argument("--no-log", action="store_true", help="do not log the session")
     p.add_argument("--quiet", action="store_true", help="no live status line")
 
@@ -110,7 +113,8 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
             sink.attach(loop.records)
         with StopSignals(loop), RealtimeSetup(lc.realtime_priority if lc.clock == "real" else 0, lc.cpu) as rt:
             print(f"rig run: sensing {loop.scheme}, clock {lc.clock}, {lc.duration:g} s on "
-                  f"{iface or 'the embedded simulated device'}; Ctrl-C stops safely", file=sys.stderr, flush=True)
+                  f"{iface or 'the embedded simulated device'} (hardware {cfg.hardware}); Ctrl-C stops safely",
+                  file=sys.stderr, flush=True)
             if quiet:
                 result = loop.run()
             else:
@@ -123,8 +127,12 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
 
 
 def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict,
-                 settings: dict | None = None) -> SessionWriter:
+                 force: bool = True, settings: dict | None = None) -> SessionWriter:
+    """``force`` False: an existing file is refused (rig run --out); rig experiment passes True
+    (it decides itself which sessions to run again). ``settings``: the --set overrides."""
     from ..cli import UserError
+    if path is not None and not force and path.exists():
+        raise UserError(f"{path}: exists; a session is never overwritten silently (--force overwrites it)")
     path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
     try:
         return SessionWriter(path, cfg, iface=iface, overrides=overrides, settings=settings)
@@ -153,7 +161,8 @@ def close_session(writer: SessionWriter) -> str:
 
 def main(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
-    writer = None if args.no_log else open_session(cfg, args.out, args.iface, cli_overrides(args), cli_settings(args))
+    writer = None if args.no_log else open_session(cfg, args.out, args.iface, cli_overrides(args), args.force,
+                                                   cli_settings(args))
     try:
         result = execute(cfg, args.iface, args.quiet, writer)
     finally:

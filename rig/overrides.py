@@ -30,7 +30,7 @@ from typing import Any, Iterable, Mapping
 
 import yaml
 
-from rig.drivers.strict_config import ConfigError, read_yaml
+from rig.drivers.strict_config import ConfigError, parse_mapping, read_text
 
 CONFIG_FILES = ("control.yaml", "rig.yaml", "can.yaml", "sim.yaml")
 
@@ -225,8 +225,8 @@ class ConfigFiles:
         d = Path(directory)
         if not d.is_dir():
             raise ConfigError(str(d), "", "config directory not found")
-        mappings = {name: read_yaml(d / name) for name in CONFIG_FILES}
-        texts = {name: (d / name).read_text(encoding="utf-8") for name in CONFIG_FILES}
+        texts = {name: read_text(d / name) for name in CONFIG_FILES}
+        mappings = {name: parse_mapping(texts[name], str(d / name)) for name in CONFIG_FILES}
         return cls(directory=d, texts=texts, mappings=mappings)
 
     def source(self, name: str) -> str:

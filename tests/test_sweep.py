@@ -285,3 +285,14 @@ def test_summary_plot_of_equal_values_per_scheme(tmp_path) -> None:
     assert sum([0.1] * 3) / 3 > 0.1
     plot_axis(tmp_path / "p.png", "sensing.scheme", rows, False, False)
     assert (tmp_path / "p.png").stat().st_size > 5000
+
+
+def test_a_point_the_model_calls_unstable_is_a_refused_row(tmp_path, capsys) -> None:
+    # a 25 Hz low-pass inside the loop costs all the phase margin; zoh does not use the filter
+    f = _write(tmp_path, {"duration": 1.5, "fixed": SHORT,
+                          "grid": {"sensing.scheme": ["zoh", "zoh+filter"], "sensing.filter_cutoff_hz": [25, 200]}})
+    code, out, _ = _sweep(capsys, str(f), "--out", str(tmp_path / "o"), "--jobs", "1")
+    assert code == 0 and "1 refused" in out
+    rows = _rows(tmp_path / "o" / "results.csv")
+    assert [r["exit_code"] for r in rows] == ["0", "0", "2", "0"]
+    assert "unstable" in rows[2]["reason"] and rows[2]["sensing.filter_cutoff_hz"] == "25"

@@ -4,7 +4,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..config import RigConfig, load_config
+from rig.drivers.strict_config import ConfigError
+
+from ..config import RigConfig, load_config, stability_problem
 from ..sensing import SCHEMES
 
 
@@ -29,6 +31,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                         "and simulator), sim.plant.J=0.005 (simulated physics only); repeatable; checked "
                         "like the files (README: Overrides). --sensing/--clock/--duration apply after it")
     add_hardware_argument(p)
+    add_stability_argument(p)
 
 
 def add_hardware_argument(p: argparse.ArgumentParser) -> None:
@@ -45,6 +48,21 @@ def cli_settings(args: argparse.Namespace) -> dict[str, object]:
         return parse_assignments(getattr(args, "settings", None) or [])
     except OverrideError as exc:
         raise UserError(f"--set {exc}") from None
+
+
+def add_stability_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--allow-unstable", action="store_true",
+                   help="run even if the model of the sampled closed loop (rig.study.margins) has a pole "
+                        "outside the unit circle (default: refuse, exit 2)")
+
+
+def check_stable(cfg: RigConfig, args: argparse.Namespace) -> None:
+    """Refuse a config whose closed loop the model calls unstable, unless --allow-unstable."""
+    if getattr(args, "allow_unstable", False):
+        return
+    problem = stability_problem(cfg)
+    if problem:
+        raise ConfigError(str(cfg.config_dir / "control.yaml"), *problem)
 
 
 def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
@@ -72,6 +90,8 @@ def resolve_config(args: argparse.Namespace) -> RigConfig:
         raise UserError(f"--set {exc}") from None
     changes = cli_overrides(args)
     try:
-        return cfg.replace(**changes) if changes else cfg
+        cfg = cfg.replace(**changes) if changes else cfg
     except ValueError as exc:
         raise UserError(f"command line: {exc}") from None
+    check_stable(cfg, args)
+    return cfg

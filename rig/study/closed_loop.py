@@ -85,7 +85,8 @@ def run_sweeps(config_dir: Path | None, sweeps: list[StudySweep], jobs: int | No
     planned = {}
     tasks = []
     for sw in sweeps:
-        runs = plan(sw.spec, files, f"study sweep {sw.name}", tag=sw.keep_error)
+        # allow_unstable: the study shows what an unstable design does (e.g. a 25 Hz filter)
+        runs = plan(sw.spec, files, f"study sweep {sw.name}", tag=sw.keep_error, allow_unstable=True)
         for r in runs:
             if r.task is None:
                 raise ValueError(f"{sw.name} {r.values}: {r.refused}")

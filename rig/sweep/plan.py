@@ -15,7 +15,7 @@ import numpy as np
 
 from rig.drivers.strict_config import ConfigError
 
-from ..config import RigConfig, load_config
+from ..config import RigConfig, load_config, stability_problem
 from ..overrides import ConfigFiles, OverrideError
 from .spec import SEED_PATH, SweepFileError, SweepSpec
 
@@ -66,9 +66,12 @@ def points(spec: SweepSpec) -> list[dict[str, Any]]:
     return [g | s for g in grid for s in samples]
 
 
-def plan(spec: SweepSpec, files: ConfigFiles, source: str = "sweep", tag: Any = None) -> list[PlannedRun]:
-    """Resolve every run's config. A point the config checks refuse becomes a refused run; a value
-    that no point can use (refused wherever it appears) makes the whole file bad (SweepFileError)."""
+def plan(spec: SweepSpec, files: ConfigFiles, source: str = "sweep", tag: Any = None,
+         allow_unstable: bool = False) -> list[PlannedRun]:
+    """Resolve every run's config. A point the config checks refuse (a bad combination, or a
+    closed loop the model calls unstable unless ``allow_unstable``, as `rig run` does) becomes a
+    refused run; a value that no point can use (refused wherever it appears) makes the whole
+    file bad (SweepFileError)."""
     pts = points(spec)
     width = max(4, len(str(len(pts) - 1)))
     base: dict[str, Any] = {"loop.clock": "sim"}
@@ -93,6 +96,10 @@ def plan(spec: SweepSpec, files: ConfigFiles, source: str = "sweep", tag: Any = 
                 continue
             if cfg.control.loop.clock != "sim":
                 raise SweepFileError(source, "loop.clock", "a sweep runs lockstep (clock sim) only")
+            problem = None if allow_unstable else stability_problem(cfg)
+            if problem:
+                runs.append(PlannedRun(run_id, shown, None, f"{problem[0]}: {problem[1]}", cfg.control.sensing.scheme))
+                continue
             key = config_key(cfg, {"log": spec.log, "tag": tag})
             runs.append(PlannedRun(run_id, shown, Task(run_id, overrides, key, tag, cfg.control.loop.duration),
                                    scheme=cfg.control.sensing.scheme))

@@ -110,7 +110,8 @@ class SessionWriter:
     """
 
     def __init__(self, path: Path | str | None, cfg: RigConfig, *, iface: str | None = None,
-                 overrides: dict[str, dict[str, Any]] | None = None, argv: list[str] | None = None,
+                 overrides: dict[str, dict[str, Any]] | None = None, settings: dict[str, Any] | None = None,
+                 argv: list[str] | None = None,
                  flush_interval: float | None = None, poll: float = 0.05, ring_frames: int = RING_FRAMES,
                  chunk_size: int = CHUNK_SIZE, live: LiveOptions | None = None) -> None:
         if ring_frames < 1 or ring_frames & (ring_frames - 1):
@@ -134,7 +135,8 @@ class SessionWriter:
                 "host": socket.gethostname(), "platform": platform.platform(),
                 "software": S.to_json(software_version()),
                 "argv": S.to_json(argv if argv is not None else sys.argv),
-                "overrides": S.to_json(overrides or {}), "config_dir": str(cfg.config_dir),
+                "overrides": S.to_json(overrides or {}), "set": S.to_json(settings or {}),
+                "config_dir": str(cfg.config_dir),
                 "frame_names": S.to_json({str(codec.cob_id): name for name, codec in cfg.layout.codecs.items()})},
             S.META_CONFIG: {"resolved": S.to_json(cfg.resolved())},
         }

@@ -6,6 +6,7 @@ speed, report speed and session size. Prints a table with percentiles; ``--json`
     python tools/bench.py --duration 600        # the 10-minute real-time run
     python tools/bench.py --quick               # 5 s runs, to check the tool itself
     python tools/bench.py --fifo 50 --cpu 1     # ask for SCHED_FIFO 50 pinned to CPU 1
+    python tools/bench.py --live-cost           # only: live view + logging on vs both off (issue #14)
     python tools/bench.py --sessions-only --baseline /tmp/rig-72a4433   # session-file figures only,
                                                 # beside a checkout of an older commit (its own .venv)
 
@@ -18,6 +19,7 @@ import argparse
 import json
 import os
 import platform
+import socket
 import subprocess
 import sys
 import tempfile
@@ -177,6 +179,106 @@ def lockstep_rows(f: dict) -> list[str]:
                         f"{x:.0f}× ({wall:.3f} s for {dur:g} s){before}",
                         f"≥ {target}×" if target else "(peer)", x >= target if target else None))
     return rows
+def _loop_figures(result) -> dict:
+    rec = result.records
+    late, lat, cpu_t = (rec[n][np.isfinite(rec[n])] * 1e6 for n in ("lateness", "latency", "cpu"))
+    return {"cpu_p99": pct(cpu_t, 99), "jitter_p99": pct(late, 99), "latency_p99": pct(lat, 99),
+            "missed": result.counters.missed_deadlines, "ticks": result.counters.ticks, "reason": result.reason}
+
+
+LIVE_KINDS = ("off", "on", "on_client_normal", "log_only")
+
+
+def _idle() -> None:
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+
+
+def live_cost(rounds: int, duration: float, tmp: Path) -> dict:
+    """Issue #14: the loop's cost of `--live` plus logging, against both off, under normal scheduling.
+
+    Interleaved real-clock runs of ``duration`` s, the order rotated each round: "off" (no
+    logging, no live view); "on" (MCAP logging and the live view with a client subscribed to
+    every channel, tools/live_subscribe.py, at idle CPU priority: a Foxglove app that does not
+    take the rig's CPU, e.g. on another machine); "on_client_normal" (the same client at normal
+    priority on this machine: it competes with the loop for the cores). Medians over the runs of
+    each kind of rig CPU per tick p99, period jitter p99 and SYNC→command p99. "log_only" (MCAP
+    logging, no live view) shows what the live view adds to the writer process's CPU.
+    """
+    from rig.session.live import LiveOptions
+    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000})
+    runs: dict[str, list[dict]] = {k: [] for k in LIVE_KINDS}
+    clients: dict[str, list[dict]] = {k: [] for k in ("on", "on_client_normal")}
+    n, m = 0, len(LIVE_KINDS)
+    for i in range(rounds):
+        order = LIVE_KINDS[i % m:] + LIVE_KINDS[:i % m]
+        for kind in order:
+            n += 1
+            print(f"live cost: run {n}/{m * rounds} ({kind}), {duration:g} s ...", file=sys.stderr)
+            if kind == "off":
+                runs["off"].append(_loop_figures(execute(cfg, None, quiet=True)))
+                continue
+            if kind == "log_only":
+                writer = SessionWriter(tmp / f"log{n}.mcap", cfg, iface=None)
+                try:
+                    result = execute(cfg, None, quiet=True, sink=writer)
+                finally:
+                    writer.close()
+                runs[kind].append(_loop_figures(result) | {"writer_cpu_s": writer.cpu_s})
+                continue
+            with socket.socket() as sock:
+                sock.bind(("127.0.0.1", 0))
+                port = sock.getsockname()[1]
+            sub = subprocess.Popen([sys.executable, str(ROOT / "tools" / "live_subscribe.py"), str(port)],
+                                   stdout=subprocess.PIPE, text=True, preexec_fn=_idle if kind == "on" else None)
+            writer = SessionWriter(tmp / f"live{n}.mcap", cfg, iface=None, live=LiveOptions(port=port, wait=120.0))
+            try:
+                result = execute(cfg, None, quiet=True, sink=writer)
+            finally:
+                writer.close()
+            out, _ = sub.communicate(timeout=300)
+            clients[kind].append(json.loads(out) | {"rig_ticks": result.counters.ticks})
+            runs[kind].append(_loop_figures(result) | {"writer_cpu_s": writer.cpu_s})
+    med = {kind: {k: float(np.median([r[k] for r in rs])) for k in ("cpu_p99", "jitter_p99", "latency_p99")}
+           for kind, rs in runs.items()}
+    return {"rounds": rounds, "duration_s": duration, "runs": runs, "median": med, "clients": clients,
+            "delta": {kind: {k: med[kind][k] - med["off"][k] for k in med["off"]} for kind in LIVE_KINDS[1:]},
+            "writer_cpu_per_s": {kind: float(np.median([r["writer_cpu_s"] / max(r["ticks"], 1) * 1000
+                                                         for r in runs[kind]]))
+                                 for kind in ("on", "on_client_normal", "log_only")}}
+
+
+def live_cost_table(lc: dict) -> str:
+    off = lc["median"]["off"]
+    lines = ["| figure (median of runs) | both off | live + logging on, client idle | on − off | "
+             "live + logging on, client normal priority | on − off | target |", "|---|---|---|---|---|---|---|"]
+    for key, name, target in (("cpu_p99", "rig CPU per tick p99", 5.0), ("jitter_p99", "period jitter p99", 10.0),
+                              ("latency_p99", "SYNC→command p99", 10.0)):
+        cells = []
+        for kind in ("on", "on_client_normal"):
+            d = lc["delta"][kind][key]
+            cells += [f"{lc['median'][kind][key]:.1f} µs", f"{d:+.1f} µs {'ok' if d <= target else 'MISSED'}"]
+        lines.append(f"| {name} | {off[key]:.1f} µs | {' | '.join(cells)} | ≤ +{target:g} µs |")
+    w = lc["writer_cpu_per_s"]
+    lines.append(f"| writer process CPU per second of run (logging only: {w['log_only'] * 1e3:.0f} ms/s) | | "
+                 f"{w['on'] * 1e3:.0f} ms/s | | {w['on_client_normal'] * 1e3:.0f} ms/s | | |")
+    done = {k: sum(r["reason"] == "completed" for r in lc["runs"][k]) for k in LIVE_KINDS}
+    lines.append(f"| runs completed (the rest stopped early, e.g. the amplifier's master watchdog) | "
+                 f"{done['off']}/{len(lc['runs']['off'])} | {done['on']}/{len(lc['runs']['on'])} | | "
+                 f"{done['on_client_normal']}/{len(lc['runs']['on_client_normal'])} | | all |")
+    lines.append(f"| median of each kind's p99s in µs: logging only, no live view | "
+                 f"CPU {lc['median']['log_only']['cpu_p99']:.1f}, jitter {lc['median']['log_only']['jitter_p99']:.1f}, "
+                 f"SYNC→cmd {lc['median']['log_only']['latency_p99']:.1f} | | | | | |")
+    miss = {k: ", ".join(str(r["missed"]) for r in lc["runs"][k]) for k in LIVE_KINDS[:3]}
+    lines.append(f"| missed deadlines, each run | {miss['off']} | {miss['on']} | | {miss['on_client_normal']} | | |")
+    every = {k: all(c["contiguous"] and c["ticks"] == c["rig_ticks"] for c in lc["clients"][k]) for k in lc["clients"]}
+    lines.append(f"| client got every tick's state | | {'yes' if every['on'] else 'NO'} | | "
+                 f"{'yes' if every['on_client_normal'] else 'NO'} | | |")
+    rate = {k: (min(c["min_messages_per_s"] for c in lc["clients"][k]), min(c["min_ticks_per_s"] for c in lc["clients"][k]),
+                min(c["mean_messages_per_s"] for c in lc["clients"][k])) for k in lc["clients"]}
+    lines.append(f"| /live/state: fewest in any whole second of log time; lowest run mean | | {rate['on'][0]} msgs, "
+                 f"{rate['on'][1]} ticks; {rate['on'][2]:.2f} msgs/s | | {rate['on_client_normal'][0]} msgs, "
+                 f"{rate['on_client_normal'][1]} ticks; {rate['on_client_normal'][2]:.2f} msgs/s | | ≥ 25 msgs, 1000 ticks |")
+    return "\n".join(lines)
 
 
 # -- session files: size and read speed beside python-can's BLF of the same frames --
@@ -317,6 +419,10 @@ def main() -> int:
                     help="schemes also run on python-can's virtual bus (the slow peer)")
     ap.add_argument("--lockstep-baseline", type=Path, default=None, metavar="CHECKOUT",
                     help="an older checkout (with its own .venv) whose lockstep speed is measured beside")
+    ap.add_argument("--live-cost", action="store_true",
+                    help="only the live-view cost: interleaved real-time runs, live + logging on vs both off")
+    ap.add_argument("--rounds", type=int, default=5, help="--live-cost: rounds of (off, on, on with a "
+                                                             "normal-priority client) runs")
     ap.add_argument("--sessions-only", action="store_true", help="only the session-file figures")
     ap.add_argument("--session-duration", type=float, default=60.0, help="lockstep session for the file figures, s")
     ap.add_argument("--baseline", type=Path, default=None, metavar="CHECKOUT",
@@ -325,6 +431,8 @@ def main() -> int:
     args = ap.parse_args()
     if args.lockstep_only:
         return lockstep_main(args)
+    if args.live_cost:
+        return live_cost_main(args)
     if args.sessions_only:
         res = {"machine": machine(), "sessions": session_file_figures(args.session_duration, args.baseline, args.runs)}
         print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
@@ -401,6 +509,22 @@ def lockstep_main(args: argparse.Namespace) -> int:
     print(f"\nmachine: {m['cpu']} ({m['cores']} cores), Python {m['python']}, load {m['loadavg_at_start'][0]:.2f}")
     print("\n".join(["| figure | measured | target | |", "|---|---|---|---|"]
                     + lockstep_rows(res["lockstep_side_by_side"])))
+    return 0
+
+
+def live_cost_main(args: argparse.Namespace) -> int:
+    dur = 5.0 if args.quick else min(args.duration, 20.0) if args.duration == 60.0 else args.duration
+    res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
+    with tempfile.TemporaryDirectory(prefix="rig-bench-live-") as tmp:
+        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp))
+    print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
+          f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}; "
+          f"{args.rounds} rounds of {dur:g} s real-time runs, normal scheduling; load at the end "
+          f"{os.getloadavg()[0]:.2f}\n")
+    print(live_cost_table(res["live_cost"]))
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2))
+        print(f"\nwrote {args.json}")
     return 0
 
 

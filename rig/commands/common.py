@@ -26,6 +26,10 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clock", choices=("real", "sim"), default=None,
                    help="real: wall-clock 1 kHz; sim: lockstep, each SYNC advances exactly T (default: control.yaml)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control")
+    p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", dest="settings",
+                   help="override any config field, e.g. sensing.filter_cutoff_hz=100, plant.J=0.005 (model "
+                        "and simulator), sim.plant.J=0.005 (simulated physics only); repeatable; checked "
+                        "like the files (README: Overrides). --sensing/--clock/--duration apply after it")
     add_hardware_argument(p)
     add_stability_argument(p)
 
@@ -34,6 +38,43 @@ def add_hardware_argument(p: argparse.ArgumentParser) -> None:
     from rig.drivers.profiles import available
     p.add_argument("--hardware", default=None, metavar="NAME",
                    help=f"device profile: {', '.join(available())} (default: rig.yaml's hardware, rig_nodes)")
+
+
+def add_live_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--live", nargs="?", const="127.0.0.1:8765", default=None, metavar="[HOST:]PORT",
+                   help="serve the run over the Foxglove WebSocket protocol (default 127.0.0.1:8765; "
+                        "no authentication: bind another address only on a network you trust)")
+    p.add_argument("--live-tune", action="store_true",
+                   help="with --live: let clients set the gains, filter cutoffs, reference and feedback "
+                        "switch (checked, applied at a tick boundary, logged); implies --live")
+    p.add_argument("--live-wait", type=float, default=0.0, metavar="S",
+                   help="wait up to S s for a client to subscribe to /live/state before the run starts")
+
+
+def live_options(args: argparse.Namespace):
+    """The LiveOptions the command line asks for, or None (no --live, no --live-tune)."""
+    from ..cli import UserError
+    from ..session.live import LiveOptions, parse_address
+    text = args.live
+    if text is None and not args.live_tune:
+        return None
+    try:
+        host, port = parse_address(text if text is not None else "127.0.0.1:8765")
+    except ValueError as exc:
+        raise UserError(f"command line: {exc}") from None
+    if not (args.live_wait >= 0 and args.live_wait < 1e6):
+        raise UserError("command line: --live-wait: must be a number of seconds >= 0")
+    return LiveOptions(host=host, port=port, tune=args.live_tune, wait=args.live_wait)
+
+
+def cli_settings(args: argparse.Namespace) -> dict[str, object]:
+    """The ``--set`` overrides, dotted path → value (recorded in sessions as ``set``)."""
+    from ..cli import UserError
+    from ..overrides import OverrideError, parse_assignments
+    try:
+        return parse_assignments(getattr(args, "settings", None) or [])
+    except OverrideError as exc:
+        raise UserError(f"--set {exc}") from None
 
 
 def add_stability_argument(p: argparse.ArgumentParser) -> None:
@@ -69,7 +110,11 @@ def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
 
 def resolve_config(args: argparse.Namespace) -> RigConfig:
     from ..cli import UserError
-    cfg = load_config(args.config)
+    from ..overrides import OverrideError
+    try:
+        cfg = load_config(args.config, overrides=cli_settings(args) or None)
+    except OverrideError as exc:
+        raise UserError(f"--set {exc}") from None
     changes = cli_overrides(args)
     try:
         cfg = cfg.replace(**changes) if changes else cfg

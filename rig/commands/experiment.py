@@ -12,7 +12,7 @@ from ..loop import EXIT_INTERRUPTED, EXIT_OK
 from ..session.experiment import config_dir, load_experiment, session_path
 from ..stats import error_stats, steady_state_slice
 from ..startup import deferred_signals
-from .common import add_hardware_argument, add_stability_argument, check_stable
+from .common import add_hardware_argument, add_live_arguments, add_stability_argument, check_stable, live_options
 from .run import close_session, execute, open_session
 
 
@@ -27,6 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     add_hardware_argument(p)
     add_stability_argument(p)
+    add_live_arguments(p)   # each scheme's session is served in turn on the same address
 
 
 def main(args: argparse.Namespace) -> int:
@@ -43,6 +44,7 @@ def main(args: argparse.Namespace) -> int:
         exp.validate()
     except ValueError as exc:
         raise UserError(f"command line: {exc}") from None
+    live = live_options(args)
     base = load_config(config_dir(exp, args.experiment))
     configs = []
     for scheme in exp.schemes:            # every scheme's loop is checked before the first run starts
@@ -61,7 +63,7 @@ def main(args: argparse.Namespace) -> int:
     for i, (scheme, overrides, cfg) in enumerate(configs, start=1):
         path = session_path(exp, i, scheme)
         with deferred_signals():
-            writer = open_session(cfg, path, exp.iface, overrides)
+            writer = open_session(cfg, path, exp.iface, overrides, live=live)
         try:
             result = execute(cfg, exp.iface, args.quiet, writer, label=f"[{i}/{n}] ")
         finally:

@@ -11,10 +11,11 @@ from typing import TYPE_CHECKING
 
 from ..config import RigConfig
 from ..startup import deferred_signals
-from .common import add_run_arguments, cli_overrides, resolve_config
+from .common import add_live_arguments, add_run_arguments, cli_overrides, cli_settings, live_options, resolve_config
 
 if TYPE_CHECKING:     # imported where used: a bad config is rejected without loading the loop
     from ..loop import ControlLoop, RunResult
+    from ..session.live import LiveOptions
     from ..session.writer import SessionWriter
 
 STATUS_PERIOD_S = 0.25
@@ -29,6 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "sessions/ on every run)")
     p.add_argument("--no-log", action="store_true", help="do not log the session")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    add_live_arguments(p)
 
 
 class StatusLine:
@@ -112,13 +114,15 @@ def rig_bus(cfg: RigConfig, iface: str | None):
     return open_rig_bus(cfg, iface)
 
 
-def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "") -> "RunResult":
-    """One run; a sink with attach()/set_result() (the session writer) gets the records and the result."""
+def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "",
+            tuning=None) -> "RunResult":
+    """One run; a sink with attach()/set_result() (the session writer) gets the records and the result.
+    Online tuning: ``tuning`` (e.g. a replay's logged changes), else the session writer's inbox."""
     from ..loop import ControlLoop
     from ..realtime import RealtimeSetup
     lc = cfg.control.loop
     with rig_bus(cfg, iface) as bus:
-        loop = ControlLoop(cfg, bus, sink)
+        loop = ControlLoop(cfg, bus, sink, tuning if tuning is not None else getattr(sink, "tuning", None))
         if hasattr(sink, "attach"):
             sink.attach(loop.records)
         with StopSignals(loop), RealtimeSetup(lc.realtime_priority if lc.clock == "real" else 0, lc.cpu) as rt:
@@ -137,20 +141,34 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
 
 
 def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict,
-                 force: bool = True) -> "SessionWriter":
-    """The session writer; call it inside ``deferred_signals()`` and bind the result in the same
-    statement, so that a signal cannot leave an open writer nobody closes. ``force`` False: an
-    existing file is refused (rig run --out); rig experiment passes True (it decides itself which
-    sessions to run again)."""
+                 force: bool = True, live: "LiveOptions | None" = None, log: bool = True,
+                 settings: dict | None = None) -> "SessionWriter":
+    """The session writer, logging to ``path`` (default sessions/…) and/or serving ``live``; ``log``
+    False: live only (the writer process still runs, but writes no file). Call it inside
+    ``deferred_signals()`` and bind the result in the same statement, so that a signal cannot leave
+    an open writer nobody closes. ``force`` False: an existing file is refused (rig run --out);
+    rig experiment passes True (it decides itself which sessions to run again). ``settings``: the
+    --set overrides (recorded as the session's ``set``)."""
     from ..cli import UserError
+    from ..session.live import LiveError
     from ..session.writer import SessionWriter, default_session_path
-    if path is not None and not force and path.exists():
+    if log and path is not None and not force and path.exists():
         raise UserError(f"{path}: exists; a session is never overwritten silently (--force overwrites it)")
-    path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
+    if log:
+        path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
+    else:
+        path = None
     try:
-        return SessionWriter(path, cfg, iface=iface, overrides=overrides)
+        writer = SessionWriter(path, cfg, iface=iface, overrides=overrides, live=live, settings=settings)
+    except LiveError as exc:
+        raise UserError(str(exc), code=2) from None
     except OSError as exc:
         raise UserError(f"{path}: cannot write session file ({exc.strerror or exc})", code=1) from None
+    if live is not None:
+        tune = ", parameters tunable" if live.tune else ""
+        print(f"live: Foxglove WebSocket on ws://{live.host}:{writer.live_port}{tune} (no authentication; "
+              f"in Foxglove: Open connection → Foxglove WebSocket)", file=sys.stderr, flush=True)
+    return writer
 
 
 def close_session(writer: "SessionWriter") -> str:
@@ -162,10 +180,13 @@ def close_session(writer: "SessionWriter") -> str:
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
-    size = writer.path.stat().st_size if writer.path.exists() else 0
-    line = (f"session: {writer.path} — {size / 1e6:.2f} MB, {writer.ticks_written} ticks, {writer.frames_written} frames, "
-            f"{writer.events_written} events (writer {writer.cpu_s:.2f} s CPU, max backlog {writer.max_backlog}, "
-            f"dropped {writer.dropped})")
+    if writer.path is None:
+        line = f"session: not logged (live only; writer {writer.cpu_s:.2f} s CPU, dropped {writer.dropped})"
+    else:
+        size = writer.path.stat().st_size if writer.path.exists() else 0
+        line = (f"session: {writer.path} — {size / 1e6:.2f} MB, {writer.ticks_written} ticks, "
+                f"{writer.frames_written} frames, {writer.events_written} events (writer {writer.cpu_s:.2f} s CPU, "
+                f"max backlog {writer.max_backlog}, dropped {writer.dropped})")
     if writer.error is not None:
         line += f"\nsession log FAILED: {writer.error!r}"
     return line
@@ -180,11 +201,13 @@ def defaults_line(cfg: RigConfig) -> str:
 def main(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
     from ..summary import format_summary
+    live = live_options(args)
     writer = None
     try:
-        if not args.no_log:
+        if not args.no_log or live is not None:
             with deferred_signals():
-                writer = open_session(cfg, args.out, args.iface, cli_overrides(args), args.force)
+                writer = open_session(cfg, args.out, args.iface, cli_overrides(args), args.force, live=live,
+                                      log=not args.no_log, settings=cli_settings(args))
         result = execute(cfg, args.iface, args.quiet, writer)
     finally:
         session_line = close_session(writer) if writer is not None else None

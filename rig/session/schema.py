@@ -37,7 +37,7 @@ FRAME_TOPICS = (TOPIC_TX, TOPIC_RX, TOPIC_FD_TX, TOPIC_FD_RX)
 TX_TOPICS = (TOPIC_TX, TOPIC_FD_TX)
 
 # MCAP metadata record names
-META_SESSION = "session"     # scheme, clock, host, versions, start time, overrides, frame names
+META_SESSION = "session"     # scheme, clock, host, versions, start time, overrides (flags; "set": --set paths), frame names
 META_CONFIG = "config"       # the fully resolved configuration (JSON)
 META_RESULT = "result"       # written at the end: reason, exit code, counters, writer statistics
 META_CAN_LOG = "can_log"     # a python-can Logger's file (rig.session.canio.McapWriter)

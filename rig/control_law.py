@@ -34,13 +34,9 @@ class ControlLaw:
         self.velocity_estimator = VelocityEstimator(T, c.sensing.velocity_config())
         # a model-based scheme estimates θ̇ itself and wants V_a
         self.observer = self.sensing if isinstance(self.sensing, StateSensing) else None
-        self.trajectory, self.params = c.trajectory, cfg.plant
-        # eq. 7 and eq. 9 with their constants folded once, evaluated in the same order as
-        # Trajectory.at and model.feedforward (so the floats are the same to the last bit)
-        traj, p = c.trajectory, cfg.plant
-        self._exact_eq7 = type(traj) is Trajectory
-        w = 2.0 * math.pi * traj.frequency
-        self._w, self._a, self._aw, self._naww = w, traj.amplitude, traj.amplitude * w, -traj.amplitude * w * w
+        self.trajectory, self.params = c.trajectory, cfg.plant     # (the setter folds eq. 7's constants)
+        # eq. 9 with its constants folded once, in the same float order as model.feedforward
+        p = cfg.plant
         self._damping, self._stiffness, self._gain = p.damping, p.stiffness, p.gain
         self.gains = c.controller.gains if c.controller.feedback else (0.0, 0.0)
         self.feedforward_on = c.controller.feedforward
@@ -52,6 +48,22 @@ class ControlLaw:
         self.raw = self.theta_d = self.sensed = self.velocity = self.error = math.nan
         self.v_d = self.v_a = 0.0
         self.clamped = False
+
+    @property
+    def trajectory(self):
+        return self._trajectory
+
+    @trajectory.setter
+    def trajectory(self, traj) -> None:
+        """A new reference (at start, or retuned online): eq. 7's constants folded again, in the same
+        float order as Trajectory.at (so the floats are the same to the last bit); any other kind of
+        trajectory is asked through its own ``at``."""
+        self._trajectory = traj
+        self._exact_eq7 = type(traj) is Trajectory
+        if self._exact_eq7:
+            w = 2.0 * math.pi * traj.frequency
+            self._w, self._a, self._aw, self._naww = w, traj.amplitude, traj.amplitude * w, \
+                -traj.amplitude * w * w
 
     def reference(self, k: int) -> float:
         """θ_d at the sample instant of tick k (what the error is measured against)."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 import errno
 import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import can
@@ -17,6 +18,10 @@ import can
 VIRTUAL_DEFAULT_CHANNEL = "rig"
 CANRC = "canrc"                       # --iface keyword: python-can's configuration decides
 FORBIDDEN_INTERFACES = ("udp_multicast",)
+SYSFS_NET = Path("/sys/class/net")    # the kernel's network interfaces (flags: IFF_UP = 0x1)
+IFF_UP = 0x1
+VCAN_SETUP = "sudo modprobe vcan; sudo ip link add dev vcan0 type vcan; sudo ip link set up vcan0"
+EMBEDDED_HINT = "or `rig run` without --iface (the embedded simulated device, no CAN needed)"
 
 
 class BusOpenError(RuntimeError):
@@ -101,9 +106,58 @@ def open_bus(iface: IfaceSpec | str | None, can_filters: list[dict[str, Any]] | 
     if bitrate is not None and spec.interface not in ("socketcan", "virtual"):
         options.setdefault("bitrate", bitrate)   # SocketCAN: the bitrate is the link's (ip link)
     try:
-        return can.Bus(interface=spec.interface, channel=spec.channel, **options)
+        bus = can.Bus(interface=spec.interface, channel=spec.channel, **options)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
-        raise BusOpenError(f"cannot open CAN bus {spec}: {exc}") from None
+        hint = socketcan_open_hint(spec, exc) if spec.interface == "socketcan" else None
+        raise BusOpenError(hint or f"cannot open CAN bus {spec}: {exc}") from None
+    if spec.interface == "socketcan" and spec.channel and link_is_up(spec.channel) is False:
+        bus.shutdown()
+        raise BusOpenError(link_down_text(spec.channel))
+    return bus
+
+
+def _errno(exc: BaseException) -> int | None:
+    code = getattr(exc, "errno", None)
+    if code is None:
+        code = getattr(exc, "error_code", None)
+    if code is None and exc.__cause__ is not None:
+        return _errno(exc.__cause__)
+    return code if isinstance(code, int) else None
+
+
+def link_down_text(channel: str) -> str:
+    fix = (f"sudo ip link set up {channel}" if channel.startswith("vcan") else
+           f"sudo ip link set {channel} type can bitrate 1000000 restart-ms 100; sudo ip link set up {channel}")
+    return f"CAN interface {channel} is down: bring it up with `{fix}`"
+
+
+def socketcan_open_hint(spec: IfaceSpec, exc: BaseException) -> str | None:
+    """The one line, with the fix, for the ways opening a SocketCAN interface fails (None: no hint)."""
+    ch = spec.channel or "can0"
+    code = _errno(exc)
+    if code == errno.EAFNOSUPPORT:
+        return (f"cannot open {ch}: this kernel has no SocketCAN (errno 97, address family AF_CAN not "
+                f"supported); on a Linux with CAN: `{VCAN_SETUP}`, {EMBEDDED_HINT}")
+    if code in (errno.ENODEV, errno.ENXIO):
+        fix = VCAN_SETUP.replace("vcan0", ch) if ch.startswith("vcan") else \
+            f"check the adapter is plugged in and its driver loaded (`ip -br link` lists the interfaces)"
+        return f"no CAN interface {ch} in this kernel (ENODEV): `{fix}`, {EMBEDDED_HINT}"
+    if code == errno.ENETDOWN:
+        return link_down_text(ch)
+    if code in (errno.EPERM, errno.EACCES):
+        return (f"permission denied opening CAN interface {ch} ({errno.errorcode[code]}): raw CAN sockets are "
+                f"blocked for this process (a container needs the host's network, e.g. `docker run --network host`, "
+                f"and no seccomp/SELinux rule against AF_CAN), {EMBEDDED_HINT}")
+    return None
+
+
+def link_is_up(channel: str, sysfs: Path | None = None) -> bool | None:
+    """Whether the kernel interface is administratively up (None: not known, e.g. no sysfs)."""
+    try:
+        flags = int(((sysfs or SYSFS_NET) / channel / "flags").read_text().strip(), 16)
+    except (OSError, ValueError):
+        return None
+    return bool(flags & IFF_UP)
 
 
 def bus_error_text(exc: BaseException) -> str:

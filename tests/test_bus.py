@@ -103,3 +103,95 @@ def test_no_device_on_the_bus_is_a_clear_start_up_stop() -> None:
     assert result.exit_code == 1 and result.counters.ticks == 0
     assert result.reason.startswith("no boot-up from encoder (node 0x10), amplifier (node 0x20) within "
                                     "loop.startup_timeout 0.2 s")
+
+
+# ---- opening SocketCAN fails: one line that says what is wrong and how to fix it
+
+def _socketcan_fails(monkeypatch, exc: BaseException) -> None:
+    import can
+
+    def fail(*args, **kwargs):
+        raise exc
+    monkeypatch.setattr(can, "Bus", fail)
+
+
+def test_kernel_without_socketcan_says_so_with_the_vcan_setup() -> None:
+    """This kernel really has no AF_CAN: the real error, not a mock (skips where SocketCAN exists)."""
+    import socket
+    if hasattr(socket, "AF_CAN"):
+        try:
+            socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+            pytest.skip("this kernel has SocketCAN")
+        except OSError:
+            pass
+    with pytest.raises(BusOpenError) as info:
+        open_bus("vcan0")
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert "this kernel has no SocketCAN" in msg and "sudo modprobe vcan; sudo ip link add dev vcan0 type vcan" in msg
+    assert "without --iface" in msg
+
+
+def test_no_socketcan_mocked(monkeypatch) -> None:
+    import errno
+    _socketcan_fails(monkeypatch, OSError(errno.EAFNOSUPPORT, "Address family not supported by protocol"))
+    with pytest.raises(BusOpenError, match=r"^cannot open can0: this kernel has no SocketCAN .*modprobe vcan"):
+        open_bus("can0")
+
+
+@pytest.mark.parametrize("iface, expect", [
+    ("vcan3", r"^no CAN interface vcan3 in this kernel \(ENODEV\): `sudo modprobe vcan; sudo ip link add dev vcan3 "
+              r"type vcan; sudo ip link set up vcan3`, or `rig run` without --iface"),
+    ("can0", r"^no CAN interface can0 in this kernel \(ENODEV\): `check the adapter is plugged in"),
+])
+def test_interface_not_found(monkeypatch, iface, expect) -> None:
+    import errno
+    _socketcan_fails(monkeypatch, OSError(errno.ENODEV, "No such device"))
+    with pytest.raises(BusOpenError, match=expect):
+        open_bus(iface)
+
+
+@pytest.mark.parametrize("code", ["EPERM", "EACCES"])
+def test_permission_denied(monkeypatch, code) -> None:
+    import errno
+    _socketcan_fails(monkeypatch, OSError(getattr(errno, code), "Operation not permitted"))
+    with pytest.raises(BusOpenError, match=rf"^permission denied opening CAN interface can0 \({code}\): raw CAN "
+                                           r"sockets are blocked .*--network host"):
+        open_bus("can0")
+
+
+def test_interface_down_at_open(monkeypatch, tmp_path) -> None:
+    """The bind succeeds on a down link (the kernel allows it); the link's IFF_UP flag says it is down."""
+    import can
+    from rig.drivers import bus as bus_mod
+    closed = []
+
+    class FakeBus:
+        def shutdown(self) -> None:
+            closed.append(True)
+    monkeypatch.setattr(can, "Bus", lambda **kw: FakeBus())
+    monkeypatch.setattr(bus_mod, "SYSFS_NET", tmp_path)
+    (tmp_path / "can0").mkdir()
+    (tmp_path / "can0" / "flags").write_text("0x1080\n")       # IFF_NOARP | IFF_ECHO, not IFF_UP
+    with pytest.raises(BusOpenError, match=r"^CAN interface can0 is down: bring it up with `sudo ip link set can0 "
+                                           r"type can bitrate 1000000 restart-ms 100; sudo ip link set up can0`"):
+        open_bus("can0")
+    assert closed == [True]
+    (tmp_path / "can0" / "flags").write_text("0x10c1\n")       # IFF_UP | IFF_RUNNING
+    assert isinstance(open_bus("can0"), FakeBus)
+
+
+def test_interface_down_errno(monkeypatch) -> None:
+    import errno
+    _socketcan_fails(monkeypatch, OSError(errno.ENETDOWN, "Network is down"))
+    with pytest.raises(BusOpenError, match=r"^CAN interface vcan0 is down: bring it up with `sudo ip link set up vcan0`"):
+        open_bus("vcan0")
+
+
+def test_rig_run_prints_the_one_line(monkeypatch, capsys) -> None:
+    import errno
+    from rig.cli import main
+    _socketcan_fails(monkeypatch, OSError(errno.ENODEV, "No such device"))
+    assert main(["run", "--iface", "vcan7", "--clock", "sim", "--duration", "1", "--no-log", "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("rig: no CAN interface vcan7") and err.count("\n") == 1

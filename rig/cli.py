@@ -17,6 +17,7 @@ COMMANDS = {
     "replay": "Replay a logged session: onto a bus, re-run it, or re-sense it offline.",
     "report": "Table 4-style report (table, Fig. 8 DFT, time plots) from session files.",
     "experiment": "Run every sensing scheme in turn (logged), then write the report.",
+    "init": "Copy the packaged default configs to a folder for editing (then --config DIR).",
 }
 
 

@@ -11,7 +11,7 @@ from ..sensing import SCHEMES
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=None, metavar="DIR",
                    help="config directory with control.yaml, rig.yaml, can.yaml, sim.yaml "
-                        "(default: the repository's configs/)")
+                        "(default: the packaged defaults; `rig init DIR` copies them for editing)")
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,6 +24,14 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clock", choices=("real", "sim"), default=None,
                    help="real: wall-clock 1 kHz; sim: lockstep, each SYNC advances exactly T (default: control.yaml)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control")
+
+
+def config_source(cfg: RigConfig) -> str:
+    """Which config directory a run used, in words (for the summary and the report)."""
+    from rig.configs import CONFIG_DIR
+    if cfg.config_dir.resolve() == CONFIG_DIR:
+        return f"{cfg.config_dir} (the packaged defaults)"
+    return str(cfg.config_dir)
 
 
 def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:

@@ -11,6 +11,7 @@ from ..config import load_config
 from ..loop import EXIT_INTERRUPTED, EXIT_OK
 from ..session.experiment import config_dir, load_experiment, session_path
 from ..stats import error_stats, steady_state_slice
+from .common import config_source
 from .run import close_session, execute, open_session
 
 
@@ -40,6 +41,8 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(f"command line: {exc}") from None
     base = load_config(config_dir(exp, args.experiment))
+    print(f"experiment {args.experiment}: {len(exp.schemes)} sessions of {exp.duration:g} s, "
+          f"config {config_source(base)}, output {exp.output}", flush=True)
     paths: list[Path] = []
     code = EXIT_OK
     n = len(exp.schemes)

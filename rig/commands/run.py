@@ -13,7 +13,7 @@ from ..realtime import RealtimeSetup
 from ..runner import rig_bus
 from ..session.writer import SessionWriter, default_session_path
 from ..summary import format_summary
-from .common import add_run_arguments, cli_overrides, resolve_config
+from .common import add_run_arguments, cli_overrides, config_source, resolve_config
 
 STATUS_PERIOD_S = 0.25
 
@@ -158,6 +158,7 @@ def main(args: argparse.Namespace) -> int:
     finally:
         session_line = close_session(writer) if writer is not None else None
     print(format_summary(result, cfg))
+    print(f"config: {config_source(cfg)}")
     if session_line:
         print(session_line)
     return result.exit_code

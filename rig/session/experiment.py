@@ -19,7 +19,7 @@ class ExperimentConfig:
     schemes: tuple[str, ...] = SCHEMES            # run in this order
     duration: float = 10.0                        # s of control per session
     clock: Literal["auto", "real", "sim"] = "auto"  # auto: sim on the embedded device, real on a bus
-    config: str | None = None                     # rig config directory (None: the repository's configs/)
+    config: str | None = None                     # rig config directory (None: the packaged defaults)
     output: str = "reports/table4"                # sessions/ and report.md go here
     iface: str | None = None                      # None: the embedded simulated device
     pause: float = 0.0                            # s between sessions (a real pendulum comes to rest)

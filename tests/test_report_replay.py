@@ -83,9 +83,12 @@ def test_report_table_matches_the_logged_arrays(sessions, tmp_path, capsys) -> N
 
 
 def test_report_of_the_same_sessions_reproduces_exactly(sessions, tmp_path) -> None:
-    for d in ("a", "b"):
-        assert main(["report", str(sessions["zoh"]), str(sessions["foh"]), "-o", str(tmp_path / d)]) == 0
-    assert (tmp_path / "a" / "report.md").read_bytes() == (tmp_path / "b" / "report.md").read_bytes()
+    texts = []
+    for _ in range(2):        # the same output folder: the report quotes its own command line, -o included
+        assert main(["report", str(sessions["zoh"]), str(sessions["foh"]), "-o", str(tmp_path / "a")]) == 0
+        texts.append((tmp_path / "a" / "report.md").read_bytes())
+    assert texts[0] == texts[1]
+    assert f"`rig report {sessions['zoh']} {sessions['foh']} -o {tmp_path / 'a'}`".encode() in texts[0]
 
 
 def test_report_rejects_a_file_that_is_not_a_session(tmp_path, capsys) -> None:

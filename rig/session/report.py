@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import math
+import shlex
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,14 +37,10 @@ class SessionFigures:
     true: ErrorStats | None             # e = θ_d − θ_true (simulator only)
     missed_deadlines: int               # ticks whose command went out after the next tick's deadline
     lost_frames: int                    # ticks without an encoder sample
-
-    @property
-    def label(self) -> str:
-        s = self.session
-        return s.name if s.name == s.scheme else f"{s.name} ({s.scheme})"
+    name: str = ""                      # the session's name in the report (file stem, parent folders if needed)
 
 
-def session_figures(s: Session) -> SessionFigures:
+def session_figures(s: Session, name: str | None = None) -> SessionFigures:
     loop, traj = s.loop, s.trajectory
     T, amp, freq = s.period, float(traj["amplitude"]), float(traj["frequency"])
     t = s.ticks["t"]
@@ -58,7 +56,8 @@ def session_figures(s: Session) -> SessionFigures:
         missed = int(np.sum(total > T))
     else:
         missed = 0
-    return SessionFigures(s, window, cycles, enc, true, missed, int(np.sum(s.ticks["missed"])))
+    return SessionFigures(s, window, cycles, enc, true, missed, int(np.sum(s.ticks["missed"])),
+                          s.name if name is None else name)
 
 
 def error_spectrum(fig: SessionFigures) -> tuple[np.ndarray, np.ndarray, int]:
@@ -80,12 +79,59 @@ def _fmt(x: float | None, spec: str) -> str:
     return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
-def _pair(figs: list[SessionFigures], a: str, b: str) -> tuple[SessionFigures, SessionFigures] | None:
-    first = {}
+# ---------------------------------------------------------------- ZOH/FOH pairs for the DFT
+
+PAIRS = (("zoh", "foh"), ("zoh+filter", "foh+filter"))
+
+
+@dataclass(frozen=True)
+class Pair:
+    """Two sessions whose error spectra compare bin for bin: same clock, device and duration."""
+
+    ref: SessionFigures      # the ZOH-type session, the spectra's normalisation
+    other: SessionFigures    # its FOH counterpart
+
+    @property
+    def setting(self) -> str:
+        return setting(self.ref)
+
+
+def setting(f: SessionFigures) -> str:
+    s = f.session
+    return f"{s.clock} clock, {s.meta.get('iface', '?')}, {s.n * s.period:g} s"
+
+
+def _pair_key(f: SessionFigures) -> tuple:
+    s = f.session
+    return (s.clock, s.meta.get("iface", "?"), s.n, s.period, float(s.trajectory["frequency"]))
+
+
+def pair_sessions(figs: list[SessionFigures]) -> tuple[list[Pair], list[tuple[SessionFigures, str]]]:
+    """ZOH/FOH pairs of sessions with the same clock, device, duration (ticks) and period, in the
+    order given; every other session with the reason it has no DFT partner."""
+    pairs: list[Pair] = []
+    unmatched: list[tuple[SessionFigures, str]] = []
+    pairable = {s for pair in PAIRS for s in pair}
     for f in figs:
-        if f.encoder is not None and f.cycles > 0:
-            first.setdefault(f.session.scheme, f)
-    return (first[a], first[b]) if a in first and b in first else None
+        if f.session.scheme not in pairable:
+            unmatched.append((f, f"{f.session.scheme} is not one of the ZOH/FOH pairs"))
+        elif f.encoder is None or f.cycles == 0:
+            unmatched.append((f, "no steady-state window"))
+    usable = [f for f in figs if f.session.scheme in pairable and f.encoder is not None and f.cycles > 0]
+    for a, b in PAIRS:
+        groups: dict[tuple, tuple[list[SessionFigures], list[SessionFigures]]] = {}
+        for f in usable:
+            if f.session.scheme in (a, b):
+                groups.setdefault(_pair_key(f), ([], []))[f.session.scheme == b].append(f)
+        for refs, others in groups.values():
+            pairs += [Pair(r, o) for r, o in zip(refs, others)]
+            for f in refs[len(others):]:
+                unmatched.append((f, f"no {b} session with the same clock, device and duration ({setting(f)})"))
+            for f in others[len(refs):]:
+                unmatched.append((f, f"no {a} session with the same clock, device and duration ({setting(f)})"))
+    order = {id(f): i for i, f in enumerate(figs)}
+    unmatched.sort(key=lambda u: order[id(u[0])])
+    return pairs, unmatched
 
 
 def suppression(zoh: SessionFigures, foh: SessionFigures) -> tuple[float, float, float]:
@@ -96,81 +142,166 @@ def suppression(zoh: SessionFigures, foh: SessionFigures) -> tuple[float, float,
     return a0, a1, (1.0 - a1 / a0) * 100.0
 
 
+# ---------------------------------------------------------------- figures (Agg, fixed layout, no tight_layout)
+
+DPI = 100
+LOG_FLOOR_PERCENT = 1e-4     # 120 dB below the ZOH maximum: below it is the FFT's rounding, not the rig
+ENVELOPE_BINS = 1500         # a long e(t) is drawn as its min/max per bin: every peak kept, 40× fewer points
+
+
 def _figure(width: float, height: float):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    fig = Figure(figsize=(width, height), dpi=110)
+    fig = Figure(figsize=(width, height), dpi=DPI)
     FigureCanvasAgg(fig)
     return fig
 
 
-def plot_dft(pairs: list[tuple[SessionFigures, SessionFigures]], path: Path) -> None:
-    fig = _figure(9.0, 3.6 * len(pairs))
-    for row, (zoh, foh) in enumerate(pairs):
+def _rows_layout(fig, rows: int, row_in: float, top_in: float = 0.45, bottom_in: float = 0.5,
+                 gap_in: float = 0.85, left_in: float = 0.85, right_in: float = 0.3) -> None:
+    """Fixed margins in inches (tight_layout measures every text: slow, and it gives up on tall figures)."""
+    w, h = fig.get_size_inches()
+    axes_in = row_in - gap_in
+    fig.subplots_adjust(left=left_in / w, right=1 - right_in / w, top=1 - top_in / h, bottom=bottom_in / h,
+                        hspace=gap_in / axes_in if rows > 1 else 0.2, wspace=0.32)
+
+
+def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) reduced to the min and max of each of ``bins`` equal runs, in time order: what a
+    line of that many pixels shows anyway, at a fraction of the drawing cost."""
+    n = len(y)
+    per = n // bins
+    if per < 4:
+        return t, y
+    m = per * bins
+    yb = y[:m].reshape(bins, per)
+    tb = t[:m].reshape(bins, per)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)       # an all-NaN bin (lost samples) stays a gap
+        lo, hi = np.nanmin(yb, axis=1), np.nanmax(yb, axis=1)
+    tt = np.repeat(tb[:, per // 2], 2)
+    yy = np.column_stack((lo, hi)).ravel()
+    return np.concatenate((tt, t[m:])), np.concatenate((yy, y[m:]))
+
+
+def plot_dft(pairs: list[Pair], path: Path) -> None:
+    fig = _figure(10.5, 3.3 * len(pairs) + 0.25)
+    _rows_layout(fig, len(pairs), 3.3, top_in=0.55, right_in=1.75)
+    for row, pair in enumerate(pairs):
+        zoh, foh = pair.ref, pair.other
         fz, az, kz = error_spectrum(zoh)
-        ff, af, _ = error_spectrum(foh)
+        _, af, _ = error_spectrum(foh)
         norm = az[1:].max()
-        freq = zoh.session.trajectory["frequency"]
-        for col, (fmax, log) in enumerate(((10.0 * freq, False), (0.5 / zoh.session.period, True))):
+        freq = float(zoh.session.trajectory["frequency"])
+        a0, a1, sup = suppression(zoh, foh)
+        ref_name, other_name = zoh.name, foh.name
+        for col, log in enumerate((False, True)):
             ax = fig.add_subplot(len(pairs), 2, 2 * row + col + 1)
-            ax.plot(fz[1:], az[1:] / norm * 100, color="0.6", lw=0.6 if log else 1.0,
-                    label=zoh.session.scheme.upper())
-            ax.plot(ff[1:], af[1:] / norm * 100, color="k", lw=0.8 if log else 1.8,
-                    label=foh.session.scheme.upper())
-            ax.set_xlim(0, fmax)
+            yz, yf = az[1:] / norm * 100, af[1:] / norm * 100
             if log:
-                ax.set_yscale("log")
+                yz, yf = np.maximum(yz, LOG_FLOOR_PERCENT), np.maximum(yf, LOG_FLOOR_PERCENT)
+            ax.plot(fz[1:], yz, color="0.55", lw=0.6 if log else 1.0, label=zoh.session.scheme.upper())
+            ax.plot(fz[1:], yf, color="k", lw=0.6 if log else 1.6, label=foh.session.scheme.upper())
+            if log:
                 ax.set_xscale("log")
-                ax.set_xlim(fz[1], fmax)
-            ax.set_xlabel("frequency (Hz)")
-            ax.set_ylabel(f"|E| / max|E {zoh.session.scheme.upper()}| (%)")
-            ax.grid(True, alpha=0.3)
-            ax.legend(loc="upper right", fontsize=8)
-            a0, a1, sup = suppression(zoh, foh)
-            ax.set_title(f"{zoh.session.scheme} vs {foh.session.scheme}: {freq:g} Hz suppressed {sup:.1f} %"
-                         if not log else "full band (log-log)", fontsize=9)
-    fig.tight_layout()
+                ax.set_yscale("log")
+                ax.set_xlim(fz[1], 0.5 / zoh.session.period)
+                ax.set_ylim(LOG_FLOOR_PERCENT * 0.5, 300)
+                ax.set_xlabel(f"frequency (Hz), full band; floor {LOG_FLOOR_PERCENT:g} %")
+                ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
+            else:
+                ax.set_xlim(0, 10.0 * freq)
+                top = float(max(yz[fz[1:] <= 10 * freq].max(), yf[fz[1:] <= 10 * freq].max()))
+                ax.set_ylim(-0.03 * top, 1.08 * top)
+                ax.axvline(freq, color="C3", lw=0.6, ls=":", zorder=0)
+                ax.set_title(f"{ref_name} vs {other_name} ({pair.setting}): {freq:g} Hz component "
+                             f"{a0 * 1e3:.3f} → {a1 * 1e3:.3f} mrad ({-sup:+.1f} %)", fontsize=9, loc="left")
+                ax.set_xlabel("frequency (Hz)")
+            ax.set_ylabel(f"|E(f)|, % of max |E| of {zoh.session.scheme.upper()}", fontsize=8)
+            ax.grid(True, which="major", alpha=0.3)
     fig.savefig(path, metadata={"Software": None})
 
 
+def _peak_zoom(t: np.ndarray, theta_d: np.ndarray, tail: slice, half_width: int) -> slice:
+    """±half_width ticks around the last maximum of θ_d in ``tail`` (where the curves separate most)."""
+    seg = theta_d[tail]
+    k = tail.start + int(np.argmax(np.where(np.isfinite(seg), seg, -np.inf)))
+    return slice(max(tail.start, k - half_width), min(tail.stop, k + half_width + 1))
+
+
 def plot_time(figs: list[SessionFigures], path: Path) -> None:
-    fig = _figure(10.0, 2.4 * len(figs) + 0.4)
     n = len(figs)
+    row_in = 2.6
+    fig = _figure(12.0, row_in * n + 0.45)
+    gs = fig.add_gridspec(n, 3, width_ratios=(1.25, 0.8, 1.7))
+    _rows_layout(fig, n, row_in, top_in=0.75, gap_in=0.95, right_in=0.85)
     for i, f in enumerate(figs):
         s = f.session
         t, amp = s.ticks["t"], float(s.trajectory["amplitude"])
         per_cycle = round(1.0 / (float(s.trajectory["frequency"]) * s.period))
         tail = slice(max(0, s.n - 2 * per_cycle), s.n)
-        ax = fig.add_subplot(n, 2, 2 * i + 1)
-        ax.plot(t[tail], s.ticks["theta_d"][tail], color="k", lw=1.0, label="θ_d")
-        ax.plot(t[tail], s.ticks["theta_raw"][tail], color="C0", lw=0.8, label="θ encoder")
-        if np.isfinite(s.ticks["theta_true"][tail]).any():
-            ax.plot(t[tail], s.ticks["theta_true"][tail], color="C1", lw=0.8, ls="--", label="θ true")
-        ax.set_ylabel("rad")
-        ax.set_title(f"{f.label}: θ_d vs θ, last two cycles", fontsize=9)
-        ax.legend(loc="upper right", fontsize=7)
+        theta_d, theta_raw, theta_true = (s.ticks[k] * 1e3 for k in ("theta_d", "theta_raw", "theta_true"))
+        has_true = bool(np.isfinite(theta_true[tail]).any())
+        pp = _fmt(f.encoder.pp_percent if f.encoder else None, ".4f")
+        # 1: the last two cycles
+        ax = fig.add_subplot(gs[i, 0])
+        ax.plot(t[tail], theta_d[tail], color="k", lw=1.0, label="θ_d")
+        ax.plot(t[tail], theta_raw[tail], color="C0", lw=0.8, label="θ encoder")
+        if has_true:
+            ax.plot(t[tail], theta_true[tail], color="C1", lw=0.8, ls="--", label="θ true")
+        zoom = _peak_zoom(t, theta_d, tail, max(3, round(0.012 / s.period)))
+        ax.axvspan(t[zoom.start], t[zoom.stop - 1], color="C2", alpha=0.25, lw=0)
+        ax.set_ylabel("θ (mrad)")
+        ax.set_xlabel("t (s)")
         ax.grid(True, alpha=0.3)
-        ax = fig.add_subplot(n, 2, 2 * i + 2)
-        e_pct = s.ticks["error"] / (2 * amp) * 100
-        ax.plot(t, e_pct, color="C3", lw=0.5)
+        ax.set_title(f"{f.name} — {s.scheme}, {setting(f)}: steady p-p error {pp} % of 2A "
+                     f"(vs encoder)", fontsize=9, loc="left")
+        # 2: zoom on the peak (green band), where encoder steps and the true angle separate
+        ax = fig.add_subplot(gs[i, 1])
+        ax.plot(t[zoom], theta_d[zoom], color="k", lw=1.2, label="θ_d")
+        ax.plot(t[zoom], theta_raw[zoom], color="C0", lw=1.0, drawstyle="steps-post", label="θ encoder")
+        if has_true:
+            ax.plot(t[zoom], theta_true[zoom], color="C1", lw=1.0, ls="--", label="θ true")
+        ax.set_xlabel("t (s), zoom at the peak")
+        ax.set_ylabel("θ (mrad)")
+        ax.grid(True, alpha=0.3)
+        ax.ticklabel_format(axis="both", useOffset=False)
+        if i == 0:
+            fig.legend(handles=ax.get_lines(), loc="upper center", ncol=3, fontsize=9, frameon=False,
+                       bbox_to_anchor=(0.5, 1 - 0.05 / fig.get_size_inches()[1]))
+        # 3: the encoder error over the whole run, in mrad; right axis in % of 2A
+        ax = fig.add_subplot(gs[i, 2])
+        e_mrad = s.ticks["error"] * 1e3
+        te, ee = envelope(t, e_mrad)
+        ax.plot(te, ee, color="C3", lw=0.5)
         if f.window.stop > f.window.start:
-            ax.axvspan(t[f.window.start], t[f.window.stop - 1], color="0.9", zorder=0, label="steady state")
-            ax.legend(loc="upper right", fontsize=7)
-            steady = e_pct[f.window]
+            ax.axvspan(t[f.window.start], t[f.window.stop - 1], color="0.9", zorder=0)
+            steady = e_mrad[f.window]
             steady = steady[np.isfinite(steady)]
             if len(steady):          # the start-up transient would squash the steady state
                 lo, hi = float(steady.min()), float(steady.max())
-                pad = 0.6 * (hi - lo) + 1e-9
+                pad = 0.35 * (hi - lo) + 1e-6
                 ax.set_ylim(lo - pad, hi + pad)
-        ax.set_ylabel("e (% of 2A)")
-        pp = _fmt(f.encoder.pp_percent if f.encoder else None, ".4f")
-        ax.set_title(f"{f.label}: e = θ_d − θ encoder (steady p-p {pp} %)", fontsize=9)
+        ax.set_ylabel("e = θ_d − θ encoder (mrad)", fontsize=8)
+        ax.set_xlabel("t (s); grey: steady-state window")
+        scale = 100.0 / (2 * amp * 1e3)                       # mrad → % of 2A
+        sec = ax.secondary_yaxis("right", functions=(lambda x: x * scale, lambda x: x / scale))
+        sec.set_ylabel(f"% of 2A (A = {amp:g} rad)", fontsize=8)
         ax.grid(True, alpha=0.3)
-        if i == n - 1:
-            for a in fig.axes[-2:]:
-                a.set_xlabel("t (s)")
-    fig.tight_layout()
     fig.savefig(path, metadata={"Software": None})
+
+
+def session_labels(sessions: list[Session]) -> list[str]:
+    """Each session's name: the file's stem, or with as many parent folders as tell equal stems apart."""
+    out: list[str] = []
+    for s in sessions:
+        parts = s.path.parts
+        for depth in range(1, len(parts) + 1):
+            label = "/".join(parts[-depth:])[: -len(s.path.suffix) or None]
+            if sum(1 for o in sessions if o.path.parts[-depth:] == parts[-depth:]) == 1 or depth == len(parts):
+                break
+        out.append(label)
+    return out
 
 
 def _table(figs: list[SessionFigures]) -> list[str]:
@@ -181,7 +312,7 @@ def _table(figs: list[SessionFigures]) -> list[str]:
     for f in figs:
         s = f.session
         lines.append(
-            f"| {s.name}{'' if s.complete else ' (torn)'} | {s.scheme} | {s.clock} | {s.meta.get('iface', '?')} "
+            f"| {f.name}{'' if s.complete else ' (torn)'} | {s.scheme} | {s.clock} | {s.meta.get('iface', '?')} "
             f"| {s.n} | {f.cycles} | {_fmt(f.encoder.pp_percent if f.encoder else None, '.4f')} "
             f"| {_fmt(f.true.pp_percent if f.true else None, '.4f')} "
             f"| {_fmt(f.encoder.rms if f.encoder else None, '.3e')} | {f.missed_deadlines} | {f.lost_frames} "
@@ -203,9 +334,10 @@ def _session_notes(figs: list[SessionFigures]) -> list[str]:
         counters = ", ".join(f"{k} {v}" for k, v in c.items() if k in (
             "missed_deadlines", "missed_samples", "stale_samples", "malformed_frames", "unknown_frames",
             "voltage_clamped"))
-        lines += [f"- **{s.name}** — `{s.path.name}`: {s.scheme}, clock {s.clock}, {s.meta.get('iface', '?')}, "
+        lines += [f"- **{f.name}** — `{s.path}`: {s.scheme}, clock {s.clock}, {s.meta.get('iface', '?')}, "
                   f"started {s.meta.get('start_time', '?')} on {s.meta.get('host', '?')}, "
                   f"rig {sw.get('rig', '?')} {sw.get('git_commit', '')}".rstrip(),
+                  f"  - config: `{s.meta.get('config_dir', '?')}`",
                   f"  - file {state}; run: {reason}; steady state {win} ({f.cycles} cycles)",
                   f"  - loop counters: {counters or 'none logged'}"]
         if s.result and "dropped" in s.result:
@@ -217,41 +349,58 @@ def _session_notes(figs: list[SessionFigures]) -> list[str]:
     return lines
 
 
+def _dft_section(figs: list[SessionFigures], out: Path) -> list[str]:
+    pairs, unmatched = pair_sessions(figs)
+    md = ["## DFT of the steady-state error (Fig. 8-style)", ""]
+    if pairs:
+        plot_dft(pairs, out / DFT_FIGURE)
+        md += [f"![DFT of the steady-state error]({DFT_FIGURE})", "",
+               "Sessions are paired only with the same clock, device and duration (so the spectra share their "
+               "bins):", ""]
+        for p in pairs:
+            a0, a1, sup = suppression(p.ref, p.other)
+            freq = p.ref.session.trajectory["frequency"]
+            md.append(f"- **{p.ref.name}** ({p.ref.session.scheme}) vs **{p.other.name}** ({p.other.session.scheme}), "
+                      f"{p.setting}: {freq:g} Hz component of the encoder error {a0:.3e} → {a1:.3e} rad, "
+                      f"suppressed by **{sup:.1f} %**.")
+        if any(p.ref.session.scheme == "zoh" for p in pairs):
+            md += ["", f"The paper's Fig. 8 (ZOH vs FOH, experiment) shows a suppression of {PAPER_FIG8_SUPPRESSION}."]
+        md += ["", "Amplitude spectrum of e = θ_d − θ_encoder over the steady-state window (its mean removed), "
+               "in % of the maximum of the ZOH-type session's spectrum; on the log-log panel, components below "
+               f"{LOG_FLOOR_PERCENT:g} % (the FFT's rounding for a periodic error) are drawn on that floor.", ""]
+    else:
+        md += ["No ZOH/FOH pair of sessions with the same clock, device and duration and a steady state: "
+               "no DFT figure.", ""]
+    if unmatched:
+        md += ["Not paired:", ""] + [f"- {f.name} ({f.session.scheme}): {why}" for f, why in unmatched] + [""]
+    return md
+
+
 def write_report(sessions: list[Session], out_dir: Path | str) -> Path:
     """report.md and its figures in ``out_dir``; returns the report's path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    figs = [session_figures(s) for s in sessions]
+    figs = [session_figures(s, name) for s, name in zip(sessions, session_labels(sessions))]
+    command = " ".join(["rig", "report"] + [shlex.quote(str(s.path)) for s in sessions] + ["-o", shlex.quote(str(out))])
     md = ["# Closed-loop tracking report", "",
-          f"{len(figs)} session(s), computed from the logged data only "
-          f"(`rig report {' '.join(s.path.name for s in sessions)}`).", "",
+          f"{len(figs)} session(s), computed from the logged data only (`{command}`).", "",
           "## Closed-loop peak-to-peak tracking error (Table 4-style)", ""]
     md += _table(figs)
     amp = {float(s.trajectory["amplitude"]) for s in sessions}
     md += ["", "Peak-to-peak error = (max e − min e) over the steady-state window, in % of the reference's "
-           f"peak-to-peak ({', '.join(f'{2 * a:g}' for a in sorted(amp))} rad); the window is the last whole "
+           f"peak-to-peak 2A ({', '.join(f'{2 * a:g}' for a in sorted(amp))} rad); the window is the last whole "
            "reference cycles after `loop.settle_time`. *Encoder θ*: e = θ_d − θ_encoder, what a lab measures "
            "(the paper's experiment); *true θ*: against the simulator's unquantised angle. RMS is of the "
            "encoder error. Missed deadlines (real clock only): ticks whose command went out after the next "
            "tick's start; lost frames: ticks without an encoder sample. The paper's columns are its Table 3 "
            "(simulation) and Table 4 (experiment) for comparison, not inputs.", ""]
-    pairs = [p for p in (_pair(figs, "zoh", "foh"), _pair(figs, "zoh+filter", "foh+filter")) if p]
-    md += ["## DFT of the steady-state error (Fig. 8-style)", ""]
-    if pairs:
-        plot_dft(pairs, out / DFT_FIGURE)
-        md += [f"![DFT of the steady-state error]({DFT_FIGURE})", ""]
-        for zoh, foh in pairs:
-            a0, a1, sup = suppression(zoh, foh)
-            freq = zoh.session.trajectory["frequency"]
-            md.append(f"- {freq:g} Hz component of the encoder error: {zoh.session.scheme} {a0:.3e} rad, "
-                      f"{foh.session.scheme} {a1:.3e} rad → suppressed by **{sup:.1f} %** "
-                      f"(paper, ZOH vs FOH: {PAPER_FIG8_SUPPRESSION}).")
-        md += ["", "Amplitude spectrum of e = θ_d − θ_encoder over the steady-state window (its mean removed), "
-               "normalised to the maximum of the ZOH session's spectrum, in %.", ""]
-    else:
-        md += ["No ZOH/FOH pair of sessions with a steady state: no DFT figure.", ""]
+    md += _dft_section(figs, out)
     plot_time(figs, out / TIME_FIGURE)
-    md += ["## Time plots", "", f"![θ_d vs θ and e(t)]({TIME_FIGURE})", "", "## Sessions", ""]
+    md += ["## Time plots", "", f"![θ_d vs θ and e(t)]({TIME_FIGURE})", "",
+           "Per session: θ_d, θ encoder and θ true over the last two reference cycles (mrad); the green band "
+           "zoomed, at the last peak, where the encoder's count steps and the true angle separate; and "
+           "e = θ_d − θ_encoder over the whole run in mrad (right axis: % of 2A), scaled to the steady-state "
+           "window (grey).", "", "## Sessions", ""]
     md += _session_notes(figs)
     path = out / "report.md"
     path.write_text("\n".join(md) + "\n", encoding="utf-8")

@@ -61,3 +61,20 @@ def test_gains_command_prints_lqr(capsys) -> None:
     assert main(["gains"]) == 0
     out = capsys.readouterr().out
     assert re.search(r"K = \[\d+\.\d+, \d+\.\d+\]", out)
+
+
+def test_status_line_states_the_error_base() -> None:
+    """The live line's error: mrad, and the percent with its base (2A = 0.2 rad) spelled out."""
+    import io
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from rig.commands.run import StatusLine
+    from rig.config import load_config
+    cfg = load_config()
+    loop = SimpleNamespace(k=500, period=0.001, n_ticks=10000, scheme="foh", last_error=0.0005,
+                           records=SimpleNamespace(columns={"lateness": np.zeros(1000)}),
+                           counters=SimpleNamespace(missed_deadlines=0, missed_samples=0))
+    line = StatusLine(loop, cfg, stream=io.StringIO()).line()
+    assert "e  +0.500 mrad ( +0.25 % of 2A = 0.2 rad)" in line, line

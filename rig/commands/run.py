@@ -41,9 +41,10 @@ class StatusLine:
         recs = lp.records.columns
         late = recs["lateness"][max(0, k - 250):k]
         late_max = float(late.max() * 1e6) if len(late) and late.max() == late.max() else 0.0
-        err_pct = lp.last_error / self.cfg.control.trajectory.peak_to_peak * 100.0
+        pp = self.cfg.control.trajectory.peak_to_peak
+        err_pct = lp.last_error / pp * 100.0
         return (f"{self.label}{lp.scheme:>10} {k * lp.period:7.2f}/{lp.n_ticks * lp.period:.2f} s  "
-                f"e {err_pct:+6.2f} %  late max {late_max:6.0f} µs  "
+                f"e {lp.last_error * 1e3:+7.3f} mrad ({err_pct:+6.2f} % of 2A = {pp:g} rad)  late max {late_max:6.0f} µs  "
                 f"missed {c.missed_deadlines}  lost {c.missed_samples}")
 
     def _run(self) -> None:

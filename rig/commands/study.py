@@ -40,9 +40,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-sweeps", action="store_true", help="skip the closed-loop sweeps")
 
 
+def _cell(text: str) -> str:
+    """A Markdown table cell: a literal | (as in |H|) escaped, or it would split the cell."""
+    return text.replace("|", "\\|")
+
+
 def _table(headers: list[str], rows: list[list[str]]) -> str:
-    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    out += ["| " + " | ".join(r) + " |" for r in rows]
+    out = ["| " + " | ".join(map(_cell, headers)) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    out += ["| " + " | ".join(map(_cell, r)) + " |" for r in rows]
     return "\n".join(out)
 
 
@@ -214,9 +219,14 @@ def section_fig8(cfg: RigConfig, outcomes: dict[str, RunOutcome], alt: dict[str,
         rows.append([s, f"{c.percent[k]:.1f}", f"{c.suppression * 100:.1f}",
                      f"{a.percent[k]:.1f}" if a else "—", f"{a.suppression * 100:.1f}" if a else "—",
                      f"{paper.FIG8_SUPPRESSION_2HZ * 100:.0f}" if s == "foh" else "—"])
-    fig8_png(out_dir / "fig8.png", {s: comps[s] for s in ("foh", "kalman", "edge") if s in comps}, "zoh")
+    here = cfg.control.sensing.filter_input
+    where = {"angle": "on the angle (the paper's Fig. 5 placement)", "error": "on the tracking error"}
+    fig8_png(out_dir / "fig8.png", {s: comps[s] for s in ("foh", "kalman", "edge") if s in comps}, "zoh",
+             f"Fig. 8: DFT of the steady-state error vs true θ — this config:\nfilter and differentiator {where[here]}")
     if comps_alt:
-        fig8_png(out_dir / f"fig8_{other}.png", {s: comps_alt[s] for s in ("foh",) if s in comps_alt}, "zoh")
+        fig8_png(out_dir / f"fig8_{other}.png", {s: comps_alt[s] for s in ("foh",) if s in comps_alt}, "zoh",
+                 f"Fig. 8: DFT of the steady-state error vs true θ — the other placement:\n"
+                 f"filter and differentiator {where[other]}")
     rep.add(f"## Fig. 8 — DFT of the steady-state closed-loop error (vs true θ), {n} samples = "
             f"{n * T * f:.0f} whole cycles, mean removed, normalised to the ZOH maximum\n\n"
             + _table(["scheme", f"{f:g} Hz (% of ZOH max)", "suppression vs ZOH (%)",
@@ -341,7 +351,7 @@ def main(args: argparse.Namespace) -> int:
                 f"sim.yaml quantiser ({cfg.sim.quantiser}): edge/kalman assume the wrong count convention")
 
     pts = section_fig3(cfg, rep)
-    fig3_png(out_dir / "fig3.png", cfg.control.loop.period, pts)
+    fig3_png(out_dir / "fig3.png", cfg.control.loop.period, pts, cfg.control.trajectory.frequency)
     rep.add(f"Written: {out_dir / 'fig3.png'}")
     t2 = section_table2(cfg, rep)
     section_margins(cfg, rep)

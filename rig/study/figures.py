@@ -1,4 +1,7 @@
-"""The study's PNGs (matplotlib, headless Agg backend)."""
+"""The study's PNGs (matplotlib's Agg canvas, no pyplot state; fixed layouts).
+
+Every axis is labelled with its unit; the reference frequency is marked where it matters.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,60 +11,77 @@ import numpy as np
 from ..spectrum import SpectrumComparison
 from . import fig3 as fig3_mod
 
-
-def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+DPI = 100
 
 
-def fig3_png(path: Path, period: float, points: list[fig3_mod.HoldPoint]) -> None:
-    """Magnitude and phase of ZOH and FOH up to Nyquist, and |phase| on log axes."""
-    plt = _pyplot()
+def _figure(width: float, height: float):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(width, height), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def fig3_png(path: Path, period: float, points: list[fig3_mod.HoldPoint], f_ref: float = 2.0) -> None:
+    """Magnitude, phase and |phase| of ZOH and FOH against frequency (log axis from 0.5 Hz to
+    Nyquist, so the reference frequency is visible), the measured points and the value at f_ref."""
     f, resp = fig3_mod.curves(period)
-    fig, ax = plt.subplots(3, 1, figsize=(7.0, 8.5))
+    fig = _figure(7.5, 9.5)
+    fig.subplots_adjust(left=0.13, right=0.97, top=0.92, bottom=0.06, hspace=0.42)
+    ax = [fig.add_subplot(3, 1, i + 1) for i in range(3)]
     styles = {"zoh": ("tab:blue", "ZOH"), "foh": ("tab:red", "FOH (causal, extrapolating)")}
     for kind, h in resp.items():
         color, label = styles[kind]
         ax[0].plot(f, np.abs(h), color=color, label=label)
         ax[1].plot(f, np.angle(h), color=color, label=label)
-        ax[2].loglog(f, np.abs(np.angle(h)), color=color, label=label)
+        ax[2].plot(f, np.abs(np.angle(h)), color=color, label=label)
         pts = [p for p in points if p.kind == kind]
         ax[0].plot([p.f_hz for p in pts], [p.magnitude for p in pts], "o", color=color, ms=4)
         ax[1].plot([p.f_hz for p in pts], [p.phase for p in pts], "o", color=color, ms=4)
-        ax[2].loglog([p.f_hz for p in pts], [abs(p.phase) for p in pts], "o", color=color, ms=4)
-    ax[0].set_ylabel("magnitude")
-    ax[1].set_ylabel("phase (rad)")
-    ax[2].set_ylabel("|phase| (rad)")
-    ax[2].set_xlabel("frequency (Hz)")
-    ax[2].axvline(2.0, color="grey", lw=0.8, ls=":")
-    ax[2].text(2.2, 1e-6, "2 Hz", color="grey")
+        ax[2].plot([p.f_hz for p in pts], [abs(p.phase) for p in pts], "o", color=color, ms=4)
+        at = next((p for p in pts if p.f_hz == f_ref), None)
+        if at is not None:          # the reference point: a ring and its measured value
+            for a, y in ((ax[0], at.magnitude), (ax[1], at.phase), (ax[2], abs(at.phase))):
+                a.plot([f_ref], [y], "o", ms=11, mfc="none", mec=color, mew=1.5)
+            ax[2].annotate(f"{label.split()[0]} at {f_ref:g} Hz: |H| = {at.magnitude:.6f}, phase = {at.phase:.3g} rad",
+                           (f_ref, abs(at.phase)), xytext=(12, -4 if kind == "zoh" else 6), textcoords="offset points",
+                           fontsize=8, color=color)
+    ny = 0.5 / period
     for a in ax:
+        a.set_xscale("log")
+        a.set_xlim(0.5, ny)
+        a.axvline(f_ref, color="grey", lw=0.8, ls=":")
+        a.set_xlabel("frequency (Hz), log scale")
         a.grid(True, which="both", alpha=0.3)
-    ax[0].legend()
-    ax[0].set_title(f"Fig. 3: ZOH and FOH, T = {period * 1e3:g} ms\n(lines: closed form; dots: measured "
-                    "on rig.sensing's holds)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    ax[2].set_yscale("log")
+    ax[0].text(f_ref * 1.08, 1.5, f"{f_ref:g} Hz reference", color="grey", fontsize=8)
+    ax[0].set_ylabel("magnitude |H| (1 = unity)")
+    ax[1].set_ylabel("phase (rad)")
+    ax[2].set_ylabel("|phase| (rad), log scale")
+    ax[0].legend(loc="lower left", fontsize=9)
+    fig.suptitle(f"Fig. 3: ZOH and FOH hold response, T = {period * 1e3:g} ms (Nyquist {ny:g} Hz)\n"
+                 "lines: closed form; dots: measured on rig.sensing's holds; rings: the reference frequency",
+                 fontsize=10)
+    fig.savefig(path)
 
 
-def fig8_png(path: Path, comparisons: dict[str, SpectrumComparison], reference: str, f_max: float = 20.0) -> None:
+def fig8_png(path: Path, comparisons: dict[str, SpectrumComparison], reference: str, title: str,
+             f_max: float = 20.0) -> None:
     """Error spectra normalised to the reference scheme's largest component (percent)."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    fig = _figure(8.5, 4.2)
+    fig.subplots_adjust(left=0.09, right=0.72, top=0.86, bottom=0.12)
+    ax = fig.add_subplot(1, 1, 1)
     first = next(iter(comparisons.values()))
     m = first.freqs <= f_max
     ax.plot(first.freqs[m], first.reference_percent[m], color="0.6", lw=1.0, label=reference.upper())
     for name, comp in comparisons.items():
         ax.plot(comp.freqs[m], comp.percent[m], lw=2.0 if name == "foh" else 1.2,
-                label=f"{name.upper()} ({comp.f_hz:g} Hz: -{comp.suppression * 100:.0f} %)")
+                label=f"{name.upper()}: {comp.f_hz:g} Hz component {-comp.suppression * 100:+.0f} % vs {reference.upper()}")
+    ax.axvline(first.f_hz, color="grey", lw=0.6, ls=":", zorder=0)
+    ax.set_xlim(0, f_max)
     ax.set_xlabel("frequency (Hz)")
-    ax.set_ylabel(f"|E(f)| / max |E_{reference.upper()}| (%)")
-    ax.set_title("Fig. 8: DFT of the steady-state closed-loop error (vs true angle)")
+    ax.set_ylabel(f"|E(f)|, % of the {reference.upper()} spectrum's maximum")
+    ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
+    fig.savefig(path)

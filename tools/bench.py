@@ -98,9 +98,10 @@ def row(name: str, value: str, target: str, ok: bool | None) -> str:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=60.0, help="real-time run length, s")
-    ap.add_argument("--lockstep-duration", type=float, default=10.0)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=60.0, metavar="S", help="real-time run length, s (default 60)")
+    ap.add_argument("--lockstep-duration", type=float, default=10.0, metavar="S",
+                    help="simulated seconds per lockstep speed run, one per sensing scheme (default 10)")
     ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority to ask for (0: none)")
     ap.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU")
     ap.add_argument("--quick", action="store_true", help="5 s runs")

@@ -161,17 +161,20 @@ def encoding_cost(path: Path) -> tuple[float, float, float, float]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--repeat", type=int, default=1, help="off/on pairs")
-    ap.add_argument("--keep", type=Path, default=None, help="keep the last logged session here")
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=60.0, metavar="S",
+                    help="length of each real-clock timing run, s (default 60)")
+    ap.add_argument("--repeat", type=int, default=1, metavar="N",
+                    help="pairs of timing runs, logging off and on, alternating (default 1)")
+    ap.add_argument("--keep", type=Path, default=None, metavar="PATH", help="keep the last logged session here")
     ap.add_argument("--strict", action="store_true",
                     help="keep the safety stops (encoder silent, master lost): a loaded machine's run may end early")
     ap.add_argument("--file-duration", type=float, default=None, metavar="S",
                     help="one more logged run of S s for the file/write-rate/report figures "
                          "(default: the last timing run's file)")
-    ap.add_argument("--probe-duration", type=float, default=10.0,
-                    help="length of the extra logged run that measures what a crash would lose")
+    ap.add_argument("--probe-duration", type=float, default=10.0, metavar="S",
+                    help="length of the extra logged run that measures what a crash would lose, s "
+                         "(default 10; 0: skip it)")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start; real clock, "
           f"embedded simulated device, {args.duration:g} s runs"

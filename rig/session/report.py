@@ -166,6 +166,18 @@ def _rows_layout(fig, rows: int, row_in: float, top_in: float = 0.45, bottom_in:
                         hspace=gap_in / axes_in if rows > 1 else 0.2, wspace=0.32)
 
 
+def _few_ticks(ax, nbins: int = 4) -> None:
+    """Few tick labels per axis: readable, and each tick is a costly artist to draw."""
+    from matplotlib.ticker import MaxNLocator
+    ax.xaxis.set_major_locator(MaxNLocator(nbins))
+    ax.yaxis.set_major_locator(MaxNLocator(nbins))
+
+
+def _save(fig, path: Path) -> None:
+    # zlib level 1: a third of the default's encoding time for a few % more bytes
+    fig.savefig(path, metadata={"Software": None}, pil_kwargs={"compress_level": 1})
+
+
 def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[np.ndarray, np.ndarray]:
     """(t, y) reduced to the min and max of each of ``bins`` equal runs, in time order: what a
     line of that many pixels shows anyway, at a fraction of the drawing cost."""
@@ -219,7 +231,7 @@ def plot_dft(pairs: list[Pair], path: Path) -> None:
                 ax.set_xlabel("frequency (Hz)")
             ax.set_ylabel(f"|E(f)|, % of max |E| of {zoh.session.scheme.upper()}", fontsize=8)
             ax.grid(True, which="major", alpha=0.3)
-    fig.savefig(path, metadata={"Software": None})
+    _save(fig, path)
 
 
 def _peak_zoom(t: np.ndarray, theta_d: np.ndarray, tail: slice, half_width: int) -> slice:
@@ -254,6 +266,7 @@ def plot_time(figs: list[SessionFigures], path: Path) -> None:
         ax.set_ylabel("θ (mrad)")
         ax.set_xlabel("t (s)")
         ax.grid(True, alpha=0.3)
+        _few_ticks(ax)
         ax.set_title(f"{f.name} — {s.scheme}, {setting(f)}: steady p-p error {pp} % of 2A "
                      f"(vs encoder)", fontsize=9, loc="left")
         # 2: zoom on the peak (green band), where encoder steps and the true angle separate
@@ -265,6 +278,7 @@ def plot_time(figs: list[SessionFigures], path: Path) -> None:
         ax.set_xlabel("t (s), zoom at the peak")
         ax.set_ylabel("θ (mrad)")
         ax.grid(True, alpha=0.3)
+        _few_ticks(ax, 3)
         ax.ticklabel_format(axis="both", useOffset=False)
         if i == 0:
             fig.legend(handles=ax.get_lines(), loc="upper center", ncol=3, fontsize=9, frameon=False,
@@ -284,11 +298,12 @@ def plot_time(figs: list[SessionFigures], path: Path) -> None:
                 ax.set_ylim(lo - pad, hi + pad)
         ax.set_ylabel("e = θ_d − θ encoder (mrad)", fontsize=8)
         ax.set_xlabel("t (s); grey: steady-state window")
-        scale = 100.0 / (2 * amp * 1e3)                       # mrad → % of 2A
-        sec = ax.secondary_yaxis("right", functions=(lambda x: x * scale, lambda x: x / scale))
-        sec.set_ylabel(f"% of 2A (A = {amp:g} rad)", fontsize=8)
+        rad_per_count = 2 * math.pi / float(s.config["can"]["encoder_counts_per_rev"])
+        ax.set_title(f"1 mrad = {100.0 / (2 * amp * 1e3):.3g} % of 2A (A = {amp:g} rad); "
+                     f"1 count = {rad_per_count * 1e3:.3f} mrad", fontsize=8, loc="right")
         ax.grid(True, alpha=0.3)
-    fig.savefig(path, metadata={"Software": None})
+        _few_ticks(ax, 5)
+    _save(fig, path)
 
 
 def session_labels(sessions: list[Session]) -> list[str]:

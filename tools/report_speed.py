@@ -1,0 +1,91 @@
+#!/usr/bin/env python3
+"""How long `rig report` of one session takes, from the command line and by part.
+
+    python tools/report_speed.py SESSION.mcap                  # median of 5
+    python tools/report_speed.py S.mcap --baseline /tmp/base   # interleaved with another source tree
+
+Parts (each the median of --repeat, in fresh processes where it is about start-up):
+  wall      `rig report S -o DIR` as a user runs it (the installed entry point, or
+            ``python -m rig.cli`` from --baseline's tree)
+  startup   `rig --help` (interpreter + the CLI without any sub-command's work)
+  imports   the modules `rig report` needs, matplotlib included, in a fresh interpreter
+  load      rig.session.reader.load_session (in-process)
+  render    write_report: statistics, both figures, report.md (in-process, imports done)
+Not a test: it prints. The machine's load average is printed beside the figures.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+IMPORTS = ("import rig.cli, rig.commands.report, rig.session.report, rig.session.reader; "
+           "import matplotlib.figure, matplotlib.backends.backend_agg")
+
+
+def timed(cmd: list[str], env: dict[str, str] | None = None) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
+    return time.perf_counter() - t0
+
+
+def rig_cmd(tree: Path | None) -> tuple[list[str], dict[str, str] | None]:
+    if tree is None:
+        exe = shutil.which("rig", path=str(Path(sys.executable).parent)) or "rig"
+        return [exe], None
+    return [sys.executable, "-m", "rig.cli"], dict(os.environ, PYTHONPATH=str(tree))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("session", type=Path, metavar="SESSION.mcap")
+    ap.add_argument("--repeat", type=int, default=5, metavar="N", help="runs per figure (default 5)")
+    ap.add_argument("--baseline", type=Path, default=None, metavar="TREE",
+                    help="a source tree (importable with PYTHONPATH=TREE) to time interleaved with this one")
+    args = ap.parse_args()
+    out = Path(tempfile.mkdtemp(prefix="report-speed-"))
+    trees: dict[str, Path | None] = {"this": None}
+    if args.baseline is not None:
+        trees["baseline"] = args.baseline
+    wall: dict[str, list[float]] = {k: [] for k in trees}
+    startup: dict[str, list[float]] = {k: [] for k in trees}
+    imports: list[float] = []
+    print(f"load average {os.getloadavg()[0]:.2f} at start, {os.cpu_count()} cores", flush=True)
+    for _ in range(args.repeat):
+        for name, tree in trees.items():           # interleaved: a load change hits both alike
+            cmd, env = rig_cmd(tree)
+            wall[name].append(timed(cmd + ["report", str(args.session), "-o", str(out / name)], env))
+            startup[name].append(timed(cmd + ["--help"], env))
+        imports.append(timed([sys.executable, "-c", IMPORTS]))
+    from rig.session.reader import load_session
+    from rig.session.report import write_report
+    import matplotlib.backends.backend_agg  # noqa: F401  (imports are timed above, not here)
+    loads, renders = [], []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        s = load_session(args.session)
+        t1 = time.perf_counter()
+        write_report([s], out / "inproc")
+        t2 = time.perf_counter()
+        loads.append(t1 - t0)
+        renders.append(t2 - t1)
+    med = statistics.median
+    print(f"session {args.session}: {s.n} ticks ({s.n * s.period:g} s), {args.session.stat().st_size / 1e6:.1f} MB")
+    for name in trees:
+        print(f"{name:>8}: `rig report` wall median {med(wall[name]):.3f} s (min {min(wall[name]):.3f}); "
+              f"`rig --help` {med(startup[name]):.3f} s   [{', '.join(f'{x:.2f}' for x in wall[name])}]")
+    print(f"    this: imports (interpreter + rig report's modules + matplotlib) {med(imports):.3f} s, "
+          f"load_session {med(loads):.3f} s, write_report (stats + figures + md) {med(renders):.3f} s")
+    print(f"load average {os.getloadavg()[0]:.2f} at the end; target: wall <= 1 s on an idle machine")
+    shutil.rmtree(out, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -16,7 +16,9 @@ from .run import close_session, execute, open_session
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("experiment", type=Path, metavar="EXPERIMENT.yaml", help="e.g. configs/table4.yaml")
+    p.add_argument("experiment", type=Path, metavar="EXPERIMENT",
+                   help="an experiment file (e.g. one `rig init DIR` copied: DIR/table4.yaml), or the name of a "
+                        "packaged one: table4")
     p.add_argument("--iface", default=None, metavar="IFACE",
                    help="CAN bus (as rig run --iface); default: the file's iface, else the embedded simulated device")
     p.add_argument("--clock", choices=("auto", "real", "sim"), default=None,
@@ -26,11 +28,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no live progress line")
 
 
+def experiment_path(given: Path) -> Path:
+    """The file itself, or for a bare name like ``table4`` (no such file here) the packaged experiment."""
+    from rig.configs import CONFIG_DIR
+    packaged = CONFIG_DIR / f"{given.name}.yaml"
+    if not given.exists() and given.suffix == "" and given.parent == Path(".") and packaged.is_file():
+        return packaged
+    return given
+
+
 def main(args: argparse.Namespace) -> int:
     from ..cli import UserError
     from ..session.reader import load_session
     from ..session.report import write_report
     from .report import print_table
+    args.experiment = experiment_path(args.experiment)
     exp = load_experiment(args.experiment)
     changes = {k: v for k, v in (("clock", args.clock), ("duration", args.duration),
                                  ("output", str(args.out) if args.out else None), ("iface", args.iface))

@@ -1,0 +1,134 @@
+"""Every command in README.md's fenced ``sh`` blocks runs, in README order, in one temporary
+folder with the installed entry points (rig, sim-device, python), and exits as the README says.
+
+A command is skipped only if SKIPPED below names it with the reason (CAN hardware, the network,
+minutes of benchmark). A fenced command that is neither run nor listed fails the test, and so
+does a listed command the README no longer has (the list cannot go stale). Fenced blocks must be
+tagged ``sh`` (commands) or ``text`` (output), so no command hides in an untagged block.
+"""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+README = REPO / "README.md"
+
+CAN = "needs CAN hardware: a kernel with SocketCAN and vcan0/can0 (tests/socketcan covers it in the vcan VM)"
+ROOT_CAN = "needs CAN hardware: changes kernel CAN interfaces as root (.ci/socketcan does it in the vcan VM)"
+NETWORK = ("needs the network: pip fetches the build backend and the dependencies from the package index "
+           "(tests/test_install.py installs a wheel into a fresh venv offline instead)")
+SKIPPED = {
+    "python3 -m venv .venv && .venv/bin/pip install . && .venv/bin/rig run --sensing foh": NETWORK,
+    "python3 -m venv .venv && .venv/bin/pip install -e '.[test]' && .venv/bin/python -m pytest":
+        NETWORK + "; and it is this test suite",
+    "rig run --iface vcan0 --sensing foh": CAN,
+    "sim-device --iface vcan0": CAN,
+    "sim-device --iface vcan0 --drop-tx 0.01 --amp-fault-at 5": CAN,
+    "rig experiment table4 --iface can0": CAN,
+    "rig replay S.mcap --to vcan0 --speed 2 --frames tx": CAN,
+    "sim-device --iface vcan0 --clock sim &": CAN,
+    "rig run --iface vcan0 --clock sim --sensing foh": CAN,
+    "sudo modprobe vcan": ROOT_CAN,
+    "sudo ip link add dev vcan0 type vcan": ROOT_CAN,
+    "sudo ip link set vcan0 txqueuelen 1000": ROOT_CAN,
+    "sudo ip link set vcan0 up": ROOT_CAN,
+    "sudo ip link set can0 down": ROOT_CAN,
+    "sudo ip link set can0 type can bitrate 1000000 restart-ms 100": ROOT_CAN,
+    "sudo ip link set can0 txqueuelen 100": ROOT_CAN,
+    "sudo ip link set can0 up": ROOT_CAN,
+    "ip -details -statistics link show can0": CAN,
+    "rig run --iface can0 --sensing foh": CAN,
+    "python tools/bench.py --json bench.json": "minutes of benchmark (60 s real-time runs, ~3 min)",
+}
+# commands that run until Ctrl-C: started, interrupted once they have made their file, exit 0 expected
+UNTIL_INTERRUPTED = {"python -m can.logger -i virtual -c x -f x.mcap": "x.mcap"}
+# real-clock runs on a shared machine: a stall can trip a safety stop, which the README documents as
+# exit 1 with the reason printed ("a fault stopped the run"); anything else is a failure
+REAL_CLOCK = {"rig run --sensing foh"}
+SAFETY_STOP = re.compile(r"wall — (encoder silent|amplifier |angle limit|overrun budget)")
+
+
+def readme_commands(text: str) -> list[str]:
+    """Commands of the ``sh`` blocks (comments stripped); every fenced block must be sh or text."""
+    commands, block, tag = [], None, None
+    for n, line in enumerate(text.splitlines(), start=1):
+        if line.startswith("```"):
+            if block is None:
+                tag = line[3:].strip()
+                assert tag in ("sh", "text"), f"README.md line {n}: fenced block tagged {tag!r}, not sh or text"
+                block = []
+            else:
+                if tag == "sh":
+                    commands += block
+                block = None
+            continue
+        if block is not None and tag == "sh":
+            cmd = re.sub(r"\s+#\s.*$", "", line).strip()
+            if cmd:
+                block.append(cmd)
+    assert block is None, "README.md: an unclosed fenced block"
+    return commands
+
+
+def test_readme_blocks_are_tagged_and_the_skip_list_is_current() -> None:
+    commands = readme_commands(README.read_text(encoding="utf-8"))
+    stale = set(SKIPPED) - set(commands)
+    assert not stale, f"SKIPPED names commands the README no longer has: {sorted(stale)}"
+    assert len(commands) > len(SKIPPED) + 10
+
+
+def _env(tmp: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "CAN_INTERFACE", "CAN_CHANNEL")}
+    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
+    env["HOME"] = str(tmp)                    # no user ~/.canrc
+    env["MPLBACKEND"] = "Agg"
+    return env
+
+
+def _until_interrupted(cmd: str, product: Path, tmp: Path) -> subprocess.CompletedProcess:
+    proc = subprocess.Popen(["bash", "-c", f"exec {cmd}"], cwd=tmp, env=_env(tmp), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not product.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)                       # wait for a condition, not for a time
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
+def test_every_readme_command_runs(tmp_path) -> None:
+    commands = readme_commands(README.read_text(encoding="utf-8"))
+    (tmp_path / "tools").symlink_to(REPO / "tools")     # `python tools/...` as from the checkout
+    ran, failures = [], []
+    for cmd in commands:
+        if cmd in SKIPPED:
+            continue
+        if cmd in UNTIL_INTERRUPTED:
+            res = _until_interrupted(cmd, tmp_path / UNTIL_INTERRUPTED[cmd], tmp_path)
+        else:
+            res = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env=_env(tmp_path), capture_output=True,
+                                 text=True, timeout=300)
+        ran.append(cmd)
+        ok = res.returncode == 0
+        if not ok and cmd in REAL_CLOCK and res.returncode == 1:
+            ok = bool(SAFETY_STOP.search(res.stdout))      # the documented safety stop, reason printed
+        if not ok:
+            failures.append(f"`{cmd}`: exit {res.returncode}\n{res.stdout[-1500:]}\n{res.stderr[-1500:]}")
+    assert not failures, "\n\n".join(failures)
+    assert set(ran) | set(SKIPPED) == set(commands)
+    # what the commands claim to make, they made
+    for made in ("study/study.md", "study/fig3.png", "reports/table4/report.md", "reports/today/report.md",
+                 "my-configs/table4.yaml", "reports/mine/report.md", "S.mcap", "x.mcap"):
+        assert (tmp_path / made).is_file(), made
+
+
+if __name__ == "__main__":
+    sys.exit(pytest.main([__file__, "-q"]))

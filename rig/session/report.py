@@ -267,8 +267,8 @@ def plot_time(figs: list[SessionFigures], path: Path) -> None:
         ax.set_xlabel("t (s)")
         ax.grid(True, alpha=0.3)
         _few_ticks(ax)
-        ax.set_title(f"{f.name} — {s.scheme}, {setting(f)}: steady p-p error {pp} % of 2A "
-                     f"(vs encoder)", fontsize=9, loc="left")
+        ax.set_title(f"{f.name} — {s.scheme}, {setting(f)}: steady p-p error {pp} % of 2A (encoder)",
+                     fontsize=9, loc="left")
         # 2: zoom on the peak (green band), where encoder steps and the true angle separate
         ax = fig.add_subplot(gs[i, 1])
         ax.plot(t[zoom], theta_d[zoom], color="k", lw=1.2, label="θ_d")
@@ -296,11 +296,10 @@ def plot_time(figs: list[SessionFigures], path: Path) -> None:
                 lo, hi = float(steady.min()), float(steady.max())
                 pad = 0.35 * (hi - lo) + 1e-6
                 ax.set_ylim(lo - pad, hi + pad)
-        ax.set_ylabel("e = θ_d − θ encoder (mrad)", fontsize=8)
-        ax.set_xlabel("t (s); grey: steady-state window")
         rad_per_count = 2 * math.pi / float(s.config["can"]["encoder_counts_per_rev"])
-        ax.set_title(f"1 mrad = {100.0 / (2 * amp * 1e3):.3g} % of 2A (A = {amp:g} rad); "
-                     f"1 count = {rad_per_count * 1e3:.3f} mrad", fontsize=8, loc="right")
+        ax.set_ylabel("e = θ_d − θ enc. (mrad)", fontsize=8)
+        ax.set_xlabel(f"t (s); grey: steady state; 1 mrad = {100.0 / (2 * amp * 1e3):.3g} % of 2A (A = {amp:g} rad); "
+                      f"1 count = {rad_per_count * 1e3:.3f} mrad", fontsize=8)
         ax.grid(True, alpha=0.3)
         _few_ticks(ax, 5)
     _save(fig, path)

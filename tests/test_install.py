@@ -94,7 +94,8 @@ def test_wheel_installs_into_a_fresh_venv_and_runs_from_tmp(tmp_path) -> None:
     assert f"config {packaged} (the packaged defaults)" in out
     assert (tmp_path / "exp" / "report.md").is_file() and len(list((tmp_path / "exp" / "sessions").glob("*.mcap"))) == 4
 
-    out = _ok(_run([str(bin_dir / "rig"), "study", "--out", str(tmp_path / "study")], work, timeout=120))
+    out = _ok(_run([str(bin_dir / "rig"), "study", "--no-sweeps", "--out", str(tmp_path / "study")], work,
+                   timeout=120))          # the sweeps too: tests/test_readme.py runs the README's `rig study`
     assert (tmp_path / "study" / "study.md").is_file() and (tmp_path / "study" / "fig3.png").is_file()
 
     out = _ok(_run([str(bin_dir / "sim-device"), "--help"], work))

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -29,10 +30,18 @@ IMPORTS = ("import rig.cli, rig.commands.report, rig.session.report, rig.session
            "import matplotlib.figure, matplotlib.backends.backend_agg")
 
 
-def timed(cmd: list[str], env: dict[str, str] | None = None) -> float:
+CPU: dict[str, list[float]] = {}    # label → CPU seconds (user + sys) of each timed child
+
+
+def timed(cmd: list[str], env: dict[str, str] | None = None, label: str = "") -> float:
+    """Wall seconds of one run; its CPU seconds go to CPU[label] (less sensitive to a loaded machine)."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    CPU.setdefault(label, []).append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    return wall
 
 
 def rig_cmd(tree: Path | None) -> tuple[list[str], dict[str, str] | None]:
@@ -60,9 +69,9 @@ def main() -> int:
     for _ in range(args.repeat):
         for name, tree in trees.items():           # interleaved: a load change hits both alike
             cmd, env = rig_cmd(tree)
-            wall[name].append(timed(cmd + ["report", str(args.session), "-o", str(out / name)], env))
-            startup[name].append(timed(cmd + ["--help"], env))
-        imports.append(timed([sys.executable, "-c", IMPORTS]))
+            wall[name].append(timed(cmd + ["report", str(args.session), "-o", str(out / name)], env, name))
+            startup[name].append(timed(cmd + ["--help"], env, name + " help"))
+        imports.append(timed([sys.executable, "-c", IMPORTS], label="imports"))
     from rig.session.reader import load_session
     from rig.session.report import write_report
     import matplotlib.backends.backend_agg  # noqa: F401  (imports are timed above, not here)
@@ -78,9 +87,11 @@ def main() -> int:
     med = statistics.median
     print(f"session {args.session}: {s.n} ticks ({s.n * s.period:g} s), {args.session.stat().st_size / 1e6:.1f} MB")
     for name in trees:
-        print(f"{name:>8}: `rig report` wall median {med(wall[name]):.3f} s (min {min(wall[name]):.3f}); "
-              f"`rig --help` {med(startup[name]):.3f} s   [{', '.join(f'{x:.2f}' for x in wall[name])}]")
-    print(f"    this: imports (interpreter + rig report's modules + matplotlib) {med(imports):.3f} s, "
+        print(f"{name:>8}: `rig report` wall median {med(wall[name]):.3f} s (min {min(wall[name]):.3f}, "
+              f"CPU median {med(CPU[name]):.3f} s); `rig --help` {med(startup[name]):.3f} s wall, "
+              f"{med(CPU[name + ' help']):.3f} s CPU   [walls {', '.join(f'{x:.2f}' for x in wall[name])}]")
+    print(f"    this: imports (interpreter + rig report's modules + matplotlib) {med(imports):.3f} s wall "
+          f"({med(CPU['imports']):.3f} s CPU), "
           f"load_session {med(loads):.3f} s, write_report (stats + figures + md) {med(renders):.3f} s")
     print(f"load average {os.getloadavg()[0]:.2f} at the end; target: wall <= 1 s on an idle machine")
     shutil.rmtree(out, ignore_errors=True)

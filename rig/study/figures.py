@@ -76,12 +76,13 @@ def fig8_png(path: Path, comparisons: dict[str, SpectrumComparison], reference: 
     ax.plot(first.freqs[m], first.reference_percent[m], color="0.6", lw=1.0, label=reference.upper())
     for name, comp in comparisons.items():
         ax.plot(comp.freqs[m], comp.percent[m], lw=2.0 if name == "foh" else 1.2,
-                label=f"{name.upper()}: {comp.f_hz:g} Hz component {-comp.suppression * 100:+.0f} % vs {reference.upper()}")
+                label=f"{name.upper()}: {-comp.suppression * 100:+.0f} %")
     ax.axvline(first.f_hz, color="grey", lw=0.6, ls=":", zorder=0)
     ax.set_xlim(0, f_max)
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel(f"|E(f)|, % of the {reference.upper()} spectrum's maximum")
     ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False,
+              title=f"{first.f_hz:g} Hz component\nvs {reference.upper()}", title_fontsize=8)
     fig.savefig(path)

@@ -1,4 +1,4 @@
-# `rig experiment configs/table4.yaml`: the paper's Table 4 experiment, one session per scheme,
+# `rig experiment table4` (this packaged file; `rig init DIR` copies it): the paper's Table 4 experiment, one session per scheme,
 # each logged to MCAP, then report.md (table beside the paper's values, Fig. 8 DFT, time plots).
 schemes: [zoh, foh, zoh+filter, foh+filter]   # run one after another, in this order
 duration: 10.0          # s of control per session (steady state: the last whole cycles after settle_time)

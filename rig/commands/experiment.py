@@ -1,4 +1,4 @@
-"""``rig experiment configs/table4.yaml [--iface X]``: all four schemes, logged, then the report."""
+"""``rig experiment table4|FILE.yaml [--iface X]``: all four schemes, logged, then the report."""
 from __future__ import annotations
 
 import argparse

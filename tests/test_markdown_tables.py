@@ -52,11 +52,22 @@ def test_the_check_catches_an_unescaped_pipe() -> None:
     assert check_tables(bad.replace("|H|", "\\|H\\|"), "good") == 1
 
 
-def test_every_table_in_study_md(tmp_path, capsys) -> None:
+def test_every_table_in_study_md(tmp_path, capsys, monkeypatch) -> None:
+    from rig.study import figures
+    titles: dict[str, str] = {}
+    real = figures.fig8_png
+
+    def spy(path, comparisons, reference, title, **kw):
+        titles[path.name] = title
+        return real(path, comparisons, reference, title, **kw)
+    monkeypatch.setattr(figures, "fig8_png", spy)
     d = config_dir_copy(tmp_path, control={"loop": {"duration": 1.5, "settle_time": 1.0}})
     out = tmp_path / "study"
     assert main(["study", "--config", str(d), "--out", str(out), "--sweep-duration", "1.5", "--jobs", "2"]) == 0
     capsys.readouterr()
+    # the two Fig. 8 pictures say what differs between them: where the filter and differentiator sit
+    assert set(titles) == {"fig8.png", "fig8_angle.png"}
+    assert "on the tracking error" in titles["fig8.png"] and "on the angle" in titles["fig8_angle.png"]
     text = (out / "study.md").read_text()
     assert "\\|H\\|" in text and "\\|u\\| max V" in text
     n = check_tables(text, "study.md")

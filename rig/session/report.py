@@ -146,7 +146,7 @@ def suppression(zoh: SessionFigures, foh: SessionFigures) -> tuple[float, float,
 
 DPI = 100
 LOG_FLOOR_PERCENT = 1e-4     # 120 dB below the ZOH maximum: below it is the FFT's rounding, not the rig
-ENVELOPE_BINS = 1500         # a long e(t) is drawn as its min/max per bin: every peak kept, 40× fewer points
+ENVELOPE_BINS = 1500         # a long e(t) is drawn as its min/max per bin: every peak kept (60 s: 3,000 points, not 60,000)
 
 
 def _figure(width: float, height: float):
@@ -174,8 +174,7 @@ def _few_ticks(ax, nbins: int = 4) -> None:
 
 
 def _save(fig, path: Path) -> None:
-    # zlib level 1: a third of the default's encoding time for a few % more bytes
-    fig.savefig(path, metadata={"Software": None}, pil_kwargs={"compress_level": 1})
+    fig.savefig(path, metadata={"Software": None})      # no version stamp: a re-run gives the same bytes
 
 
 def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[np.ndarray, np.ndarray]:
@@ -196,7 +195,8 @@ def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[n
     return np.concatenate((tt, t[m:])), np.concatenate((yy, y[m:]))
 
 
-def plot_dft(pairs: list[Pair], path: Path) -> None:
+def plot_dft(pairs: list[Pair], path: Path):
+    """One row per pair: the band up to 10 f (linear) and the full band (log-log); returns the figure."""
     fig = _figure(10.5, 3.3 * len(pairs) + 0.25)
     _rows_layout(fig, len(pairs), 3.3, top_in=0.55, right_in=1.75)
     for row, pair in enumerate(pairs):
@@ -232,6 +232,7 @@ def plot_dft(pairs: list[Pair], path: Path) -> None:
             ax.set_ylabel(f"|E(f)|, % of max |E| of {zoh.session.scheme.upper()}", fontsize=8)
             ax.grid(True, which="major", alpha=0.3)
     _save(fig, path)
+    return fig
 
 
 def _peak_zoom(t: np.ndarray, theta_d: np.ndarray, tail: slice, half_width: int) -> slice:
@@ -241,7 +242,8 @@ def _peak_zoom(t: np.ndarray, theta_d: np.ndarray, tail: slice, half_width: int)
     return slice(max(tail.start, k - half_width), min(tail.stop, k + half_width + 1))
 
 
-def plot_time(figs: list[SessionFigures], path: Path) -> None:
+def plot_time(figs: list[SessionFigures], path: Path):
+    """One row per session: the last two cycles, a zoom at a peak, e(t) over the run; returns the figure."""
     n = len(figs)
     row_in = 2.6
     fig = _figure(12.0, row_in * n + 0.45)
@@ -303,6 +305,7 @@ def plot_time(figs: list[SessionFigures], path: Path) -> None:
         ax.grid(True, alpha=0.3)
         _few_ticks(ax, 5)
     _save(fig, path)
+    return fig
 
 
 def session_labels(sessions: list[Session]) -> list[str]:

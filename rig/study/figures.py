@@ -22,7 +22,7 @@ def _figure(width: float, height: float):
     return fig
 
 
-def fig3_png(path: Path, period: float, points: list[fig3_mod.HoldPoint], f_ref: float = 2.0) -> None:
+def fig3_png(path: Path, period: float, points: list[fig3_mod.HoldPoint], f_ref: float = 2.0):
     """Magnitude, phase and |phase| of ZOH and FOH against frequency (log axis from 0.5 Hz to
     Nyquist, so the reference frequency is visible), the measured points and the value at f_ref."""
     f, resp = fig3_mod.curves(period)
@@ -63,10 +63,11 @@ def fig3_png(path: Path, period: float, points: list[fig3_mod.HoldPoint], f_ref:
                  "lines: closed form; dots: measured on rig.sensing's holds; rings: the reference frequency",
                  fontsize=10)
     fig.savefig(path)
+    return fig
 
 
 def fig8_png(path: Path, comparisons: dict[str, SpectrumComparison], reference: str, title: str,
-             f_max: float = 20.0) -> None:
+             f_max: float = 20.0):
     """Error spectra normalised to the reference scheme's largest component (percent)."""
     fig = _figure(8.5, 4.2)
     fig.subplots_adjust(left=0.09, right=0.72, top=0.86, bottom=0.12)
@@ -86,3 +87,4 @@ def fig8_png(path: Path, comparisons: dict[str, SpectrumComparison], reference: 
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False,
               title=f"{first.f_hz:g} Hz component\nvs {reference.upper()}", title_fontsize=8)
     fig.savefig(path)
+    return fig

@@ -1,0 +1,73 @@
+"""The figures an engineer reads: every axis labelled (x with its unit), the reference frequency
+marked, log floors where the data is, and long runs drawn as an envelope that keeps every peak."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rig.session.reader import load_session
+from rig.session.report import (LOG_FLOOR_PERCENT, envelope, pair_sessions, plot_dft, plot_time,
+                                session_figures)
+from rig.study import fig3
+from rig.study.figures import fig3_png, fig8_png
+from rig.spectrum import compare_spectra
+from tests.test_session import record_session
+
+UNITS = ("(s)", "(Hz)", "(mrad)", "(rad)", "(%)", "%", "(1 = unity)")
+
+
+def _labelled(fig) -> None:
+    for ax in fig.axes:
+        x, y = ax.get_xlabel(), ax.get_ylabel()
+        assert x and y, f"axis without labels: x={x!r} y={y!r} (title {ax.get_title(loc='left') or ax.get_title()!r})"
+        assert any(u in x for u in ("(s)", "(Hz)", "Hz)")), f"x label without a unit: {x!r}"
+        assert any(u in y for u in UNITS), f"y label without a unit: {y!r}"
+        assert "_" not in y.replace("θ_d", ""), f"a raw underscore in a y label: {y!r}"
+
+
+def test_envelope_keeps_every_bin_extreme() -> None:
+    t = np.arange(60000) * 1e-3
+    y = np.sin(2 * np.pi * 2 * t) + (np.arange(60000) == 31234) * 5.0     # one spike
+    te, ye = envelope(t, y, bins=1500)
+    assert len(ye) == 3000 and ye.max() == y.max() and ye.min() == y.min()
+    assert np.all(np.diff(te) >= 0)
+    short_t, short_y = envelope(t[:3000], y[:3000], bins=1500)
+    assert short_y is not None and len(short_y) == 3000            # short runs drawn as they are
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fig")
+    paths = []
+    for scheme in ("zoh", "foh"):
+        record_session(d / f"{scheme}.mcap", duration=3.0, scheme=scheme)
+        paths.append(d / f"{scheme}.mcap")
+    return [session_figures(load_session(p)) for p in paths]
+
+
+def test_report_figures_are_labelled_with_units(pair, tmp_path) -> None:
+    pairs, unmatched = pair_sessions(pair)
+    assert len(pairs) == 1 and not unmatched
+    fig = plot_dft(pairs, tmp_path / "dft.png")
+    _labelled(fig)
+    log_axes = [ax for ax in fig.axes if ax.get_yscale() == "log"]
+    assert log_axes and all(ax.get_ylim()[0] >= LOG_FLOOR_PERCENT * 0.1 for ax in log_axes)   # no 1e-14 floor
+    fig = plot_time(pair, tmp_path / "time.png")
+    _labelled(fig)
+    assert any("A = 0.1 rad" in ax.get_xlabel() for ax in fig.axes)          # the % base, stated
+    titles = [ax.get_title(loc="left") for ax in fig.axes if ax.get_title(loc="left")]
+    assert titles == [f"{f.name} — {f.session.scheme}, sim clock, embedded, 3 s: steady p-p error "
+                      f"{f.encoder.pp_percent:.4f} % of 2A (encoder)" for f in pair]
+
+
+def test_study_figures_are_labelled_and_mark_the_reference(tmp_path) -> None:
+    T = 1e-3
+    pts = fig3.measured_points(T, (1.0, 2.0, 10.0), 2.0)
+    fig = fig3_png(tmp_path / "fig3.png", T, pts, 2.0)
+    _labelled(fig)
+    assert all(ax.get_xscale() == "log" and ax.get_xlim()[0] <= 1.0 for ax in fig.axes)   # 2 Hz is visible
+    assert any("at 2 Hz" in t.get_text() for ax in fig.axes for t in ax.texts)
+    t = np.arange(2000) * T
+    ref = 1e-3 * np.sin(2 * np.pi * 2 * t) + 1e-4 * np.sin(2 * np.pi * 10 * t)
+    comp = compare_spectra(0.1 * ref, ref, T, 2.0)
+    _labelled(fig8_png(tmp_path / "fig8.png", {"foh": comp}, "zoh", "Fig. 8"))

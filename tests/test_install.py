@@ -70,7 +70,10 @@ def test_wheel_installs_into_a_fresh_venv_and_runs_from_tmp(tmp_path) -> None:
     assert top == {"rig", wheel.name.split("-py")[0] + ".dist-info"}, f"top-level entries in the wheel: {top}"
     for f in ("control.yaml", "rig.yaml", "can.yaml", "sim.yaml", "table4.yaml"):
         assert f"rig/configs/{f}" in names
-    assert "rig/drivers/bus.py" in names and "rig/sim_device/cli.py" in names
+    # every module of the source tree is in the wheel (a new subpackage missing from pyproject's list is not)
+    for folder, package in (("rig", "rig"), ("drivers", "rig/drivers"), ("sim_device", "rig/sim_device")):
+        for py in (src / folder).rglob("*.py"):
+            assert f"{package}/{py.relative_to(src / folder).as_posix()}" in names, f"{py} is not in the wheel"
 
     py = _fresh_venv(tmp_path / "venv")
     _ok(_run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index", "--force-reinstall", str(wheel)],

@@ -71,3 +71,15 @@ def test_study_figures_are_labelled_and_mark_the_reference(tmp_path) -> None:
     ref = 1e-3 * np.sin(2 * np.pi * 2 * t) + 1e-4 * np.sin(2 * np.pi * 10 * t)
     comp = compare_spectra(0.1 * ref, ref, T, 2.0)
     _labelled(fig8_png(tmp_path / "fig8.png", {"foh": comp}, "zoh", "Fig. 8"))
+
+
+@pytest.mark.parametrize("rows", [0, 1, 2, 40])
+def test_time_plot_of_a_session_with_almost_no_ticks(pair, tmp_path, rows) -> None:
+    """A torn or damaged file may hold a handful of tick rows, or none: the report still draws."""
+    import dataclasses
+    s = pair[0].session
+    cut = dataclasses.replace(s, ticks={k: v[:rows] for k, v in s.ticks.items()})
+    f = session_figures(cut)
+    fig = plot_time([f, pair[1]], tmp_path / "time.png")
+    assert (tmp_path / "time.png").stat().st_size > 1000
+    _labelled(fig)

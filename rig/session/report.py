@@ -250,7 +250,20 @@ def plot_time(figs: list[SessionFigures], path: Path):
     _rows_layout(fig, n, row_in, top_in=0.75, gap_in=0.95, right_in=0.85)
     for i, f in enumerate(figs):
         s = f.session
-        t, amp = s.ticks["t"], float(s.trajectory["amplitude"])
+        amp = float(s.trajectory["amplitude"])
+        t = s.ticks["t"]
+        if not np.isfinite(t).all():           # older or damaged files: rows without a time
+            t = np.where(np.isfinite(t), t, s.ticks["k"] * s.period)
+        if s.n < 2:                            # a torn or damaged file with (almost) no tick rows
+            for col, (xl, yl) in enumerate((("t (s)", "θ (mrad)"), ("t (s), zoom at the peak", "θ (mrad)"),
+                                            ("t (s)", "e = θ_d − θ enc. (mrad)"))):
+                ax = fig.add_subplot(gs[i, col])
+                ax.set_xlabel(xl)
+                ax.set_ylabel(yl)
+                if col == 0:
+                    ax.set_title(f"{f.name} — {s.scheme}: {s.n} tick rows in the file, nothing to plot",
+                                 fontsize=9, loc="left")
+            continue
         per_cycle = round(1.0 / (float(s.trajectory["frequency"]) * s.period))
         tail = slice(max(0, s.n - 2 * per_cycle), s.n)
         theta_d, theta_raw, theta_true = (s.ticks[k] * 1e3 for k in ("theta_d", "theta_raw", "theta_true"))
@@ -328,7 +341,7 @@ def _table(figs: list[SessionFigures]) -> list[str]:
     for f in figs:
         s = f.session
         lines.append(
-            f"| {f.name}{'' if s.complete else ' (torn)'} | {s.scheme} | {s.clock} | {s.meta.get('iface', '?')} "
+            f"| {f.name}{'' if s.complete else ' (damaged)' if s.damaged else ' (torn)'} | {s.scheme} | {s.clock} | {s.meta.get('iface', '?')} "
             f"| {s.n} | {f.cycles} | {_fmt(f.encoder.pp_percent if f.encoder else None, '.4f')} "
             f"| {_fmt(f.true.pp_percent if f.true else None, '.4f')} "
             f"| {_fmt(f.encoder.rms if f.encoder else None, '.3e')} | {f.missed_deadlines} | {f.lost_frames} "
@@ -344,7 +357,7 @@ def _session_notes(figs: list[SessionFigures]) -> list[str]:
         t = s.ticks["t"]
         win = (f"t = {t[f.window.start]:.3f}–{t[f.window.stop - 1] + s.period:.3f} s"
                if f.window.stop > f.window.start else "none")
-        state = "complete" if s.complete else f"torn ({s.tear}); read up to byte {s.good_bytes} of {s.file_size}"
+        state = "complete" if s.complete else f"{s.tear} (of {s.file_size} bytes)"
         reason = s.result.get("reason", "?") if s.result else "no result record (the run did not end cleanly)"
         c = s.counters()
         counters = ", ".join(f"{k} {v}" for k, v in c.items() if k in (

@@ -1,13 +1,17 @@
-"""``rig``: the command line. Each sub-command lives in rig/commands/<name>.py.
-
-Only the chosen sub-command's module is imported (``rig report`` need not load scipy or
-python-can, ``rig --help`` loads none), so the command line starts fast.
-"""
+"""``rig``: the command line. Each sub-command lives in rig/commands/<name>.py."""
 from __future__ import annotations
 
-import argparse
-import importlib
-import sys
+# First: SIGINT/SIGTERM while the modules below import give one line and 128 + signal.
+from rig.startup import install_import_handlers
+
+install_import_handlers("rig")
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import sys  # noqa: E402
+
+from rig.drivers.strict_config import ConfigError  # noqa: E402
+from rig.startup import describe, exit_status, install_startup_handlers  # noqa: E402
 
 # sub-command name → module under rig.commands with add_arguments(parser) and main(args) -> int
 COMMANDS = {
@@ -29,57 +33,56 @@ class UserError(Exception):
         self.code = code
 
 
-def _chosen_command(argv: list[str]) -> str | None:
-    """The sub-command named on the command line (the first word; ``rig`` has no valued options)."""
-    word = next((a for a in argv if not a.startswith("-")), None)
-    return word if word in COMMANDS else None
+def _chosen(argv: list[str]) -> str | None:
+    """The sub-command argv names (its first word that is one), so only that module is imported:
+    a bad config is then rejected without importing what the other commands need."""
+    for word in argv:
+        if word in COMMANDS:
+            return word
+        if not word.startswith("-"):
+            return None
+    return None
 
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
-    """The parser; with ``argv``, only the sub-command it names gets its module imported and its
-    options (the others stay bare entries for ``rig --help``), without, all of them."""
-    only = _chosen_command(argv) if argv is not None else None
+    """The parser; with ``argv``, only the sub-command it names gets its options (lazy import)."""
     parser = argparse.ArgumentParser(prog="rig", description="HIL motor-pendulum rig over CAN "
                                      "(ZOH/FOH sensing, 1 kHz feed-forward + state feedback).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    chosen = _chosen(argv) if argv is not None else None
     for name, help_text in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        if argv is None or name == only:
+        if chosen is None or name == chosen:
             module = importlib.import_module(f"rig.commands.{name.replace('-', '_')}")
             module.add_arguments(p)
             p.set_defaults(_main=module.main)
     return parser
 
 
-def _loaded_error(module: str, name: str) -> type[BaseException] | None:
-    """An exception class of a module if that module was imported (else nothing can raise it)."""
-    mod = sys.modules.get(module)
-    return getattr(mod, name, None) if mod is not None else None
-
-
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser(argv).parse_args(argv)
+    install_startup_handlers()
     try:
+        argv = sys.argv[1:] if argv is None else list(argv)
+        args = build_parser(argv).parse_args(argv)
         return int(args._main(args) or 0)
+    except ConfigError as exc:
+        print(f"rig: config error: {exc}", file=sys.stderr)
+        return 2
     except UserError as exc:
         print(f"rig: error: {exc}", file=sys.stderr)
         return exc.code
+    except KeyboardInterrupt as exc:
+        code = exit_status(exc)
+        print(f"rig: {describe(code - 128)}", file=sys.stderr)
+        return code
     except BrokenPipeError:
         return 1
     except Exception as exc:
-        config_error = _loaded_error("rig.drivers.strict_config", "ConfigError")
-        bus_error = _loaded_error("rig.drivers.bus", "BusOpenError")
-        if config_error is not None and isinstance(exc, config_error):
-            print(f"rig: config error: {exc}", file=sys.stderr)
-            return 2
-        if bus_error is not None and isinstance(exc, bus_error):
-            print(f"rig: {exc}", file=sys.stderr)
-            return 1
-        raise
-    except KeyboardInterrupt:
-        print("rig: interrupted", file=sys.stderr)
-        return 130
+        from rig.drivers.bus import BusOpenError   # here: python-can is not imported to reject a config
+        if not isinstance(exc, BusOpenError):
+            raise
+        print(f"rig: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

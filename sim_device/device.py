@@ -40,8 +40,12 @@ class SimConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)   # fault injection (sim_device/faults.py)
 
     def validate(self) -> None:
-        if not self.voltage_limit > 0:
-            raise ValueError("voltage_limit: must be positive")
+        if not 0 < self.voltage_limit <= 1000:
+            raise ValueError("voltage_limit: must be in (0, 1000] V")
+        if not abs(self.initial_angle) <= math.pi:
+            raise ValueError("initial_angle: must be within ±pi rad of the hanging equilibrium")
+        if not abs(self.initial_velocity) <= 100:
+            raise ValueError("initial_velocity: must be within ±100 rad/s")
         if self.master_timeout_ms is not None and not 0 < self.master_timeout_ms <= 10_000:
             raise ValueError("master_timeout_ms: must be in (0, 10000] ms")
 
@@ -123,6 +127,8 @@ class SimDevice:
         self._enc_codec, self._amp_codec, self._truth_codec = layout.encoder_position, \
             layout.amplifier_status, layout.sim_truth
         self._emcy_codec = layout.amplifier_emcy
+        # raw counts per A and per V of the status frame: can.yaml's scales (1 mA/bit, 1 mV/bit by default)
+        self._per_amp, self._per_volt = 1.0 / layout.amplifier_status.scales[1], 1.0 / layout.amplifier_status.scales[2]
         c = layout.codecs
         self._handlers: dict[int, Callable[[can.Message, float], None]] = {
             c["sync"].cob_id: self._on_sync,
@@ -216,8 +222,8 @@ class SimDevice:
             if self.applied != self.voltage_cmd and self.amp_enabled and not self.amp_fault:
                 sw |= SW_VOLTAGE_LIMIT
             current = self.params.current(self.applied, self.omega)
-            self._amp_codec.struct.pack_into(self._amp_msg.data, 0, sw, _sat16(current * 1000.0),
-                                             _sat16(self.applied * 1000.0))
+            self._amp_codec.struct.pack_into(self._amp_msg.data, 0, sw, _sat16(current * self._per_amp),
+                                             _sat16(self.applied * self._per_volt))
             self._send(self._amp_msg)
         self.poll(now)
 

@@ -10,11 +10,11 @@ import can
 
 from rig.drivers.inproc import InProcessWire
 from rig.drivers.protocol import CanLayout
-from rig.drivers.strict_config import ConfigError, load_dataclass, read_yaml
+from rig.drivers.strict_config import load_dataclass, read_yaml
 
 from .device import ClockMode, SimConfig
 from .profiles import DEFAULT_DEVICE_PROFILE, load_device_profile
-from .plant import PendulumParams
+from .plant import PendulumParams, params_from
 
 POLL_S = 0.001   # longest wait for a frame; the device's next timer (watchdog, delayed frame) may cut it
 STAMP_WINDOW_S = 0.05   # a frame's bus timestamp is trusted if it is at most this much before "now"
@@ -25,10 +25,25 @@ def load_sim_config(path: Path | str) -> SimConfig:
 
 
 def load_params(path: Path | str) -> PendulumParams:
-    data = read_yaml(path)
-    if "plant" not in data or not isinstance(data["plant"], dict):
-        raise ConfigError(str(path), "plant", "missing required section")
-    return load_dataclass(PendulumParams, data["plant"], str(path), "plant")
+    return params_from(read_yaml(path), str(path))
+
+
+def wall_offset(tries: int = 50) -> float:
+    """time.time() − perf_counter(), from the tightest of ``tries`` bracketed reads.
+
+    One pair of reads is off by however long the thread was preempted between them (ms on a
+    loaded or emulated machine), and every bus timestamp would then map that much early or late:
+    the master watchdog, timed from the last frame's timestamp, fired 3 ms early in the VM.
+    """
+    best_width, best = float("inf"), 0.0
+    perf, wall = time.perf_counter, time.time
+    for _ in range(tries):
+        a = perf()
+        w = wall()
+        b = perf()
+        if b - a < best_width:
+            best_width, best = b - a, w - 0.5 * (a + b)
+    return best
 
 
 class DeviceRunner:
@@ -42,7 +57,7 @@ class DeviceRunner:
         self.device = load_device_profile(profile).Device(layout, params, cfg, clock, period, bus.send, on_event)
         self.clock = clock
         self._t0 = time.perf_counter()
-        self._wall_offset = time.time() - self._t0     # bus timestamps (time.time() base) → device time
+        self._wall_offset = wall_offset()              # bus timestamps (time.time() base) → device time
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None

@@ -7,13 +7,15 @@ import sys
 import threading
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from ..config import RigConfig
-from ..loop import ControlLoop, RunResult
-from ..realtime import RealtimeSetup
-from ..runner import rig_bus
-from ..session.writer import SessionWriter, default_session_path
-from ..summary import format_summary
+from ..startup import deferred_signals
 from .common import add_run_arguments, cli_overrides, config_source, resolve_config
+
+if TYPE_CHECKING:     # imported where used: a bad config is rejected without loading the loop
+    from ..loop import ControlLoop, RunResult
+    from ..session.writer import SessionWriter
 
 STATUS_PERIOD_S = 0.25
 
@@ -32,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 class StatusLine:
     """Prints the loop's progress from its own thread, so the 1 kHz path does no terminal I/O."""
 
-    def __init__(self, loop: ControlLoop, cfg: RigConfig, stream=sys.stderr, label: str = "") -> None:
+    def __init__(self, loop: "ControlLoop", cfg: RigConfig, stream=sys.stderr, label: str = "") -> None:
         self.loop, self.cfg, self.stream, self.label = loop, cfg, stream, label
         self.tty = stream.isatty()
         self._stop = threading.Event()
@@ -82,7 +84,7 @@ class StopSignals:
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self, loop: ControlLoop) -> None:
+    def __init__(self, loop: "ControlLoop") -> None:
         self.loop = loop
         self.received: list[int] = []
         self._previous: dict[int, object] = {}
@@ -105,8 +107,16 @@ class StopSignals:
             signal.signal(sig, previous)
 
 
-def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "") -> RunResult:
+def rig_bus(cfg: RigConfig, iface: str | None):
+    """rig.runner.rig_bus, imported when a run starts (python-can is not needed to reject a config)."""
+    from ..runner import rig_bus as open_rig_bus
+    return open_rig_bus(cfg, iface)
+
+
+def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "") -> "RunResult":
     """One run; a sink with attach()/set_result() (the session writer) gets the records and the result."""
+    from ..loop import ControlLoop
+    from ..realtime import RealtimeSetup
     lc = cfg.control.loop
     with rig_bus(cfg, iface) as bus:
         loop = ControlLoop(cfg, bus, sink)
@@ -128,10 +138,13 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
 
 
 def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict,
-                 force: bool = True) -> SessionWriter:
-    """``force`` False: an existing file is refused (rig run --out); rig experiment passes True
-    (it decides itself which sessions to run again)."""
+                 force: bool = True) -> "SessionWriter":
+    """The session writer; call it inside ``deferred_signals()`` and bind the result in the same
+    statement, so that a signal cannot leave an open writer nobody closes. ``force`` False: an
+    existing file is refused (rig run --out); rig experiment passes True (it decides itself which
+    sessions to run again)."""
     from ..cli import UserError
+    from ..session.writer import SessionWriter, default_session_path
     if path is not None and not force and path.exists():
         raise UserError(f"{path}: exists; a session is never overwritten silently (--force overwrites it)")
     path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
@@ -141,7 +154,7 @@ def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides
         raise UserError(f"{path}: cannot write session file ({exc.strerror or exc})", code=1) from None
 
 
-def close_session(writer: SessionWriter) -> str:
+def close_session(writer: "SessionWriter") -> str:
     """Finish the file even if Ctrl-C comes again meanwhile; one line for the summary."""
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
@@ -160,15 +173,26 @@ def close_session(writer: SessionWriter) -> str:
 
 
 
+def defaults_line(cfg: RigConfig) -> str:
+    """The values the run took from the dataclass defaults, because no file set them."""
+    return "config defaults used (not set in the files): " + ", ".join(cfg.defaults)
+
+
 def main(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
-    writer = None if args.no_log else open_session(cfg, args.out, args.iface, cli_overrides(args), args.force)
+    from ..summary import format_summary
+    writer = None
     try:
+        if not args.no_log:
+            with deferred_signals():
+                writer = open_session(cfg, args.out, args.iface, cli_overrides(args), args.force)
         result = execute(cfg, args.iface, args.quiet, writer)
     finally:
         session_line = close_session(writer) if writer is not None else None
     print(format_summary(result, cfg))
     print(f"config: {config_source(cfg)}")
+    if cfg.defaults:
+        print(defaults_line(cfg))
     if session_line:
         print(session_line)
     return result.exit_code

@@ -152,7 +152,8 @@ def test_a_configs_folder_in_the_cwd_is_not_picked_up(tmp_path, monkeypatch, cap
     assert main(["run", "--clock", "sim", "--duration", "0.5", "--no-log", "--quiet"]) == 0
     assert f"config: {CONFIG_DIR} (the packaged defaults)" in capsys.readouterr().out
     assert main(["run", "--config", "configs", "--clock", "sim", "--duration", "0.5", "--no-log", "--quiet"]) == 2
-    assert "control.yaml: loop.period" in capsys.readouterr().err
+    err = capsys.readouterr().err          # asked for explicitly, the broken folder is used (and rejected)
+    assert err.startswith("rig: config error: configs/") and err.count("\n") == 1
 
 
 def test_session_metadata_names_the_config_dir(tmp_path, capsys) -> None:

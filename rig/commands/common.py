@@ -13,7 +13,7 @@ from ..sensing import SCHEMES
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=None, metavar="DIR",
                    help="config directory with control.yaml, rig.yaml, can.yaml, sim.yaml "
-                        "(default: the repository's configs/)")
+                        "(default: the packaged defaults; `rig init DIR` copies them for editing)")
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -75,6 +75,14 @@ def cli_settings(args: argparse.Namespace) -> dict[str, object]:
         return parse_assignments(getattr(args, "settings", None) or [])
     except OverrideError as exc:
         raise UserError(f"--set {exc}") from None
+
+
+def config_source(cfg: RigConfig) -> str:
+    """Which config directory a run used, in words (for the summary and the report)."""
+    from rig.configs import CONFIG_DIR
+    if cfg.config_dir.resolve() == CONFIG_DIR:
+        return f"{cfg.config_dir} (the packaged defaults)"
+    return str(cfg.config_dir)
 
 
 def add_stability_argument(p: argparse.ArgumentParser) -> None:

@@ -22,6 +22,7 @@ COMMANDS = {
     "report": "Table 4-style report (table, Fig. 8 DFT, time plots) from session files.",
     "experiment": "Run every sensing scheme in turn (logged), then write the report.",
     "sweep": "Run a sweep file's lockstep runs (grid, random, repeats) locally or on Ray → results.csv.",
+    "init": "Copy the packaged default configs to a folder for editing (then --config DIR).",
 }
 
 

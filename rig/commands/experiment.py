@@ -1,4 +1,4 @@
-"""``rig experiment configs/table4.yaml [--iface X]``: all four schemes, logged, then the report."""
+"""``rig experiment table4|FILE.yaml [--iface X]``: all four schemes, logged, then the report."""
 from __future__ import annotations
 
 import argparse
@@ -12,12 +12,15 @@ from ..loop import EXIT_INTERRUPTED, EXIT_OK
 from ..session.experiment import config_dir, load_experiment, session_path
 from ..stats import error_stats, steady_state_slice
 from ..startup import deferred_signals
-from .common import add_hardware_argument, add_live_arguments, add_stability_argument, check_stable, live_options
+from .common import (add_hardware_argument, add_live_arguments, add_stability_argument, check_stable,
+                     config_source, live_options)
 from .run import close_session, execute, open_session
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("experiment", type=Path, metavar="EXPERIMENT.yaml", help="e.g. configs/table4.yaml")
+    p.add_argument("experiment", type=Path, metavar="EXPERIMENT",
+                   help="an experiment file (e.g. one `rig init DIR` copied: DIR/table4.yaml), or the name of a "
+                        "packaged one: table4")
     p.add_argument("--iface", default=None, metavar="IFACE",
                    help="CAN bus (as rig run --iface); default: the file's iface, else the embedded simulated device")
     p.add_argument("--clock", choices=("auto", "real", "sim"), default=None,
@@ -30,11 +33,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_live_arguments(p)   # each scheme's session is served in turn on the same address
 
 
+def experiment_path(given: Path) -> Path:
+    """The file itself, or for a bare name like ``table4`` (no such file here) the packaged experiment."""
+    from rig.configs import CONFIG_DIR
+    packaged = CONFIG_DIR / f"{given.name}.yaml"
+    if not given.exists() and given.suffix == "" and given.parent == Path(".") and packaged.is_file():
+        return packaged
+    return given
+
+
 def main(args: argparse.Namespace) -> int:
     from ..cli import UserError
     from ..session.reader import load_session
     from ..session.report import write_report
     from .report import print_table
+    args.experiment = experiment_path(args.experiment)
     exp = load_experiment(args.experiment)
     changes = {k: v for k, v in (("clock", args.clock), ("duration", args.duration),
                                  ("output", str(args.out) if args.out else None), ("iface", args.iface))
@@ -46,6 +59,8 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"command line: {exc}") from None
     live = live_options(args)
     base = load_config(config_dir(exp, args.experiment))
+    print(f"experiment {args.experiment}: {len(exp.schemes)} sessions of {exp.duration:g} s, "
+          f"config {config_source(base)}, output {exp.output}", flush=True)
     configs = []
     for scheme in exp.schemes:            # every scheme's loop is checked before the first run starts
         overrides = {"loop": {"clock": exp.resolved_clock(), "duration": exp.duration}, "sensing": {"scheme": scheme}}

@@ -11,7 +11,8 @@ from typing import TYPE_CHECKING
 
 from ..config import RigConfig
 from ..startup import deferred_signals
-from .common import add_live_arguments, add_run_arguments, cli_overrides, cli_settings, live_options, resolve_config
+from .common import (add_live_arguments, add_run_arguments, cli_overrides, cli_settings, config_source,
+                     live_options, resolve_config)
 
 if TYPE_CHECKING:     # imported where used: a bad config is rejected without loading the loop
     from ..loop import ControlLoop, RunResult
@@ -48,9 +49,10 @@ class StatusLine:
         recs = lp.records.columns
         late = recs["lateness"][max(0, k - 250):k]
         late_max = float(late.max() * 1e6) if len(late) and late.max() == late.max() else 0.0
-        err_pct = lp.last_error / self.cfg.control.trajectory.peak_to_peak * 100.0
+        pp = self.cfg.control.trajectory.peak_to_peak
+        err_pct = lp.last_error / pp * 100.0
         return (f"{self.label}{lp.scheme:>10} {k * lp.period:7.2f}/{lp.n_ticks * lp.period:.2f} s  "
-                f"e {err_pct:+6.2f} %  late max {late_max:6.0f} µs  "
+                f"e {lp.last_error * 1e3:+7.3f} mrad ({err_pct:+6.2f} % of 2A = {pp:g} rad)  late max {late_max:6.0f} µs  "
                 f"missed {c.missed_deadlines}  lost {c.missed_samples}")
 
     def _run(self) -> None:
@@ -212,6 +214,7 @@ def main(args: argparse.Namespace) -> int:
     finally:
         session_line = close_session(writer) if writer is not None else None
     print(format_summary(result, cfg))
+    print(f"config: {config_source(cfg)}")
     if cfg.defaults:
         print(defaults_line(cfg))
     if session_line:

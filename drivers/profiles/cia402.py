@@ -1,0 +1,527 @@
+"""``cia402``: a CiA 402 drive and a CiA 406 encoder, brought up over SDO (configs/cia402.yaml).
+
+Bring-up (``configure``) uses canopen's RemoteNode with each device's EDS/DCF (via
+rig.drivers.canopen_setup, no canopen Notifier): NMT reset communication and both boot-ups,
+device types (0x1000), the encoder's scale (0x6001/0x6002/0x6003/0x6000), heartbeat
+producers (0x1017) and the drive's consumer of the master (0x1016) with its abort option
+(0x6007), the mode (0x6060, checked in 0x6061), the PDO maps (written, then read back: the
+rig uses what the devices hold). ``activate`` starts the nodes, then walks the CiA 402 state
+machine (rig.drivers.cia402_state) over SDO to "operation enabled".
+
+Per tick only raw frames in the loop's thread: SYNC (with counter), the master heartbeat
+every ``master_heartbeat_ms``, the encoder's TPDO and the drive's RPDO/TPDO at the offsets
+read back. CiA 406 encoders do not echo the SYNC counter: in lockstep the first position
+after SYNC k answers SYNC k (answers are matched to SYNCs by order); on the real clock an
+answer is on time if its receive timestamp is not before the SYNC was sent and within the
+answer timeout — both times on the host's time.time() clock, the base of python-can's (and
+SocketCAN's kernel) receive timestamps. All 16 statusword bits are defined by CiA 402 (8–15
+are used by real drives), so none marks a status malformed here.
+
+Torque mode (0x6060 = 10): the command V of the control law becomes the target torque
+τ = Ki·(V − Kb·ω̂)/Ra (0x6071, per-mille of the rated torque 0x6076). ω̂ is this component's
+own estimate, the backward difference of the last two samples it read (held over a missing
+sample): the loop passes only V, and a torque drive regulates current, so the back-EMF
+term the law's V contains must be taken out here. Torque actual 0x6077 is reported back as
+the V-equivalent τ·Ra/Ki + Kb·ω̂ for the applied-vs-command check.
+"""
+from __future__ import annotations
+
+import math
+import struct
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
+
+from .. import cia402_state as sm
+from ..bus import bus_error_text, id_filters
+from ..cia402_config import Cia402Config, load_cia402
+from ..cia406 import CODE_SEQUENCE_CCW, PositionScale
+from ..canopen_setup import MappedPdo, eds_pdo_cob_ids, SdoLink, configure_pdo, default_pdo, read, read_back, write
+from ..system import FrameStats, HardwareFault, Sample, SystemInterface, SystemObserver, SystemTiming
+from . import rig_nodes
+
+CONFIG_FILE = "cia402.yaml"
+NMT_START, NMT_STOP, NMT_RESET_COMM = 0x01, 0x02, 0x82
+BOOTUP, STOPPED, OPERATIONAL = 0x00, 0x04, 0x05
+NMT_NAMES = {0x00: "boot-up", 0x04: "stopped", 0x05: "operational", 0x7F: "pre-operational"}
+DRIVE_TYPE, ENCODER_TYPE = 0x0192, 0x0196
+WALK_POLL_S = 0.002
+EMCY_TEXT = {0x8130: "heartbeat/life guard error (master lost)", 0x2310: "over-current", 0x3210: "over-voltage",
+             0x5000: "hardware", 0x0000: "no error"}
+
+
+def load_config(path: Path | str) -> Cia402Config:
+    return load_cia402(path)
+
+
+def _eds_pdo_ids(cfg: Cia402Config) -> dict[str, list[int]]:
+    return eds_pdo_cob_ids(cfg)
+
+
+def rig_filters(cfg: Cia402Config) -> list[dict]:
+    ids = {0x580 + cfg.drive.node, 0x580 + cfg.encoder.node, 0x700 + cfg.drive.node, 0x700 + cfg.encoder.node,
+           0x80 + cfg.drive.node, 0x80 + cfg.encoder.node, cfg.sim_truth_cob_id}
+    return id_filters(sorted(ids | set(_eds_pdo_ids(cfg)["tpdo"])))
+
+
+def bitrate(cfg: Cia402Config) -> int:
+    return cfg.bitrate
+
+
+def counts_per_rev(cfg: Cia402Config) -> int:
+    return cfg.encoder.counts_per_rev
+
+
+def used_ids(cfg: Cia402Config) -> dict[int, str]:
+    ids = {0x000: "nmt", cfg.sync_cob_id: "sync", 0x700 + cfg.master_node: "master_heartbeat",
+           cfg.sim_truth_cob_id: "sim_truth"}
+    for name, node in (("drive", cfg.drive.node), ("encoder", cfg.encoder.node)):
+        ids.update({0x80 + node: f"{name}_emcy", 0x580 + node: f"{name}_sdo_tx", 0x600 + node: f"{name}_sdo_rx",
+                    0x700 + node: f"{name}_heartbeat"})
+    pdo = _eds_pdo_ids(cfg)
+    ids.update({c: "tpdo" for c in pdo["tpdo"]})
+    ids.update({c: "rpdo" for c in pdo["rpdo"]})
+    return ids
+
+
+def _one_line(exc: Exception) -> str:
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+class System(SystemInterface):
+    """The drive and the encoder of cia402.yaml on one bus, with the rig as NMT master and SYNC producer."""
+
+    name = "cia402"
+
+    # bad-frame bookkeeping is the same rule in every profile
+    _tally = rig_nodes.System._tally
+    _malformed = rig_nodes.System._malformed
+    _odd_frame = rig_nodes.System._odd_frame
+    _error_frame = rig_nodes.System._error_frame
+
+    def __init__(self, bus: can.BusABC, timing: SystemTiming, observer: SystemObserver,
+                 stats: FrameStats, cfg: Cia402Config) -> None:
+        super().__init__(bus, timing, observer, stats)
+        self.cfg = cfg
+        d = cfg.drive
+        self.torque = d.operation == "torque"
+        self.command_unit = "V-equivalent" if self.torque else "V"
+        self._sync = can.Message(arbitration_id=cfg.sync_cob_id, is_extended_id=False, data=bytearray(1))
+        self._hb = can.Message(arbitration_id=0x700 + cfg.master_node, is_extended_id=False, data=bytearray(1))
+        self._counter = 0
+        self._hb_every = max(1, round(cfg.master_heartbeat_ms / 1000.0 / timing.period))
+        self._hb_next_wall = math.inf
+        self.node_state = {cfg.drive.node: None, cfg.encoder.node: None}   # the master's NMT view
+        self.bootups: set[int] = set()
+        self.link: SdoLink | None = None
+        self.found: dict[str, Any] = {}
+        self._truth_tick = -1
+        self._status_tick = -1
+        self.status_seen = -1
+        self._emcy_code = {cfg.drive.node: 0, cfg.encoder.node: 0}
+        self._last_angle = math.nan
+        self._prev_angle = math.nan
+        self._omega = [0.0, 0.0, 0.0, 0.0]      # ω̂ used for the command of tick k, at k % 4
+        self._k = 0
+        self._dispatch: dict[int, Any] = {}
+
+    # -- bring-up --
+    def _heartbeat_due(self) -> None:
+        now = time.perf_counter()
+        if now >= self._hb_next_wall:
+            self._hb_next_wall = now + self.cfg.master_heartbeat_ms / 1000.0
+            self._hb.data[0] = OPERATIONAL
+            self.bus.send(self._hb)
+
+    def _setup_frame(self, msg: can.Message) -> None:
+        """During bring-up: boot-ups and heartbeats for the master's NMT view; EMCY noted."""
+        if msg.is_error_frame:
+            self._error_frame(msg)
+            return
+        cob = msg.arbitration_id
+        node = cob - 0x700
+        if node in self.node_state and len(msg.data) == 1:
+            state = msg.data[0] & 0x7F
+            self.node_state[node] = state
+            if state == BOOTUP:
+                self.bootups.add(node)
+        elif cob - 0x80 in self._emcy_code and len(msg.data) == 8:
+            self._on_emcy(cob - 0x80, msg.data, msg.timestamp)
+
+    def _sdo_step(self, what: str, fn, *args):
+        try:
+            return fn(*args)
+        except SdoAbortedError as exc:
+            raise HardwareFault(f"bring-up: {what}: the device refused ({exc})") from None
+        except SdoCommunicationError as exc:
+            raise HardwareFault(f"bring-up: {what}: no SDO answer within sdo_timeout_s {self.cfg.sdo_timeout_s:g} s "
+                                f"× {self.cfg.sdo_retries} tries ({_one_line(exc)})") from None
+
+    def configure(self) -> None:
+        cfg, d, e = self.cfg, self.cfg.drive, self.cfg.encoder
+        self.link = link = SdoLink(self.bus, cfg.sdo_timeout_s, cfg.sdo_retries, self._setup_frame, self._heartbeat_due)
+        self.drive_node = link.add(d.node, str(cfg.eds_path(d.eds)))
+        self.enc_node = link.add(e.node, str(cfg.eds_path(e.eds)))
+        # NMT reset communication; our own recv collects the boot-ups from that moment on, so none
+        # is missed (canopen's wait_for_bootup only sees those after it was called)
+        self.bus.send(can.Message(arbitration_id=0x000, is_extended_id=False, data=bytes((NMT_RESET_COMM, 0))))
+        timeout = self.timing.startup_timeout
+        deadline = time.perf_counter() + timeout
+        names = {d.node: "drive", e.node: "encoder"}
+        while len(self.bootups) < 2:
+            remaining = deadline - time.perf_counter()
+            msg = self.bus.recv(remaining) if remaining > 0 else None
+            if msg is None:
+                missing = ", ".join(f"{names[n]} (node 0x{n:02X})" for n in names if n not in self.bootups)
+                raise HardwareFault(f"no boot-up from {missing} within loop.startup_timeout {timeout:g} s "
+                                    f"of NMT reset communication: is the device on this bus?")
+            link.pump(msg)
+        for n in sorted(self.bootups):
+            self.observer.on_event("boot_up", node=names[n])
+        dn, en = self.drive_node, self.enc_node
+        step = self._sdo_step
+        for node, name, want in ((dn, "drive", DRIVE_TYPE), (en, "encoder", ENCODER_TYPE)):
+            dtype = step(f"{name} device type 0x1000", read, node, 0x1000)
+            if dtype & 0xFFFF != want:
+                raise HardwareFault(f"bring-up: {name} (node 0x{node.id:02X}) device type 0x1000 = 0x{dtype:08X}: "
+                                    f"not a CiA {want & 0xFFF:d} device (low 16 bits 0x{want:04X})")
+            self.found[f"{name}_device_type"] = f"0x{dtype:08X}"
+        # encoder scale
+        cpr = step("encoder 0x6001", read, en, 0x6001)
+        if cpr != e.counts_per_rev:
+            raise HardwareFault(f"bring-up: encoder 0x6001 measuring units per revolution = {cpr}, but "
+                                f"cia402.yaml encoder.counts_per_rev is {e.counts_per_rev}")
+        try:
+            self.scale = PositionScale(step("encoder 0x6002", read, en, 0x6002), step("encoder 0x6003", read, en, 0x6003),
+                                       bool(step("encoder 0x6000", read, en, 0x6000) & CODE_SEQUENCE_CCW))
+        except ValueError as exc:
+            raise HardwareFault(f"bring-up: encoder: {exc}") from None
+        # heartbeats: producers, and the drive's consumer of the master with its reaction
+        step("drive 0x1017", write, dn, 0x1017, 0, d.heartbeat_ms)
+        step("encoder 0x1017", write, en, 0x1017, 0, e.heartbeat_ms)
+        step("drive 0x1016", write, dn, 0x1016, 1, (cfg.master_node << 16) | d.consumer_timeout_ms)
+        step("drive 0x6007", write, dn, 0x6007, 0, d.abort_option)
+        # mode
+        mode = d.torque.mode if self.torque else d.voltage.mode
+        step("drive 0x6060", write, dn, 0x6060, 0, mode)
+        shown = step("drive 0x6061", read, dn, 0x6061)
+        if shown != mode:
+            raise HardwareFault(f"bring-up: drive reports mode {shown} in 0x6061 after 0x6060 = {mode} "
+                                f"({'cyclic synchronous torque' if self.torque else 'voltage mode'} not supported?)")
+        if self.torque:
+            self.rated_mNm = step("drive 0x6076", read, dn, 0x6076)
+            if not self.rated_mNm > 0:
+                raise HardwareFault("bring-up: drive rated torque 0x6076 is 0")
+            ms = d.torque.interpolation_period_ms or max(1, round(self.timing.period * 1000))
+            step("drive 0x60C2", write, dn, 0x60C2, 1, ms)
+            step("drive 0x60C2", write, dn, 0x60C2, 2, -3)
+        self._map_pdos()
+        self._build_fast_path()
+
+    def _map_pdos(self) -> None:
+        d = self.cfg.drive
+        dn, en, step = self.drive_node, self.enc_node, self._sdo_step
+        cmd_entry = 0x60710010 if self.torque else d.voltage.command.mapping_entry()
+        act_entry = 0x60770010 if self.torque else d.voltage.actual.mapping_entry()
+        self._act_obj = (act_entry >> 16, (act_entry >> 8) & 0xFF)
+        self._cmd_obj = (cmd_entry >> 16, (cmd_entry >> 8) & 0xFF)
+        plan = (("encoder TPDO", en, en.tpdo, 0x6004, [0x60040020], 1, 0x1800, 0x1A00),
+                ("drive RPDO", dn, dn.rpdo, 0x6040, [0x60400010, cmd_entry], d.rpdo_transmission, 0x1400, 0x1600),
+                ("drive TPDO", dn, dn.tpdo, 0x6041, [0x60410010, act_entry], 1, 0x1800, 0x1A00))
+        self.pdos: dict[str, MappedPdo] = {}
+        refused_all = {}
+        for what, node, maps, key, entries, trans, cb, mb in plan:
+            try:
+                number = default_pdo(maps, key)
+            except KeyError as exc:
+                raise HardwareFault(f"bring-up: {what}: {exc}") from None
+            refused = step(f"{what} mapping", configure_pdo, node, maps, number, entries, trans, cb, mb)
+            if refused:
+                refused_all[what] = refused
+                self.observer.on_event("pdo_write_refused", pdo=what, writes=refused)
+            self.pdos[what] = step(f"{what} read-back", read_back, node, maps, number)
+        self.found["pdos"] = {k: v.describe() for k, v in self.pdos.items()}
+        if refused_all:
+            self.found["refused_writes"] = refused_all
+
+    def _need(self, what: str, index: int, sub: int = 0) -> tuple[int, str]:
+        pdo = self.pdos[what]
+        where = pdo.find(index, sub)
+        if not pdo.valid:
+            raise HardwareFault(f"bring-up: {what} {pdo.number} (COB-ID 0x{pdo.cob_id:03X}) is not valid on the device")
+        if where is None:
+            raise HardwareFault(f"bring-up: {what} {pdo.number} holds {', '.join(pdo.describe()['entries']) or 'nothing'}"
+                                f" after mapping: it lacks 0x{index:04X}:{sub:02X}")
+        return where
+
+    def _build_fast_path(self) -> None:
+        """Offsets and codecs of the three PDOs, from the read-back maps."""
+        enc, st, rp = self.pdos["encoder TPDO"], self.pdos["drive TPDO"], self.pdos["drive RPDO"]
+        for what, pdo in (("encoder TPDO", enc), ("drive TPDO", st)):
+            if not 1 <= pdo.trans <= 240 or pdo.trans != 1:
+                raise HardwareFault(f"bring-up: {what} transmission type {pdo.trans}: the rig needs one per SYNC (1)")
+        off, code = self._need("encoder TPDO", 0x6004)
+        self._enc_id, self._enc_size = enc.cob_id, enc.size
+        self._enc_unpack = struct.Struct("<" + code).unpack_from
+        self._enc_off = off
+        sw_off, sw_code = self._need("drive TPDO", 0x6041)
+        act_off, act_code = self._need("drive TPDO", *self._act_obj)
+        self._st_id, self._st_size = st.cob_id, st.size
+        self._sw_unpack, self._sw_off = struct.Struct("<" + sw_code).unpack_from, sw_off
+        self._act_unpack, self._act_off = struct.Struct("<" + act_code).unpack_from, act_off
+        cw_off, cw_code = self._need("drive RPDO", 0x6040)
+        cmd_off, cmd_code = self._need("drive RPDO", *self._cmd_obj)
+        self._rpdo = can.Message(arbitration_id=rp.cob_id, is_extended_id=False, data=bytearray(rp.size))
+        self._cw_pack = struct.Struct("<" + cw_code).pack_into
+        self._cmd_pack = struct.Struct("<" + cmd_code).pack_into
+        self._cw_off, self._cmd_off = cw_off, cmd_off
+        self._rpdo_sync = rp.trans <= 240
+        bits = struct.calcsize(cmd_code) * 8
+        self._cmd_lo, self._cmd_hi = ((0, (1 << bits) - 1) if cmd_code.isupper() else
+                                      (-(1 << (bits - 1)), (1 << (bits - 1)) - 1))
+        d = self.cfg.drive
+        if self.torque:
+            m = self.cfg.motor
+            self._act_scale = self.rated_mNm / 1e6 * m.Ra / m.Ki     # ‰ → V-equivalent
+            self._cmd_inv = m.Ki / m.Ra * 1e6 / self.rated_mNm        # V-equivalent → ‰
+            self._kb = m.Kb
+        else:
+            self._act_scale = d.voltage.actual.scale
+            self._cmd_inv = 1.0 / d.voltage.command.scale
+            self._kb = 0.0
+        self._rad_per_count = 2.0 * math.pi / self.cfg.encoder.counts_per_rev
+        self._signed = self.scale.signed_counts
+        self._cw = sm.CONTROLWORD[sm.SHUTDOWN]
+        c = self.cfg
+        self._dispatch = {self._st_id: self._on_status, c.sim_truth_cob_id: self._on_truth}
+        for node in (c.drive.node, c.encoder.node):
+            self._dispatch[0x80 + node] = lambda data, ts, node=node: self._on_emcy(node, data, ts)
+            self._dispatch[0x700 + node] = lambda data, ts, node=node: self._on_heartbeat(node, data)
+        self._truth_struct = struct.Struct("<ff")
+
+    def activate(self) -> None:
+        """NMT start, then the CiA 402 walk over SDO: shutdown → switch on → enable operation."""
+        self._hb_next_wall = 0.0
+        self._heartbeat_due()
+        self.bus.send(can.Message(arbitration_id=0x000, is_extended_id=False, data=bytes((NMT_START, 0))))
+        self.node_state = {n: OPERATIONAL for n in self.node_state}
+        dn, timeout = self.drive_node, self.timing.startup_timeout
+        deadline = time.perf_counter() + timeout
+        last_cw, state, sw = None, "unknown", 0
+        while True:
+            sw = self._sdo_step("drive statusword 0x6041", read, dn, 0x6041)
+            state = sm.decode_state(sw)
+            if state == sm.OPERATION_ENABLED:
+                break
+            if time.perf_counter() > deadline:
+                raise HardwareFault(f"drive did not reach operation enabled within loop.startup_timeout {timeout:g} s: "
+                                    f"it stays in '{state}' (statusword 0x{sw:04X})")
+            if state == sm.FAULT:
+                if not self.cfg.drive.fault_reset:
+                    raise HardwareFault(f"drive is in fault (statusword 0x{sw:04X}, 0x603F error code "
+                                        f"0x{self._sdo_step('0x603F', read, dn, 0x603F):04X}); drive.fault_reset is off")
+                cws = (0x0000, sm.CW_FAULT_RESET)            # a rising edge of bit 7
+            else:
+                cmd = sm.WALK.get(state)
+                cws = () if cmd is None else (sm.CONTROLWORD[cmd],)
+            for cw in cws:
+                self._sdo_step("drive controlword 0x6040", write, dn, 0x6040, 0, cw)
+                last_cw = cw
+            if not cws or last_cw == sm.CONTROLWORD[sm.SHUTDOWN] and state == sm.READY:
+                # nothing to send (or the drive ignores us): let time pass before asking again
+                self._sleep_pumping(WALK_POLL_S)
+            self._heartbeat_due()
+        self.observer.on_event("drive_enabled", statusword=f"0x{sw:04X}")
+        self._cw = sm.CONTROLWORD[sm.ENABLE_OPERATION]
+        self.write(0.0)
+        self.link = None                     # canopen is done: nothing feeds it from here on
+
+    def _sleep_pumping(self, seconds: float) -> None:
+        end = time.perf_counter() + seconds
+        while True:
+            remaining = end - time.perf_counter()
+            if remaining <= 0:
+                return
+            msg = self.bus.recv(remaining)
+            if msg is None:
+                if getattr(getattr(self.bus, "wire", None), "closed", False):
+                    return
+                continue
+            self.link.pump(msg) if self.link is not None else self._leftover(msg)
+
+    def deactivate(self) -> tuple[bool, str]:
+        """RPDO shutdown at 0 command (and a SYNC, so a synchronous RPDO takes effect), NMT stop."""
+        failed = []
+        if hasattr(self, "_rpdo"):
+            self._cw = sm.CONTROLWORD[sm.SHUTDOWN]
+            for what, send in (("shutdown RPDO", lambda: self.write(0.0)),
+                               ("SYNC", lambda: self.bus.send(self._sync) if self._rpdo_sync else None)):
+                try:
+                    send()
+                except (can.CanError, OSError) as exc:
+                    failed.append(f"{what} not sent ({bus_error_text(exc)})")
+        for what, data in (("NMT stop", bytes((NMT_STOP, 0))),):
+            try:
+                self.bus.send(can.Message(arbitration_id=0x000, is_extended_id=False, data=data))
+            except (can.CanError, OSError) as exc:
+                failed.append(f"{what} not sent ({bus_error_text(exc)})")
+        try:
+            self._hb.data[0] = STOPPED
+            self.bus.send(self._hb)
+        except (can.CanError, OSError) as exc:
+            failed.append(f"stopped heartbeat not sent ({bus_error_text(exc)})")
+        if failed:
+            return False, ("FAILED: " + "; ".join(failed) +
+                           " — the drive's heartbeat consumer (0x1016) and abort option 0x6007 must stop it")
+        return True, "drive shut down (controlword 0x0006, 0 command), NMT stop sent"
+
+    # -- per tick --
+    def poll(self) -> None:
+        recv = self.bus.recv
+        msg = recv(0.0)
+        while msg is not None:
+            self._leftover(msg)
+            msg = recv(0.0)
+
+    def read(self, k: int) -> Sample:
+        """SYNC k (and the master heartbeat when due), then the encoder's position TPDO."""
+        self._counter = self._counter % self.cfg.sync_counter_overflow + 1
+        self._sync.data[0] = self._counter
+        self._status_tick = k
+        self._k = k
+        s = self.sample
+        s.tick, s.received, s.valid, s.late = k, False, False, 0
+        timing = self.timing
+        lockstep = timing.lockstep
+        t_sync = time.time()
+        self.bus.send(self._sync)
+        if k % self._hb_every == 0 and k:
+            self._hb.data[0] = OPERATIONAL
+            self.bus.send(self._hb)
+        clock, recv, enc_id, size = time.perf_counter, self.bus.recv, self._enc_id, self._enc_size
+        deadline = clock() + timing.answer_timeout
+        while True:
+            remaining = deadline - clock()
+            if remaining <= 0.0 and not lockstep:
+                break
+            msg = recv(remaining if remaining > 0.0 else 0.0)
+            if msg is None:
+                break
+            if msg.arbitration_id == enc_id and not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame):
+                if len(msg.data) != size:
+                    self._malformed("encoder_position")
+                    continue
+                if not lockstep and msg.timestamp < t_sync:
+                    self.stats.stale_samples += 1      # received before this SYNC went out: an earlier answer
+                    s.late += 1
+                    self._truth_tick = -1
+                    continue
+                counts = self._signed(self._enc_unpack(msg.data, self._enc_off)[0])
+                s.counts, s.angle, s.timestamp = counts, counts * self._rad_per_count, msg.timestamp
+                s.received = s.valid = True
+                self._truth_tick = k
+                break
+            self._handle_other(msg)
+        if s.valid:
+            self._prev_angle, self._last_angle = self._last_angle, s.angle
+        return s
+
+    def write(self, command: float) -> None:
+        data = self._rpdo.data
+        self._cw_pack(data, self._cw_off, self._cw)
+        if self.torque:
+            prev, last = self._prev_angle, self._last_angle
+            omega = (last - prev) / self.timing.period if prev == prev and last == last else 0.0
+            self._omega[self._k & 3] = omega
+            raw = round((command - self._kb * omega) * self._cmd_inv)
+        else:
+            raw = round(command * self._cmd_inv)
+        lo, hi = self._cmd_lo, self._cmd_hi
+        self._cmd_pack(data, self._cmd_off, hi if raw > hi else lo if raw < lo else raw)
+        self.bus.send(self._rpdo)
+
+    def finish(self) -> None:
+        if self.timing.lockstep:
+            clock, recv = time.perf_counter, self.bus.recv
+            deadline = clock() + self.timing.answer_timeout
+            while self.status_seen != self._status_tick:
+                remaining = deadline - clock()
+                msg = recv(remaining) if remaining > 0.0 else None
+                if msg is None:
+                    break
+                self._leftover(msg)
+        self.poll()
+
+    def describe(self) -> dict[str, Any]:
+        return {"profile": self.name, "config": self.cfg.source, "operation": self.cfg.drive.operation,
+                "rpdo_transmission": self.cfg.drive.rpdo_transmission, **self.found}
+
+    # -- frames --
+    def _on_status(self, data: bytes, ts: float) -> None:
+        sw = self._sw_unpack(data, self._sw_off)[0]
+        raw = self._act_unpack(data, self._act_off)[0]
+        d = self.drive
+        state = sm.decode_state(sw)
+        tick = self._status_tick
+        d.tick, d.word, d.state = tick, sw, state
+        d.enabled, d.fault = state == sm.OPERATION_ENABLED, state in (sm.FAULT, sm.FAULT_REACTION)
+        d.limiting = bool(sw & sm.SW_INTERNAL_LIMIT)
+        applied = raw * self._act_scale
+        if self.torque:
+            applied += self._kb * self._omega[(tick - 1) & 3] if tick >= 1 else 0.0
+        d.applied = applied
+        self.status_seen = tick
+        self.observer.on_drive_status(d)
+        if d.fault:
+            code = self._emcy_code[self.cfg.drive.node]
+            last = f"0x{code:04X} {EMCY_TEXT.get(code, 'device-specific')}" if code else "none"
+            self.raise_fault(f"drive reports {state} (statusword 0x{sw:04X}, last EMCY: {last})")
+
+    def _on_emcy(self, node: int, data: bytes, ts: float) -> None:
+        code, reg = struct.unpack_from("<HB", data)
+        self._emcy_code[node] = code
+        name = "drive" if node == self.cfg.drive.node else "encoder"
+        text = EMCY_TEXT.get(code, "device-specific")
+        self.observer.on_event("emcy", node=name, code=code, text=text, register=reg)
+        if code != 0:
+            self.raise_fault(f"{name} EMCY 0x{code:04X}: {text} (error register 0x{reg:02X})")
+
+    def _on_heartbeat(self, node: int, data: bytes) -> None:
+        state = data[0] & 0x7F
+        self.node_state[node] = state
+        if state != OPERATIONAL:
+            name = "drive" if node == self.cfg.drive.node else "encoder"
+            self.raise_fault(f"{name} (node 0x{node:02X}) heartbeat reports NMT state "
+                             f"{NMT_NAMES.get(state, hex(state))}, not operational")
+
+    def _on_truth(self, data: bytes, ts: float) -> None:
+        tick, self._truth_tick = self._truth_tick, -1
+        if tick >= 0:
+            self.observer.on_truth(tick, self._truth_struct.unpack(data)[0])
+
+    def _handle_other(self, msg: can.Message) -> None:
+        handler = self._dispatch.get(msg.arbitration_id)
+        if handler is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self._odd_frame(msg)
+            return
+        cob = msg.arbitration_id
+        want = self._st_size if cob == self._st_id else 8 if cob == self.cfg.sim_truth_cob_id or \
+            cob - 0x80 in self._emcy_code else 1
+        if len(msg.data) != want:
+            self._malformed("drive_status" if cob == self._st_id else f"0x{cob:03X}")
+            return
+        handler(msg.data, msg.timestamp)
+
+    def _leftover(self, msg: can.Message) -> None:
+        if msg.arbitration_id != self._enc_id:
+            self._handle_other(msg)
+        elif msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self._odd_frame(msg)
+        elif len(msg.data) != self._enc_size:
+            self._malformed("encoder_position")
+        else:
+            self.stats.stale_samples += 1
+            self._truth_tick = -1

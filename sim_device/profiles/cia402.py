@@ -1,0 +1,496 @@
+"""A simulated CiA 402 drive and CiA 406 encoder on the motor-pendulum (``--hardware cia402``).
+
+Same physics as the default profile (rig.sim_device.plant, same quantiser, same lockstep
+clock: each SYNC is one period, counted by the SYNC counter). What differs is how the nodes
+speak: an object dictionary per node from its EDS with an SDO server (od_server), PDOs as
+the master mapped them (TPDOs on SYNC by transmission type, RPDOs applied on reception
+(255) or at the next SYNC (1..240)), the CiA 402 state machine of rig.drivers.cia402_state,
+modes via 0x6060/0x6061, a heartbeat producer from 0x1017 and a consumer from 0x1016 with
+the abort connection option 0x6007, all timed on the device clock (simulated time in
+lockstep). In cyclic synchronous torque (10) the drive regulates current, so the back-EMF
+term is gone from the plant: it is driven by the commanded torque itself.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import struct
+from typing import Callable
+
+import can
+
+from rig.drivers import cia402_state as sm
+from rig.drivers.bus import id_filters
+from rig.drivers.canopen_setup import eds_pdo_cob_ids
+from rig.drivers.cia402_config import Cia402Config
+from rig.drivers.cia406 import CODE_SEQUENCE_CCW, PositionScale
+
+from ..device import ClockMode, SimConfig
+from ..od_server import (ABORT_NOT_MAPPABLE, ABORT_PDO_LENGTH, ABORT_RANGE, ABORT_STATE, ObjectDictionary,
+                         SdoServer)
+from ..plant import PendulumParams, make_plant
+
+__all__ = ["Device", "device_filters"]
+
+NMT_START, NMT_STOP, NMT_PREOP, NMT_RESET_NODE, NMT_RESET_COMM = 0x01, 0x02, 0x80, 0x81, 0x82
+BOOTUP, STOPPED, OPERATIONAL, PREOP = 0x00, 0x04, 0x05, 0x7F
+EMCY_HEARTBEAT = 0x8130
+PDO_INVALID = 0x80000000
+TRUTH = struct.Struct("<ff")
+EMCY = struct.Struct("<HB5s")
+
+
+def _sat(x: float, lo: int, hi: int) -> int:
+    n = round(x)
+    return hi if n > hi else lo if n < lo else n
+
+
+def device_filters(cfg: Cia402Config) -> list[dict]:
+    ids = [0x000, cfg.sync_cob_id, 0x600 + cfg.drive.node, 0x600 + cfg.encoder.node, 0x700 + cfg.master_node]
+    return id_filters(sorted(set(ids + eds_pdo_cob_ids(cfg)["rpdo"])))
+
+
+class _Pdo:
+    """One PDO as the node holds it: COB-ID, transmission type, the (entry, struct) it carries."""
+
+    __slots__ = ("cob", "valid", "trans", "entries", "struct", "count", "pending", "msg", "has_position")
+
+    def __init__(self) -> None:
+        self.cob, self.valid, self.trans, self.entries = 0, False, 255, []
+        self.struct = struct.Struct("<")
+        self.count, self.pending, self.msg, self.has_position = 0, None, None, False
+
+
+class _Node:
+    """NMT state, object dictionary, SDO server and PDOs of one simulated node."""
+
+    def __init__(self, name: str, node_id: int, eds, send: Callable[[can.Message], None], device: "Device") -> None:
+        self.name, self.node_id, self._send_msg = name, node_id, send
+        self.od = ObjectDictionary(eds, node_id)
+        self.state = PREOP
+        self.sdo = SdoServer(self.od, node_id, self.send, check=device.check, written=device.written,
+                             live=device.live)
+        self.tpdos: list[_Pdo] = []
+        self.rpdos: list[_Pdo] = []
+        self.next_hb = math.inf
+        self._hb = can.Message(arbitration_id=0x700 + node_id, is_extended_id=False, data=bytearray(1))
+        self.rebuild()
+
+    def send(self, cob: int, data: bytes) -> None:
+        self._send_msg(can.Message(arbitration_id=cob, is_extended_id=False, data=data))
+
+    def heartbeat(self, state: int) -> None:
+        self._hb.data[0] = state
+        self._send_msg(self._hb)
+
+    @property
+    def hb_period(self) -> float:
+        return self.od.get(0x1017) / 1000.0 if self.od.has(0x1017) else 0.0
+
+    def rebuild(self) -> None:
+        """PDO tables from the object dictionary (after a write to a PDO parameter or a reset)."""
+        self.tpdos, self.rpdos = self._pdos(0x1800, 0x1A00), self._pdos(0x1400, 0x1600)
+
+    def _pdos(self, comm: int, mapping: int) -> list[_Pdo]:
+        od, out = self.od, []
+        for n in range(512):
+            if not od.has(comm + n, 1):
+                continue
+            p = _Pdo()
+            cob = od.get(comm + n, 1)
+            p.cob, p.valid = cob & 0x7FF, not cob & PDO_INVALID
+            p.trans = od.get(comm + n, 2) if od.has(comm + n, 2) else 255
+            codes = "<"
+            for sub in range(1, od.get(mapping + n, 0) + 1):
+                entry = od.get(mapping + n, sub)
+                e = od.entries[(entry >> 16, (entry >> 8) & 0xFF)]
+                p.entries.append(e)
+                codes += e.struct.format[1:]
+                p.has_position |= e.index == 0x6004
+            p.struct = struct.Struct(codes)
+            p.msg = can.Message(arbitration_id=p.cob, is_extended_id=False, data=bytearray(p.struct.size))
+            out.append(p)
+        return out
+
+
+class Device:
+    """The drive (node ``drive.node``) and the encoder (``encoder.node``) with the pendulum."""
+
+    def __init__(self, hw: Cia402Config, params: PendulumParams, cfg: SimConfig, clock: ClockMode,
+                 period: float, send: Callable[[can.Message], None],
+                 on_event: Callable[[str, float, dict], None] | None = None) -> None:
+        self.hw, self.cfg, self.clock, self.period, self._send = hw, cfg, clock, period, send
+        self.on_event = on_event
+        self.events: list[tuple[float, str, dict]] = []
+        self.params = params
+        self.behaviour = hw.simulated.behaviour
+        self.plant = make_plant(params, cfg.nonlinear)
+        # a current-regulated (torque) drive: the back-EMF term is gone from eq. 8; the plant is driven
+        # by the torque as V-equivalent u = τ·Ra/Ki (so θ̈ = … + τ/J)
+        self.torque_plant = make_plant(dataclasses.replace(params, Kb=0.0), cfg.nonlinear)
+        self.theta, self.omega = cfg.initial_angle, cfg.initial_velocity
+        self.t = 0.0
+        self.now = 0.0
+        self.applied = 0.0              # voltage (or V-equivalent torque input) the plant sees
+        self.voltage_cmd = 0.0
+        self.torque_raw = 0             # per-mille commanded
+        self.limiting = False
+        self.syncs = 0
+        self._tick = 0
+        self._last_counter: int | None = None
+        self._t_first = 0.0
+        self.state402 = sm.SWITCH_ON_DISABLED
+        self._last_cw = 0
+        self.last_master_hb: float | None = None
+        self.master_lost_at: float | None = None
+        self._round = cfg.quantiser == "round"
+        self.rad_per_count = 2.0 * math.pi / hw.encoder.counts_per_rev
+        self.unknown_frames = 0
+        self.drive = _Node("drive", hw.drive.node, hw.eds_path(hw.drive.eds), self._tx, self)
+        self.encoder = _Node("encoder", hw.encoder.node, hw.eds_path(hw.encoder.eds), self._tx, self)
+        self.nodes = (self.encoder, self.drive)
+        self._sdo_node = self.drive
+        vm = hw.drive.voltage
+        self._cmd_obj, self._act_obj = (vm.command.index, vm.command.subindex), (vm.actual.index, vm.actual.subindex)
+        self._cmd_scale, self._act_scale = vm.command.scale, vm.actual.scale
+        self._act_range = vm.actual.raw_range
+        self._truth = can.Message(arbitration_id=hw.sim_truth_cob_id, is_extended_id=False, data=bytearray(8))
+        self._rebuild_dispatch()
+
+    # -- plumbing --
+    def _tx(self, msg: can.Message) -> None:
+        self._send(msg)
+
+    def _rebuild_dispatch(self) -> None:
+        d: dict[int, Callable[[can.Message, float], None]] = {
+            0x000: self._on_nmt, self.hw.sync_cob_id: self._on_sync,
+            0x600 + self.drive.node_id: lambda m, t: self._on_sdo(self.drive, m, t),
+            0x600 + self.encoder.node_id: lambda m, t: self._on_sdo(self.encoder, m, t),
+        }
+        consumer = self.drive.od.get(0x1016, 1) if self.drive.od.has(0x1016, 1) else 0
+        if consumer & 0xFFFF:
+            d[0x700 + ((consumer >> 16) & 0x7F)] = self._on_master_heartbeat
+        for node in self.nodes:
+            for p in node.rpdos:
+                if p.valid:
+                    d[p.cob] = lambda m, t, p=p, node=node: self._on_rpdo(node, p, m, t)
+        self._handlers = d
+
+    @property
+    def consumer_timeout(self) -> float:
+        v = self.drive.od.get(0x1016, 1) if self.drive.od.has(0x1016, 1) else 0
+        return (v & 0xFFFF) / 1000.0
+
+    # -- physics (the same integration as rig.sim_device.device.SimDevice) --
+    def advance(self, now: float) -> None:
+        dt = now - self.t
+        if dt > 0.0:
+            plant = self.torque_plant if self._torque_mode else self.plant
+            self.theta, self.omega = plant.step(self.theta, self.omega, self.applied, dt)
+            self.t = now
+
+    @property
+    def _torque_mode(self) -> bool:
+        return self.drive.od.get(0x6061) == 10 if self.drive.od.has(0x6061) else False
+
+    def counts(self) -> int:
+        q = self.theta / self.rad_per_count
+        return round(q) if self._round else math.floor(q)
+
+    def _driving(self) -> bool:
+        return self.state402 == sm.OPERATION_ENABLED and self.drive.state == OPERATIONAL and \
+            self.behaviour != "silent"
+
+    def _update_applied(self) -> None:
+        od = self.drive.od
+        self.limiting = False
+        if not self._driving():
+            self.applied = 0.0
+            return
+        if self._torque_mode:
+            raw = self.torque_raw
+            lim = od.get(0x6072)
+            if abs(raw) > lim:
+                raw, self.limiting = (lim if raw > 0 else -lim), True
+            tau = raw * od.get(0x6076) / 1e6            # per-mille of the rated torque (mN·m) → N·m
+            self.applied = tau * self.params.Ra / self.params.Ki
+        else:
+            lim, v = self.cfg.voltage_limit, self.voltage_cmd
+            self.applied = lim if v > lim else -lim if v < -lim else v
+            self.limiting = self.applied != v
+
+    # -- object dictionary hooks --
+    def live(self, index: int, sub: int) -> int | None:
+        if index == 0x6041 and sub == 0:
+            return self.statusword()
+        if index == 0x6004 and sub == 0:
+            return self._position_raw()
+        if (index, sub) == self._act_obj:
+            return self._actual_raw()
+        if index == 0x6077 and sub == 0:
+            return self._torque_actual()
+        return None
+
+    def statusword(self) -> int:
+        sw = sm.STATUS_WORD[self.state402] | sm.SW_REMOTE
+        if self.state402 in (sm.READY, sm.SWITCHED_ON, sm.OPERATION_ENABLED, sm.QUICK_STOP):
+            sw |= sm.SW_VOLTAGE_ENABLED
+        if self.limiting:
+            sw |= sm.SW_INTERNAL_LIMIT
+        return sw
+
+    def _position_raw(self) -> int:
+        od = self.encoder.od
+        scale = PositionScale(od.get(0x6002), od.get(0x6003), bool(od.get(0x6000) & CODE_SEQUENCE_CCW))
+        return scale.raw(self.counts())
+
+    def _actual_raw(self) -> int:
+        lo, hi = self._act_range
+        return 0 if self._torque_mode or not self._driving() else _sat(self.applied / self._act_scale, lo, hi)
+
+    def _torque_actual(self) -> int:
+        if not self._torque_mode or not self._driving():
+            return 0
+        return _sat(self.applied * self.params.Ki / self.params.Ra * 1e6 / self.drive.od.get(0x6076), -32768, 32767)
+
+    def check(self, index: int, sub: int, value: int) -> int | None:
+        """Refuse writes the standard refuses (an SDO abort code), before the value is stored."""
+        node = self._sdo_node
+        od = node.od
+        if 0x1400 <= index < 0x1600 or 0x1800 <= index < 0x1A00:
+            if sub == 1:
+                old = od.get(index, 1)
+                if not old & PDO_INVALID and not value & PDO_INVALID and (old ^ value) & 0x7FF:
+                    return ABORT_STATE      # COB-ID change of a valid PDO
+            return None
+        if 0x1600 <= index < 0x1800 or 0x1A00 <= index < 0x1C00:
+            comm = index - 0x200
+            if not od.get(comm, 1) & PDO_INVALID:
+                return ABORT_STATE          # mapping of a valid PDO
+            if sub == 0:
+                bits = 0
+                for s in range(1, value + 1):
+                    if not od.has(index, s):
+                        return ABORT_RANGE
+                    e = od.get(index, s)
+                    target = od.entries.get((e >> 16, (e >> 8) & 0xFF))
+                    if target is None or not target.mappable or target.bits != e & 0xFF:
+                        return ABORT_NOT_MAPPABLE
+                    bits += e & 0xFF
+                if bits > 64:
+                    return ABORT_PDO_LENGTH
+            elif od.get(index, 0) != 0:
+                return ABORT_STATE          # entries are written with sub 0 = 0 (CiA 301)
+        return None
+
+    def written(self, index: int, sub: int, value: int) -> None:
+        node = self._sdo_node
+        if 0x1400 <= index < 0x1C00:
+            node.rebuild()
+            self._rebuild_dispatch()
+        elif index == 0x1016:
+            self._rebuild_dispatch()
+            self.last_master_hb = None      # armed again by the next master heartbeat
+        elif index == 0x1017:
+            p = node.hb_period
+            node.next_hb = self.now + p if p > 0 else math.inf
+        elif node is self.drive:
+            self._drive_object(index, sub, value)
+
+    def _drive_object(self, index: int, sub: int, value: int) -> None:
+        od = self.drive.od
+        if index == 0x6040:
+            self._controlword(value)
+        elif index == 0x6060:
+            if value in (self.hw.drive.voltage.mode, 10):
+                od.set(0x6061, 0, value)
+        elif (index, sub) == self._cmd_obj:
+            self.voltage_cmd = value * self._cmd_scale
+        elif index == 0x6071:
+            self.torque_raw = value
+        self._update_applied()
+
+    def _controlword(self, cw: int) -> None:
+        if self.behaviour == "refuse_enable":
+            state, _ = self.state402, None
+        else:
+            state, _ = sm.next_state(self.state402, cw, self._last_cw)
+        self._last_cw = cw
+        if state != self.state402:
+            self.state402 = state
+
+    # -- frames --
+    def boot(self, now: float) -> None:
+        self.t = self.now = now
+        for node in self.nodes:
+            node.heartbeat(BOOTUP)
+
+    def handle(self, msg: can.Message, now: float) -> None:
+        handler = self._handlers.get(msg.arbitration_id)
+        if handler is None or msg.is_extended_id:
+            self.unknown_frames += 1
+            return
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        handler(msg, now)
+
+    def _on_sdo(self, node: _Node, msg: can.Message, now: float) -> None:
+        if node.state == STOPPED:
+            return                          # CiA 301: no SDO in stopped
+        if self.clock == "real":
+            self.advance(now)
+        self.now = now if self.clock == "real" else self.now
+        self._sdo_node = node
+        node.sdo.handle(bytes(msg.data))
+
+    def _on_nmt(self, msg: can.Message, now: float) -> None:
+        if len(msg.data) != 2:
+            return
+        if self.clock == "real":
+            self.advance(now)
+            self.now = now
+        command, target = msg.data[0], msg.data[1]
+        for node in self.nodes:
+            if target not in (0, node.node_id):
+                continue
+            if command == NMT_START:
+                node.state = OPERATIONAL
+            elif command == NMT_STOP:
+                node.state = STOPPED
+                if node is self.drive:
+                    self._abort_connection("NMT stop")
+            elif command == NMT_PREOP:
+                node.state = PREOP
+            elif command in (NMT_RESET_NODE, NMT_RESET_COMM):
+                self._reset(node, command == NMT_RESET_NODE)
+        self._rebuild_dispatch()
+        self._update_applied()
+
+    def _reset(self, node: _Node, application: bool) -> None:
+        """Defaults restored (all objects on reset node, 0x1000–0x1FFF on reset communication), boot-up."""
+        for (index, _sub), e in node.od.entries.items():
+            if application or index < 0x2000:
+                e.value = e.default
+        node.rebuild()
+        node.state = PREOP
+        node.next_hb = math.inf
+        if node is self.drive:
+            self.state402, self._last_cw, self.last_master_hb = sm.SWITCH_ON_DISABLED, 0, None
+            self.voltage_cmd, self.torque_raw = 0.0, 0
+        node.heartbeat(BOOTUP)
+
+    def _on_master_heartbeat(self, msg: can.Message, now: float) -> None:
+        if len(msg.data) != 1:
+            return
+        # lockstep: simulated time is the time of the last SYNC; real clock: the frame's time
+        self.last_master_hb = now if self.clock == "real" else self.now
+
+    def _on_rpdo(self, node: _Node, p: _Pdo, msg: can.Message, now: float) -> None:
+        if node.state != OPERATIONAL or len(msg.data) < p.struct.size:
+            return
+        if p.trans <= 240:
+            p.pending = bytes(msg.data)     # synchronous: applied at the next SYNC
+            return
+        if self.clock == "real":
+            self.advance(now)
+        self._apply_rpdo(node, p, msg.data)
+
+    def _apply_rpdo(self, node: _Node, p: _Pdo, data) -> None:
+        self._sdo_node = node
+        for e, v in zip(p.entries, p.struct.unpack_from(data)):
+            e.value = v
+            if node is self.drive:
+                self._drive_object(e.index, e.sub, v)
+
+    def _on_sync(self, msg: can.Message, now: float) -> None:
+        if len(msg.data) > 1:
+            return
+        if self.clock == "sim":
+            if self._last_counter is None:
+                self._t_first = self.t
+            else:
+                step = (msg.data[0] - self._last_counter) % self.hw.sync_counter_overflow if msg.data else 1
+                self._tick += step
+            self._last_counter = msg.data[0] if msg.data else 0
+            now = self._t_first + self._tick * self.period
+        self.now = now
+        self.syncs += 1
+        self.advance(now)
+        for node in self.nodes:
+            for p in node.rpdos:
+                if p.pending is not None:
+                    data, p.pending = p.pending, None
+                    self._apply_rpdo(node, p, data)
+        self._check_consumer(now)
+        for node in self.nodes:
+            if node.state != OPERATIONAL:
+                continue
+            for p in node.tpdos:
+                if not p.valid or not 1 <= p.trans <= 240:
+                    continue
+                p.count += 1
+                if p.count < p.trans:
+                    continue
+                p.count = 0
+                live = self.live
+                values = []
+                for e in p.entries:
+                    v = live(e.index, e.sub)
+                    values.append(e.value if v is None else v)
+                p.struct.pack_into(p.msg.data, 0, *values)
+                self._send(p.msg)
+                if p.has_position and self.cfg.truth_output:
+                    TRUTH.pack_into(self._truth.data, 0, self.theta, self.omega)
+                    self._send(self._truth)
+        self.poll(now)
+
+    # -- timers --
+    def _check_consumer(self, now: float) -> None:
+        T = self.consumer_timeout
+        if T > 0 and self.last_master_hb is not None and now > self.last_master_hb + T:
+            after = now - self.last_master_hb
+            self.last_master_hb = None
+            self.master_lost_at = now
+            self._emcy(EMCY_HEARTBEAT)
+            self._abort_connection("heartbeat consumer", after_master_s=after)
+
+    def _abort_connection(self, why: str, **detail: object) -> None:
+        """0x6007: 1 fault, 2 disable voltage, 3 quick stop (then 0 V)."""
+        if self.clock == "real":
+            self.advance(self.now)
+        option = self.drive.od.get(0x6007) if self.drive.od.has(0x6007) else 1
+        if self.state402 in (sm.OPERATION_ENABLED, sm.SWITCHED_ON, sm.READY, sm.QUICK_STOP):
+            self.state402 = sm.FAULT if option == 1 else sm.QUICK_STOP if option == 3 else sm.SWITCH_ON_DISABLED
+        self._update_applied()
+        if self.state402 == sm.QUICK_STOP:
+            self.applied = 0.0
+        self._event("amp_fault", self.now, code=EMCY_HEARTBEAT, reason=why, option=option, **detail)
+
+    def _emcy(self, code: int) -> None:
+        self.drive.od.set(0x1001, 0, 0x11 if code else 0)
+        self.drive.send(0x80 + self.drive.node_id, EMCY.pack(code, 0x11 if code else 0, bytes(5)))
+
+    def _event(self, kind: str, now: float, **data: object) -> None:
+        self.events.append((now, kind, data))
+        if self.on_event is not None:
+            self.on_event(kind, now, data)
+
+    def poll(self, now: float) -> None:
+        if self.clock == "real":
+            self.now = now
+            self._check_consumer(now)
+        for node in self.nodes:
+            if now >= node.next_hb:
+                p = node.hb_period
+                node.next_hb = now + p if p > 0 else math.inf
+                node.heartbeat(node.state)
+
+    def due_at(self) -> float:
+        t = min(node.next_hb for node in self.nodes)
+        if self.clock == "real" and self.last_master_hb is not None and self.consumer_timeout > 0:
+            t = min(t, self.last_master_hb + self.consumer_timeout + 1e-6)
+        return t
+
+    def next_timer(self, now: float) -> float:
+        t = self.due_at()
+        return t - now if t > now else 0.0

@@ -129,16 +129,14 @@ class MappedPdo:
 
 
 def default_pdo(maps, index: int) -> int:
-    """The PDO number whose EDS default mapping carries ``index`` (else the first one)."""
+    """The PDO number whose EDS default mapping carries ``index``: a valid one first, then any,
+    else the first PDO of its kind."""
     maps.read(from_od=True)
-    first = None
-    for number, m in sorted(maps.map.items()):
-        first = number if first is None else first
-        if any(v.index == index for v in m.map):
-            return number
-    if first is None:
+    items = sorted(maps.map.items())
+    if not items:
         raise KeyError("the EDS declares no PDO of this kind")
-    return first
+    carrying = [(not m.enabled, number) for number, m in items if any(v.index == index for v in m.map)]
+    return min(carrying)[1] if carrying else items[0][0]
 
 
 def configure_pdo(node: canopen.RemoteNode, maps, number: int, entries: list[int], trans: int,

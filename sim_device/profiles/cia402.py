@@ -35,6 +35,7 @@ __all__ = ["Device", "device_filters"]
 NMT_START, NMT_STOP, NMT_PREOP, NMT_RESET_NODE, NMT_RESET_COMM = 0x01, 0x02, 0x80, 0x81, 0x82
 BOOTUP, STOPPED, OPERATIONAL, PREOP = 0x00, 0x04, 0x05, 0x7F
 EMCY_HEARTBEAT = 0x8130
+VOLTAGE_MODE, TORQUE_MODE = -1, 10   # the modes the simulated drive has (-1: its manufacturer voltage mode)
 PDO_INVALID = 0x80000000
 TRUTH = struct.Struct("<ff")
 EMCY = struct.Struct("<HB5s")
@@ -191,7 +192,7 @@ class Device:
 
     @property
     def _torque_mode(self) -> bool:
-        return self.drive.od.get(0x6061) == 10 if self.drive.od.has(0x6061) else False
+        return self.drive.od.get(0x6061) == TORQUE_MODE if self.drive.od.has(0x6061) else False
 
     def counts(self) -> int:
         q = self.theta / self.rad_per_count
@@ -302,7 +303,7 @@ class Device:
         if index == 0x6040:
             self._controlword(value)
         elif index == 0x6060:
-            if value in (self.hw.drive.voltage.mode, 10):
+            if value in (VOLTAGE_MODE, TORQUE_MODE):
                 od.set(0x6061, 0, value)
         elif (index, sub) == self._cmd_obj:
             self.voltage_cmd = value * self._cmd_scale

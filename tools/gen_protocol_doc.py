@@ -63,7 +63,220 @@ def render() -> str:
             out.append(f"| {rng} | `{f.name}` | {f.type} | {scale} | {f.unit} | {f.doc} |")
             offset += size
         out.append("")
-    return "\n".join(out)
+    return "\n".join(out) + "\n" + render_cia402()
+
+
+CIA402_TEXT = """
+# Profile `cia402`: a CiA 402 drive and a CiA 406 encoder (`--hardware cia402`)
+
+Generated from `configs/cia402.yaml` and the EDS files it names ({drive_eds}, {enc_eds}).
+Standard CANopen (CiA 301 communication, CiA 402 drive, CiA 406 encoder): nothing private on
+the wire but the simulator's `sim_truth` frame (0x{truth:03X}, a real rig never sends it). The
+rig is the NMT master and SYNC producer, node 0x{master:02X}; drive node 0x{drive:02X}, encoder
+node 0x{enc:02X}; {bitrate} bit/s. Multi-byte values little-endian, 11-bit identifiers.
+
+## Bring-up (what the rig does, in order)
+
+Over SDO (client 0x600 + node → server 0x580 + node, expedited transfers only: every object
+below fits 4 bytes). Each SDO answer is awaited {sdo_t:g} s, {sdo_n} tries (`sdo_timeout_s`,
+`sdo_retries`). Any abort or missing answer below is a stop with one line (exit 1), except the
+PDO-mapping writes, which a fixed-mapping device may refuse: the rig then reads the maps back
+and uses what the device holds.
+
+1. NMT reset communication (0x000: `82 00`). Each node answers with its boot-up (0x700 + node,
+   one byte `00`), then is pre-operational. The rig collects boot-ups from the moment it sends
+   the reset; both must arrive within `loop.startup_timeout`.
+2. 0x1000 device type: low 16 bits 0x0192 (CiA 402) on the drive, 0x0196 (CiA 406) on the encoder.
+3. Encoder: 0x6001 (measuring units per revolution) must equal `encoder.counts_per_rev`
+   ({cpr}); 0x6002 total measuring range, 0x6003 preset, 0x6000 bit 0 (code sequence) are read.
+4. 0x1017 producer heartbeat: drive {drive_hb} ms, encoder {enc_hb} ms.
+5. Drive 0x1016 sub 1 consumer heartbeat = (master node << 16) | T_ms =
+   0x{consumer:08X} (T = {consumer_ms} ms > 1.5 × the master's {master_hb} ms heartbeat), and
+   0x6007 abort connection option = {abort} (1 fault, 2 disable voltage, 3 quick stop).
+6. 0x6060 modes of operation = {mode} ({mode_name}); 0x6061 must then read the same value.
+   {mode_extra}
+7. PDO maps, each by: COB-ID sub 1 with bit 31 set (PDO invalid), transmission type sub 2,
+   mapping sub 0 = 0, entries sub 1..n, sub 0 = n, COB-ID without bit 31. The PDO used is the
+   one whose EDS default mapping carries the key object (a valid one first), with the EDS's
+   COB-ID; every other PDO of that kind on the node is set invalid. Then every map is read
+   back (comm. sub 1, 2, mapping sub 0..n) and the rig uses what the device holds:
+
+| PDO | key object | entries the rig writes | transmission type |
+|---|---|---|---|
+| encoder TPDO | 0x6004 | 0x6004:00 position value, UNSIGNED32 | 1 (every SYNC) |
+| drive RPDO | 0x6040 | 0x6040:00 controlword UNSIGNED16, {cmd_obj} | {rpdo} ({rpdo_text}) |
+| drive TPDO | 0x6041 | 0x6041:00 statusword UNSIGNED16, {act_obj} | 1 (every SYNC) |
+
+   The read-back must hold these objects byte-aligned (any order, any other entries), the
+   two TPDOs with transmission type 1; else a one-line stop names what the PDO holds.
+   The shipped EDS files give: {shipped_maps}.
+8. NMT start (0x000: `01 00`); the master heartbeat (0x{master_hb_id:03X}, `05`) starts.
+9. The CiA 402 state machine, walked over SDO (write 0x6040, read 0x6041) until the drive
+   reports operation enabled, within `loop.startup_timeout`; otherwise one line naming the
+   state it stays in, exit 1. Then the first RPDO (controlword 0x000F, command 0).
+
+## CiA 402 states and controlword
+
+The state is decoded from the statusword with the standard masks (bits 0–3, 5, 6); bits 4
+(voltage enabled), 7 (warning), 9 (remote), 10 (target reached), 11 (internal limit active)
+and the manufacturer bits 8, 14, 15 are allowed in every state — no statusword bit makes a
+status malformed in this profile.
+
+| state | statusword mask → value | the rig sends |
+|---|---|---|
+{states}
+
+Transitions the drive must honour (the standard's table; anything else leaves the state
+unchanged, so a skipped "shutdown" — 0x000F in switch on disabled — is refused, while 0x000F in
+ready to switch on is the legal combined transition 3+4):
+
+| from | controlword command | to | transition |
+|---|---|---|---|
+{transitions}
+
+Fault reset is the rising edge of controlword bit 7 (0x0000 then 0x0080; transition 15), sent
+at bring-up when `drive.fault_reset` is on. During the run the rig requires operation enabled
+in every drive TPDO (else it stops: "drive left operation enabled"), and stops on fault or
+fault reaction active, naming the last EMCY.
+
+## Per tick (1 kHz)
+
+| frame | COB-ID | from | content |
+|---|---|---|---|
+| SYNC | 0x{sync:03X} | rig | 1 byte counter 1..{overflow} (0x1019 style) |
+| master heartbeat | 0x{master_hb_id:03X} | rig | `05`, every {master_hb} ms (every {hb_ticks} SYNCs at the default 1 ms period) |
+| encoder TPDO | read back (shipped 0x{enc_cob:03X}) | encoder | position 0x6004 sampled at the SYNC |
+| sim_truth | 0x{truth:03X} | simulator only | f32 true angle, f32 velocity, right after the position |
+| drive TPDO | read back (shipped 0x{st_cob:03X}) | drive | statusword, {act_short}, sampled at the SYNC |
+| drive RPDO | read back (shipped 0x{rp_cob:03X}) | rig | controlword 0x000F, command of this tick |
+
+* PDOs flow only in NMT operational; SDO is served in pre-operational and operational, not
+  in stopped. TPDOs are triggered by SYNC only (transmission type 1).
+* The drive TPDO sent at SYNC k reports the command applied since SYNC k: the command of
+  tick k − 1. The rig compares it with that command (`safety.applied_tolerance`,
+  `safety.applied_mismatch_ticks`), skipping statuses with bit 11 (internal limit active).
+* Position: 0x6004 is UNSIGNED32 modulo 0x6002. The rig's signed count is
+  d = (raw − preset) mod range, minus range if d > range/2, negated when 0x6000 bit 0 is 0
+  (counts increasing clockwise); angle = count × 2π / {cpr} rad, positive counter-clockwise,
+  0 at the hanging equilibrium (where the encoder reports the preset). The simulated encoder
+  reports raw = (preset ± floor(θ / resolution)) mod range (floor, like the default profile's
+  quantiser), at power-up θ = `initial_angle`.
+* Command: {cmd_text}
+* Answers are matched to SYNCs without a counter echo. Lockstep (`--clock sim`): the first
+  position after SYNC k answers SYNC k (one answer per SYNC, in order); positions arriving
+  between ticks are stale. Real clock: an answer is on time if its receive timestamp is not
+  before the moment the rig sent SYNC k and it arrives within `loop.encoder_timeout`; both on
+  the host's time.time() clock, the base of python-can's and SocketCAN's receive timestamps.
+* Lockstep semantics (the simulator): SYNC k is simulated time k·T (the first SYNC samples
+  t = 0, later SYNCs advance by the counter's step × T); the command received in tick k is
+  held over [kT, (k+1)T] with RPDO type 255, over [(k+1)T, (k+2)T] with type 1 (applied at
+  the next SYNC: one period more delay). Heartbeats and the 0x1016 consumer run on simulated
+  time in lockstep, on the wall clock otherwise.
+
+## Heartbeat consumer, abort option, lost SYNC
+
+The drive arms its consumer at the first master heartbeat after 0x1016 is written; with no
+master heartbeat for T ({consumer_ms} ms) it sends EMCY 0x8130 (error register 0x11) on
+0x{drive_emcy:03X} and reacts by 0x6007: 1 → fault, 2 → disable voltage (switch on disabled),
+3 → quick stop; the output is 0 V in all three. It stays so until the rig walks it again.
+A killed rig is thus stopped by the drive itself within T. The master's heartbeat period
+must be well below T: a 100 ms heartbeat cannot guard 20 ms. 0x1016 watches heartbeats, not
+SYNC: the rig's heartbeat is sent from its tick, so a rig that stops ticking stops both; a
+lost SYNC with heartbeats still flowing is caught by the rig (no encoder answer:
+`loop.max_missed_in_row`, no drive status: `safety.drive_silent_ticks`). 0x1006 (SYNC cycle
+period) belongs to the SYNC producer, the rig (its `loop.period`); the rig does not write it
+to the nodes. Drives in a cyclic mode take the interpolation period 0x60C2.
+
+## At stop
+
+Drive RPDO with controlword 0x0006 (shutdown) and command 0 (followed by a SYNC when the RPDO
+is synchronous, so it takes effect), NMT stop (`02 00`), the master's heartbeat `04`.
+
+## Objects of the shipped EDS files
+
+{objects}
+"""
+
+
+def render_cia402() -> str:
+    """The cia402 profile's section, from configs/cia402.yaml and its EDS files."""
+    import canopen
+
+    from rig.configs import CONFIG_DIR
+    from rig.drivers import cia402_state as sm
+    from rig.drivers.cia402_config import load_cia402
+
+    cfg = load_cia402(Path(CONFIG_DIR) / "cia402.yaml")
+    d, e = cfg.drive, cfg.encoder
+    torque = d.operation == "torque"
+    vm = d.voltage
+    ods = {"drive": canopen.import_od(str(cfg.eds_path(d.eds)), d.node),
+           "encoder": canopen.import_od(str(cfg.eds_path(e.eds)), e.node)}
+
+    def obj(ref):
+        return f"0x{ref.index:04X}:{ref.subindex:02X} {ref.type} × {ref.scale:g} V"
+
+    def cob(od, comm, key):
+        for n in range(4):
+            if comm + n in od and any((od[comm + 0x200 + n][s].default >> 16) == key
+                                      for s in range(1, od[comm + 0x200 + n][0].default + 1)):
+                return od[comm + n][1].default & 0x7FF
+        return od[comm][1].default & 0x7FF
+    enc_cob, st_cob, rp_cob = cob(ods["encoder"], 0x1800, 0x6004), cob(ods["drive"], 0x1800, 0x6041), \
+        cob(ods["drive"], 0x1400, 0x6040)
+    states = "\n".join(
+        f"| {state} | 0x{mask:02X} → 0x{value:02X} | "
+        f"{'0x%04X (%s)' % (sm.CONTROLWORD[sm.WALK[state]], sm.WALK[state]) if sm.WALK.get(state) else ('fault reset' if state == sm.FAULT else '— (wait)' if state != sm.OPERATION_ENABLED else '0x000F in every RPDO')} |"
+        for mask, value, state in sm.STATUS_DECODE)
+    transitions = "\n".join(f"| {a} | {c} (0x{sm.CONTROLWORD[c]:04X}) | {b} | {n} |"
+                             for (a, c), (b, n) in sm.TRANSITIONS.items())
+    rows = []
+    for name, od in ods.items():
+        rows.append(f"### {name} (node 0x{(d.node if name == 'drive' else e.node):02X})\n")
+        rows.append("| index:sub | name | type | access | default | PDO |\n|---|---|---|---|---|---|")
+        for o in od.values():
+            subs = [o] if isinstance(o, canopen.objectdictionary.ODVariable) else list(o.values())
+            for v in subs:
+                dflt = v.default if not isinstance(v.default, int) else (f"0x{v.default:X}" if v.default > 9 else v.default)
+                rows.append(f"| 0x{v.index:04X}:{v.subindex:02X} | {v.name} | "
+                            f"{_type_name(v.data_type)} | "
+                            f"{v.access_type} | {dflt} | {'yes' if v.pdo_mappable else ''} |")
+        rows.append("")
+    if torque:
+        cmd_text = ("cyclic synchronous torque: target torque 0x6071 (INTEGER16, per-mille of the rated torque "
+                    "0x6076 in mN·m) = Ki·(V − Kb·ω̂)/Ra for the control law's voltage V, ω̂ the rig's backward "
+                    "difference of its last two samples; torque actual 0x6077 is reported back as the "
+                    "V-equivalent τ·Ra/Ki + Kb·ω̂.")
+    else:
+        cmd_text = (f"voltage mode {vm.mode}: {obj(vm.command)} = round(V / {vm.command.scale:g}), saturated to the "
+                    f"type's range; the drive clamps to its rail and sets statusword bit 11 while it does; it reports "
+                    f"{obj(vm.actual)}.")
+    return CIA402_TEXT.format(
+        drive_eds=f"`configs/{d.eds}`", enc_eds=f"`configs/{e.eds}`", truth=cfg.sim_truth_cob_id,
+        master=cfg.master_node, drive=d.node, enc=e.node, bitrate=cfg.bitrate, sdo_t=cfg.sdo_timeout_s,
+        sdo_n=cfg.sdo_retries, cpr=e.counts_per_rev, drive_hb=d.heartbeat_ms, enc_hb=e.heartbeat_ms,
+        consumer=(cfg.master_node << 16) | d.consumer_timeout_ms, consumer_ms=d.consumer_timeout_ms,
+        master_hb=cfg.master_heartbeat_ms, abort=d.abort_option,
+        mode=d.torque.mode if torque else vm.mode,
+        mode_name="cyclic synchronous torque" if torque else "the manufacturer-specific voltage mode",
+        mode_extra=("Cyclic synchronous torque (10) also reads 0x6076 rated torque and writes 0x60C2 interpolation "
+                    "period (sub 1 value, sub 2 index −3: ms) = `drive.torque.interpolation_period_ms` or "
+                    "loop.period." + (" (Shipped: voltage mode.)" if not torque else "")),
+        cmd_obj=("0x6071:00 target torque INTEGER16" if torque else obj(vm.command)),
+        act_obj=("0x6077:00 torque actual INTEGER16" if torque else obj(vm.actual)),
+        act_short=("torque actual" if torque else "voltage actual"),
+        rpdo=d.rpdo_transmission,
+        rpdo_text="asynchronous: applied on reception" if d.rpdo_transmission == 255 else "synchronous: applied at the next SYNC",
+        shipped_maps=(f"encoder TPDO1 0x{enc_cob:03X} (fixed mapping: the writes are refused), drive RPDO1 "
+                      f"0x{rp_cob:03X}, drive TPDO1 0x{st_cob:03X}"),
+        master_hb_id=0x700 + cfg.master_node, states=states, transitions=transitions, sync=cfg.sync_cob_id,
+        overflow=cfg.sync_counter_overflow, hb_ticks=cfg.master_heartbeat_ms, enc_cob=enc_cob, st_cob=st_cob,
+        rp_cob=rp_cob, cmd_text=cmd_text, drive_emcy=0x80 + d.node, objects="\n".join(rows))
+
+
+def _type_name(code: int) -> str:
+    return {0x1: "BOOLEAN", 0x2: "INTEGER8", 0x3: "INTEGER16", 0x4: "INTEGER32", 0x5: "UNSIGNED8",
+            0x6: "UNSIGNED16", 0x7: "UNSIGNED32", 0x9: "VISIBLE_STRING"}.get(code, f"0x{code:04X}")
 
 
 def main() -> int:

@@ -310,7 +310,7 @@ class System(SystemInterface):
         self.node_state = {n: OPERATIONAL for n in self.node_state}
         dn, timeout = self.drive_node, self.timing.startup_timeout
         deadline = time.perf_counter() + timeout
-        last_cw, state, sw = None, "unknown", 0
+        state, sw, previous = "unknown", 0, None
         while True:
             sw = self._sdo_step("drive statusword 0x6041", read, dn, 0x6041)
             state = sm.decode_state(sw)
@@ -327,12 +327,11 @@ class System(SystemInterface):
             else:
                 cmd = sm.WALK.get(state)
                 cws = () if cmd is None else (sm.CONTROLWORD[cmd],)
+            if state == previous:
+                self._sleep_pumping(WALK_POLL_S)     # the drive did not move (yet): ask again shortly
+            previous = state
             for cw in cws:
                 self._sdo_step("drive controlword 0x6040", write, dn, 0x6040, 0, cw)
-                last_cw = cw
-            if not cws or last_cw == sm.CONTROLWORD[sm.SHUTDOWN] and state == sm.READY:
-                # nothing to send (or the drive ignores us): let time pass before asking again
-                self._sleep_pumping(WALK_POLL_S)
             self._heartbeat_due()
         self.observer.on_event("drive_enabled", statusword=f"0x{sw:04X}")
         self._cw = sm.CONTROLWORD[sm.ENABLE_OPERATION]
@@ -345,10 +344,11 @@ class System(SystemInterface):
             remaining = end - time.perf_counter()
             if remaining <= 0:
                 return
+            if getattr(getattr(self.bus, "wire", None), "closed", False):
+                time.sleep(remaining)                # nothing can arrive on a closed wire meanwhile
+                return
             msg = self.bus.recv(remaining)
             if msg is None:
-                if getattr(getattr(self.bus, "wire", None), "closed", False):
-                    return
                 continue
             self.link.pump(msg) if self.link is not None else self._leftover(msg)
 

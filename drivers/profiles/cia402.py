@@ -61,8 +61,10 @@ def _eds_pdo_ids(cfg: Cia402Config) -> dict[str, list[int]]:
     return eds_pdo_cob_ids(cfg)
 
 
-def rig_filters(cfg: Cia402Config) -> list[dict]:
-    ids = {0x580 + cfg.drive.node, 0x580 + cfg.encoder.node, 0x700 + cfg.drive.node, 0x700 + cfg.encoder.node,
+def rig_filters(cfg: Cia402Config, kernel_sync: bool = False) -> list[dict]:
+    """Kernel filters for the frames the rig consumes (with kernel SYNC, the SYNC itself)."""
+    ids = {cfg.sync_cob_id} if kernel_sync else set()
+    ids |= {0x580 + cfg.drive.node, 0x580 + cfg.encoder.node, 0x700 + cfg.drive.node, 0x700 + cfg.encoder.node,
            0x80 + cfg.drive.node, 0x80 + cfg.encoder.node, cfg.sim_truth_cob_id}
     return id_filters(sorted(ids | set(_eds_pdo_ids(cfg)["tpdo"])))
 
@@ -162,6 +164,9 @@ class System(SystemInterface):
 
     def configure(self) -> None:
         cfg, d, e = self.cfg, self.cfg.drive, self.cfg.encoder
+        if self.timing.kernel_sync:
+            raise HardwareFault("loop.sync_source: kernel is not available with the cia402 profile yet "
+                                "(its SYNC is sent by the rig: use sync_source: python)", exit_code=2)
         self.link = link = SdoLink(self.bus, cfg.sdo_timeout_s, cfg.sdo_retries, self._setup_frame, self._heartbeat_due)
         self.drive_node = link.add(d.node, str(cfg.eds_path(d.eds)))
         self.enc_node = link.add(e.node, str(cfg.eds_path(e.eds)))

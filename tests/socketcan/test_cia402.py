@@ -64,7 +64,7 @@ class Cia402Device:
     def _read(self, stream) -> None:
         for line in stream:
             self.lines.append(line.rstrip("\n"))
-            if "serving cia402" in line:
+            if "serving on" in line:
                 self._serving.set()
         self._serving.set()
 

@@ -403,9 +403,12 @@ class System(SystemInterface):
         lockstep = timing.lockstep
         t_sync = time.time()
         self.bus.send(self._sync)
-        if k % self._hb_every == 0 and k:
-            self._hb.data[0] = OPERATIONAL
-            self.bus.send(self._hb)
+        if lockstep:
+            if k % self._hb_every == 0 and k:       # simulated time: every master_heartbeat_ms of ticks
+                self._hb.data[0] = OPERATIONAL
+                self.bus.send(self._hb)
+        else:
+            self._heartbeat_due()                   # wall time: a late tick must not stretch the heartbeat
         clock, recv, enc_id, size = time.perf_counter, self.bus.recv, self._enc_id, self._enc_size
         deadline = clock() + timing.answer_timeout
         while True:

@@ -465,7 +465,8 @@ class Device:
         self._update_applied()
         if self.state402 == sm.QUICK_STOP:
             self.applied = 0.0
-        self._event("amp_fault", self.now, code=EMCY_HEARTBEAT, reason=why, option=option, **detail)
+        if why == "heartbeat consumer":       # the event the sim-device CLI prints: EMCY sent, 0 V
+            self._event("amp_fault", self.now, code=EMCY_HEARTBEAT, reason=why, option=option, **detail)
 
     def _emcy(self, code: int) -> None:
         self.drive.od.set(0x1001, 0, 0x11 if code else 0)

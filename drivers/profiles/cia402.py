@@ -472,7 +472,7 @@ class System(SystemInterface):
         sw = self._sw_unpack(data, self._sw_off)[0]
         raw = self._act_unpack(data, self._act_off)[0]
         d = self.drive
-        state = sm.decode_state(sw)
+        state = sm.OPERATION_ENABLED if sw & 0x6F == 0x27 else sm.decode_state(sw)
         tick = self._status_tick
         d.tick, d.word, d.state = tick, sw, state
         d.enabled, d.fault = state == sm.OPERATION_ENABLED, state in (sm.FAULT, sm.FAULT_REACTION)

@@ -157,6 +157,7 @@ class Device:
         self._act_range = vm.actual.raw_range
         self._truth = can.Message(arbitration_id=hw.sim_truth_cob_id, is_extended_id=False, data=bytearray(8))
         self._rebuild_dispatch()
+        self._refresh()
 
     # -- plumbing --
     def _tx(self, msg: can.Message) -> None:
@@ -169,6 +170,7 @@ class Device:
             0x600 + self.encoder.node_id: lambda m, t: self._on_sdo(self.encoder, m, t),
         }
         consumer = self.drive.od.get(0x1016, 1) if self.drive.od.has(0x1016, 1) else 0
+        self.consumer_timeout = (consumer & 0xFFFF) / 1000.0      # 0x1016 sub 1: T in ms
         if consumer & 0xFFFF:
             d[0x700 + ((consumer >> 16) & 0x7F)] = self._on_master_heartbeat
         for node in self.nodes:
@@ -177,10 +179,6 @@ class Device:
                     d[p.cob] = lambda m, t, p=p, node=node: self._on_rpdo(node, p, m, t)
         self._handlers = d
 
-    @property
-    def consumer_timeout(self) -> float:
-        v = self.drive.od.get(0x1016, 1) if self.drive.od.has(0x1016, 1) else 0
-        return (v & 0xFFFF) / 1000.0
 
     # -- physics (the same integration as rig.sim_device.device.SimDevice) --
     def advance(self, now: float) -> None:
@@ -190,9 +188,11 @@ class Device:
             self.theta, self.omega = plant.step(self.theta, self.omega, self.applied, dt)
             self.t = now
 
-    @property
-    def _torque_mode(self) -> bool:
-        return self.drive.od.get(0x6061) == TORQUE_MODE if self.drive.od.has(0x6061) else False
+    def _refresh(self) -> None:
+        """Cached views of objects the per-SYNC path reads (after a write or a reset)."""
+        od = self.encoder.od
+        self._torque_mode = self.drive.od.has(0x6061) and self.drive.od.get(0x6061) == TORQUE_MODE
+        self._scale = PositionScale(od.get(0x6002), od.get(0x6003), bool(od.get(0x6000) & CODE_SEQUENCE_CCW))
 
     def counts(self) -> int:
         q = self.theta / self.rad_per_count
@@ -241,9 +241,7 @@ class Device:
         return sw
 
     def _position_raw(self) -> int:
-        od = self.encoder.od
-        scale = PositionScale(od.get(0x6002), od.get(0x6003), bool(od.get(0x6000) & CODE_SEQUENCE_CCW))
-        return scale.raw(self.counts())
+        return self._scale.raw(self.counts())
 
     def _actual_raw(self) -> int:
         lo, hi = self._act_range
@@ -297,6 +295,8 @@ class Device:
             node.next_hb = self.now + p if p > 0 else math.inf
         elif node is self.drive:
             self._drive_object(index, sub, value)
+        else:
+            self._refresh()
 
     def _drive_object(self, index: int, sub: int, value: int) -> None:
         od = self.drive.od
@@ -305,6 +305,7 @@ class Device:
         elif index == 0x6060:
             if value in (VOLTAGE_MODE, TORQUE_MODE):
                 od.set(0x6061, 0, value)
+                self._refresh()
         elif (index, sub) == self._cmd_obj:
             self.voltage_cmd = value * self._cmd_scale
         elif index == 0x6071:
@@ -373,6 +374,7 @@ class Device:
             if application or index < 0x2000:
                 e.value = e.default
         node.rebuild()
+        self._refresh()
         node.state = PREOP
         node.next_hb = math.inf
         if node is self.drive:

@@ -30,7 +30,7 @@ from rig.drivers.bus import open_bus
 from rig.summary import format_summary
 from tests.helpers import config_dir_copy
 from tests.socketcan.test_two_process import ForkedRig, _summary_lines
-from tests.test_cia402 import _variant_eds
+from tests.test_cia402_embedded import _variant_eds
 
 pytestmark = pytest.mark.socketcan
 
@@ -135,13 +135,13 @@ def _rig_cli(config: Path, duration: str, *extra: str) -> subprocess.CompletedPr
 
 def test_two_process_lockstep_prints_the_embedded_numbers_and_the_mapping_reads_back(tmp_path, device) -> None:
     config = _config(tmp_path)
-    cfg = load_config(config).with_hardware("cia402").replace(loop={"clock": "sim", "duration": 1.0})
+    cfg = load_config(config).with_hardware("cia402").replace(loop={"clock": "sim", "duration": 3.0})
     embedded = format_summary(runner.run(cfg), cfg)
     dev = device("sim", config)
-    proc = _rig_cli(config, "1")
+    proc = _rig_cli(config, "3")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     print(f"two-process:\n{proc.stdout}\nembedded:\n{embedded}")
-    assert "1000 ticks (1.000 s of 1.000 s)" in proc.stdout and "completed" in proc.stdout
+    assert "3000 ticks (3.000 s of 3.000 s)" in proc.stdout and "completed" in proc.stdout
     two, one = _summary_lines(proc.stdout), _summary_lines(embedded)
     assert len(one) == 4 and "peak-to-peak" in one["tracking error vs encoder"]
     assert two == one
@@ -184,7 +184,9 @@ def test_an_eds_with_another_mapping_works_unchanged(tmp_path, device) -> None:
         probe.preoperational()
         assert probe.upload(ENCODER, 0x1801, 1) == 0x3A5 and probe.upload(ENCODER, 0x1800, 1) & 0x80000000
         assert probe.upload(DRIVE, 0x1401, 1) == 0x333 and probe.upload(DRIVE, 0x1801, 1) == 0x2B7
+        # the drive's TPDO2 map is fixed in this EDS (voltage actual first): kept, and decoded as read back
         assert [probe.upload(DRIVE, 0x1A01, s) for s in range(3)] == [2, 0x20110010, 0x60410010]
+        assert [probe.upload(DRIVE, 0x1601, s) for s in range(3)] == [2, 0x60400010, 0x20100010]
     finally:
         probe.close()
     assert dev.stop() == 0, dev.output
@@ -241,18 +243,20 @@ def test_sigkill_of_the_rig_the_drives_heartbeat_consumer_drops_it_to_zero(tmp_p
     rig = ForkedRig(["run", "--iface", IFACE, "--hardware", "cia402", "--clock", "real", "--duration", "600",
                      "--config", str(config), "--quiet", "--no-log"], tmp_path)
     probe = None
+    last_hb = None
     try:
         while True:                          # the drive reports operation enabled and a non-zero voltage
             m = mon.recv(RUN_TIMEOUT)
             assert m is not None, rig.stdout + rig.stderr
-            if m.arbitration_id == 0x1A0:
+            if m.arbitration_id == 0x701:
+                last_hb = m.timestamp
+            elif m.arbitration_id == 0x1A0:
                 sw, mv = struct.unpack_from("<Hh", m.data)
                 if sm.decode_state(sw) == sm.OPERATION_ENABLED and abs(mv) > 10:
                     break
         rig.proc.kill()                      # SIGKILL: no shutdown RPDO, no NMT stop
         rig.proc.join(RECV_TIMEOUT)
         assert rig.proc.exitcode == -signal.SIGKILL
-        last_hb = None
         while True:
             m = mon.recv(RECV_TIMEOUT + consumer_ms / 1000)
             assert m is not None, "no EMCY from the drive after the rig was killed"

@@ -186,6 +186,9 @@ def _variant_eds(tmp_path: Path) -> Path:
     drv = drv.replace("DefaultValue=$NODEID+0x80000300", "DefaultValue=0x333")
     drv = drv.replace("DefaultValue=$NODEID+0x180", "DefaultValue=$NODEID+0x80000180")
     drv = drv.replace("DefaultValue=$NODEID+0x80000280", "DefaultValue=0x2B7")
+    # the drive's TPDO2 map fixed (read-only), voltage actual before the statusword: the rig's writes are
+    # refused and it decodes what the device holds
+    drv = re.sub(r"(\[1A01sub[0-8]\][^\[]*AccessType=)rw", r"\g<1>ro", drv)
     for mapping in ("1601", "1A01"):
         first = "0x60400010" if mapping == "1601" else "0x20110010"
         second = "0x20100010" if mapping == "1601" else "0x60410010"
@@ -205,6 +208,8 @@ def test_an_eds_with_another_mapping_works_unchanged(tmp_path) -> None:
     assert pdos["encoder TPDO"]["pdo"] == 2 and pdos["encoder TPDO"]["cob_id"] == 0x3A5
     assert pdos["drive RPDO"]["pdo"] == 2 and pdos["drive RPDO"]["cob_id"] == 0x333
     assert pdos["drive TPDO"]["pdo"] == 2 and pdos["drive TPDO"]["cob_id"] == 0x2B7
+    assert pdos["drive TPDO"]["entries"] == ["0x2011:00/16", "0x6041:00/16"]
+    assert pdos["encoder TPDO"]["entries"] == ["0x6004:00/32"]
     base = run(_default())
     for name in PHYSICS:
         assert np.array_equal(base.records[name], result.records[name], equal_nan=True), name

@@ -28,6 +28,7 @@ from .recorder import Recorder
 from .safety import EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, SafetyChecks, StopRun
 from .sink import NullSink, SessionSink, TappedBus
 from .stats import overrun as deadline_overrun
+from .tuning import EVENT_APPLIED, EVENT_REFUSED, TunableLaw, apply as apply_change
 
 __all__ = ["ControlLoop", "RunResult", "Counters", "StopRun", "EXIT_OK", "EXIT_FAULT", "EXIT_INTERRUPTED"]
 
@@ -78,8 +79,10 @@ class _Observer:
 class ControlLoop:
     """Orchestration of one run: lifecycle, pacing, read → update → write, the stop."""
 
-    def __init__(self, cfg: RigConfig, bus: can.BusABC, sink: SessionSink | None = None) -> None:
+    def __init__(self, cfg: RigConfig, bus: can.BusABC, sink: SessionSink | None = None,
+                 tuning: object | None = None) -> None:
         self.cfg = cfg
+        self.tuning = tuning             # rig.tuning.TuningInbox / ScheduledChanges, or None: no online tuning
         c = cfg.control
         self.sink = sink or NullSink()
         # without a sink, skip the tap: one call less per frame on the 1 kHz path
@@ -91,6 +94,8 @@ class ControlLoop:
         self.records = self.recorder.records
         self.events = self.recorder.events
         self.law = ControlLaw(cfg)
+        self._tunable = TunableLaw(cfg.control.controller.gains, cfg.control.controller.feedback,
+                                   cfg.control.trajectory) if tuning is not None else None
         self.scheme = self.law.scheme
         lockstep = c.loop.clock == "sim"
         timing = SystemTiming(period=self.period, lockstep=lockstep,
@@ -99,8 +104,10 @@ class ControlLoop:
                               kernel_sync=c.loop.sync_source == "kernel", n_ticks=self.n_ticks)
         observer = _Observer(self.recorder)
         self.system: SystemInterface = make_system(cfg, bus, timing, observer, self.counters)
-        self.safety = SafetyChecks(cfg, self.counters, self.recorder.v_a, self.system.command_unit)
+        self.safety = SafetyChecks(cfg, self.counters, self.recorder.v_a, self.system.command_unit,
+                                   self.recorder.lateness, self.recorder.latency)
         observer.drive_check = self.safety.drive
+        self.system.check_abort = self._raise_pending
         # kernel SYNC: the system's read waits for the SYNC the kernel sends; no schedule of our own
         self.kernel_sync = timing.kernel_sync
         self.pacer = LockstepPacer(self.period) if lockstep or self.kernel_sync else \
@@ -167,6 +174,7 @@ class ControlLoop:
         model_based = law.observer is not None
         kernel_sync = self.kernel_sync
         clock = time.perf_counter
+        tuning = self.tuning
         pacer.start()
         for k in range(self.n_ticks):
             self.k = rec.k = k
@@ -174,6 +182,8 @@ class ControlLoop:
             if k > safety.status_deadline or system.fault is not None or safety.pending is not None:
                 safety.drive_silent(k)
                 self._raise_pending()
+            if tuning is not None and k >= tuning.next_tick:   # online tuning, in the slack before SYNC
+                self._retune(tuning.poll(k), k * T)
             lateness = pacer.wait(k)
             t_sync = clock()
             sample = system.read(k)           # read: SYNC k and its encoder answer
@@ -229,3 +239,14 @@ class ControlLoop:
                     safety.overrun(k, over)
         system.finish()                       # the last tick's truth/status frames
         self._raise_pending()
+
+    def _retune(self, changes: list, t: float) -> None:
+        """Apply (or log the refusal of) the parameter changes that arrived, at this tick boundary."""
+        law, tl = self.law, self._tunable
+        for ch in changes:
+            if not ch.ok:
+                self.event(EVENT_REFUSED, tick=self.k, name=ch.name, value=ch.value, reason=ch.reason)
+                continue
+            old, new = apply_change(ch, tl, law.sensing, law.velocity_estimator, t)
+            self.event(EVENT_APPLIED, tick=self.k, name=ch.name, old=old, new=new)
+        law.gains, law.trajectory = tl.k, tl.trajectory

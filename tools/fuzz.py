@@ -2,6 +2,7 @@
 """Long fuzz runs of rig's bad-input handling (issue 11); the test suite runs short seeded ones.
 
     python tools/fuzz.py sessions --rounds 2000 --seed 1     # damaged session files
+    python tools/fuzz.py configs --n 1000 --seed 11 --cli 100   # mutated config directories
 
 Each subcommand lives in its own module (tools/fuzz_<name>.py) with ``add_arguments`` and
 ``main``; add one to SUBCOMMANDS to add a fuzzer.
@@ -16,7 +17,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-SUBCOMMANDS = {"sessions": ("fuzz_sessions", "damaged session files against report, replay and can.LogReader")}
+SUBCOMMANDS = {"sessions": ("fuzz_sessions", "damaged session files against report, replay and can.LogReader"),
+               "configs": ("fuzz_configs", "mutated copies of configs/ through load_config and `rig run`")}
 
 
 def main(argv: list[str] | None = None) -> int:

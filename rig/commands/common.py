@@ -4,7 +4,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..config import RigConfig, load_config
+from rig.drivers.strict_config import ConfigError
+
+from ..config import RigConfig, load_config, stability_problem
 from ..sensing import SCHEMES
 
 
@@ -25,12 +27,55 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="real: wall-clock 1 kHz; sim: lockstep, each SYNC advances exactly T (default: control.yaml)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control")
     add_hardware_argument(p)
+    add_stability_argument(p)
 
 
 def add_hardware_argument(p: argparse.ArgumentParser) -> None:
     from rig.drivers.profiles import available
     p.add_argument("--hardware", default=None, metavar="NAME",
                    help=f"device profile: {', '.join(available())} (default: rig.yaml's hardware, rig_nodes)")
+
+
+def add_live_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--live", nargs="?", const="127.0.0.1:8765", default=None, metavar="[HOST:]PORT",
+                   help="serve the run over the Foxglove WebSocket protocol (default 127.0.0.1:8765; "
+                        "no authentication: bind another address only on a network you trust)")
+    p.add_argument("--live-tune", action="store_true",
+                   help="with --live: let clients set the gains, filter cutoffs, reference and feedback "
+                        "switch (checked, applied at a tick boundary, logged); implies --live")
+    p.add_argument("--live-wait", type=float, default=0.0, metavar="S",
+                   help="wait up to S s for a client to subscribe to /live/state before the run starts")
+
+
+def live_options(args: argparse.Namespace):
+    """The LiveOptions the command line asks for, or None (no --live, no --live-tune)."""
+    from ..cli import UserError
+    from ..session.live import LiveOptions, parse_address
+    text = args.live
+    if text is None and not args.live_tune:
+        return None
+    try:
+        host, port = parse_address(text if text is not None else "127.0.0.1:8765")
+    except ValueError as exc:
+        raise UserError(f"command line: {exc}") from None
+    if not (args.live_wait >= 0 and args.live_wait < 1e6):
+        raise UserError("command line: --live-wait: must be a number of seconds >= 0")
+    return LiveOptions(host=host, port=port, tune=args.live_tune, wait=args.live_wait)
+
+
+def add_stability_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--allow-unstable", action="store_true",
+                   help="run even if the model of the sampled closed loop (rig.study.margins) has a pole "
+                        "outside the unit circle (default: refuse, exit 2)")
+
+
+def check_stable(cfg: RigConfig, args: argparse.Namespace) -> None:
+    """Refuse a config whose closed loop the model calls unstable, unless --allow-unstable."""
+    if getattr(args, "allow_unstable", False):
+        return
+    problem = stability_problem(cfg)
+    if problem:
+        raise ConfigError(str(cfg.config_dir / "control.yaml"), *problem)
 
 
 def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
@@ -54,6 +99,8 @@ def resolve_config(args: argparse.Namespace) -> RigConfig:
     cfg = load_config(args.config)
     changes = cli_overrides(args)
     try:
-        return cfg.replace(**changes) if changes else cfg
+        cfg = cfg.replace(**changes) if changes else cfg
     except ValueError as exc:
         raise UserError(f"command line: {exc}") from None
+    check_stable(cfg, args)
+    return cfg

@@ -14,19 +14,19 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rig.configs import CONFIG_DIR
-from typing import Any, Literal
+from typing import Any, Literal, Mapping
 
 from rig.drivers.profiles import DEFAULT_PROFILE, load_profile
 from rig.drivers.protocol import CanLayout, layout_from
-from rig.drivers.strict_config import ConfigError, defaulted_fields, load_dataclass, parse_mapping, read_text
+from rig.drivers.strict_config import ConfigError, defaulted_fields, load_dataclass, read_text
 from rig.sim_device.device import SimConfig
 from rig.sim_device.plant import PendulumParams, params_from
 
 from .model import Trajectory
+from .overrides import CONFIG_FILES, ConfigFiles, attribute
 from .sensing import SCHEMES, SensingConfig, VelocityConfig
 
 DEFAULT_CONFIG_DIR = CONFIG_DIR
-CONFIG_FILES = ("control.yaml", "rig.yaml", "can.yaml", "sim.yaml")
 
 # Bounds that keep a run finite and its arrays allocatable: every tick's record is preallocated
 # (14 columns, 105 B/tick), so a duration is bounded in ticks, not seconds.
@@ -281,18 +281,28 @@ def sim_check(control: ControlFile, sim: SimConfig) -> tuple[str, str] | None:
     return None
 
 
-def load_config(config_dir: Path | str | None = None, *, gains_required: bool = True) -> RigConfig:
+def load_config(config_dir: Path | str | None = None, overrides: Mapping[str, Any] | None = None, *,
+                gains_required: bool = True, files: ConfigFiles | None = None) -> RigConfig:
     """Load the four config files of a directory; every error names its file and field.
 
+    ``overrides`` (dotted path → value, rig.overrides) are applied to the files' YAML mappings
+    before the strict loading, so they are checked exactly like the files. ``files``: the
+    directory already read (a sweep reads it once and ships it to its workers).
     ``gains_required=False`` is for `rig gains` alone, which designs the gains a control.yaml
     without them needs: they load as (0, 0) and are listed in ``defaults``. Nothing runs on them.
     """
-    d = Path(config_dir) if config_dir is not None else DEFAULT_CONFIG_DIR
-    if not d.is_dir():
-        raise ConfigError(str(d), "", "config directory not found")
+    if files is None:
+        files = ConfigFiles.read(config_dir if config_dir is not None else DEFAULT_CONFIG_DIR)
+    try:
+        return _load(files, files.resolved(overrides), gains_required)
+    except ConfigError as exc:
+        raise attribute(exc, overrides, files.mappings) from None
+
+
+def _load(files: ConfigFiles, data: dict[str, dict[str, Any]], gains_required: bool) -> RigConfig:
+    d = files.directory
     control_path = d / "control.yaml"
-    texts = {name: read_text(d / name) for name in CONFIG_FILES}
-    data = {name: parse_mapping(texts[name], str(d / name)) for name in CONFIG_FILES}
+    texts = dict(files.texts)
     controller = data["control.yaml"].get("controller")
     design_only = not gains_required and isinstance(controller, dict) and "gains" not in controller
     if design_only:

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 from ..config import RigConfig
 from ..startup import deferred_signals
-from .common import add_live_arguments, add_run_arguments, cli_overrides, live_options, resolve_config
+from .common import add_live_arguments, add_run_arguments, cli_overrides, cli_settings, live_options, resolve_config
 
 if TYPE_CHECKING:     # imported where used: a bad config is rejected without loading the loop
     from ..loop import ControlLoop, RunResult
@@ -141,12 +141,14 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
 
 
 def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict,
-                 force: bool = True, live: "LiveOptions | None" = None, log: bool = True) -> "SessionWriter":
+                 force: bool = True, live: "LiveOptions | None" = None, log: bool = True,
+                 settings: dict | None = None) -> "SessionWriter":
     """The session writer, logging to ``path`` (default sessions/…) and/or serving ``live``; ``log``
     False: live only (the writer process still runs, but writes no file). Call it inside
     ``deferred_signals()`` and bind the result in the same statement, so that a signal cannot leave
     an open writer nobody closes. ``force`` False: an existing file is refused (rig run --out);
-    rig experiment passes True (it decides itself which sessions to run again)."""
+    rig experiment passes True (it decides itself which sessions to run again). ``settings``: the
+    --set overrides (recorded as the session's ``set``)."""
     from ..cli import UserError
     from ..session.live import LiveError
     from ..session.writer import SessionWriter, default_session_path
@@ -157,7 +159,7 @@ def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides
     else:
         path = None
     try:
-        writer = SessionWriter(path, cfg, iface=iface, overrides=overrides, live=live)
+        writer = SessionWriter(path, cfg, iface=iface, overrides=overrides, live=live, settings=settings)
     except LiveError as exc:
         raise UserError(str(exc), code=2) from None
     except OSError as exc:
@@ -205,7 +207,7 @@ def main(args: argparse.Namespace) -> int:
         if not args.no_log or live is not None:
             with deferred_signals():
                 writer = open_session(cfg, args.out, args.iface, cli_overrides(args), args.force, live=live,
-                                      log=not args.no_log)
+                                      log=not args.no_log, settings=cli_settings(args))
         result = execute(cfg, args.iface, args.quiet, writer)
     finally:
         session_line = close_session(writer) if writer is not None else None

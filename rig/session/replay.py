@@ -70,8 +70,9 @@ def play(frames: Iterable[Frame], bus: can.BusABC, speed: float = 1.0, timeline:
     return n
 
 
-def session_config(session: Session) -> tuple[RigConfig, dict]:
-    """The RigConfig a session ran with, rebuilt from its config attachments and overrides."""
+def session_config(session: Session) -> tuple[RigConfig, dict, dict]:
+    """The RigConfig a session ran with, rebuilt from its config attachments and overrides:
+    (config, command-line flag overrides by section, ``--set`` overrides by dotted path)."""
     with tempfile.TemporaryDirectory(prefix="rig-session-config-") as d:
         for name in CONFIG_FILES:
             if f"configs/{name}" not in session.attachments:
@@ -80,13 +81,14 @@ def session_config(session: Session) -> tuple[RigConfig, dict]:
             name = key.removeprefix("configs/")
             if key.startswith("configs/") and name and "/" not in name and not name.startswith("."):
                 (Path(d) / name).write_bytes(data)
-        cfg = load_config(d)
+        settings = json.loads(session.meta.get("set", "{}"))
+        cfg = load_config(d, overrides=settings or None)
     overrides = json.loads(session.meta.get("overrides", "{}"))
     cfg = cfg.replace(**overrides) if overrides else cfg
     if not _reproduces(session.config, json.loads(S.to_json(cfg.resolved()))):
         raise SessionError(f"{session.path}: its config attachments and overrides do not reproduce the "
                            f"logged resolved config")
-    return cfg, overrides
+    return cfg, overrides, settings
 
 
 def _reproduces(logged: object, now: object) -> bool:
@@ -150,13 +152,14 @@ def rerun(session: Session, out: Path | None = None) -> tuple[Session, Compariso
     if session.frames is None:
         session = load_session(session.path, frames=True)
     try:
-        cfg, overrides = session_config(session)
+        cfg, overrides, settings = session_config(session)
     except (KeyError, TypeError, ValueError) as exc:
         raise SessionError(f"{session.path}: its config does not load ({type(exc).__name__}: {str(exc)[:80]})") \
             from None
     with tempfile.TemporaryDirectory(prefix="rig-rerun-") as d:
         path = out if out is not None else Path(d) / "rerun.mcap"
-        writer = SessionWriter(path, cfg, iface=None, overrides=overrides, argv=["rig", "replay", "--rerun"])
+        writer = SessionWriter(path, cfg, iface=None, overrides=overrides, settings=settings,
+                               argv=["rig", "replay", "--rerun"])
         changes = logged_changes(session.events)       # online tuning: the same changes at the same ticks
         try:
             execute(cfg, None, quiet=True, sink=writer, tuning=ScheduledChanges(changes) if changes else None)

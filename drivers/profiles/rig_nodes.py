@@ -251,6 +251,9 @@ class System(SystemInterface):
                     self.encoder.frames += 1
                     break
             else:
+                if self._sync_task is not None and self._is_sync(msg):
+                    self._pending_sync = msg       # kernel SYNC: the next tick began, this answer is late
+                    break
                 self._handle_other(msg)
         return s
 

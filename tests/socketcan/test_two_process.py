@@ -419,8 +419,9 @@ def test_kernel_error_frames_reach_the_rig_decoded_and_bus_off_stops_it(tmp_path
     cfg = load_config(config)
     dev = sim_device(IFACE, "sim", config)
     mon = open_bus(IFACE, can_filters=_ids(cfg, "sync"))
+    # --no-log: the session writer's own interpreter start-up must not eat the 20 s the first SYNC may take
     rig = ForkedRig(["run", "--iface", IFACE, "--clock", "sim", "--duration", "600", "--config", str(config),
-                     "--quiet"], tmp_path)
+                     "--quiet", "--no-log"], tmp_path)
     try:
         for _ in range(100):
             assert _recv(mon).arbitration_id == cfg.layout.sync.cob_id

@@ -26,6 +26,10 @@ from typing import Any, Callable, Protocol
 
 import can
 
+from .can_errors import decode_message
+
+CAN_ERROR_EVENTS_PER_KIND = 20   # log this many error-frame events per kind, count the rest
+
 
 class HardwareFault(Exception):
     """Something the hardware reported or failed to do that ends the run (one-line reason)."""
@@ -153,3 +157,42 @@ class SystemInterface(ABC):
     def describe(self) -> dict[str, Any]:
         """What the system found and configured at bring-up (for the session record)."""
         return {"profile": self.name}
+
+    # -- bad frames: counted per kind, the first of each kind logged; never fatal but bus-off --
+    def _tally(self, by_kind: dict[str, int], kind: str, event: str) -> None:
+        n = by_kind.get(kind, 0) + 1
+        by_kind[kind] = n
+        if n == 1:
+            self.observer.on_event(event, frame=kind)
+
+    def _malformed(self, name: str) -> None:
+        self.stats.malformed_frames += 1
+        self._tally(self.stats.malformed_by_frame, name, "malformed_frame")
+
+    def _odd_frame(self, msg: can.Message) -> None:
+        cob = msg.arbitration_id
+        if msg.is_error_frame:
+            self._error_frame(msg)
+            return
+        if msg.is_remote_frame:
+            kind = f"remote frame 0x{cob:03X}"
+        elif msg.is_extended_id:
+            kind = f"extended id 0x{cob:08X}"
+        else:
+            kind = f"id 0x{cob:03X}"
+        self.stats.unknown_frames += 1
+        self._tally(self.stats.unknown_by_kind, kind, "unknown_frame")
+
+    def _error_frame(self, msg: can.Message) -> None:
+        """A SocketCAN error frame: counted by kind, the first few of each kind logged; bus-off
+        is a stop, since nothing gets through any more."""
+        ev = decode_message(msg)
+        counts = self.stats.can_errors
+        self.stats.error_frames += 1
+        first = any(counts.get(kind, 0) < CAN_ERROR_EVENTS_PER_KIND for kind in ev.kinds)
+        for kind in ev.kinds:
+            counts[kind] = counts.get(kind, 0) + 1
+        if first:
+            self.observer.on_event("can_error", kinds=list(ev.kinds), text=ev.text, severity=ev.severity)
+        if ev.severity == "fatal":
+            self.raise_fault(f"CAN controller error: {ev.text}")

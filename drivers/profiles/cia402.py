@@ -41,7 +41,6 @@ from ..cia402_config import Cia402Config, load_cia402
 from ..cia406 import CODE_SEQUENCE_CCW, PositionScale
 from ..canopen_setup import MappedPdo, eds_pdo_cob_ids, SdoLink, configure_pdo, default_pdo, read, read_back, write
 from ..system import FrameStats, HardwareFault, Sample, SystemInterface, SystemObserver, SystemTiming
-from . import rig_nodes
 
 CONFIG_FILE = "cia402.yaml"
 NMT_START, NMT_STOP, NMT_RESET_COMM = 0x01, 0x02, 0x82
@@ -97,12 +96,6 @@ class System(SystemInterface):
     """The drive and the encoder of cia402.yaml on one bus, with the rig as NMT master and SYNC producer."""
 
     name = "cia402"
-
-    # bad-frame bookkeeping is the same rule in every profile
-    _tally = rig_nodes.System._tally
-    _malformed = rig_nodes.System._malformed
-    _odd_frame = rig_nodes.System._odd_frame
-    _error_frame = rig_nodes.System._error_frame
 
     def __init__(self, bus: can.BusABC, timing: SystemTiming, observer: SystemObserver,
                  stats: FrameStats, cfg: Cia402Config) -> None:

@@ -17,7 +17,6 @@ import numpy as np
 
 from ..amplifier import AmplifierDriver
 from ..bus import bus_error_text, id_filters
-from ..can_errors import decode_message
 from ..encoder import EncoderDriver
 from ..master import Master
 from ..protocol import (EMCY_NO_ERROR, ENC_FAULT, ENC_INVALID, ENC_READY, NMT_RESET_COMM, NMT_START,
@@ -28,8 +27,7 @@ from ..system import FrameStats, HardwareFault, Sample, SystemInterface, SystemO
 
 CONFIG_FILE = "can.yaml"
 DISABLE_ATTEMPTS, DISABLE_RETRY_S = 3, 0.005   # the amplifier-off command is retried on a bus error
-CAN_ERROR_EVENTS_PER_KIND = 20
-BRING_UP_SLICE_S = 0.05   # a bring-up wait looks at stop requests (signals) this often   # log this many error-frame events per kind, count the rest
+BRING_UP_SLICE_S = 0.05   # a bring-up wait looks at stop requests (signals) this often
 # statusword bits this layout defines (docs/protocol.md); any other bit set marks the frame malformed
 SW_DEFINED = SW_READY | SW_OPERATION_ENABLED | SW_FAULT | SW_WARNING | SW_VOLTAGE_LIMIT
 ENC_RESERVED = 0xFF & ~(ENC_READY | ENC_FAULT | ENC_INVALID)
@@ -369,45 +367,6 @@ class System(SystemInterface):
         elif self._position(msg) is not None:
             self.stats.stale_samples += 1
             self._truth_tick = -1
-
-    # -- bad frames: counted per kind, the first of each kind logged; never fatal but bus-off --
-    def _tally(self, by_kind: dict[str, int], kind: str, event: str) -> None:
-        n = by_kind.get(kind, 0) + 1
-        by_kind[kind] = n
-        if n == 1:
-            self.observer.on_event(event, frame=kind)
-
-    def _malformed(self, name: str) -> None:
-        self.stats.malformed_frames += 1
-        self._tally(self.stats.malformed_by_frame, name, "malformed_frame")
-
-    def _odd_frame(self, msg: can.Message) -> None:
-        cob = msg.arbitration_id
-        if msg.is_error_frame:
-            self._error_frame(msg)
-            return
-        if msg.is_remote_frame:
-            kind = f"remote frame 0x{cob:03X}"
-        elif msg.is_extended_id:
-            kind = f"extended id 0x{cob:08X}"
-        else:
-            kind = f"id 0x{cob:03X}"
-        self.stats.unknown_frames += 1
-        self._tally(self.stats.unknown_by_kind, kind, "unknown_frame")
-
-    def _error_frame(self, msg: can.Message) -> None:
-        """A SocketCAN error frame: counted by kind, the first few of each kind logged; bus-off
-        is a stop, since nothing gets through any more."""
-        ev = decode_message(msg)
-        counts = self.stats.can_errors
-        self.stats.error_frames += 1
-        first = any(counts.get(kind, 0) < CAN_ERROR_EVENTS_PER_KIND for kind in ev.kinds)
-        for kind in ev.kinds:
-            counts[kind] = counts.get(kind, 0) + 1
-        if first:
-            self.observer.on_event("can_error", kinds=list(ev.kinds), text=ev.text, severity=ev.severity)
-        if ev.severity == "fatal":
-            self.raise_fault(f"CAN controller error: {ev.text}")
 
 
 def _state_name(sw: int) -> str:

@@ -305,8 +305,12 @@ def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, sim_device) ->
         # wait until the amplifier reports it drives a non-zero voltage
         status = AmplifierDriver(lay, mon)
         last_sync = None
+        first = True
         while True:
-            m = _recv(mon)
+            # the first frame waits out the forked rig's start-up (its imports run in the child,
+            # slow in the emulated guest): the same bound as a fresh sim-device's start
+            m = _recv(mon, START_TIMEOUT if first else RECV_TIMEOUT)
+            first = False
             if m.arbitration_id == lay.sync.cob_id:
                 last_sync = m.timestamp
             elif m.arbitration_id == lay.amplifier_status.cob_id:
@@ -423,8 +427,8 @@ def test_kernel_error_frames_reach_the_rig_decoded_and_bus_off_stops_it(tmp_path
     rig = ForkedRig(["run", "--iface", IFACE, "--clock", "sim", "--duration", "600", "--config", str(config),
                      "--quiet", "--no-log"], tmp_path)
     try:
-        for _ in range(100):
-            assert _recv(mon).arbitration_id == cfg.layout.sync.cob_id
+        for i in range(100):       # the first SYNC waits out the forked rig's start-up (see above)
+            assert _recv(mon, START_TIMEOUT if i == 0 else RECV_TIMEOUT).arbitration_id == cfg.layout.sync.cob_id
         for cls, d1 in ((0x004, 0x10), (0x004 | 0x200, 0x20), (0x040, 0x00)):   # RX passive, TX passive, bus-off
             data = bytes([0, d1, 0, 0, 0, 0, 130, 7])
             mon.send(can.Message(arbitration_id=cls, is_extended_id=False, is_error_frame=True, data=data))

@@ -382,8 +382,9 @@ def test_link_down_mid_run_is_a_clean_stop(tmp_path, sim_device, private_vcan) -
         argv += ["--out", str(session)]
     rig = ForkedRig(argv, tmp_path)
     try:
-        for _ in range(200):                       # the run is under way: 200 SYNCs seen
-            assert _recv(mon).arbitration_id == cfg.layout.sync.cob_id
+        for i in range(200):                       # the run is under way: 200 SYNCs seen
+            # the first waits out the forked rig's start-up, session writer included (see above)
+            assert _recv(mon, START_TIMEOUT if i == 0 else RECV_TIMEOUT).arbitration_id == cfg.layout.sync.cob_id
         subprocess.run(["ip", "link", "set", private_vcan, "down"], check=True)
         code = rig.wait()
     finally:

@@ -7,6 +7,7 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -296,3 +297,107 @@ def test_a_point_the_model_calls_unstable_is_a_refused_row(tmp_path, capsys) -> 
     rows = _rows(tmp_path / "o" / "results.csv")
     assert [r["exit_code"] for r in rows] == ["0", "0", "2", "0"]
     assert "unstable" in rows[2]["reason"] and rows[2]["sensing.filter_cutoff_hz"] == "25"
+
+
+def test_a_job_carries_the_profile_files_to_a_node_without_the_directory(tmp_path) -> None:
+    """A Ray node of another machine has no copy of --config DIR: the cia402 profile's own files
+    (cia402.yaml, the EDS files) travel in ConfigFiles and are put in a temporary directory there."""
+    import pickle
+    import shutil
+    from rig.sweep.metrics import run_metrics
+    from rig.sweep.worker import run_batch
+    d = tmp_path / "cfg"
+    shutil.copytree(DEFAULT_CONFIG_DIR, d, ignore=shutil.ignore_patterns("__pycache__", "*.py"))
+    rig_yaml = d / "rig.yaml"
+    rig_yaml.write_text(rig_yaml.read_text().replace("hardware: rig_nodes", "hardware: cia402"))
+    files = ConfigFiles.read(d)
+    assert "cia402.yaml" in files.extra and any(k.endswith(".eds") for k in files.extra)
+    spec = parse_sweep({"duration": 1.5, "fixed": SHORT, "grid": {"sensing.scheme": ["foh"]}}, "s", files.mappings)
+    task = plan(spec, files)[0].task                           # planned where the directory is
+    shipped = pickle.loads(pickle.dumps(files))
+    shutil.rmtree(d)                                           # the node does not have the directory
+    assert not shipped.present()
+    with shipped.localized() as here:
+        assert here.directory != d and (here.directory / "cia402.yaml").is_file() and here.present()
+        (run_id, row, _), = run_batch(here, [task], run_metrics)
+        where = here.directory
+    assert not where.exists()                                  # the temporary copy is gone afterwards
+    assert row["exit_code"] == 0 and row["reason"] == "completed" and row["pp_true_pct"] is not None
+
+
+def test_a_config_directory_present_here_is_used_in_place(tmp_path) -> None:
+    files = ConfigFiles.read(DEFAULT_CONFIG_DIR)
+    with files.localized() as here:
+        assert here is files
+
+
+@pytest.mark.skipif(not HAVE_RAY, reason="ray is not installed (pip install 'rig[ray]')")
+def test_the_local_ray_listens_on_loopback_only_and_turns_away_a_wrong_token(tmp_path) -> None:
+    import os
+    import subprocess
+    import ray
+    from rig.sweep.engines import RayEngine
+    before = {k: os.environ.get(k) for k in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")}
+    engine = RayEngine(jobs=1)
+    assert engine._init()
+    try:
+        gcs = ray.get_runtime_context().gcs_address
+        assert gcs.startswith("127.0.0.1:")
+        listening = _listening_addresses(_descendants(os.getpid()))
+        assert listening, "no Ray listening sockets found"
+        assert all(ip.is_loopback for ip, _ in listening), listening
+        env = dict(os.environ, RAY_AUTH_TOKEN="0" * 64)
+        probe = subprocess.run([sys.executable, "-c", f"import ray; ray.init(address={gcs!r}, log_to_driver=False)"],
+                               env=env, capture_output=True, text=True, timeout=300)
+        assert probe.returncode != 0 and "uthentication" in probe.stderr
+    finally:
+        ray.shutdown()
+        engine._shutdown_local()
+    assert {k: os.environ.get(k) for k in before} == before     # this process's environment is put back
+
+
+def _descendants(pid: int) -> set[int]:
+    """pid and every process below it (from /proc: Ray's own processes)."""
+    children: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(d.name))
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        out.add(p)
+        todo += children.get(p, [])
+    return out
+
+
+def _listening_addresses(pids: set[int]) -> list[tuple[Any, int]]:
+    """(ip, port) of every listening TCP socket the processes hold, from /proc/net/tcp{,6}."""
+    import ipaddress
+    import os
+    inodes = set()
+    for pid in pids:
+        try:
+            for fd in os.listdir(f"/proc/{pid}/fd"):
+                target = os.readlink(f"/proc/{pid}/fd/{fd}")
+                if target.startswith("socket:["):
+                    inodes.add(target[8:-1])
+        except OSError:
+            continue
+    out = []
+    for table, width in (("/proc/net/tcp", 4), ("/proc/net/tcp6", 16)):
+        for line in Path(table).read_text().splitlines()[1:]:
+            f = line.split()
+            if f[3] != "0A" or f[9] not in inodes:            # 0A: LISTEN
+                continue
+            hex_ip, hex_port = f[1].split(":")
+            raw = bytes.fromhex(hex_ip)
+            # the kernel prints the address as 32-bit words in host (little-endian) order
+            raw = b"".join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))
+            ip = ipaddress.ip_address(raw)
+            ip = getattr(ip, "ipv4_mapped", None) or ip           # ::ffff:127.0.0.1 is 127.0.0.1
+            out.append((ip, int(hex_port, 16)))
+    return out

@@ -58,7 +58,9 @@ def make_batches(tasks: Sequence[Task], workers: int) -> list[list[Task]]:
 
 
 def _run(job: Job, tasks: list[Task]) -> Batch:
-    return run_batch(job.files, tasks, job.evaluate, job.log_dir, job.on_crash)
+    # a Ray node of another machine has no copy of the config directory: the job carries its files
+    with job.files.localized() as files:
+        return run_batch(files, tasks, job.evaluate, job.log_dir, job.on_crash)
 
 
 class LocalEngine:
@@ -129,13 +131,20 @@ class RayEngine:
                 _check_reachable(self.address)
                 ray.init(address=self.address, **opts)
             else:
-                ray.init(address=None, num_cpus=self.jobs or default_jobs(), _node_ip_address="127.0.0.1",
+                self._restore_env = _local_ray_env()
+                ray.init(address=None, num_cpus=self.jobs or default_jobs(),
                          object_store_memory=100 * 1024 * 1024, **opts)
         except (ConnectionError, RuntimeError, ValueError) as exc:
+            self._shutdown_local()
             where = self.address or "a local Ray"
             raise EngineError(f"--engine ray: cannot start or connect to {where}: {str(exc).splitlines()[0]}") \
                 from None
         return True
+
+    def _shutdown_local(self) -> None:
+        restore, self._restore_env = getattr(self, "_restore_env", None), None
+        if restore is not None:
+            restore()
 
     def run(self, job: Job, tasks: Sequence[Task], on_batch: Callable[[Batch], None]) -> None:
         import ray
@@ -161,6 +170,53 @@ class RayEngine:
         finally:
             if started:
                 ray.shutdown()
+                self._shutdown_local()
+
+
+def _local_ray_env() -> Callable[[], None]:
+    """A local Ray on loopback only, with a fresh secret token; returns what puts things back.
+
+    Ray replaces a node address of 127.0.0.1 by the machine's reachable address, and its gRPC
+    servers (GCS, raylet, workers) then listen on every interface. Ray's single-machine mode
+    (what it uses on macOS and Windows: ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``) keeps the node
+    address, and with it every listening socket, on 127.0.0.1. Token authentication
+    (``RAY_AUTH_MODE=token``) also turns away other local users' processes. The variables go
+    to the Ray processes this one starts; ray_constants read the first one at import, so it is
+    set there too.
+    """
+    import secrets
+    import ray._private.ray_constants as ray_constants
+    reset = _auth_reset()
+    settings = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    if reset is not None:
+        settings |= {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    saved_env = {k: os.environ.get(k) for k in settings}
+    saved_cluster = ray_constants.ENABLE_RAY_CLUSTER
+    os.environ.update(settings)
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    if reset is not None:
+        reset()
+
+    def restore() -> None:
+        for k, v in saved_env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        ray_constants.ENABLE_RAY_CLUSTER = saved_cluster
+        if reset is not None:
+            reset()
+    return restore
+
+
+def _auth_reset() -> Callable[[], None] | None:
+    """Ray caches the authentication mode and token it read first; this makes it read them again
+    (Ray 2.5x+; None where it does not exist: the local Ray then runs without a token)."""
+    try:
+        from ray._private.authentication_test_utils import reset_auth_token_state
+    except ImportError:
+        return None
+    return reset_auth_token_state
 
 
 def _check_reachable(address: str, timeout: float = 5.0) -> None:

@@ -269,7 +269,9 @@ def kill_rig_and_watch(timeout_ms: float | None = None, run_s: float = 0.1, extr
             raise RigDiedEarly(f"the rig stopped before the kill: {loop.events[-1:]}")
         ticks = loop.counters.ticks
         t_kill = rig_bus.kill()
-        msg = listener.recv(2.0)
+        # a wait for the frame, returning when it comes: generous, so a loaded machine cannot miss it
+        watchdog_ms = timeout_ms if timeout_ms is not None else cfg.layout.spec.amplifier_master_timeout_ms
+        msg = listener.recv(watchdog_ms / 1e3 + 10.0)
         t_emcy = time.perf_counter() if msg is not None else None
         code = lay.amplifier_emcy.unpack(msg.data)[0] if msg is not None else None
         device.stop()              # before reading its state: no thread writes it any more

@@ -116,18 +116,21 @@ def test_default_master_timeout_is_at_most_20_ms() -> None:
 
 def test_killed_rig_amplifier_drops_to_zero_and_sends_emcy() -> None:
     """Real clock, in-process: the rig's bus freezes mid-run as if its process were SIGKILLed.
-    50 ms rather than the default 20 ms, so that a busy test machine cannot trip the watchdog
-    before the kill; tools/measure_master_lost.py measures the default."""
-    timeout = 0.050
+
+    A 1 s watchdog rather than the default 20 ms: at load 18 on 2 cores the rig's thread was
+    seen starved of the CPU for over 50 ms before the kill, and the watchdog then rightly cut the
+    drive early (a precondition of this row failed, not the row). What the row proves does not
+    depend on the timeout's size; tools/measure_master_lost.py measures the default's figure."""
+    timeout = 1.0
     got = kill_rig_and_watch(timeout * 1e3)
     assert got.ticks_before_kill >= 100
     assert got.applied == 0.0 and got.t_zero is not None
-    assert got.emcy_code == EMCY_MASTER_LOST, "no EMCY 0x8130 within 2 s of the kill"
+    assert got.emcy_code == EMCY_MASTER_LOST, "no EMCY 0x8130 within 11 s of the kill"
     # never before the timeout after the last master frame, and the last one came before the kill;
     # the upper bound is liveness only (the figure itself: tools/measure_master_lost.py)
     assert got.t_last_master <= got.t_kill
     assert got.t_zero - got.t_last_master >= timeout
-    assert got.kill_to_zero < timeout + 0.5
+    assert got.kill_to_zero < timeout + 2.0
 
 
 @pytest.mark.parametrize("timeout_ms", [5.0, 50.0])
@@ -343,6 +346,10 @@ def test_unknown_and_odd_frames_counted_per_kind_never_crash() -> None:
 
 
 def run_realtime_with_stall(cfg, at: int, stall_s: float):
+    """Feed-forward only (as in the encoder-latency row): on a loaded machine late ticks with
+    feedback on were seen to swing the pendulum into the angle limit (0.56 rad at load 16), which
+    is not what these rows are about; the pendulum is stable open loop."""
+    cfg = cfg.replace(controller={"feedback": False})
     with runner.rig_bus(cfg, None) as inner:
         bus = StallingBus(inner, at=at, stall_s=stall_s)
         sink = RecordingSink()

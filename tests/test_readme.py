@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -118,6 +119,17 @@ def _until_interrupted(cmd: str, product: Path, tmp: Path) -> subprocess.Complet
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
+def _own_live_port(cmd: str) -> str:
+    """`--live` alone serves on 127.0.0.1:8765; on a shared machine another run may hold that port,
+    so the test gives the command a free loopback port (the command is otherwise the README's)."""
+    if not re.search(r"--live(?= |$)(?! \d|[ ]+[\w.]+:\d)", cmd):
+        return cmd
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return re.sub(r"--live(?= |$)(?! \d|[ ]+[\w.]+:\d)", f"--live 127.0.0.1:{port}", cmd)
+
+
 def test_every_readme_command_runs(tmp_path) -> None:
     commands = readme_commands(README.read_text(encoding="utf-8"))
     (tmp_path / "tools").symlink_to(REPO / "tools")     # `python tools/...` as from the checkout
@@ -128,8 +140,8 @@ def test_every_readme_command_runs(tmp_path) -> None:
         if cmd in UNTIL_INTERRUPTED:
             res = _until_interrupted(cmd, tmp_path / UNTIL_INTERRUPTED[cmd], tmp_path)
         else:
-            res = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env=_env(tmp_path), capture_output=True,
-                                 text=True, timeout=300)
+            res = subprocess.run(["bash", "-c", _own_live_port(cmd)], cwd=tmp_path, env=_env(tmp_path),
+                                 capture_output=True, text=True, timeout=300)
         ran.append(cmd)
         ok = res.returncode == 0
         if not ok and cmd in REAL_CLOCK and res.returncode == 1:

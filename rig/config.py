@@ -352,7 +352,8 @@ def _with_profile(cfg: RigConfig, name: Any, source: Path, field_name: str = "")
 
 def stability_problem(cfg: RigConfig) -> tuple[str, str] | None:
     """(field, problem) if the whole sampled closed loop (rig.study.margins' model: gains, period,
-    low-pass, differentiator, FOH lead, one-tick hold) has a pole on or outside the unit circle."""
+    low-pass, differentiator, FOH lead, one-tick hold; kalman: its observer; edge: the ZOH loop it
+    is checked as) has a pole on or outside the unit circle."""
     from .study.margins import closed_loop_poles
     poles = closed_loop_poles(cfg)
     if poles is None:
@@ -363,10 +364,15 @@ def stability_problem(cfg: RigConfig) -> tuple[str, str] | None:
         return None
     c = cfg.control
     sc = c.sensing
-    parts = [sc.scheme, f"K = [{c.controller.gains[0]:g}, {c.controller.gains[1]:g}]", f"T = {c.loop.period * 1e3:g} ms"]
+    scheme = "edge, checked as its zoh loop" if sc.scheme == "edge" else sc.scheme
+    parts = [scheme, f"K = [{c.controller.gains[0]:g}, {c.controller.gains[1]:g}]", f"T = {c.loop.period * 1e3:g} ms"]
     if sc.scheme.endswith("+filter"):
         parts.append(f"filter_cutoff_hz {sc.filter_cutoff_hz:g}")
-    parts.append(f"velocity_cutoff_hz {sc.velocity_cutoff_hz:g}")
+    if sc.scheme == "kalman":
+        parts.append(f"kalman_input_noise_v {sc.kalman_input_noise_v:g}")
+        parts.append(f"kalman_disturbance_rate_v {sc.kalman_disturbance_rate_v:g}")
+    else:
+        parts.append(f"velocity_cutoff_hz {sc.velocity_cutoff_hz:g}")
     if sc.scheme.startswith("foh"):
         parts.append(f"foh_lead {sc.foh_lead:g}")
     return "controller.gains", (f"the sampled closed loop is unstable: pole at |z| = {r:.4f} >= 1 "

@@ -152,6 +152,13 @@ def test_missing_gains_are_refused_not_zero(tmp_path, capsys) -> None:
      r"control\.yaml: controller\.gains: the sampled closed loop is unstable: pole at \|z\| = 1\.00\d+ >= 1 "
      r"\(foh\+filter, .*filter_cutoff_hz 25.*\); --allow-unstable runs it anyway$"),
     ({"control": {"controller": {"gains": [940.51, 2302.8]}}}, r"the sampled closed loop is unstable: pole at \|z\| = 1\.37"),
+    ({"control": {"sensing": {"scheme": "kalman"}, "controller": {"gains": [940.51, 265.0]}}},
+     r"control\.yaml: controller\.gains: the sampled closed loop is unstable: pole at \|z\| = 1\.13\d+ >= 1 "
+     r"\(kalman, K = \[940\.51, 265\], T = 1 ms, kalman_input_noise_v 0\.1, kalman_disturbance_rate_v 1\); "
+     r"--allow-unstable runs it anyway$"),
+    ({"control": {"sensing": {"scheme": "edge"}, "controller": {"gains": [940.51, 600.0]}}},
+     r"control\.yaml: controller\.gains: the sampled closed loop is unstable: pole at \|z\| = 1\.02\d+ >= 1 "
+     r"\(edge, checked as its zoh loop, K = \[940\.51, 600\], .*velocity_cutoff_hz 40\)"),
 ])
 def test_physics_refused_before_the_first_sync(tmp_path, capsys, edit, expect) -> None:
     assert re.search(expect, refused(capsys, config_dir_copy(tmp_path, **edit)))
@@ -190,7 +197,9 @@ def test_the_default_config_passes_every_check() -> None:
     for scheme in ("zoh", "foh", "zoh+filter", "foh+filter"):
         poles = closed_loop_poles(cfg.replace(sensing={"scheme": scheme}))
         assert 0.9 < max(abs(poles)) < 0.96, scheme        # the LQR loop's -50 ± 41j /s poles, e^{sT}
-    assert closed_loop_poles(cfg.replace(sensing={"scheme": "kalman"})) is None   # no linear model
+    assert 0.9 < max(abs(closed_loop_poles(cfg.replace(sensing={"scheme": "kalman"})))) < 0.99
+    edge = closed_loop_poles(cfg.replace(sensing={"scheme": "edge"}))         # checked as its zoh loop
+    assert list(edge) == list(closed_loop_poles(cfg.replace(sensing={"scheme": "zoh"})))
 
 
 def test_pole_model_and_phase_margin_agree() -> None:

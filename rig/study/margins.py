@@ -9,7 +9,21 @@ lead z^-1; times the low-pass for +filter) and D the dirty derivative - the plan
 simulator's exact transition and the filters from the same coefficient designs the loop's
 objects use (rig.sensing).  Where the filter and the differentiator sit (angle or error) does
 not enter: the reference is outside the loop.  The closed loop's poles are the roots of
-den(L) + num(L).  ``edge`` and ``kalman`` are not linear time-invariant stages: no model.
+den(L) + num(L).
+
+``kalman`` is linear too: its controller (observer update, the lead-ahead output built with the
+last command as the guess for this hold, the gains on the observer's angle and velocity, and the
+observer's propagation with the command sent) is a linear state-space system from the sample to
+the command, built from the very coefficients the loop's KalmanSensing object uses
+(:func:`kalman_controller`); its transfer function takes the place of S(z)(K1 + K2 D(z)).
+
+``edge`` has no linear model (its output moves only at count transitions and is clamped into
+the count cell at every sample: a quantiser, with no small-signal gain; its fit weights depend on
+how many crossings the window holds). What holds exactly: its sample-instant estimate lies in the
+count cell of the sample, so with ``foh_lead = 0`` the edge loop IS the ZOH loop plus a
+disturbance bounded by one count - bounded when the ZOH loop is stable, divergent when it is
+not. So ``edge`` is checked on the ZOH loop (:data:`EDGE_CHECKED_AS`); with ``foh_lead > 0`` the
+added lead x slope term is not covered by any check (docs/faults.md).
 """
 from __future__ import annotations
 
@@ -27,6 +41,8 @@ if TYPE_CHECKING:
     from ..config import RigConfig
 
 LINEAR_SCHEMES = ("zoh", "foh", "zoh+filter", "foh+filter")
+EDGE_CHECKED_AS = "zoh"          # the linear loop the edge scheme is checked on (module docstring)
+MODELLED_SCHEMES = LINEAR_SCHEMES + ("kalman", "edge")
 
 
 @dataclass(frozen=True)
@@ -76,18 +92,71 @@ def loop_model(params: PendulumParams, period: float, gains: tuple[float, float]
                      den=np.polymul(np.polymul(p_den, s_den), c_den))
 
 
+def _ss_transfer(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
+    """(num, den) of the SISO c (zI - a)^-1 b + d, by det(zI - a + b c) = det(zI - a)(1 + c (zI - a)^-1 b);
+    den = det(zI - a) keeps every state's mode (none cancelled), so den + num of a loop are its
+    whole characteristic polynomial."""
+    den = np.poly(a)
+    num = np.poly(a - np.outer(b, c)) - den + d * den
+    return num, den
+
+
+def kalman_controller(sensing, gains: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """(num, den) of the kalman scheme's controller from the sample θ[k] to -V_a[k] (reference,
+    feed-forward and the cell-centre offset are outside the loop), from ``sensing``'s own
+    coefficients (a rig.estimators.KalmanSensing). State s = (θ̂, ω̂, d̂, u[k-1]) before tick k:
+    x⁺ = (I - l c) x̂ + l θ;  V_a = -k1 (o_θ·x⁺ + g1 u[k-1]) - k2 (o_ω·x⁺ + g2 u[k-1]);
+    x̂' = Φ x⁺ + Γ V_a;  u' = V_a  (KalmanSensing.update, ControlLaw.update, KalmanSensing.command)."""
+    p11, p12, g1, p21, p22, g2 = sensing._out
+    phi = np.array(sensing._phi).reshape(3, 3)
+    gam = np.array(sensing._gam)
+    l = np.array(sensing._l)
+    k1, k2 = gains
+    i_lc = np.eye(3) - np.outer(l, [1.0, 0.0, 0.0])
+    kx = -(k1 * np.array([p11, p12, g1]) + k2 * np.array([p21, p22, g2]))   # V_a = kx·x⁺ + ku u[k-1]
+    ku = -(k1 * g1 + k2 * g2)
+    a = np.zeros((4, 4))
+    a[:3, :3] = phi @ i_lc + np.outer(gam, kx @ i_lc)
+    a[:3, 3] = gam * ku
+    a[3, :3], a[3, 3] = kx @ i_lc, ku
+    b = np.concatenate([phi @ l + gam * (kx @ l), [kx @ l]])
+    c = np.concatenate([kx @ i_lc, [ku]])
+    num, den = _ss_transfer(a, b, c, float(kx @ l))
+    return -num, den
+
+
+def kalman_loop_model(params: PendulumParams, period: float, gains: tuple[float, float], sensing,
+                      feedback: bool = True) -> LoopModel:
+    """The kalman scheme's whole sampled loop: L(z) = P(z) C(z), C from :func:`kalman_controller`."""
+    (p11, p12, p21, p22), (g1, g2) = LinearPlant(params).transition(period)
+    p_num = np.array([g1, -p22 * g1 + p12 * g2])
+    p_den = np.array([1.0, -(p11 + p22), p11 * p22 - p12 * p21])
+    c_num, c_den = kalman_controller(sensing, gains if feedback else (0.0, 0.0))
+    return LoopModel(num=np.polymul(p_num, c_num), den=np.polymul(p_den, c_den))
+
+
+def control_loop_model(control, plant: PendulumParams, resolution: float) -> LoopModel:
+    """The model of one control config's loop, every scheme (edge: the ZOH loop, module docstring)."""
+    c, sc = control.controller, control.sensing
+    T = control.loop.period
+    if sc.scheme == "kalman":
+        from ..sensing import make_sensing      # lazy: the observer's design needs scipy
+        sensing = make_sensing("kalman", T, sc.sensing_config(), resolution=resolution, plant=plant)
+        return kalman_loop_model(plant, T, c.gains, sensing, c.feedback)
+    scheme = EDGE_CHECKED_AS if sc.scheme == "edge" else sc.scheme
+    return loop_model(plant, T, c.gains, scheme, sc.foh_lead, sc.filter_cutoff_hz, sc.filter_damping,
+                      sc.velocity_cutoff_hz, c.feedback)
+
+
 def config_loop_model(cfg: "RigConfig") -> LoopModel | None:
-    """The model of a resolved config's loop, or None for a scheme without one (edge, kalman)."""
-    c = cfg.control
-    sc = c.sensing
-    if sc.scheme not in LINEAR_SCHEMES:
+    """The model of a resolved config's loop (every scheme now; None is kept for callers' sake)."""
+    if cfg.control.sensing.scheme not in MODELLED_SCHEMES:
         return None
-    return loop_model(cfg.plant, c.loop.period, c.controller.gains, sc.scheme, sc.foh_lead,
-                      sc.filter_cutoff_hz, sc.filter_damping, sc.velocity_cutoff_hz, c.controller.feedback)
+    return control_loop_model(cfg.control, cfg.plant, cfg.rad_per_count)
 
 
 def closed_loop_poles(cfg: "RigConfig") -> np.ndarray | None:
-    """z-plane poles of a config's whole sampled closed loop (None: scheme not modelled)."""
+    """z-plane poles of a config's whole sampled closed loop (edge: of the ZOH loop it is checked on)."""
     model = config_loop_model(cfg)
     return None if model is None else model.closed_loop_poles()
 

@@ -29,13 +29,6 @@ class Master:
         self.bus.send(self._sync)
         return self.counter
 
-    def start_kernel_sync(self, period: float) -> can.broadcastmanager.CyclicSendTaskABC:
-        """SYNC sent by the bus itself: on SocketCAN the broadcast manager (BCM) in the kernel
-        sends the whole counter sequence 1..overflow, one frame per period, over and over."""
-        frames = [can.Message(arbitration_id=self._sync.arbitration_id, is_extended_id=False, data=[c])
-                  for c in range(1, self.overflow + 1)]
-        return self.bus.send_periodic(frames, period, store_task=True)
-
     def heartbeat(self, state: int) -> None:
         self._hb.data[0] = state
         self.bus.send(self._hb)

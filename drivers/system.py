@@ -20,12 +20,15 @@ decide what to do with it. A profile is one module under ``rig.drivers.profiles`
 from __future__ import annotations
 
 import math
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
 import can
+import numpy as np
 
+from .bus import bus_error_text
 from .can_errors import decode_message
 
 CAN_ERROR_EVENTS_PER_KIND = 20   # log this many error-frame events per kind, count the rest
@@ -196,3 +199,83 @@ class SystemInterface(ABC):
             self.observer.on_event("can_error", kinds=list(ev.kinds), text=ev.text, severity=ev.severity)
         if ev.severity == "fatal":
             self.raise_fault(f"CAN controller error: {ev.text}")
+
+
+class KernelSync:
+    """``loop.sync_source: kernel``, for every profile: the SYNC is sent by the bus itself (on
+    SocketCAN the broadcast manager, BCM, in the kernel, via python-can's ``send_periodic``) as
+    the whole counter sequence 1..overflow, one frame per period, over and over; the loop paces
+    itself on the SYNC it receives (the profile's kernel filters let its own SYNC in).
+
+    A SYNC that arrives while the profile is busy with something else (the encoder wait, the
+    between-ticks poll) is kept as *pending*: it starts the next tick, so a loop that fell behind
+    takes the SYNCs in order, each with its own answers. ``stamps`` holds each tick's SYNC kernel
+    receive time (the summary's period jitter as seen on the bus).
+    """
+
+    LOST_PERIODS = 20          # after the first tick: this many periods without a SYNC is a stop
+
+    def __init__(self, bus: can.BusABC, cob_id: int, overflow: int, timing: SystemTiming) -> None:
+        self.bus, self.cob_id, self.overflow, self.timing = bus, cob_id, overflow, timing
+        self.task: can.broadcastmanager.CyclicSendTaskABC | None = None
+        self.pending: can.Message | None = None
+        self.first = math.nan
+        self.stamps = np.full(timing.n_ticks, np.nan)
+
+    def start(self) -> None:
+        frames = [can.Message(arbitration_id=self.cob_id, is_extended_id=False, data=[c])
+                  for c in range(1, self.overflow + 1)]
+        self.task = self.bus.send_periodic(frames, self.timing.period, store_task=True)
+
+    def stop(self) -> str | None:
+        """Stop the producer (first thing in a stop sequence: a lost disable then trips the drive's
+        watchdog); the one-line failure, or None."""
+        task, self.task = self.task, None
+        if task is None:
+            return None
+        try:
+            task.stop()
+        except (can.CanError, OSError) as exc:
+            return f"kernel SYNC not stopped ({bus_error_text(exc)})"
+        return None
+
+    def is_sync(self, msg: can.Message) -> bool:
+        return msg.arbitration_id == self.cob_id and not (msg.is_error_frame or msg.is_remote_frame
+                                                          or msg.is_extended_id) and len(msg.data) == 1
+
+    def poll(self, leftover: Callable[[can.Message], None]) -> None:
+        """Handle what is queued up to the next SYNC (kept pending: it starts the next tick)."""
+        recv = self.bus.recv
+        while self.pending is None:
+            msg = recv(0.0)
+            if msg is None:
+                return
+            if self.is_sync(msg):
+                self.pending = msg
+            else:
+                leftover(msg)
+
+    def wait(self, k: int, s: Sample, leftover: Callable[[can.Message], None]) -> int:
+        """Tick k starts at the kernel's next SYNC (the pending one, else the next received); fills
+        ``s``'s sync_clock/sync_time/sync_lateness and returns the SYNC's counter."""
+        recv, clock, timing = self.bus.recv, time.perf_counter, self.timing
+        deadline = clock() + (timing.startup_timeout if k == 0 else self.LOST_PERIODS * timing.period)
+        msg, self.pending = self.pending, None
+        while msg is None:
+            remaining = deadline - clock()
+            msg = recv(remaining) if remaining > 0.0 else None
+            if msg is None:
+                raise HardwareFault(f"kernel SYNC not received for "
+                                    f"{timing.startup_timeout if k == 0 else self.LOST_PERIODS} "
+                                    f"{'s' if k == 0 else 'periods'}: is the interface a SocketCAN one, and up?")
+            if not self.is_sync(msg):
+                leftover(msg)
+                msg = None
+        s.sync_clock = clock()
+        t = s.sync_time = msg.timestamp
+        if k == 0:
+            self.first = t
+        s.sync_lateness = t - (self.first + k * timing.period)
+        if k < len(self.stamps):
+            self.stamps[k] = t
+        return msg.data[0]

@@ -40,7 +40,7 @@ from ..bus import bus_error_text, id_filters
 from ..cia402_config import Cia402Config, load_cia402
 from ..cia406 import CODE_SEQUENCE_CCW, PositionScale
 from ..canopen_setup import MappedPdo, eds_pdo_cob_ids, SdoLink, configure_pdo, default_pdo, read, read_back, write
-from ..system import FrameStats, HardwareFault, Sample, SystemInterface, SystemObserver, SystemTiming
+from ..system import FrameStats, HardwareFault, KernelSync, Sample, SystemInterface, SystemObserver, SystemTiming
 
 CONFIG_FILE = "cia402.yaml"
 NMT_START, NMT_STOP, NMT_RESET_COMM = 0x01, 0x02, 0x82
@@ -122,6 +122,10 @@ class System(SystemInterface):
         self._omega = [0.0, 0.0, 0.0, 0.0]      # ω̂ used for the command of tick k, at k % 4
         self._k = 0
         self._dispatch: dict[int, Any] = {}
+        # kernel SYNC (loop.sync_source: kernel): the shared producer/pacing of drivers/system.py
+        self.kernel_sync = KernelSync(bus, cfg.sync_cob_id, cfg.sync_counter_overflow, timing) \
+            if timing.kernel_sync else None
+        self.sync_stamps = None if self.kernel_sync is None else self.kernel_sync.stamps
 
     # -- bring-up --
     def _heartbeat_due(self) -> None:
@@ -157,9 +161,6 @@ class System(SystemInterface):
 
     def configure(self) -> None:
         cfg, d, e = self.cfg, self.cfg.drive, self.cfg.encoder
-        if self.timing.kernel_sync:
-            raise HardwareFault("loop.sync_source: kernel is not available with the cia402 profile yet "
-                                "(its SYNC is sent by the rig: use sync_source: python)", exit_code=2)
         self.link = link = SdoLink(self.bus, cfg.sdo_timeout_s, cfg.sdo_retries, self._setup_frame, self._heartbeat_due)
         self.drive_node = link.add(d.node, str(cfg.eds_path(d.eds)))
         self.enc_node = link.add(e.node, str(cfg.eds_path(e.eds)))
@@ -335,6 +336,8 @@ class System(SystemInterface):
         self._cw = sm.CONTROLWORD[sm.ENABLE_OPERATION]
         self.write(0.0)
         self.link = None                     # canopen is done: nothing feeds it from here on
+        if self.kernel_sync is not None:
+            self.kernel_sync.start()         # the kernel sends SYNC from here on; the loop paces on it
 
     def _sleep_pumping(self, seconds: float) -> None:
         end = time.perf_counter() + seconds
@@ -353,6 +356,10 @@ class System(SystemInterface):
     def deactivate(self) -> tuple[bool, str]:
         """RPDO shutdown at 0 command (and a SYNC, so a synchronous RPDO takes effect), NMT stop."""
         failed = []
+        if self.kernel_sync is not None:     # the producer first: a lost shutdown then trips the consumer
+            problem = self.kernel_sync.stop()
+            if problem:
+                failed.append(problem)
         if hasattr(self, "_rpdo"):
             self._cw = sm.CONTROLWORD[sm.SHUTDOWN]
             for what, send in (("shutdown RPDO", lambda: self.write(0.0)),
@@ -378,6 +385,9 @@ class System(SystemInterface):
 
     # -- per tick --
     def poll(self) -> None:
+        if self.kernel_sync is not None:
+            self.kernel_sync.poll(self._leftover)
+            return
         recv = self.bus.recv
         msg = recv(0.0)
         while msg is not None:
@@ -385,17 +395,26 @@ class System(SystemInterface):
             msg = recv(0.0)
 
     def read(self, k: int) -> Sample:
-        """SYNC k (and the master heartbeat when due), then the encoder's position TPDO."""
-        self._counter = self._counter % self.cfg.sync_counter_overflow + 1
-        self._sync.data[0] = self._counter
+        """SYNC k (and the master heartbeat when due), then the encoder's position TPDO.
+
+        Kernel SYNC: tick k starts at the SYNC the kernel sent (received, or kept pending), and an
+        answer is on time if its kernel receive timestamp is not before that SYNC's."""
+        ks = self.kernel_sync
+        s = self.sample
+        if ks is not None:
+            self._counter = ks.wait(k, s, self._leftover)     # frames before it belong to tick k-1
         self._status_tick = k
         self._k = k
-        s = self.sample
         s.tick, s.received, s.valid, s.late = k, False, False, 0
         timing = self.timing
         lockstep = timing.lockstep
-        t_sync = time.time()
-        self.bus.send(self._sync)
+        if ks is None:
+            self._counter = self._counter % self.cfg.sync_counter_overflow + 1
+            self._sync.data[0] = self._counter
+            t_sync = time.time()
+            self.bus.send(self._sync)
+        else:
+            t_sync = s.sync_time
         if lockstep:
             if k % self._hb_every == 0 and k:       # simulated time: every master_heartbeat_ms of ticks
                 self._hb.data[0] = OPERATIONAL
@@ -403,7 +422,7 @@ class System(SystemInterface):
         else:
             self._heartbeat_due()                   # wall time: a late tick must not stretch the heartbeat
         clock, recv, enc_id, size = time.perf_counter, self.bus.recv, self._enc_id, self._enc_size
-        deadline = clock() + timing.answer_timeout
+        deadline = (clock() if ks is None else s.sync_clock) + timing.answer_timeout
         while True:
             remaining = deadline - clock()
             if remaining <= 0.0 and not lockstep:
@@ -424,6 +443,9 @@ class System(SystemInterface):
                 s.counts, s.angle, s.timestamp = counts, counts * self._rad_per_count, msg.timestamp
                 s.received = s.valid = True
                 self._truth_tick = k
+                break
+            if ks is not None and ks.is_sync(msg):
+                ks.pending = msg                    # kernel SYNC: the next tick began, this answer is late
                 break
             self._handle_other(msg)
         if s.valid:
@@ -458,7 +480,8 @@ class System(SystemInterface):
 
     def describe(self) -> dict[str, Any]:
         return {"profile": self.name, "config": self.cfg.source, "operation": self.cfg.drive.operation,
-                "rpdo_transmission": self.cfg.drive.rpdo_transmission, **self.found}
+                "rpdo_transmission": self.cfg.drive.rpdo_transmission,
+                "sync_source": "kernel" if self.kernel_sync is not None else "python", **self.found}
 
     # -- frames --
     def _on_status(self, data: bytes, ts: float) -> None:

@@ -7,13 +7,11 @@ configured over SDO: bring-up is NMT reset communication, both boot-ups, NMT sta
 from __future__ import annotations
 
 import functools
-import math
 import time
 from pathlib import Path
 from typing import Any
 
 import can
-import numpy as np
 
 from ..amplifier import AmplifierDriver
 from ..bus import bus_error_text, id_filters
@@ -23,7 +21,7 @@ from ..protocol import (EMCY_NO_ERROR, ENC_FAULT, ENC_INVALID, ENC_READY, NMT_RE
                         NMT_STOP, STATE_BOOTUP, STATE_OPERATIONAL, STATE_STOPPED, SW_FAULT,
                         SW_OPERATION_ENABLED, SW_READY, SW_VOLTAGE_LIMIT, SW_WARNING, CanLayout, emcy_text,
                         load_layout)
-from ..system import FrameStats, HardwareFault, Sample, SystemInterface, SystemObserver, SystemTiming
+from ..system import FrameStats, HardwareFault, KernelSync, Sample, SystemInterface, SystemObserver, SystemTiming
 
 CONFIG_FILE = "can.yaml"
 DISABLE_ATTEMPTS, DISABLE_RETRY_S = 3, 0.005   # the amplifier-off command is retried on a bus error
@@ -82,11 +80,10 @@ class System(SystemInterface):
         self.status_seen = -1            # tick of the last amplifier status received
         self._counter = 0                # SYNC counter of the current tick
         self._hb_every = max(1, round(layout.spec.heartbeat_period_ms / 1000.0 / timing.period))
-        self._sync_id = layout.sync.cob_id
-        self._sync_task = None
-        self._pending_sync: can.Message | None = None
-        self._first_sync = math.nan
-        self.sync_stamps = np.full(timing.n_ticks, np.nan) if timing.kernel_sync else None
+        # kernel SYNC (loop.sync_source: kernel): the shared producer/pacing of drivers/system.py
+        self.kernel_sync = KernelSync(bus, layout.sync.cob_id, layout.spec.sync_counter_overflow, timing) \
+            if timing.kernel_sync else None
+        self.sync_stamps = None if self.kernel_sync is None else self.kernel_sync.stamps
         self._dispatch = {layout.codecs[name].cob_id: (name, layout.codecs[name].dlc, handler) for name, handler in (
             ("amplifier_status", self._on_amp_status),
             ("amplifier_emcy", functools.partial(self._on_emcy, "amplifier")),
@@ -133,18 +130,16 @@ class System(SystemInterface):
         self.master.heartbeat(STATE_OPERATIONAL)
         self.master.nmt(NMT_START, 0)
         self.amp.enable(0.0)
-        if self.timing.kernel_sync:
-            self._sync_task = self.master.start_kernel_sync(self.timing.period)
+        if self.kernel_sync is not None:
+            self.kernel_sync.start()
 
     def deactivate(self) -> tuple[bool, str]:
         """Amplifier off, NMT stop, stopped heartbeat; each step tried even if one before failed."""
         failed = []
-        if self._sync_task is not None:
-            try:
-                self._sync_task.stop()          # the producer first: a lost disable then trips the watchdog
-            except (can.CanError, OSError) as exc:
-                failed.append(f"kernel SYNC not stopped ({bus_error_text(exc)})")
-            self._sync_task = None
+        if self.kernel_sync is not None:       # the producer first: a lost disable then trips the watchdog
+            problem = self.kernel_sync.stop()
+            if problem:
+                failed.append(problem)
         for attempt in range(DISABLE_ATTEMPTS):
             try:
                 self.amp.disable()
@@ -167,8 +162,8 @@ class System(SystemInterface):
     # -- per tick --
     def poll(self) -> None:
         recv = self.bus.recv
-        if self._sync_task is not None:
-            self._poll_to_sync()
+        if self.kernel_sync is not None:
+            self.kernel_sync.poll(self._leftover)
             return
         msg = recv(0.0)
         dispatch = self._dispatch
@@ -187,23 +182,6 @@ class System(SystemInterface):
                 self._leftover(msg)
             msg = recv(0.0)
 
-    def _poll_to_sync(self) -> None:
-        """Kernel SYNC: handle what is queued up to the next SYNC, which starts the next tick (a
-        loop that fell behind takes the SYNCs in order, each with its own answers)."""
-        recv = self.bus.recv
-        while self._pending_sync is None:
-            msg = recv(0.0)
-            if msg is None:
-                return
-            if self._is_sync(msg):
-                self._pending_sync = msg
-            else:
-                self._leftover(msg)
-
-    def _is_sync(self, msg: can.Message) -> bool:
-        return msg.arbitration_id == self._sync_id and not (msg.is_error_frame or msg.is_remote_frame
-                                                            or msg.is_extended_id) and len(msg.data) == 1
-
     def read(self, k: int) -> Sample:
         """SYNC k (and the master heartbeat when due), then this SYNC's encoder answer.
 
@@ -211,7 +189,8 @@ class System(SystemInterface):
         reporting, so each status is credited to its own SYNC however slow the device is."""
         if self.timing.lockstep and self.status_seen == self._status_tick - 1 >= 0:
             self._await_status()
-        counter = self._counter = self.master.sync() if self._sync_task is None else self._kernel_sync(k)
+        ks = self.kernel_sync
+        counter = self._counter = self.master.sync() if ks is None else self._kernel_sync(k)
         self._status_tick = k
         if k % self._hb_every == 0 and k:
             self.master.heartbeat(STATE_OPERATIONAL)
@@ -221,7 +200,7 @@ class System(SystemInterface):
         lockstep = timing.lockstep
         clock, recv, enc_id, dlc, unpack = time.perf_counter, self.bus.recv, self._enc_id, self._enc_dlc, \
             self._enc_unpack
-        deadline = (clock() if self._sync_task is None else s.sync_clock) + timing.answer_timeout
+        deadline = (clock() if ks is None else s.sync_clock) + timing.answer_timeout
         while True:
             remaining = deadline - clock()
             if remaining <= 0.0 and not lockstep:
@@ -249,8 +228,8 @@ class System(SystemInterface):
                     self.encoder.frames += 1
                     break
             else:
-                if self._sync_task is not None and self._is_sync(msg):
-                    self._pending_sync = msg       # kernel SYNC: the next tick began, this answer is late
+                if ks is not None and ks.is_sync(msg):
+                    ks.pending = msg               # kernel SYNC: the next tick began, this answer is late
                     break
                 self._handle_other(msg)
         return s
@@ -260,27 +239,8 @@ class System(SystemInterface):
 
     def _kernel_sync(self, k: int) -> int:
         """Wait for the kernel's next SYNC (the loop paces itself on it); its counter."""
-        recv, clock, s = self.bus.recv, time.perf_counter, self.sample
-        deadline = clock() + (self.timing.startup_timeout if k == 0 else 20.0 * self.timing.period)
-        msg, self._pending_sync = self._pending_sync, None
-        while msg is None:
-            remaining = deadline - clock()
-            msg = recv(remaining) if remaining > 0.0 else None
-            if msg is None:
-                raise HardwareFault(f"kernel SYNC not received for {self.timing.startup_timeout if k == 0 else 20} "
-                                    f"{'s' if k == 0 else 'periods'}: is the interface a SocketCAN one, and up?")
-            if not self._is_sync(msg):
-                self._leftover(msg)
-                msg = None
-        s.sync_clock = clock()
-        t = s.sync_time = msg.timestamp
-        if k == 0:
-            self._first_sync = t
-        s.sync_lateness = t - (self._first_sync + k * self.timing.period)
-        if k < len(self.sync_stamps):
-            self.sync_stamps[k] = t
-        self.master.counter = msg.data[0]
-        return msg.data[0]
+        counter = self.master.counter = self.kernel_sync.wait(k, self.sample, self._leftover)
+        return counter
 
     def finish(self) -> None:
         """The device sends the amplifier status last, so in lockstep wait for the last tick's
@@ -301,7 +261,7 @@ class System(SystemInterface):
 
     def describe(self) -> dict[str, Any]:
         return {"profile": self.name, "layout": self.layout.source,
-                "sync_source": "kernel" if self.timing.kernel_sync else "python"}
+                "sync_source": "kernel" if self.kernel_sync is not None else "python"}
 
     # -- frames --
     def _position(self, msg: can.Message):

@@ -10,6 +10,7 @@ canopen RemoteNode on its own socket (with canopen's Notifier: it is not the loo
 """
 from __future__ import annotations
 
+import re
 import signal
 import struct
 import subprocess
@@ -275,5 +276,42 @@ def test_sigkill_of_the_rig_the_drives_heartbeat_consumer_drops_it_to_zero(tmp_p
             rig.proc.kill()
         if probe is not None:
             probe.close()
+        mon.shutdown()
+    assert dev.stop() == 0, dev.output
+
+
+def test_kernel_sync_paces_the_loop_from_the_broadcast_manager(tmp_path, device) -> None:
+    """loop.sync_source: kernel with the cia402 profile, as tests/socketcan/test_two_process.py's test of
+    the same name for rig_nodes: SocketCAN's BCM sends the 1..240 SYNC sequence after the SDO bring-up,
+    the rig paces itself on the SYNCs it receives and reports their period as seen on the bus."""
+    period = 0.05        # the emulated guest needs ~10 ms per tick; the BCM does not wait for it
+    config = config_dir_copy(
+        tmp_path,
+        control={"loop": {"period": period, "encoder_timeout": 0.8 * period, "startup_timeout": 60.0,
+                          "max_missed_in_row": 50, "sync_source": "kernel"},
+                 "controller": {"feedback": False},
+                 "sensing": {"filter_cutoff_hz": 0.2 / period, "velocity_cutoff_hz": 0.2 / period},
+                 "safety": {"angle_limit": 3.0, "applied_mismatch_ticks": 1000, "drive_silent_ticks": 1000}},
+        cia402={**GUEST_CIA402, "master_heartbeat_ms": 100, "drive": {"consumer_timeout_ms": 2000}})
+    sync_id = load_config(config).with_hardware("cia402").hardware_config.sync_cob_id
+    dev = device("real", config)
+    mon = open_bus(IFACE, can_filters=[{"can_id": sync_id, "can_mask": 0x7FF, "extended": False}])
+    rig = ForkedRig(["run", "--iface", IFACE, "--hardware", "cia402", "--clock", "real", "--duration", "3",
+                     "--config", str(config), "--quiet"], tmp_path)
+    try:
+        code = rig.wait()
+        out = rig.stdout
+        print(out)
+        assert code == 0, out + rig.stderr
+        assert "clock real, 60 ticks (3.000 s of 3.000 s)" in out and "completed" in out, out
+        m = re.search(r"kernel SYNC on the bus \(receive timestamps\): period ([0-9.]+) µs mean", out)
+        assert m, out
+        assert abs(float(m.group(1)) - period * 1e6) < 0.05 * period * 1e6, out
+        assert "unknown 0 " in out, out          # the SYNCs it received were ticks, not strays
+        # the SDO bring-up sends no SYNC: every SYNC on the bus is the BCM's counter sequence
+        counters = [msg.data[0] for msg in iter(lambda: mon.recv(0.0), None) if len(msg.data) == 1]
+        assert len(counters) >= 59
+        assert all(b == a % 240 + 1 for a, b in zip(counters, counters[1:])), counters[:20]
+    finally:
         mon.shutdown()
     assert dev.stop() == 0, dev.output

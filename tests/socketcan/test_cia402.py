@@ -30,14 +30,13 @@ from rig.drivers import cia402_state as sm
 from rig.drivers.bus import open_bus
 from rig.summary import format_summary
 from tests.helpers import config_dir_copy
-from tests.socketcan.test_two_process import ForkedRig, _summary_lines
+from tests.socketcan.test_two_process import ForkedRig, _summary_lines, wait_started
 from tests.test_cia402_embedded import _variant_eds
 
 pytestmark = pytest.mark.socketcan
 
 ROOT = Path(__file__).resolve().parents[2]
 IFACE = "vcan0"
-START_TIMEOUT = 180.0
 RUN_TIMEOUT = 300.0
 RECV_TIMEOUT = 20.0
 GUEST_LOOP = {"startup_timeout": 60.0, "lockstep_timeout": 30.0}
@@ -59,8 +58,9 @@ class Cia402Device:
                          for s in (self.proc.stdout, self.proc.stderr)]
         for r in self._readers:
             r.start()
-        ok = self._serving.wait(START_TIMEOUT)
-        assert ok and self.proc.poll() is None, f"sim-device did not start serving: {self.output}"
+        wait_started(self._serving.wait, self.proc.pid, lambda: self.proc.poll() is None,
+                     f"sim-device did not start serving: {self.output}")
+        assert self.proc.poll() is None, f"sim-device did not start serving: {self.output}"
 
     def _read(self, stream) -> None:
         for line in stream:
@@ -246,8 +246,10 @@ def test_sigkill_of_the_rig_the_drives_heartbeat_consumer_drops_it_to_zero(tmp_p
     probe = None
     last_hb = None
     try:
+        first = True
         while True:                          # the drive reports operation enabled and a non-zero voltage
-            m = mon.recv(RUN_TIMEOUT)
+            m = rig.recv_first(mon) if first else mon.recv(RUN_TIMEOUT)
+            first = False
             assert m is not None, rig.stdout + rig.stderr
             if m.arbitration_id == 0x701:
                 last_hb = m.timestamp

@@ -12,6 +12,7 @@ needs to import scipy for each fresh interpreter.
 """
 from __future__ import annotations
 
+import importlib
 import multiprocessing as mp
 import os
 import re
@@ -42,7 +43,14 @@ pytestmark = pytest.mark.socketcan
 
 ROOT = Path(__file__).resolve().parents[2]
 IFACE = "vcan0"
-START_TIMEOUT = 120.0   # s for a fresh interpreter in the emulated guest to start serving
+# Start-ups (a fresh sim-device interpreter; a forked rig up to its first SYNC) are bounded by the
+# CPU time the starting process uses, not by wall time: on a loaded guest a start-up takes longer on
+# the wall clock (other processes run meanwhile) but not in its own CPU seconds. Imports cost ~1.5 CPU
+# s on the host, 17-50x that in the emulated guest. The wall-clock backstop only ends a start-up that
+# hangs without using CPU.
+START_CPU_S = 150.0
+START_BACKSTOP_S = 1800.0
+START_TIMEOUT = 120.0   # s, the first-frame bound where no starting process is watched
 RUN_TIMEOUT = 300.0     # s for a rig run to end (lockstep in the guest: ≈ 8 ms per tick)
 RECV_TIMEOUT = 20.0
 # Timeouts that fit the slow guest (the lab values are 20 ms / 2 s); they change no figure.
@@ -50,6 +58,24 @@ GUEST_EDITS = {"control": {"loop": {"startup_timeout": 60.0, "lockstep_timeout":
 
 
 # ------------------------------------------------------------------------- processes
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` (Linux /proc), s."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def wait_started(done, pid: int, alive, what: str) -> None:
+    """Wait until ``done(slice_s)`` is true while the process ``pid`` starts; fail when it died,
+    used more than START_CPU_S of CPU, or hung (no progress) for START_BACKSTOP_S."""
+    backstop = time.monotonic() + START_BACKSTOP_S
+    while not done(1.0):
+        assert alive(), f"{what}: the process ended during its start-up"
+        cpu = cpu_seconds(pid)
+        assert cpu <= START_CPU_S, f"{what}: not started after {cpu:.0f} s of its own CPU time"
+        assert time.monotonic() < backstop, f"{what}: no start within {START_BACKSTOP_S:g} s (hung?)"
 
 
 class SimDeviceProcess:
@@ -75,8 +101,9 @@ class SimDeviceProcess:
             self._serving.set()     # it ended: wake the waiter, which reports the output
 
     def wait_serving(self) -> None:
-        ok = self._serving.wait(START_TIMEOUT)
-        assert ok and self.proc.poll() is None, f"sim-device did not start serving: {self.output}"
+        wait_started(self._serving.wait, self.proc.pid, lambda: self.proc.poll() is None,
+                     f"sim-device did not start serving: {self.output}")
+        assert self.proc.poll() is None, f"sim-device did not start serving: {self.output}"
 
     def stop(self) -> int:
         """SIGTERM (a clean stop), then its exit status."""
@@ -126,10 +153,22 @@ def _rig_child(argv: list[str], out: str, err: str) -> None:
     sys.exit(code)
 
 
+# What `rig run` imports lazily (the command modules, both profiles, scipy's filter designs, the
+# session and real-time set-up): imported in the test process before it forks a rig, so the child
+# starts with nothing to import -- a load-independent start (in the loaded emulated guest these
+# imports took minutes and made the first-frame waits race the start-up).
+PREIMPORT = ("rig.cli", "rig.commands.run", "rig.commands.common", "rig.startup", "rig.realtime", "rig.session",
+             "rig.session.live", "rig.study.margins", "rig.drivers.profiles.rig_nodes",
+             "rig.drivers.profiles.cia402", "rig.drivers.canopen_setup", "scipy.signal", "scipy.linalg",
+             "can.interfaces.socketcan")
+
+
 class ForkedRig:
     """`rig ARGV` in a forked child process; stdout/stderr go to files."""
 
     def __init__(self, argv: list[str], tmp: Path) -> None:
+        for name in PREIMPORT:
+            importlib.import_module(name)
         self.out, self.err = tmp / "rig.stdout", tmp / "rig.stderr"
         self.proc = mp.get_context("fork").Process(target=_rig_child, args=(argv, str(self.out), str(self.err)))
         self.proc.start()
@@ -141,6 +180,20 @@ class ForkedRig:
             self.proc.join()
             pytest.fail(f"rig did not finish within {timeout} s:\n{self.stdout}\n{self.stderr}")
         return self.proc.exitcode
+
+    def recv_first(self, bus: can.BusABC) -> can.Message:
+        """The first frame of the rig on ``bus``, waited for as its start-up (:func:`wait_started`)."""
+        got: list[can.Message] = []
+
+        def done(slice_s: float) -> bool:
+            msg = bus.recv(slice_s)
+            if msg is not None:
+                got.append(msg)
+            return bool(got)
+
+        wait_started(done, self.proc.pid, self.proc.is_alive,
+                     f"rig sent nothing: {self.stdout}{self.stderr}")
+        return got[0]
 
     @property
     def stdout(self) -> str:
@@ -309,7 +362,7 @@ def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, sim_device) ->
         while True:
             # the first frame waits out the forked rig's start-up (its imports run in the child,
             # slow in the emulated guest): the same bound as a fresh sim-device's start
-            m = _recv(mon, START_TIMEOUT if first else RECV_TIMEOUT)
+            m = rig.recv_first(mon) if first else _recv(mon)
             first = False
             if m.arbitration_id == lay.sync.cob_id:
                 last_sync = m.timestamp

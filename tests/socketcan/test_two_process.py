@@ -50,7 +50,6 @@ IFACE = "vcan0"
 # hangs without using CPU.
 START_CPU_S = 150.0
 START_BACKSTOP_S = 1800.0
-START_TIMEOUT = 120.0   # s, the first-frame bound where no starting process is watched
 RUN_TIMEOUT = 300.0     # s for a rig run to end (lockstep in the guest: ≈ 8 ms per tick)
 RECV_TIMEOUT = 20.0
 # Timeouts that fit the slow guest (the lab values are 20 ms / 2 s); they change no figure.
@@ -437,7 +436,7 @@ def test_link_down_mid_run_is_a_clean_stop(tmp_path, sim_device, private_vcan) -
     try:
         for i in range(200):                       # the run is under way: 200 SYNCs seen
             # the first waits out the forked rig's start-up, session writer included (see above)
-            assert _recv(mon, START_TIMEOUT if i == 0 else RECV_TIMEOUT).arbitration_id == cfg.layout.sync.cob_id
+            assert (rig.recv_first(mon) if i == 0 else _recv(mon)).arbitration_id == cfg.layout.sync.cob_id
         subprocess.run(["ip", "link", "set", private_vcan, "down"], check=True)
         code = rig.wait()
     finally:
@@ -482,7 +481,7 @@ def test_kernel_error_frames_reach_the_rig_decoded_and_bus_off_stops_it(tmp_path
                      "--quiet", "--no-log"], tmp_path)
     try:
         for i in range(100):       # the first SYNC waits out the forked rig's start-up (see above)
-            assert _recv(mon, START_TIMEOUT if i == 0 else RECV_TIMEOUT).arbitration_id == cfg.layout.sync.cob_id
+            assert (rig.recv_first(mon) if i == 0 else _recv(mon)).arbitration_id == cfg.layout.sync.cob_id
         for cls, d1 in ((0x004, 0x10), (0x004 | 0x200, 0x20), (0x040, 0x00)):   # RX passive, TX passive, bus-off
             data = bytes([0, d1, 0, 0, 0, 0, 130, 7])
             mon.send(can.Message(arbitration_id=cls, is_extended_id=False, is_error_frame=True, data=data))

@@ -299,7 +299,7 @@ def test_kernel_sync_paces_the_loop_from_the_broadcast_manager(tmp_path, device)
     dev = device("real", config)
     mon = open_bus(IFACE, can_filters=[{"can_id": sync_id, "can_mask": 0x7FF, "extended": False}])
     rig = ForkedRig(["run", "--iface", IFACE, "--hardware", "cia402", "--clock", "real", "--duration", "3",
-                     "--config", str(config), "--quiet"], tmp_path)
+                     "--config", str(config), "--quiet", "--no-log"], tmp_path)
     try:
         code = rig.wait()
         out = rig.stdout

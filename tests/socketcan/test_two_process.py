@@ -508,8 +508,10 @@ def test_kernel_sync_paces_the_loop_from_the_broadcast_manager(tmp_path, sim_dev
         "safety": {"angle_limit": 3.0}}, sim={"master_timeout_ms": 2000.0})
     dev = sim_device(IFACE, "real", config)
     mon = open_bus(IFACE, can_filters=_ids(load_config(config), "sync"))
+    # --no-log: the test is about SYNC pacing; the session writer's start-up (a fresh interpreter in
+    # the emulated guest) only adds a load-dependent wait before the first SYNC
     rig = ForkedRig(["run", "--iface", IFACE, "--clock", "real", "--duration", "3", "--config", str(config),
-                     "--quiet"], tmp_path)
+                     "--quiet", "--no-log"], tmp_path)
     try:
         assert rig.wait() == 0, rig.stdout + rig.stderr
         out = rig.stdout

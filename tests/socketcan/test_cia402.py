@@ -250,7 +250,8 @@ def test_sigkill_of_the_rig_the_drives_heartbeat_consumer_drops_it_to_zero(tmp_p
         while True:                          # the drive reports operation enabled and a non-zero voltage
             m = rig.recv_first(mon) if first else mon.recv(RUN_TIMEOUT)
             first = False
-            assert m is not None, rig.stdout + rig.stderr
+            assert m is not None, (f"nothing received before the kill; rig alive: {rig.proc.is_alive()}; "
+                                   f"rig: {rig.stdout}{rig.stderr}; device: {dev.output}")
             if m.arbitration_id == 0x701:
                 last_hb = m.timestamp
             elif m.arbitration_id == 0x1A0:

@@ -361,7 +361,10 @@ def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, sim_device) ->
         while True:
             # the first frame waits out the forked rig's start-up (its imports run in the child,
             # slow in the emulated guest): the same bound as a fresh sim-device's start
-            m = rig.recv_first(mon) if first else _recv(mon)
+            m = rig.recv_first(mon) if first else mon.recv(RECV_TIMEOUT)
+            # a stop before the kill (the rig's own reason, or the device's watchdog) says which
+            assert m is not None, (f"nothing received within {RECV_TIMEOUT} s before the kill; rig alive: "
+                                   f"{rig.proc.is_alive()}; rig: {rig.stdout}{rig.stderr}; device: {dev.output}")
             first = False
             if m.arbitration_id == lay.sync.cob_id:
                 last_sync = m.timestamp

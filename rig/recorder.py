@@ -14,8 +14,10 @@ from .sink import NullSink, SessionSink
 
 class Recorder:
     def __init__(self, n_ticks: int, period: float, sink: SessionSink | None = None) -> None:
-        self.records = TickRecords(n_ticks)
         self.sink = sink or NullSink()
+        # a session writer keeps the columns in memory its own process reads (no copying here)
+        shared = getattr(self.sink, "tick_columns", None)
+        self.records = TickRecords(n_ticks, shared(n_ticks) if shared is not None else {})
         self.period = period
         self.events: list[tuple[float, str, dict]] = []
         self.k = 0                      # the tick events are stamped with
@@ -25,7 +27,7 @@ class Recorder:
             cols[n] for n in ("t", "theta_d", "theta_raw", "theta_true", "sensed", "velocity", "error", "v_d",
                               "v_a", "v_applied", "lateness", "latency", "cpu", "missed"))
         # the 1 kHz path stores through memoryviews of the same buffers: a memoryview item store
-        # is ~6x cheaper than a numpy one, and the columns (read by the session feeder) see it at once
+        # is ~6x cheaper than a numpy one, and the columns (read by the session writer process) see it at once
         self.views = {name: memoryview(col) for name, col in cols.items()}
         self._theta_true_v = self.views["theta_true"]
         self._v_applied_v = self.views["v_applied"]

@@ -26,13 +26,23 @@ TICK_FIELDS: dict[str, str] = {
 
 @dataclass
 class TickRecords:
+    """``columns``, when given, are preallocated arrays to store into (e.g. in memory shared
+    with the session writer process); they are initialised here like fresh ones."""
     capacity: int
     columns: dict[str, np.ndarray] = field(default_factory=dict)
     n: int = 0
 
     def __post_init__(self) -> None:
+        given = self.columns
+        self.columns = {}
         for name, dtype in TICK_FIELDS.items():
-            col = np.zeros(self.capacity, dtype=dtype)
+            col = given.get(name)
+            if col is None:
+                col = np.zeros(self.capacity, dtype=dtype)
+            elif col.dtype != np.dtype(dtype) or col.shape != (self.capacity,):
+                raise ValueError(f"tick column {name}: {col.dtype}{col.shape}, not {dtype}({self.capacity},)")
+            else:
+                col[:] = 0
             if dtype == "f8":
                 col[:] = np.nan
             self.columns[name] = col

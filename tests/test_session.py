@@ -25,6 +25,7 @@ from rig.session import schema as S
 from rig.session.canio import McapReader, McapWriter
 from rig.session.reader import load_session
 from rig.session.writer import SessionWriter
+from rig.session.writer_proc import SharedFeed
 from tests.helpers import lockstep_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -48,6 +49,9 @@ class Tee:
 
     def close(self) -> None:
         self.writer.close()
+
+    def tick_columns(self, capacity: int):
+        return self.writer.tick_columns(capacity)
 
     def attach(self, records) -> None:
         self.writer.attach(records)
@@ -378,7 +382,9 @@ def test_ctrl_c_finishes_the_file(tmp_path) -> None:
 def test_frame_ring_wraps_in_order_and_counts_what_it_drops(tmp_path) -> None:
     from rig.config import load_config
     cfg = load_config().replace(loop={"clock": "real", "duration": 0.1})    # real clock: a full ring drops
-    w = SessionWriter(tmp_path / "ring.mcap", cfg, poll=3600.0, ring_frames=8)   # the feeder stays asleep
+    w = SessionWriter(tmp_path / "ring.mcap", cfg, poll=3600.0, ring_frames=8)   # its process stays asleep
+    # the writer process's reader, here over the same shared memory
+    feed = SharedFeed(w._layout, w._block, w._tick_block)
     try:
         def push(ids):
             for i in ids:
@@ -386,7 +392,8 @@ def test_frame_ring_wraps_in_order_and_counts_what_it_drops(tmp_path) -> None:
                                     is_remote_frame=False, timestamp=float(i)), tx=bool(i % 2))
 
         def take():
-            recs = list(S.FRAME_RECORD.iter_unpack(w._take_frames(w._head, 1 << 30)))
+            recs = [r for frames, _, _, _ in feed.take("run", piece=1 << 30)
+                    for r in S.FRAME_RECORD.iter_unpack(frames)]
             # a received frame keeps its bus timestamp; a sent one is stamped with the send time
             return [(cob, bool(flags & S.F_TX), bool(flags & S.F_EXT), data[:n], None if flags & S.F_TX else ts)
                     for _, ts, cob, flags, _, n, _, data in recs]
@@ -402,8 +409,10 @@ def test_frame_ring_wraps_in_order_and_counts_what_it_drops(tmp_path) -> None:
         assert take() == expect([0x1234567, 0x10, 0x20]) and w.dropped == 0
         push(range(100, 109))                               # one more than the ring holds
         assert w.dropped == 1 and take() == expect(range(100, 108))
+        assert feed.counts()["dropped"] == "1"              # a killed rig's file would say so too
     finally:
         w.close()
+    assert load_session(tmp_path / "ring.mcap").result["dropped"] == "1"
 
 
 def test_lockstep_waits_for_a_full_ring_and_loses_nothing(tmp_path) -> None:

@@ -1,24 +1,32 @@
 """SessionWriter: the MCAP session log, a SessionSink that keeps all the work off the hot path.
 
-The 1 kHz loop calls frame()/tick()/event(); each is an append to a deque (frames copy the
-fields of the reused driver Message objects) or an integer store. A feeder thread wakes
-every ``poll`` s, takes the frames from a preallocated ring and the tick rows that are final (a row is
-final a few ticks after it was written, when its late status/truth frames are in), and
-sends them, pickled, to the writer process (writer_proc.py), which encodes CDR (numpy, a
-batch at a time), builds zstd MCAP chunks (4 MiB, or every ``flush_interval`` s) and
-writes the file.
+The 1 kHz loop calls frame()/tick()/event(); each is a store into memory shared with the
+writer process (rig/session/shm.py): a frame's fields into a preallocated ring slot, an
+event's pickle into a small byte ring, a counter. The tick rows need nothing at all: the
+loop's TickRecords columns live in the shared memory (Recorder asks tick_columns() for them).
+There is no logging thread in the rig process, no lock, no system call per frame or tick.
+The writer process (writer_proc.py) wakes every ``poll`` s, copies what is new, the tick
+rows that are final (a row is final TICK_LAG ticks after it was written, when its late
+status/truth frames are in), encodes CDR (numpy, a batch at a time), builds zstd MCAP chunks
+(4 MiB, or every ``flush_interval`` s), writes the file and serves the live view.
 
 Why a process: Python threads share one interpreter lock, and measured on a busy 2-core
 machine a writer *thread* (bursts capped at 0.3 ms) tripled the loop's missed deadlines,
-while a separate process using the same CPU did not change them. In real-clock sessions
-the writer process runs at SCHED_IDLE priority (it has slack; the loop and the simulated
-device have deadlines). The feeder holds the lock only to copy the ring and tick rows
-(C code, tens of µs per 50 ms).
+while a separate process using the same CPU did not change them. Even the copying and
+pickling a feeder thread did in the rig process (tens of µs per 50 ms) put the loop thread
+waiting for the lock when it woke from its sleep; now the copying happens in the writer.
+In real-clock sessions the writer process runs at SCHED_IDLE priority (it has slack; the
+loop and the simulated device have deadlines).
 
-If the rig process dies, the writer process sees the pipe close and finishes the file
-with everything it received (at most one poll, 50 ms, is lost); if both die, the file is torn but
-readable up to its last complete chunk. close() drains everything, adds the run's result
-and finishes the file (summary, indexes, footer).
+Full rings: in real-clock runs a frame or event that does not fit is dropped and counted
+(``dropped``, ``events_dropped``, also in the file's result); in lockstep the loop waits for
+the writer process (no deadlines, and no gaps), unless that process is gone.
+
+If the rig process dies, the writer process sees the pipe close and finishes the file with
+everything the rig stored in the shared memory (frames, events, every completed tick's row);
+if both die, the file is torn but readable up to its last complete chunk. The memory is
+anonymous: no /dev/shm name outlives the processes. close() drains everything, adds the
+run's result and finishes the file (summary, indexes, footer).
 
 Log times: in ``real`` clock mode the wall clock (frames: when the rig sent/received them;
 ticks: their SYNC); in lockstep (``sim``) the simulated timeline start + k·T (a SYNC
@@ -34,29 +42,29 @@ import platform
 import socket
 import subprocess
 import sys
-import threading
+import pickle
 import time
-from collections import deque
 from multiprocessing.connection import Connection
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
 
 import can
 
 from ..config import CONFIG_FILES, RigConfig
 from ..records import TickRecords
 from . import schema as S
+from . import shm
 from .live import LiveError, LiveOptions, live_setup
 from .mcapfile import CHUNK_SIZE, library_id
 
 if TYPE_CHECKING:
     from ..loop import RunResult
 
-TICK_LAG = 5               # rows this many ticks behind the loop are final (their status/truth frames are in)
+TICK_LAG = shm.TICK_LAG    # rows this many ticks behind the loop are final (their status/truth frames are in)
 RING_FRAMES = 1 << 18      # frames the ring holds (24 MB: ~50 s of real-clock traffic if the idle-priority
                            # writer gets no CPU at all; past that frames are dropped and counted)
-FEED_FRAMES = 4096         # the feeder sends at most this many frames / tick rows at a time ...
-FEED_PAUSE_S = 0.0002      # ... and sleeps between such pieces, so it never holds the interpreter lock long
 FULL_WAIT_S = 0.0005       # lockstep only: a full ring makes the loop wait (no deadlines, and no gaps)
 FLUSH_REAL_S = 0.25        # real clock: a crash of the writer loses at most this much
 FLUSH_SIM_S = 2.0          # lockstep (wall s): the run is deterministic, a re-run recovers it
@@ -151,11 +159,19 @@ class SessionWriter:
         tune_fd: tuple[int, ...] = ()
         if live is not None:
             setup["live"], self.tuning, tune_fd = live_setup(live, cfg)
+        self._layout = layout = shm.Layout(ring_frames, int(round(c.loop.duration / c.loop.period)))
+        fds = (shm.anonymous_fd("rig-session", layout.block_bytes),
+               shm.anonymous_fd("rig-session-ticks", layout.ticks_bytes))
         try:
-            self._proc, self._conn = _start_writer_process(tune_fd)
+            block, ticks = shm.map_fd(fds[0], layout.block_bytes), shm.map_fd(fds[1], layout.ticks_bytes)
+            setup["poll"] = poll
+            setup["shm"] = {"block_fd": fds[0], "ticks_fd": fds[1], "ring_frames": ring_frames,
+                            "capacity": layout.capacity, "event_bytes": layout.event_bytes}
+            self._proc, self._conn = _start_writer_process((*fds, *tune_fd))
         finally:
-            for fd in tune_fd:
-                os.close(fd)                    # the child's end of the tuning pipe (inherited by now)
+            for fd in (*fds, *tune_fd):
+                os.close(fd)                    # the child's ends (inherited by now); the mappings stay
+        self._init_hot_path(block, ticks, ring_frames, c.loop.clock == "sim")
         start_timeout = _START_TIMEOUT_S + (live.wait if live is not None else 0.0)
         try:
             self._conn.send((None if self.path is None else str(self.path), setup))
@@ -172,32 +188,39 @@ class SessionWriter:
                 raise LiveError(info.removeprefix("LiveError: "))
             raise OSError(info)
         self.live_port: int | None = info.get("live_port") if isinstance(info, dict) else None
-        # hot-path state: frames go into a preallocated ring of FRAME_RECORDs (no allocation per
-        # frame; the loop thread alone advances _head, the feeder alone _tail), events into a deque
-        self._ring = bytearray(ring_frames * S.FRAME_RECORD.size)
+        self._records: TickRecords | None = None
+        self.frames_written = self.events_written = self.max_backlog = 0
+        self._ticks_written: int | None = None
+        self.cpu_s = 0.0
+        self.error: str | None = None
+        self._result: dict[str, Any] | None = None
+        self._closed = False
+
+    def _init_hot_path(self, block: Any, ticks: Any, ring_frames: int, lockstep: bool) -> None:
+        """The views the 1 kHz path stores through; the loop thread alone writes the heads, the
+        writer process alone the tails (each side keeps its own copy of the other's last value)."""
+        lay = self._layout
+        self._block, self._tick_block = block, ticks
+        view = memoryview(block)
+        self._ctr = shm.counters(block)
+        self._ctr[shm.ROWS_FINAL] = -1
+        self._ring = view[lay.ring_offset:lay.ring_offset + lay.ring_bytes]
         self._ring[::4096] = bytes(len(range(0, len(self._ring), 4096)))   # fault its pages in now, not at 1 kHz
-        self._wait_when_full = c.loop.clock == "sim"
+        self._event_ring = view[lay.event_offset:lay.event_offset + lay.event_bytes]
+        self._event_ring[::4096] = bytes(len(range(0, len(self._event_ring), 4096)))
+        self._columns = lay.columns(ticks)
+        self._wait_when_full = lockstep
         self._cap, self._mask, self._size = ring_frames, ring_frames - 1, S.FRAME_RECORD.size
         self._pack = S.FRAME_RECORD.pack_into
         self._head = self._tail = 0
-        self._events: deque = deque()
+        self._event_head = self._event_tail = 0
         self._ticks = 0
-        self.dropped = 0
-        # feeder state and the writer's figures (filled in by close())
-        self._records: TickRecords | None = None
-        self._rows = 0
-        self.frames_written = self.events_written = self.max_backlog = 0
-        self.cpu_s = self.feeder_cpu_s = 0.0
-        self.error: str | None = None
-        self._result: dict[str, Any] | None = None
-        self._stop = threading.Event()
-        self._closed = False
-        self._thread = threading.Thread(target=self._feed, name="session-feeder")
-        self._thread.start()
+        self.dropped = self.events_dropped = 0
 
     @property
     def ticks_written(self) -> int:
-        return self._rows
+        """Tick rows the writer process has taken (after close(): written to the file)."""
+        return self._ticks_written if self._ticks_written is not None else self._ctr[shm.ROWS_TAKEN]
 
     @property
     def ticks_seen(self) -> int:
@@ -205,8 +228,18 @@ class SessionWriter:
         return self._ticks
 
     # -- set-up and end, off the hot path --
+    def tick_columns(self, capacity: int) -> dict[str, np.ndarray]:
+        """The loop's per-tick columns, in the memory the writer process reads (rig/recorder.py)."""
+        if capacity != self._layout.capacity:
+            raise ValueError(f"the loop has {capacity} ticks but the session writer was set up for "
+                             f"{self._layout.capacity} (loop.duration / loop.period of its config)")
+        return self._columns
+
     def attach(self, records: TickRecords) -> None:
-        """Give the writer the loop's per-tick arrays (read by the feeder thread only)."""
+        """Check that the loop's records are the shared columns (the writer process reads them)."""
+        if any(records.columns.get(name) is not col for name, col in self._columns.items()):
+            raise ValueError("the loop's tick records are not the session writer's shared columns: pass the "
+                             "writer (or a sink that forwards tick_columns()) as the loop's sink")
         self._records = records
 
     def set_result(self, result: "RunResult") -> None:
@@ -219,10 +252,25 @@ class SessionWriter:
         if self._closed:
             return
         self._closed = True
-        self._stop.set()
-        self._thread.join()
-        if self.tuning is not None:
-            self.tuning.close()
+        self._ctr[shm.ROWS_FINAL] = self._records.n if self._records is not None else 0
+        conn = self._conn
+        try:
+            conn.send(("close", self._result, {}))
+            _, stats = conn.recv()
+            self.frames_written = int(stats["frames"])
+            self.events_written = int(stats["events"])
+            self._ticks_written = int(stats["ticks"])
+            self.max_backlog = int(stats["max_backlog"])
+            self.cpu_s = float(stats["writer_cpu_s"])
+            self.error = stats["writer_error"] or None
+        except (OSError, EOFError, ValueError) as exc:   # the writer process died: the run was not logged
+            self.error = f"session writer process lost: {exc!r}"
+            self._cap = 0                       # the hot path now only counts what it drops
+        finally:
+            conn.close()
+            self._proc.wait()
+            if self.tuning is not None:
+                self.tuning.close()
 
     def __enter__(self) -> "SessionWriter":
         return self
@@ -230,11 +278,12 @@ class SessionWriter:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    # -- the hot path: an append or a store, nothing else --
+    # -- the hot path: stores into the shared memory, nothing else --
     def frame(self, msg: can.Message, tx: bool) -> None:
         h = self._head
-        if h - self._tail >= self._cap and not self._room(h):
+        if h - self._tail >= self._cap and not self._room(self._frame_fits):
             self.dropped += 1
+            self._ctr[shm.DROPPED] = self.dropped
             return
         now = time.time()
         data = msg.data
@@ -243,80 +292,48 @@ class SessionWriter:
                    | msg.is_fd << 3 | msg.bitrate_switch << 4 | msg.error_state_indicator << 5 | tx << 6,
                    msg.dlc, len(data), self._ticks, data)
         self._head = h + 1
+        self._ctr[shm.FRAME_HEAD] = h + 1       # after the record: the writer reads the head first
 
     def tick(self, k: int) -> None:
         self._ticks = k + 1
-
-    def _room(self, h: int) -> bool:
-        """The ring is full. Real clock: drop (never wait). Lockstep: wait for the feeder."""
-        while self._wait_when_full and self._cap and self._thread.is_alive():
-            time.sleep(FULL_WAIT_S)
-            if h - self._tail < self._cap:
-                return True
-        return False
+        self._ctr[shm.TICKS] = k + 1
 
     def event(self, t: float, kind: str, **data: Any) -> None:
-        self._events.append((time.time(), t, kind, data))
-
-    # -- the feeder thread --
-    def _take_frames(self, head: int, limit: int) -> bytes:
-        """Copy up to ``limit`` frames from the ring (two slices where it wraps), then free them."""
-        tail = self._tail
-        n = min(head - tail, limit)
-        start = (tail & self._mask) * self._size
-        end = start + n * self._size
-        ring = self._ring
-        if end <= len(ring):
-            out = bytes(ring[start:end])
-        else:
-            out = bytes(ring[start:]) + bytes(ring[:end - len(ring)])
-        self._tail = tail + n
-        return out
-
-    def _send_batches(self, final: bool) -> None:
-        """The frames and events so far, then the final tick rows, in pieces of FEED_FRAMES."""
-        send = self._conn.send
-        head = self._head          # what arrives meanwhile waits for the next round (keeps frames before rows)
-        self.max_backlog = max(self.max_backlog, head - self._tail)
-        events = [self._events.popleft() for _ in range(len(self._events))]
-        rec = self._records
-        stop = self._rows
-        if rec is not None:
-            stop = rec.n if final else max(self._rows, min(self._ticks - TICK_LAG, rec.capacity))
-        while self._tail < head or events or self._rows < stop:
-            frames = self._take_frames(head, FEED_FRAMES)
-            columns, first = None, self._rows
-            if self._tail == head and first < stop:
-                last = min(stop, first + FEED_FRAMES)
-                columns = {name: col[first:last].tobytes() for name, col in rec.columns.items()}
-                self._rows = last
-            send(("batch", frames, events, first, columns))
-            events = []
-            if self._tail < head or self._rows < stop:
-                time.sleep(FEED_PAUSE_S)
-
-    def _feed(self) -> None:
-        cpu0 = time.thread_time()
-        main = threading.main_thread()
-        conn = self._conn
+        wall = time.time()
         try:
-            while True:
-                # a main thread that ended without close() (an uncaught error) still gets its file finished
-                stopping = self._stop.wait(self.poll) or not main.is_alive()
-                self._send_batches(final=stopping)
-                if stopping:
-                    break
-            self.feeder_cpu_s = time.thread_time() - cpu0
-            conn.send(("close", self._result, {"dropped": str(self.dropped), "max_backlog": str(self.max_backlog),
-                                               "feeder_cpu_s": f"{self.feeder_cpu_s:.3f}"}))
-            _, stats = conn.recv()
-            self.frames_written = int(stats["frames"])
-            self.events_written = int(stats["events"])
-            self.cpu_s = float(stats["writer_cpu_s"])
-            self.error = stats["writer_error"] or None
-        except (OSError, EOFError, ValueError) as exc:   # the writer process died: stop logging
-            self.error = f"session writer process lost: {exc!r}"
-            self._cap = 0                       # the hot path now only counts what it drops
-        finally:
-            conn.close()
-            self._proc.wait()
+            payload = pickle.dumps((wall, t, kind, data), 5)
+        except Exception:                       # something the writer could not rebuild: its text
+            payload = pickle.dumps((wall, t, kind, {key: repr(v) for key, v in data.items()}), 5)
+        record = shm.event_record(payload)
+        self._event_need = len(record)
+        if self._event_head + len(record) - self._event_tail > len(self._event_ring) \
+                and not self._room(self._event_fits):
+            self.events_dropped += 1
+            self._ctr[shm.EVENTS_DROPPED] = self.events_dropped
+            return
+        shm.put_bytes(self._event_ring, self._event_head, record)
+        self._event_head += len(record)
+        self._ctr[shm.EVENT_HEAD] = self._event_head
+
+    # -- a full ring (rare: only when the writer process falls behind) --
+    def _frame_fits(self) -> bool:
+        self._tail = self._ctr[shm.FRAME_TAIL]
+        return self._head - self._tail < self._cap
+
+    def _event_fits(self) -> bool:
+        self._event_tail = self._ctr[shm.EVENT_TAIL]
+        return bool(self._cap) and self._event_head + self._event_need - self._event_tail <= len(self._event_ring)
+
+    def _room(self, fits: Callable[[], bool]) -> bool:
+        """Our copy of the tail says full: read the writer's. Still full: real clock, drop (never
+        wait); lockstep, wait for the writer process while it lives."""
+        if fits():
+            return True
+        while self._wait_when_full and self._cap:
+            if self._proc.poll() is not None:  # the writer is gone: nothing will make room
+                self._cap = 0
+                break
+            time.sleep(FULL_WAIT_S)
+            if fits():
+                return True
+        return False

@@ -1,10 +1,13 @@
 """The session writer's own process: CDR encoding (vectorised), MCAP chunks, zstd, the file.
 
-It receives batches from SessionWriter's feeder thread over a pipe and does all the
-per-message work, so none of it competes with the 1 kHz loop for the parent's interpreter
-lock. It ignores SIGINT/SIGTERM (a Ctrl-C reaches the whole process group; the parent
-decides when the session ends) and finishes the file when the parent says so, or when
-the pipe reaches EOF because the parent died: even a SIGKILLed rig leaves a finished file.
+Every ``poll`` s it takes what the rig's loop stored in the shared memory (rig/session/shm.py:
+frames, events, tick rows) and does all the copying and per-message work, so none of it
+competes with the 1 kHz loop for the parent's interpreter lock or CPU time on its thread.
+It ignores SIGINT/SIGTERM (a Ctrl-C reaches the whole process group; the parent decides
+when the session ends) and finishes the file when the parent says so over the pipe, or
+when the pipe reaches EOF because the parent died: then it writes everything the dead
+process had stored (its memory stays mapped here), so even a SIGKILLed rig leaves a
+finished file that lacks nothing it logged.
 
 Run as ``python -m rig.session.writer_proc FD`` by SessionWriter, FD one end of a socket
 pair. Light imports only (no scipy/matplotlib): it starts in ~0.2 s.
@@ -12,20 +15,23 @@ pair. Light imports only (no scipy/matplotlib): it starts in ~0.2 s.
 from __future__ import annotations
 
 import os
+import pickle
 import signal
 import struct
 import sys
 import time
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
 from ..records import TICK_FIELDS
 from . import live as L
 from . import schema as S
+from . import shm
 from .mcapfile import McapFile
 
+FEED_FRAMES = 4096         # frames / tick rows per batch to the file and the live view
 ORPHANED = "unknown: the rig process ended without closing the session (killed?)"
 _EVENT_HEAD = struct.Struct("<BQHIQQ")
 
@@ -173,10 +179,82 @@ class SessionFile:
         self.file.close()
 
 
-def child_main(conn: Connection, path: str, setup: dict[str, Any]) -> None:
+class SharedFeed:
+    """The writer process's side of rig/session/shm.py: takes what the rig's loop stored.
+
+    Frames and events up to the heads read at the start of a take, then the tick rows that
+    are final: shm.TICK_LAG ticks behind the loop while it runs (their status/truth frames are
+    in), all of them at close() (``ROWS_FINAL``), or every completed tick when the rig
+    process died. The counters are read before the data, rows after frames (a real-clock
+    row is logged at its SYNC frame's time)."""
+
+    def __init__(self, layout: shm.Layout, block: Any, tick_block: Any) -> None:
+        self.layout, self.block, self.tick_block = layout, block, tick_block
+        self.ctr = shm.counters(self.block)
+        view = memoryview(self.block)
+        self.ring = view[layout.ring_offset:layout.ring_offset + layout.ring_bytes]
+        self.event_ring = view[layout.event_offset:layout.event_offset + layout.event_bytes]
+        self.columns = layout.columns(self.tick_block)
+        self.rows = 0
+        self.max_backlog = 0
+
+    def _events(self) -> list[tuple]:
+        ctr = self.ctr
+        tail, head = ctr[shm.EVENT_TAIL], ctr[shm.EVENT_HEAD]
+        if head == tail:
+            return []
+        data = shm.get_bytes(self.event_ring, tail, head - tail)
+        ctr[shm.EVENT_TAIL] = head
+        return [pickle.loads(p) for p in shm.split_events(data)]
+
+    def take(self, mode: str, piece: int = FEED_FRAMES) -> Iterator[tuple[bytes, list, int, dict | None]]:
+        """Batches (frames, events, first row, columns or None); ``mode`` "run", "close" or "orphan"."""
+        ctr, size, cap = self.ctr, S.FRAME_RECORD.size, self.layout.capacity
+        if mode == "close":
+            stop = ctr[shm.ROWS_FINAL]
+        else:
+            ticks = ctr[shm.TICKS]
+            stop = ticks - shm.TICK_LAG if mode == "run" else ticks
+        head = ctr[shm.FRAME_HEAD]            # after the tick count: the rows' SYNC frames are in
+        stop = max(self.rows, min(stop, cap))
+        events = self._events()
+        tail = ctr[shm.FRAME_TAIL]
+        self.max_backlog = max(self.max_backlog, head - tail)
+        while tail < head or events or self.rows < stop:
+            n = min(head - tail, piece)
+            frames = shm.get_bytes(self.ring, tail * size, n * size) if n else b""
+            tail += n
+            ctr[shm.FRAME_TAIL] = tail        # after the copy: the loop may reuse the slots now
+            first, columns = self.rows, None
+            if tail == head and first < stop:
+                last = min(stop, first + piece)
+                columns = {name: col[first:last].tobytes() for name, col in self.columns.items()}
+                self.rows = last
+                ctr[shm.ROWS_TAKEN] = last
+            yield frames, events, first, columns
+            events = []
+
+    @classmethod
+    def from_fds(cls, layout: shm.Layout, block_fd: int, ticks_fd: int) -> "SharedFeed":
+        """Map the rig's two blocks (inherited descriptors, closed here: the mappings stay)."""
+        try:
+            return cls(layout, shm.map_fd(block_fd, layout.block_bytes), shm.map_fd(ticks_fd, layout.ticks_bytes))
+        finally:
+            os.close(block_fd)
+            os.close(ticks_fd)
+
+    def counts(self) -> dict[str, str]:
+        return {"dropped": str(self.ctr[shm.DROPPED]), "events_dropped": str(self.ctr[shm.EVENTS_DROPPED]),
+                "max_backlog": str(self.max_backlog)}
+
+
+def child_main(conn: Connection, path: str | None, setup: dict[str, Any]) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
+        mem = setup["shm"]
+        feed = SharedFeed.from_fds(shm.Layout(mem["ring_frames"], mem["capacity"], mem["event_bytes"]),
+                          mem["block_fd"], mem["ticks_fd"])
         out = SessionFile(path, setup) if path is not None else L.NoFile()   # None: live only
         live = L.start(setup)                                                  # None without --live
     except BaseException as exc:     # cannot create/write the file: tell the parent, which raises
@@ -184,22 +262,17 @@ def child_main(conn: Connection, path: str, setup: dict[str, Any]) -> None:
         return
     conn.send(("ready", {"pid": os.getpid(), "live_port": live.port if live else None}))
     cpu0 = time.process_time()               # the work, not the start-up imports
-    flush_every = setup["flush_interval"]
+    flush_every, poll = setup["flush_interval"], setup["poll"]
     last_flush = time.monotonic()
     result: dict[str, str] = {"reason": ORPHANED}
     parent_stats: dict[str, str] = {}
     error = ""
-    try:
-        while True:
-            try:
-                msg = conn.recv()
-            except (EOFError, OSError):
-                break                            # the parent died: finish what we have
-            if msg[0] == "close":
-                _, res, parent_stats = msg
-                result = res or {"reason": "unknown (no result recorded)"}
-                break
-            _, frames, events, first, columns = msg
+
+    def write(mode: str) -> bool:
+        """Everything new in the shared memory to the file (and the live view); True: a backlog."""
+        full = False
+        for frames, events, first, columns in feed.take(mode):
+            full = full or len(frames) == FEED_FRAMES * S.FRAME_RECORD.size
             if frames:
                 out.frames_from(frames)
             if events:
@@ -208,14 +281,32 @@ def child_main(conn: Connection, path: str, setup: dict[str, Any]) -> None:
                 out.tick_rows(first, columns)
             if live is not None:
                 live.batch(frames, events, first, columns)
+        return full
+
+    try:
+        mode, wait = "orphan", poll
+        while True:
+            if conn.poll(wait):
+                try:
+                    msg = conn.recv()
+                except (EOFError, OSError):
+                    break                        # the parent died: finish with what it stored
+                if msg[0] == "close":
+                    _, res, parent_stats = msg
+                    result = res or {"reason": "unknown (no result recorded)"}
+                    mode = "close"
+                    break
+            wait = 0.0 if write("run") else poll   # behind (lockstep): take the next pieces at once
             now = time.monotonic()
             if now - last_flush >= flush_every:   # a crash of this process loses at most this much
                 out.flush()
                 last_flush = now
+        write(mode)
     except BaseException as exc:
         error = f"{type(exc).__name__}: {exc}"
     stats = {"frames": str(out.frames), "ticks": str(out.ticks), "events": str(out.events),
-             "writer_cpu_s": f"{time.process_time() - cpu0:.3f}", "writer_error": error, **parent_stats}
+             "writer_cpu_s": f"{time.process_time() - cpu0:.3f}", "writer_error": error, **parent_stats,
+             **feed.counts()}
     try:
         out.finish({**result, **stats})
     except BaseException as exc:

@@ -332,19 +332,45 @@ def _ticks_on_disk(out: Path) -> bool:
         return False
 
 
+def _children(pid: int) -> list[int]:
+    with open(f"/proc/{pid}/task/{pid}/children") as f:
+        return [int(c) for c in f.read().split()]
+
+
+def _shm_names() -> set[str]:
+    return {n for n in os.listdir("/dev/shm") if "rig" in n} if os.path.isdir("/dev/shm") else set()
+
+
 def test_writer_process_finishes_the_file_of_a_killed_rig(tmp_path) -> None:
     out = tmp_path / "killed.mcap"
+    shm_before = _shm_names()
     proc = _rig_subprocess(out, 600.0)
     try:
         _wait_for(lambda: _ticks_on_disk(out))                             # some tick chunks are on disk
+        writer_pid = None
+        if os.path.exists(f"/proc/{proc.pid}/task/{proc.pid}/children"):
+            (writer_pid,) = _children(proc.pid)
+            with open(f"/proc/{writer_pid}/maps") as f:
+                maps = f.read()
+            # the shared memory is anonymous (memfd): no name in /dev/shm that a kill could leave behind
+            assert "/memfd:rig-session " in maps and "/memfd:rig-session-ticks " in maps
         proc.send_signal(signal.SIGKILL)                                   # the rig only, not its writer
         proc.wait(timeout=30)
         _wait_for(lambda: _finished(out))          # the orphaned writer process drains and finishes
+        if writer_pid is not None:
+            _wait_for(lambda: not os.path.exists(f"/proc/{writer_pid}") or
+                      open(f"/proc/{writer_pid}/stat").read().split(")")[-1].split()[0] == "Z")
     finally:
         _kill_group(proc)
-    s = load_session(out)
+    assert _shm_names() == shm_before
+    s = load_session(out, frames=True)
     assert s.complete and s.tear is None and s.n > 0
     assert s.result["reason"].startswith("unknown: the rig process ended")
+    # nothing the killed rig stored is lost: a row for every tick whose SYNC is in the file, but the
+    # one in progress at the kill (its row not yet complete)
+    syncs = sum(1 for f in s.frames if f.tx and f.name == "sync")
+    assert syncs - 1 <= s.n <= syncs, (syncs, s.n)
+    assert s.result["dropped"] == "0" and s.result["events_dropped"] == "0"
     _is_prefix_of_a_rerun(s)
 
 
@@ -423,6 +449,53 @@ def test_lockstep_waits_for_a_full_ring_and_loses_nothing(tmp_path) -> None:
     assert [(f.tx, f.arbitration_id, f.data) for f in s.frames] == frames
     for name in TICK_FIELDS:
         assert np.array_equal(s.ticks[name], result.records[name], equal_nan=True), name
+
+
+def test_event_ring_waits_in_lockstep_and_counts_drops_in_real_time(tmp_path) -> None:
+    from rig.config import load_config
+    # lockstep: a 256-byte event ring holds two or three events; each further one waits for the writer
+    cfg = load_config().replace(loop={"clock": "sim", "duration": 0.1})
+    w = SessionWriter(tmp_path / "ev.mcap", cfg, poll=0.001, event_bytes=256)
+    try:
+        for i in range(200):
+            w.event(i * 1e-3, "probe", i=i, text="x" * (i % 7))
+        w.event(0.5, "huge", text="y" * 1000)           # larger than the whole ring: dropped, no wait
+    finally:
+        w.close()
+    s = load_session(tmp_path / "ev.mcap")
+    assert [(e["kind"], e["data"]["i"], e["data"]["text"]) for e in s.events] == [("probe", i, "x" * (i % 7)) for i in range(200)]
+    assert w.events_dropped == 1 and s.result["events_dropped"] == "1"
+    # real clock: a full ring drops (never waits), and counts it
+    cfg = load_config().replace(loop={"clock": "real", "duration": 0.1})
+    w = SessionWriter(tmp_path / "ev_real.mcap", cfg, poll=3600.0, event_bytes=256)   # its process stays asleep
+    try:
+        for i in range(50):
+            w.event(i * 1e-3, "probe", i=i)
+        kept = 50 - w.events_dropped
+        assert 0 < kept < 50
+        feed = SharedFeed(w._layout, w._block, w._tick_block)
+        assert [e[3]["i"] for _, events, _, _ in feed.take("run") for e in events] == list(range(kept))
+        w.event(0.1, "probe", i=50)                      # room again
+        assert w.events_dropped == 50 - kept
+    finally:
+        w.close()
+    s = load_session(tmp_path / "ev_real.mcap")
+    assert [e["data"]["i"] for e in s.events] == [50]      # the rest were taken above, by the test
+    assert s.result["events_dropped"] == str(50 - kept)
+
+
+def test_a_dead_writer_process_never_stalls_the_loop(tmp_path) -> None:
+    # lockstep waits for a full ring only while the writer process lives
+    cfg = lockstep_config(duration=0.3, scheme="foh")
+    w = SessionWriter(tmp_path / "dead.mcap", cfg, ring_frames=8)
+    w._proc.kill()
+    w._proc.wait()
+    try:
+        result = execute(cfg, None, quiet=True, sink=w)
+    finally:
+        w.close()
+    assert result.exit_code == EXIT_OK and result.counters.ticks == 300
+    assert w.dropped > 0 and w.error is not None and w.error.startswith("session writer process lost")
 
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux-only")

@@ -111,8 +111,8 @@ def line(label: str, t: dict) -> str:
 
 
 def hot_path_cost(n: int = 200_000) -> tuple[float, float, float]:
-    """ns per frame() call: NullSink vs SessionWriter, and per tick(): the store alone (the feeder
-    thread is kept asleep meanwhile, or its draining would be timed too)."""
+    """ns per frame() call: NullSink vs SessionWriter, and per tick(): the store alone (the writer
+    process is kept asleep meanwhile, or its draining would share the cores)."""
     cfg = load_config().replace(loop={"clock": "real", "duration": 1.0})
     msg = can.Message(arbitration_id=0x220, is_extended_id=False, data=bytearray(4))
     null = NullSink()
@@ -212,8 +212,8 @@ def main() -> int:
           f"{msgs} messages ({msgs / s_dur:.0f}/s: {last.frames_written} frames, {last.ticks_written} ticks); "
           f"{size / msgs:.1f} bytes/message after zstd")
     print(f"writer process: {last.cpu_s:.2f} s CPU for {s_dur:g} s ({last.cpu_s / s_dur * 100:.1f} % of a core, "
-          f"{msgs / max(last.cpu_s, 1e-9):.0f} messages per CPU-second); feeder thread in the rig process "
-          f"{last.feeder_cpu_s:.2f} s CPU ({last.feeder_cpu_s / s_dur * 100:.1f} %); max backlog {last.max_backlog} "
+          f"{msgs / max(last.cpu_s, 1e-9):.0f} messages per CPU-second; no logging thread in the rig process); "
+          f"max backlog {last.max_backlog} "
           f"items, dropped {last.dropped}")
     if args.probe_duration > 0:
         _, _, _, lost = one_run(args.probe_duration, True, tmp / "probe.mcap", not args.strict, probe_crash=True)

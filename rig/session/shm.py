@@ -13,7 +13,8 @@ the memory readable by the other one (that is how a SIGKILLed rig still gets its
 
 Ordering: each record is stored before its head counter (one 8-byte store); a reader reads
 the counters first. CPython runs the stores in program order, and x86-64 keeps store order
-across cores; a weakly ordered CPU (ARM) gives no such promise, see docs/faults.md.
+across cores (total store order). A weakly ordered CPU (ARM) promises no such order between
+two plain stores; rig is measured on x86-64 only.
 """
 from __future__ import annotations
 
@@ -42,6 +43,8 @@ HEADER_BYTES = 128
 TICK_LAG = 5            # rows this many ticks behind the loop are final (their status/truth frames are in)
 EVENT_BYTES = 1 << 20   # the event ring: events are rare (thousands per second only under faults)
 _LEN = struct.Struct("<I")
+EVENT_PREFIX = _LEN.size    # an event record: its pickle's length, then the pickle
+pack_event_len = _LEN.pack_into
 
 
 def anonymous_fd(name: str, size: int) -> int:

@@ -121,7 +121,8 @@ class SessionWriter:
                  overrides: dict[str, dict[str, Any]] | None = None, settings: dict[str, Any] | None = None,
                  argv: list[str] | None = None,
                  flush_interval: float | None = None, poll: float = 0.05, ring_frames: int = RING_FRAMES,
-                 chunk_size: int = CHUNK_SIZE, live: LiveOptions | None = None) -> None:
+                 chunk_size: int = CHUNK_SIZE, live: LiveOptions | None = None,
+                 event_bytes: int = shm.EVENT_BYTES) -> None:
         if ring_frames < 1 or ring_frames & (ring_frames - 1):
             raise ValueError("ring_frames must be a power of two")
         self.path = Path(path) if path is not None else None
@@ -159,7 +160,7 @@ class SessionWriter:
         tune_fd: tuple[int, ...] = ()
         if live is not None:
             setup["live"], self.tuning, tune_fd = live_setup(live, cfg)
-        self._layout = layout = shm.Layout(ring_frames, int(round(c.loop.duration / c.loop.period)))
+        self._layout = layout = shm.Layout(ring_frames, int(round(c.loop.duration / c.loop.period)), event_bytes)
         fds = (shm.anonymous_fd("rig-session", layout.block_bytes),
                shm.anonymous_fd("rig-session-ticks", layout.ticks_bytes))
         try:
@@ -213,7 +214,7 @@ class SessionWriter:
         self._cap, self._mask, self._size = ring_frames, ring_frames - 1, S.FRAME_RECORD.size
         self._pack = S.FRAME_RECORD.pack_into
         self._head = self._tail = 0
-        self._event_head = self._event_tail = 0
+        self._event_head = self._event_tail = self._event_need = 0
         self._ticks = 0
         self.dropped = self.events_dropped = 0
 
@@ -304,16 +305,21 @@ class SessionWriter:
             payload = pickle.dumps((wall, t, kind, data), 5)
         except Exception:                       # something the writer could not rebuild: its text
             payload = pickle.dumps((wall, t, kind, {key: repr(v) for key, v in data.items()}), 5)
-        record = shm.event_record(payload)
-        self._event_need = len(record)
-        if self._event_head + len(record) - self._event_tail > len(self._event_ring) \
-                and not self._room(self._event_fits):
+        n = self._event_need = len(payload) + shm.EVENT_PREFIX
+        h, ring = self._event_head, self._event_ring
+        size = len(ring)
+        if h + n - self._event_tail > size and (n > size or not self._room(self._event_fits)):
             self.events_dropped += 1
             self._ctr[shm.EVENTS_DROPPED] = self.events_dropped
             return
-        shm.put_bytes(self._event_ring, self._event_head, record)
-        self._event_head += len(record)
-        self._ctr[shm.EVENT_HEAD] = self._event_head
+        at = h % size
+        if at + n <= size:                      # the usual case: no wrap, no concatenation
+            shm.pack_event_len(ring, at, len(payload))
+            ring[at + shm.EVENT_PREFIX:at + n] = payload
+        else:
+            shm.put_bytes(ring, h, shm.event_record(payload))
+        self._event_head = h + n
+        self._ctr[shm.EVENT_HEAD] = h + n
 
     # -- a full ring (rare: only when the writer process falls behind) --
     def _frame_fits(self) -> bool:

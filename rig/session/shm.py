@@ -1,7 +1,7 @@
 """The memory a rig process shares with its session writer process: what the loop logs.
 
 One block holds the counters, the frame ring (schema.FRAME_RECORD slots) and the event ring
-(length-prefixed pickles); a second holds the tick columns (records.TickRecords stores into
+(length-prefixed: times, then JSON); a second holds the tick columns (records.TickRecords stores into
 them directly). The rig's loop thread only stores into them and advances a head counter; the
 writer process polls them, copies what is new and advances the tail counters. So the rig
 process has no logging thread, takes no lock and makes no system call per frame or tick.
@@ -18,6 +18,7 @@ two plain stores; rig is measured on x86-64 only.
 """
 from __future__ import annotations
 
+import json
 import mmap
 import os
 import struct
@@ -43,8 +44,16 @@ HEADER_BYTES = 128
 TICK_LAG = 5            # rows this many ticks behind the loop are final (their status/truth frames are in)
 EVENT_BYTES = 1 << 20   # the event ring: events are rare (thousands per second only under faults)
 _LEN = struct.Struct("<I")
-EVENT_PREFIX = _LEN.size    # an event record: its pickle's length, then the pickle
-pack_event_len = _LEN.pack_into
+EVENT_PREFIX = _LEN.size    # an event record: its payload's length, then the payload:
+_TIMES = struct.Struct("<dd")   # wall clock and loop time (binary: exact, and cheaper than JSON floats),
+pack_event_len = _LEN.pack_into #   then [kind, data] as JSON text (data, not code)
+pack_event_times = _TIMES.pack
+
+
+def unpack_event(payload: bytes) -> tuple[float, float, str, dict]:
+    wall, t = _TIMES.unpack_from(payload)
+    kind, data = json.loads(payload[_TIMES.size:])
+    return wall, t, kind, data
 
 
 def anonymous_fd(name: str, size: int) -> int:

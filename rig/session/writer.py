@@ -42,7 +42,7 @@ import platform
 import socket
 import subprocess
 import sys
-import pickle
+import json
 import time
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -70,6 +70,16 @@ FLUSH_REAL_S = 0.25        # real clock: a crash of the writer loses at most thi
 FLUSH_SIM_S = 2.0          # lockstep (wall s): the run is deterministic, a re-run recovers it
 _REPO = Path(__file__).resolve().parents[2]
 _START_TIMEOUT_S = 60.0
+
+
+def _jsonable(value: Any) -> Any:
+    """What the event's JSON cannot hold as such: numpy scalars as numbers, the rest as text (the
+    session file's event encoding, schema._plain, does the same)."""
+    return value.item() if hasattr(value, "item") else str(value)
+
+
+# event data crosses to the writer process as JSON text (data, not code: no pickle); NaN survives the trip
+_event_json = json.JSONEncoder(separators=(",", ":"), default=_jsonable).encode
 
 
 def _start_writer_process(extra_fds: tuple[int, ...] = ()) -> tuple[subprocess.Popen, Connection]:
@@ -302,9 +312,10 @@ class SessionWriter:
     def event(self, t: float, kind: str, **data: Any) -> None:
         wall = time.time()
         try:
-            payload = pickle.dumps((wall, t, kind, data), 5)
-        except Exception:                       # something the writer could not rebuild: its text
-            payload = pickle.dumps((wall, t, kind, {key: repr(v) for key, v in data.items()}), 5)
+            payload = shm.pack_event_times(wall, t) + _event_json((kind, data)).encode()
+        except Exception:                       # e.g. a cycle: the values' text
+            payload = shm.pack_event_times(wall, t) + _event_json((kind, {str(key): repr(v)
+                                                                          for key, v in data.items()})).encode()
         n = self._event_need = len(payload) + shm.EVENT_PREFIX
         h, ring = self._event_head, self._event_ring
         size = len(ring)

@@ -15,7 +15,6 @@ pair. Light imports only (no scipy/matplotlib): it starts in ~0.2 s.
 from __future__ import annotations
 
 import os
-import pickle
 import signal
 import struct
 import sys
@@ -205,7 +204,7 @@ class SharedFeed:
             return []
         data = shm.get_bytes(self.event_ring, tail, head - tail)
         ctr[shm.EVENT_TAIL] = head
-        return [pickle.loads(p) for p in shm.split_events(data)]
+        return [shm.unpack_event(p) for p in shm.split_events(data)]
 
     def take(self, mode: str, piece: int = FEED_FRAMES) -> Iterator[tuple[bytes, list, int, dict | None]]:
         """Batches (frames, events, first row, columns or None); ``mode`` "run", "close" or "orphan"."""

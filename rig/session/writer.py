@@ -78,8 +78,19 @@ def _jsonable(value: Any) -> Any:
     return value.item() if hasattr(value, "item") else str(value)
 
 
-# event data crosses to the writer process as JSON text (data, not code: no pickle); NaN survives the trip
-_event_json = json.JSONEncoder(separators=(",", ":"), default=_jsonable).encode
+def _event_encoder() -> Callable[[Any], str]:
+    """Event data crosses to the writer process as JSON text (data, not code: no pickle); NaN
+    survives the trip. The C encoder built once is ~2x cheaper per event than json.dumps (which
+    builds one per call); a cycle in the data raises RecursionError (event() then sends text)."""
+    from json import encoder
+    if encoder.c_make_encoder is None:
+        return json.JSONEncoder(separators=(",", ":"), default=_jsonable).encode
+    chunks = encoder.c_make_encoder(None, _jsonable, encoder.encode_basestring_ascii, None, ":", ",",
+                                    False, False, True)
+    return lambda value: "".join(chunks(value, 0))
+
+
+_event_json = _event_encoder()
 
 
 def _start_writer_process(extra_fds: tuple[int, ...] = ()) -> tuple[subprocess.Popen, Connection]:

@@ -2,7 +2,7 @@
 
 The 1 kHz loop calls frame()/tick()/event(); each is a store into memory shared with the
 writer process (rig/session/shm.py): a frame's fields into a preallocated ring slot, an
-event's pickle into a small byte ring, a counter. The tick rows need nothing at all: the
+event (its times, then its data as JSON) into a small byte ring, a counter. The tick rows need nothing at all: the
 loop's TickRecords columns live in the shared memory (Recorder asks tick_columns() for them).
 There is no logging thread in the rig process, no lock, no system call per frame or tick.
 The writer process (writer_proc.py) wakes every ``poll`` s, copies what is new, the tick
@@ -37,20 +37,19 @@ before it was sent (rig/sink.py TappedBus), so no answer is stamped before its r
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import os
 import platform
 import socket
 import subprocess
 import sys
-import json
 import time
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
-import numpy as np
-
 import can
+import numpy as np
 
 from ..config import CONFIG_FILES, RigConfig
 from ..records import TickRecords

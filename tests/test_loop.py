@@ -92,7 +92,10 @@ def test_realtime_run_reports_timing() -> None:
     from rig.config import load_config
     from rig.summary import format_summary
     import dataclasses
-    cfg = load_config().replace(loop={"clock": "real", "duration": 1.0})
+    # feed-forward only and no encoder-loss stop: with feedback on, late ticks on a loaded machine
+    # (load 16) swung the pendulum into the angle limit; the timing columns are this test's row
+    cfg = load_config().replace(loop={"clock": "real", "duration": 1.0, "max_missed_in_row": 1000},
+                                controller={"feedback": False})
     # the embedded device's master watchdog (20 ms) is real too: a loaded machine that stalls this
     # process longer trips it, as it would a drive's. Not this test's row (test_drive_safety has it).
     cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, master_timeout_ms=1000.0))

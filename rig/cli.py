@@ -46,14 +46,16 @@ def _chosen(argv: list[str]) -> str | None:
 
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
-    """The parser; with ``argv``, only the sub-command it names gets its options (lazy import)."""
+    """The parser. Only the sub-command ``argv`` names gets its options, so only its module is
+    imported; `rig --help`, `rig` alone or an unknown command import none (scipy, matplotlib,
+    python-can stay unloaded: the top-level help needs only the names and help lines above)."""
     parser = argparse.ArgumentParser(prog="rig", description="HIL motor-pendulum rig over CAN "
                                      "(ZOH/FOH sensing, 1 kHz feed-forward + state feedback).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = _chosen(argv) if argv is not None else None
     for name, help_text in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        if chosen is None or name == chosen:
+        if name == chosen:
             module = importlib.import_module(f"rig.commands.{name.replace('-', '_')}")
             module.add_arguments(p)
             p.set_defaults(_main=module.main)

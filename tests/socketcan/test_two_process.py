@@ -363,7 +363,7 @@ def _rig_has_out_option() -> bool:
     import argparse
 
     from rig.cli import build_parser
-    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    sub = next(a for a in build_parser(["run"])._actions if isinstance(a, argparse._SubParsersAction))
     return "--out" in sub.choices["run"].format_help()
 
 

@@ -33,6 +33,9 @@ def test_envelope_keeps_every_bin_extreme() -> None:
     assert np.all(np.diff(te) >= 0)
     short_t, short_y = envelope(t[:3000], y[:3000], bins=1500)
     assert short_y is not None and len(short_y) == 3000            # short runs drawn as they are
+    y[-3] = -7.0                                  # an extreme in the last, shorter run (60000 = 913 * 65 + 655)
+    te, ye = envelope(t, y, bins=913)
+    assert len(ye) == 2 * 914 and ye.max() == y.max() and ye.min() == -7.0 and np.all(np.diff(te) >= 0)
 
 
 @pytest.fixture(scope="module")

@@ -145,15 +145,46 @@ def suppression(zoh: SessionFigures, foh: SessionFigures) -> tuple[float, float,
 
 DPI = 100
 LOG_FLOOR_PERCENT = 1e-4     # 120 dB below the ZOH maximum: below it is the FFT's rounding, not the rig
-ENVELOPE_BINS = 1500         # a long e(t) is drawn as its min/max per bin: every peak kept (60 s: 3,000 points, not 60,000)
+# a long e(t) is drawn as the min/max of 2 runs per pixel column: every extreme exact, the band as solid
+# as the full line's (1 run per column leaves it visibly lighter), a tenth of the points to stroke
+ENVELOPE_BINS_PER_COLUMN = 2
+PNG_COMPRESS_LEVEL = 1       # zlib level: the same pixels, ~4x faster to encode than PIL's default 6
+
+
+def _matplotlib():
+    """matplotlib's Figure and Agg canvas only (no pyplot: no backend selection or GUI checks),
+    imported when a report first draws, so that rejecting a bad file never pays for it.
+
+    During the import, ``matplotlib.artist.kwdoc`` is a no-op: it builds the docstring of every
+    Artist subclass's ``set()`` (a third of the import's CPU time), and nothing in a report
+    process reads a docstring. Drawing does not use it; later imports get the real function.
+    If matplotlib is already loaded (a test, ``rig experiment``), this only looks it up."""
+    import sys
+    if "matplotlib.figure" not in sys.modules:
+        import matplotlib.artist as artist
+        kwdoc = getattr(artist, "kwdoc", None)
+        if kwdoc is not None:
+            artist.kwdoc = lambda *args, **kwargs: ""
+        try:
+            import matplotlib.figure  # noqa: F401
+        finally:
+            if kwdoc is not None:
+                artist.kwdoc = kwdoc
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    return Figure, FigureCanvasAgg
 
 
 def _figure(width: float, height: float):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    Figure, FigureCanvasAgg = _matplotlib()
     fig = Figure(figsize=(width, height), dpi=DPI)
     FigureCanvasAgg(fig)
     return fig
+
+
+def _pixel_columns(fig, ax) -> int:
+    """How many pixel columns the axes ``ax`` spans in the saved PNG (at least 1)."""
+    return max(1, math.ceil(ax.get_position().width * fig.get_figwidth() * fig.dpi))
 
 
 def _rows_layout(fig, rows: int, row_in: float, top_in: float = 0.45, bottom_in: float = 0.5,
@@ -173,12 +204,14 @@ def _few_ticks(ax, nbins: int = 4) -> None:
 
 
 def _save(fig, path: Path) -> None:
-    fig.savefig(path, metadata={"Software": None})      # no version stamp: a re-run gives the same bytes
+    # no version stamp: a re-run gives the same bytes
+    fig.savefig(path, metadata={"Software": None}, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
 
 
-def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[np.ndarray, np.ndarray]:
-    """(t, y) reduced to the min and max of each of ``bins`` equal runs, in time order: what a
-    line of that many pixels shows anyway, at a fraction of the drawing cost."""
+def envelope(t: np.ndarray, y: np.ndarray, bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) reduced to the min and max of each of ``bins`` equal runs, in time order: with at
+    least one run per pixel column, what the full line shows anyway (every run's extremes are
+    exact, so no peak is lost), at a fraction of the drawing cost. Short series stay as they are."""
     n = len(y)
     per = n // bins
     if per < 4:
@@ -191,7 +224,12 @@ def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[n
         lo, hi = np.nanmin(yb, axis=1), np.nanmax(yb, axis=1)
     tt = np.repeat(tb[:, per // 2], 2)
     yy = np.column_stack((lo, hi)).ravel()
-    return np.concatenate((tt, t[m:])), np.concatenate((yy, y[m:]))
+    rest_t, rest_y = t[m:], y[m:]
+    if len(rest_y) >= 4:                 # the last, shorter run: its extremes too, not its every sample
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            rest_t, rest_y = np.repeat(rest_t[len(rest_t) // 2], 2), np.array((np.nanmin(rest_y), np.nanmax(rest_y)))
+    return np.concatenate((tt, rest_t)), np.concatenate((yy, rest_y))
 
 
 def plot_dft(pairs: list[Pair], path: Path):
@@ -300,7 +338,7 @@ def plot_time(figs: list[SessionFigures], path: Path):
         # 3: the encoder error over the whole run, in mrad; right axis in % of 2A
         ax = fig.add_subplot(gs[i, 2])
         e_mrad = s.ticks["error"] * 1e3
-        te, ee = envelope(t, e_mrad)
+        te, ee = envelope(t, e_mrad, ENVELOPE_BINS_PER_COLUMN * _pixel_columns(fig, ax))
         ax.plot(te, ee, color="C3", lw=0.5)
         if f.window.stop > f.window.start:
             ax.axvspan(t[f.window.start], t[f.window.stop - 1], color="0.9", zorder=0)

@@ -10,7 +10,6 @@ import argparse  # noqa: E402
 import importlib  # noqa: E402
 import sys  # noqa: E402
 
-from rig.drivers.strict_config import ConfigError  # noqa: E402
 from rig.startup import describe, exit_status, install_startup_handlers  # noqa: E402
 
 # sub-command name → module under rig.commands with add_arguments(parser) and main(args) -> int
@@ -62,15 +61,20 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _config_error() -> type[Exception]:
+    """The config loader's error class, imported only when an exception is being matched
+    (an ``except`` clause's expression is evaluated then): `rig --help` and `rig report`
+    need neither the loader nor PyYAML."""
+    from rig.drivers.strict_config import ConfigError
+    return ConfigError
+
+
 def main(argv: list[str] | None = None) -> int:
     install_startup_handlers()
     try:
         argv = sys.argv[1:] if argv is None else list(argv)
         args = build_parser(argv).parse_args(argv)
         return int(args._main(args) or 0)
-    except ConfigError as exc:
-        print(f"rig: config error: {exc}", file=sys.stderr)
-        return 2
     except UserError as exc:
         print(f"rig: error: {exc}", file=sys.stderr)
         return exc.code
@@ -80,6 +84,11 @@ def main(argv: list[str] | None = None) -> int:
         return code
     except BrokenPipeError:
         return 1
+    except SystemExit:           # argparse's --help and usage errors: matched before _config_error()
+        raise
+    except _config_error() as exc:
+        print(f"rig: config error: {exc}", file=sys.stderr)
+        return 2
     except Exception as exc:
         from rig.drivers.bus import BusOpenError   # here: python-can is not imported to reject a config
         if not isinstance(exc, BusOpenError):

@@ -19,7 +19,6 @@ from __future__ import annotations
 import struct
 import zlib
 from dataclasses import dataclass, field
-from importlib import metadata as importlib_metadata
 from typing import IO, Callable
 
 import numpy as np
@@ -46,6 +45,7 @@ _BAD = (McapError, EOFError, struct.error, zstandard.ZstdError, ValueError, Unic
 
 
 def library_id() -> str:
+    from importlib import metadata as importlib_metadata    # here: a reader need not import it (~15 ms)
     try:
         version = importlib_metadata.version("rig")
     except importlib_metadata.PackageNotFoundError:

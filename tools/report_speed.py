@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 IMPORTS = ("import rig.cli, rig.commands.report, rig.session.report, rig.session.reader; "
-           "import matplotlib.figure, matplotlib.backends.backend_agg")
+           "rig.session.report._matplotlib()")          # matplotlib as the report imports it
 
 
 CPU: dict[str, list[float]] = {}    # label → CPU seconds (user + sys) of each timed child
@@ -73,17 +73,19 @@ def main() -> int:
             startup[name].append(timed(cmd + ["--help"], env, name + " help"))
         imports.append(timed([sys.executable, "-c", IMPORTS], label="imports"))
     from rig.session.reader import load_session
-    from rig.session.report import write_report
-    import matplotlib.backends.backend_agg  # noqa: F401  (imports are timed above, not here)
-    loads, renders = [], []
+    from rig.session.report import _matplotlib, write_report
+    _matplotlib()                  # imports are timed above, not here
+    loads, renders, load_cpu, render_cpu = [], [], [], []
     for _ in range(args.repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         s = load_session(args.session)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         write_report([s], out / "inproc")
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         loads.append(t1 - t0)
         renders.append(t2 - t1)
+        load_cpu.append(c1 - c0)
+        render_cpu.append(c2 - c1)
     med = statistics.median
     print(f"session {args.session}: {s.n} ticks ({s.n * s.period:g} s), {args.session.stat().st_size / 1e6:.1f} MB")
     for name in trees:
@@ -92,8 +94,10 @@ def main() -> int:
               f"{med(CPU[name + ' help']):.3f} s CPU   [walls {', '.join(f'{x:.2f}' for x in wall[name])}]")
     print(f"    this: imports (interpreter + rig report's modules + matplotlib) {med(imports):.3f} s wall "
           f"({med(CPU['imports']):.3f} s CPU), "
-          f"load_session {med(loads):.3f} s, write_report (stats + figures + md) {med(renders):.3f} s")
-    print(f"load average {os.getloadavg()[0]:.2f} at the end; target: wall <= 1 s on an idle machine")
+          f"load_session {med(loads):.3f} s ({med(load_cpu):.3f} s CPU), write_report (stats + figures + md) "
+          f"{med(renders):.3f} s ({med(render_cpu):.3f} s CPU; in-process, so after the first run)")
+    print(f"load average {os.getloadavg()[0]:.2f} at the end; target: wall <= 1 s on an idle machine "
+          f"(on a loaded one, read the CPU figures)")
     shutil.rmtree(out, ignore_errors=True)
     return 0
 

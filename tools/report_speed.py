@@ -33,11 +33,13 @@ IMPORTS = ("import rig.cli, rig.commands.report, rig.session.report, rig.session
 CPU: dict[str, list[float]] = {}    # label → CPU seconds (user + sys) of each timed child
 
 
-def timed(cmd: list[str], env: dict[str, str] | None = None, label: str = "") -> float:
-    """Wall seconds of one run; its CPU seconds go to CPU[label] (less sensitive to a loaded machine)."""
+def timed(cmd: list[str], env: dict[str, str] | None = None, label: str = "", cwd: Path | None = None) -> float:
+    """Wall seconds of one run; its CPU seconds go to CPU[label] (less sensitive to a loaded machine).
+    ``cwd`` is a neutral directory: run from a checkout, ``python -m`` would import that checkout's
+    rig (the current directory comes first on sys.path) instead of --baseline's."""
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env, cwd=cwd)
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     CPU.setdefault(label, []).append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
@@ -59,6 +61,7 @@ def main() -> int:
                     help="a source tree (importable with PYTHONPATH=TREE) to time interleaved with this one")
     args = ap.parse_args()
     out = Path(tempfile.mkdtemp(prefix="report-speed-"))
+    session = args.session.resolve()
     trees: dict[str, Path | None] = {"this": None}
     if args.baseline is not None:
         trees["baseline"] = args.baseline
@@ -69,9 +72,9 @@ def main() -> int:
     for _ in range(args.repeat):
         for name, tree in trees.items():           # interleaved: a load change hits both alike
             cmd, env = rig_cmd(tree)
-            wall[name].append(timed(cmd + ["report", str(args.session), "-o", str(out / name)], env, name))
-            startup[name].append(timed(cmd + ["--help"], env, name + " help"))
-        imports.append(timed([sys.executable, "-c", IMPORTS], label="imports"))
+            wall[name].append(timed(cmd + ["report", str(session), "-o", str(out / name)], env, name, out))
+            startup[name].append(timed(cmd + ["--help"], env, name + " help", out))
+        imports.append(timed([sys.executable, "-c", IMPORTS], label="imports", cwd=out))
     from rig.session.reader import load_session
     from rig.session.report import _matplotlib, write_report
     _matplotlib()                  # imports are timed above, not here

@@ -148,7 +148,7 @@ LOG_FLOOR_PERCENT = 1e-4     # 120 dB below the ZOH maximum: below it is the FFT
 # a long e(t) is drawn as the min/max of 2 runs per pixel column: every extreme exact, the band as solid
 # as the full line's (1 run per column leaves it visibly lighter), a tenth of the points to stroke
 ENVELOPE_BINS_PER_COLUMN = 2
-PNG_COMPRESS_LEVEL = 1       # zlib level: the same pixels, ~4x faster to encode than PIL's default 6
+PNG_COMPRESS_LEVEL = 3       # zlib level: the same pixels; PIL's default 6 takes ~1.5x as long for a file 2 % smaller
 
 
 def _matplotlib():

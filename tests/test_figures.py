@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from rig.session.reader import load_session
-from rig.session.report import (LOG_FLOOR_PERCENT, envelope, pair_sessions, plot_dft, plot_time,
-                                session_figures)
+from rig.session.report import (LOG_FLOOR_PERCENT, column_envelope, envelope, pair_sessions, plot_dft,
+                                plot_time, session_figures)
 from rig.study import fig3
 from rig.study.figures import fig3_png, fig8_png
 from rig.spectrum import compare_spectra
@@ -36,6 +36,21 @@ def test_envelope_keeps_every_bin_extreme() -> None:
     y[-3] = -7.0                                  # an extreme in the last, shorter run (60000 = 913 * 65 + 655)
     te, ye = envelope(t, y, bins=913)
     assert len(ye) == 2 * 914 and ye.max() == y.max() and ye.min() == -7.0 and np.all(np.diff(te) >= 0)
+
+
+def test_column_envelope_keeps_each_columns_extremes_and_sparse_points() -> None:
+    f = np.arange(1, 30001) / 60.0                       # a 60 s spectrum's bins, drawn on a log axis
+    y = np.abs(np.sin(f * 7.3)) + 1e-3
+    y[25000] = 50.0
+    col = np.floor(np.log10(f / f[0]) / np.log10(f[-1] / f[0]) * 600).astype(np.int64)
+    x2, y2 = column_envelope(f, y, col)
+    assert len(y2) < len(y) / 10
+    assert np.all(np.diff(x2) >= 0)
+    for c in np.unique(col):                             # every column: the same min and max
+        assert y2[np.isin(x2, f[col == c])].min() == y[col == c].min()
+        assert y2[np.isin(x2, f[col == c])].max() == y[col == c].max()
+    sparse = np.bincount(col)[col] <= 2                  # low band: one or two bins per column, kept as they are
+    assert sparse[:20].all() and np.isin(f[sparse], x2).all() and np.isin(y[sparse], y2).all()
 
 
 @pytest.fixture(scope="module")

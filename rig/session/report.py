@@ -232,6 +232,32 @@ def envelope(t: np.ndarray, y: np.ndarray, bins: int) -> tuple[np.ndarray, np.nd
     return np.concatenate((tt, rest_t)), np.concatenate((yy, rest_y))
 
 
+def column_envelope(x: np.ndarray, y: np.ndarray, column: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) with every run of more than two points in one ``column`` (non-decreasing ints, one per
+    point) replaced by its min and max at the run's middle x; sparser runs stay as they are. For a
+    log-frequency axis, where the high band packs thousands of bins into each pixel column."""
+    n = len(y)
+    if n < 3:
+        return x, y
+    starts = np.flatnonzero(np.r_[True, column[1:] != column[:-1]])
+    counts = np.diff(np.r_[starts, n])
+    dense = counts > 2
+    if not dense.any():
+        return x, y
+    raw = np.repeat(~dense, counts)                       # points of the sparse runs, kept
+    s, c = starts[dense], counts[dense]
+    lo, hi = np.minimum.reduceat(y, starts)[dense], np.maximum.reduceat(y, starts)[dense]
+    mid = x[s + c // 2]
+    key = np.concatenate((np.flatnonzero(raw).astype(float), s + 0.25, s + 0.5))     # file order
+    order = np.argsort(key, kind="stable")
+    return (np.concatenate((x[raw], mid, mid))[order], np.concatenate((y[raw], lo, hi))[order])
+
+
+def _log_columns(x: np.ndarray, lo: float, hi: float, columns: int) -> np.ndarray:
+    """Each x's column of ``columns`` equal columns of a log axis from ``lo`` to ``hi``."""
+    return np.floor((np.log10(x) - math.log10(lo)) / (math.log10(hi) - math.log10(lo)) * columns).astype(np.int64)
+
+
 def plot_dft(pairs: list[Pair], path: Path):
     """One row per pair: the band up to 10 f (linear) and the full band (log-log); returns the figure."""
     fig = _figure(10.5, 3.3 * len(pairs) + 0.25)
@@ -247,10 +273,19 @@ def plot_dft(pairs: list[Pair], path: Path):
         for col, log in enumerate((False, True)):
             ax = fig.add_subplot(len(pairs), 2, 2 * row + col + 1)
             yz, yf = az[1:] / norm * 100, af[1:] / norm * 100
+            xz = xf = fz[1:]
             if log:
                 yz, yf = np.maximum(yz, LOG_FLOOR_PERCENT), np.maximum(yf, LOG_FLOOR_PERCENT)
-            ax.plot(fz[1:], yz, color="0.55", lw=0.6 if log else 1.0, label=zoh.session.scheme.upper())
-            ax.plot(fz[1:], yf, color="k", lw=0.6 if log else 1.6, label=foh.session.scheme.upper())
+                # min/max per (half) pixel column of the log axis: every peak kept, a fraction of the points
+                cols = _log_columns(xz, fz[1], 0.5 / zoh.session.period,
+                                    ENVELOPE_BINS_PER_COLUMN * _pixel_columns(fig, ax))
+                (xz, yz), (xf, yf) = column_envelope(xz, yz, cols), column_envelope(xf, yf, cols)
+            else:
+                # the band drawn (up to 10 f) and the first bin past it; the rest would be clipped
+                stop = int(np.searchsorted(xz, 10.0 * freq, side="right")) + 1
+                xz, yz, xf, yf = xz[:stop], yz[:stop], xf[:stop], yf[:stop]
+            ax.plot(xz, yz, color="0.55", lw=0.6 if log else 1.0, label=zoh.session.scheme.upper())
+            ax.plot(xf, yf, color="k", lw=0.6 if log else 1.6, label=foh.session.scheme.upper())
             if log:
                 ax.set_xscale("log")
                 ax.set_yscale("log")
@@ -260,7 +295,7 @@ def plot_dft(pairs: list[Pair], path: Path):
                 ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
             else:
                 ax.set_xlim(0, 10.0 * freq)
-                top = float(max(yz[fz[1:] <= 10 * freq].max(), yf[fz[1:] <= 10 * freq].max()))
+                top = float(max(yz[xz <= 10 * freq].max(), yf[xf <= 10 * freq].max()))
                 ax.set_ylim(-0.03 * top, 1.08 * top)
                 ax.axvline(freq, color="C3", lw=0.6, ls=":", zorder=0)
                 ax.set_title(f"{ref_name} vs {other_name} ({pair.setting}): {freq:g} Hz component "

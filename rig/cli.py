@@ -10,7 +10,6 @@ import argparse  # noqa: E402
 import importlib  # noqa: E402
 import sys  # noqa: E402
 
-from rig.drivers.strict_config import ConfigError  # noqa: E402
 from rig.startup import describe, exit_status, install_startup_handlers  # noqa: E402
 
 # sub-command name → module under rig.commands with add_arguments(parser) and main(args) -> int
@@ -46,18 +45,28 @@ def _chosen(argv: list[str]) -> str | None:
 
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
-    """The parser; with ``argv``, only the sub-command it names gets its options (lazy import)."""
+    """The parser. Only the sub-command ``argv`` names gets its options, so only its module is
+    imported; `rig --help`, `rig` alone or an unknown command import none (scipy, matplotlib,
+    python-can stay unloaded: the top-level help needs only the names and help lines above)."""
     parser = argparse.ArgumentParser(prog="rig", description="HIL motor-pendulum rig over CAN "
                                      "(ZOH/FOH sensing, 1 kHz feed-forward + state feedback).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = _chosen(argv) if argv is not None else None
     for name, help_text in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        if chosen is None or name == chosen:
+        if name == chosen:
             module = importlib.import_module(f"rig.commands.{name.replace('-', '_')}")
             module.add_arguments(p)
             p.set_defaults(_main=module.main)
     return parser
+
+
+def _config_error() -> type[Exception]:
+    """The config loader's error class, imported only when an exception is being matched
+    (an ``except`` clause's expression is evaluated then): `rig --help` and `rig report`
+    need neither the loader nor PyYAML."""
+    from rig.drivers.strict_config import ConfigError
+    return ConfigError
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,9 +75,6 @@ def main(argv: list[str] | None = None) -> int:
         argv = sys.argv[1:] if argv is None else list(argv)
         args = build_parser(argv).parse_args(argv)
         return int(args._main(args) or 0)
-    except ConfigError as exc:
-        print(f"rig: config error: {exc}", file=sys.stderr)
-        return 2
     except UserError as exc:
         print(f"rig: error: {exc}", file=sys.stderr)
         return exc.code
@@ -78,6 +84,11 @@ def main(argv: list[str] | None = None) -> int:
         return code
     except BrokenPipeError:
         return 1
+    except SystemExit:           # argparse's --help and usage errors: matched before _config_error()
+        raise
+    except _config_error() as exc:
+        print(f"rig: config error: {exc}", file=sys.stderr)
+        return 2
     except Exception as exc:
         from rig.drivers.bus import BusOpenError   # here: python-can is not imported to reject a config
         if not isinstance(exc, BusOpenError):

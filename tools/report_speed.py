@@ -27,17 +27,19 @@ import time
 from pathlib import Path
 
 IMPORTS = ("import rig.cli, rig.commands.report, rig.session.report, rig.session.reader; "
-           "import matplotlib.figure, matplotlib.backends.backend_agg")
+           "rig.session.report._matplotlib()")          # matplotlib as the report imports it
 
 
 CPU: dict[str, list[float]] = {}    # label → CPU seconds (user + sys) of each timed child
 
 
-def timed(cmd: list[str], env: dict[str, str] | None = None, label: str = "") -> float:
-    """Wall seconds of one run; its CPU seconds go to CPU[label] (less sensitive to a loaded machine)."""
+def timed(cmd: list[str], env: dict[str, str] | None = None, label: str = "", cwd: Path | None = None) -> float:
+    """Wall seconds of one run; its CPU seconds go to CPU[label] (less sensitive to a loaded machine).
+    ``cwd`` is a neutral directory: run from a checkout, ``python -m`` would import that checkout's
+    rig (the current directory comes first on sys.path) instead of --baseline's."""
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env, cwd=cwd)
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     CPU.setdefault(label, []).append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
@@ -59,6 +61,7 @@ def main() -> int:
                     help="a source tree (importable with PYTHONPATH=TREE) to time interleaved with this one")
     args = ap.parse_args()
     out = Path(tempfile.mkdtemp(prefix="report-speed-"))
+    session = args.session.resolve()
     trees: dict[str, Path | None] = {"this": None}
     if args.baseline is not None:
         trees["baseline"] = args.baseline
@@ -69,21 +72,23 @@ def main() -> int:
     for _ in range(args.repeat):
         for name, tree in trees.items():           # interleaved: a load change hits both alike
             cmd, env = rig_cmd(tree)
-            wall[name].append(timed(cmd + ["report", str(args.session), "-o", str(out / name)], env, name))
-            startup[name].append(timed(cmd + ["--help"], env, name + " help"))
-        imports.append(timed([sys.executable, "-c", IMPORTS], label="imports"))
+            wall[name].append(timed(cmd + ["report", str(session), "-o", str(out / name)], env, name, out))
+            startup[name].append(timed(cmd + ["--help"], env, name + " help", out))
+        imports.append(timed([sys.executable, "-c", IMPORTS], label="imports", cwd=out))
     from rig.session.reader import load_session
-    from rig.session.report import write_report
-    import matplotlib.backends.backend_agg  # noqa: F401  (imports are timed above, not here)
-    loads, renders = [], []
+    from rig.session.report import _matplotlib, write_report
+    _matplotlib()                  # imports are timed above, not here
+    loads, renders, load_cpu, render_cpu = [], [], [], []
     for _ in range(args.repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         s = load_session(args.session)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         write_report([s], out / "inproc")
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         loads.append(t1 - t0)
         renders.append(t2 - t1)
+        load_cpu.append(c1 - c0)
+        render_cpu.append(c2 - c1)
     med = statistics.median
     print(f"session {args.session}: {s.n} ticks ({s.n * s.period:g} s), {args.session.stat().st_size / 1e6:.1f} MB")
     for name in trees:
@@ -92,8 +97,10 @@ def main() -> int:
               f"{med(CPU[name + ' help']):.3f} s CPU   [walls {', '.join(f'{x:.2f}' for x in wall[name])}]")
     print(f"    this: imports (interpreter + rig report's modules + matplotlib) {med(imports):.3f} s wall "
           f"({med(CPU['imports']):.3f} s CPU), "
-          f"load_session {med(loads):.3f} s, write_report (stats + figures + md) {med(renders):.3f} s")
-    print(f"load average {os.getloadavg()[0]:.2f} at the end; target: wall <= 1 s on an idle machine")
+          f"load_session {med(loads):.3f} s ({med(load_cpu):.3f} s CPU), write_report (stats + figures + md) "
+          f"{med(renders):.3f} s ({med(render_cpu):.3f} s CPU; in-process, so after the first run)")
+    print(f"load average {os.getloadavg()[0]:.2f} at the end; target: wall <= 1 s on an idle machine "
+          f"(on a loaded one, read the CPU figures)")
     shutil.rmtree(out, ignore_errors=True)
     return 0
 

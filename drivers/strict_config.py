@@ -343,9 +343,9 @@ def load_dataclass(cls: type[T], data: dict[str, Any], source: str, prefix: str 
             validate()
         except (ValueError, ArithmeticError) as exc:
             msg = str(exc) if isinstance(exc, ValueError) else f"out of range ({exc})"
-            # validate() may name the offending sub-field as "field: problem"
+            # validate() may name the offending sub-field as "field: problem" (or "field.key...: problem")
             sub, sep, problem = msg.partition(": ")
-            if sep and sub in fields:
+            if sep and sub.partition(".")[0] in fields:
                 raise ConfigError(source, f"{prefix}.{sub}" if prefix else sub, problem) from None
             raise ConfigError(source, prefix, msg) from None
     return obj

@@ -24,7 +24,7 @@ from rig.sim_device.plant import PendulumParams, params_from
 
 from .model import Trajectory
 from .overrides import CONFIG_FILES, ConfigFiles, attribute
-from .sensing import SCHEMES, SensingConfig, VelocityConfig
+from .sensing import SensingConfig, VelocityConfig, registry as sensing_registry
 
 DEFAULT_CONFIG_DIR = CONFIG_DIR
 
@@ -144,10 +144,16 @@ class SensingSection:
     edge_window: float = 20.0
     kalman_input_noise_v: float = 0.1
     kalman_disturbance_rate_v: float = 1.0
+    # scheme name -> that scheme's own tunables (a scheme that declares an options dataclass,
+    # rig.sensing.base.Scheme); one file may hold the options of several schemes
+    options: dict[str, dict[str, Any]] | None = None
 
     def validate(self) -> None:
-        if self.scheme not in SCHEMES:
-            raise ValueError(f"scheme: unknown sensing scheme {self.scheme!r} (choose from {', '.join(SCHEMES)})")
+        try:
+            sensing_registry.get(self.scheme)
+        except ValueError as exc:
+            raise ValueError(f"scheme: {exc}") from None
+        sensing_registry.check_options(self.options)
         if not self.filter_cutoff_hz >= MIN_CUTOFF_HZ:
             raise ValueError(f"filter_cutoff_hz: must be at least {MIN_CUTOFF_HZ:g} Hz")
         if not 0.05 <= self.filter_damping <= 10:
@@ -162,6 +168,10 @@ class SensingSection:
             raise ValueError("kalman_input_noise_v: must be in (0, 1000] V")
         if not 0 <= self.kalman_disturbance_rate_v <= 1000:
             raise ValueError("kalman_disturbance_rate_v: must be in [0, 1000] V/sqrt(s)")
+
+    def scheme_options(self) -> Any:
+        """The scheme's options object (None for a scheme without options)."""
+        return sensing_registry.load_options(sensing_registry.get(self.scheme), self.options)
 
     def sensing_config(self) -> SensingConfig:
         return SensingConfig(filter_cutoff_hz=self.filter_cutoff_hz, filter_damping=self.filter_damping,
@@ -317,6 +327,8 @@ def _load(files: ConfigFiles, data: dict[str, dict[str, Any]], gains_required: b
         for f in defaulted_fields(cls, section, "plant" if name == "rig.yaml" else ""))
     if design_only:
         defaults += ("control.yaml: controller.gains (not set: `rig gains` designs them)",)
+    if sensing_registry.get(control.sensing.scheme).options is None:     # a value no part of the run reads
+        defaults = tuple(d for d in defaults if d != "control.yaml: sensing.options")
     problem = cross_check(control, layout) or file_check(control)
     if problem:
         raise ConfigError(str(control_path), *problem)
@@ -363,11 +375,12 @@ def stability_problem(cfg: RigConfig) -> tuple[str, str] | None:
         return None
     c = cfg.control
     sc = c.sensing
+    uses = sensing_registry.get(sc.scheme).uses
     parts = [sc.scheme, f"K = [{c.controller.gains[0]:g}, {c.controller.gains[1]:g}]", f"T = {c.loop.period * 1e3:g} ms"]
-    if sc.scheme.endswith("+filter"):
+    if uses("filter_cutoff_hz"):
         parts.append(f"filter_cutoff_hz {sc.filter_cutoff_hz:g}")
     parts.append(f"velocity_cutoff_hz {sc.velocity_cutoff_hz:g}")
-    if sc.scheme.startswith("foh"):
+    if uses("foh_lead"):
         parts.append(f"foh_lead {sc.foh_lead:g}")
     return "controller.gains", (f"the sampled closed loop is unstable: pole at |z| = {r:.4f} >= 1 "
                                 f"({', '.join(parts)}); --allow-unstable runs it anyway")

@@ -30,7 +30,8 @@ class ControlLaw:
         self.period = T = c.loop.period
         self.scheme = c.sensing.scheme
         self.sensing = make_sensing(self.scheme, T, c.sensing.sensing_config(),
-                                    resolution=cfg.rad_per_count, plant=cfg.plant)
+                                    resolution=cfg.rad_per_count, plant=cfg.plant,
+                                    options=c.sensing.scheme_options())
         self.velocity_estimator = VelocityEstimator(T, c.sensing.velocity_config())
         # a model-based scheme estimates θ̇ itself and wants V_a
         self.observer = self.sensing if isinstance(self.sensing, StateSensing) else None

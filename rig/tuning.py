@@ -33,6 +33,7 @@ from rig.sim_device.plant import PendulumParams
 from .config import ControlFile, cross_check
 from .model import Trajectory
 from .sensing import FilteredSensing, SecondOrderLowPass, VelocityConfig, VelocityEstimator
+from .sensing import registry as sensing_registry
 
 GAINS = "controller.gains"
 FEEDBACK = "controller.feedback"
@@ -100,11 +101,12 @@ def loop_stability(control: ControlFile, plant: PendulumParams, period: float) -
     whole sampled closed loop on rig/study/margins.py's model (the config's own start-up check)."""
     import numpy as np
 
-    from .study.margins import LINEAR_SCHEMES as MODELLED, loop_model
+    from .study.margins import linear_schemes, loop_model
+    MODELLED = linear_schemes()
     c, s = control.controller, control.sensing
     if s.scheme in MODELLED:
         poles = loop_model(plant, period, c.gains, s.scheme, s.foh_lead, s.filter_cutoff_hz, s.filter_damping,
-                           s.velocity_cutoff_hz, c.feedback).closed_loop_poles()
+                           s.velocity_cutoff_hz, c.feedback, s.options).closed_loop_poles()
         r = float(np.max(np.abs(poles)))
         if r < 1.0:
             return None
@@ -125,10 +127,11 @@ def check_change(control: ControlFile, plant: PendulumParams, layout: CanLayout,
     value = coerce(name, value)
     section, field = name.split(".")
     scheme = control.sensing.scheme
-    if name == FILTER_CUTOFF and not scheme.endswith("+filter"):
+    uses = sensing_registry.get(scheme).uses
+    if name == FILTER_CUTOFF and not uses("filter_cutoff_hz"):
         raise TuningError(f"{name}: sensing scheme {scheme} has no low-pass (only the +filter schemes)")
-    if name == VELOCITY_CUTOFF and scheme == "kalman":
-        raise TuningError(f"{name}: sensing scheme kalman estimates the velocity itself")
+    if name == VELOCITY_CUTOFF and not uses("velocity_cutoff_hz"):
+        raise TuningError(f"{name}: sensing scheme {scheme} estimates the velocity itself")
     try:
         new_section = dataclasses.replace(getattr(control, section), **{field: value})
         new_section.validate()

@@ -6,7 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from rig.estimators import EdgeTimingSensing, EncoderModel, KalmanConfig, KalmanSensing
+from rig.sensing.encoder import EncoderModel
+from rig.sensing.schemes.edge import EdgeTimingSensing
+from rig.sensing.schemes.kalman import KalmanConfig, KalmanSensing
 from rig.model import discretise, feedforward
 from rig.sim_device.plant import PendulumParams
 

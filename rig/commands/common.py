@@ -7,7 +7,7 @@ from pathlib import Path
 from rig.drivers.strict_config import ConfigError
 
 from ..config import RigConfig, load_config, stability_problem
-from ..sensing import SCHEMES
+from ..sensing import registry as sensing_registry
 
 
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
@@ -22,7 +22,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="CAN bus: vcan0/can0/any SocketCAN name, virtual[:CHANNEL], INTERFACE:CHANNEL "
                         "(python-can), or canrc (python-can's ~/.canrc / $CAN_INTERFACE); default: "
                         "embedded, the simulated device on an in-process bus")
-    p.add_argument("--sensing", choices=SCHEMES, default=None, help="sensing scheme (default: control.yaml)")
+    p.add_argument("--sensing", choices=sensing_registry.names(), default=None,
+                   help="sensing scheme (default: control.yaml; rig.sensing's registry, plugins included)")
     p.add_argument("--clock", choices=("real", "sim"), default=None,
                    help="real: wall-clock 1 kHz; sim: lockstep, each SYNC advances exactly T (default: control.yaml)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from rig.drivers.bus import open_bus
 
-from ..sensing import SCHEMES
+from ..sensing import registry as sensing_registry
 from ..session.reader import Frames, SessionError, load_session, read_frames
 
 
@@ -21,9 +21,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("session", type=Path, metavar="SESSION.mcap")
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument("--to", metavar="IFACE", help="bus to send the frames to (as rig run --iface)")
-    mode.add_argument("--sensing", action="append", choices=SCHEMES + ("all",), metavar="SCHEME",
+    schemes = sensing_registry.names()
+    mode.add_argument("--sensing", action="append", choices=schemes + ("all",), metavar="SCHEME",
                       help=f"re-run a sensing scheme offline on the logged encoder stream "
-                           f"({', '.join(SCHEMES)} or all; repeatable)")
+                           f"({', '.join(schemes)} or all; repeatable)")
     mode.add_argument("--rerun", action="store_true",
                       help="re-run a lockstep session's config and compare every logged state")
     p.add_argument("--speed", type=float, default=1.0, metavar="F",
@@ -113,7 +114,7 @@ def _rerun(args: argparse.Namespace) -> int:
 
 def _sensing(args: argparse.Namespace) -> int:
     from ..session.replay import offline_sensing
-    schemes = SCHEMES if "all" in args.sensing else tuple(dict.fromkeys(args.sensing))
+    schemes = sensing_registry.names() if "all" in args.sensing else tuple(dict.fromkeys(args.sensing))
     session = load_session(args.session)
     _note(args.session, session.tear)
     if session.n == 0:

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from ..config import RigConfig, load_config
-from ..sensing import SCHEMES
+from ..sensing import registry as sensing_registry
 from ..spectrum import SpectrumComparison, compare_spectra
 from ..study import fig3, paper
 from ..overrides import flatten
@@ -23,7 +23,7 @@ from ..study.sensing_only import SensingOnlySetup, table2
 from ..sweep.spec import SweepSpec
 from .common import add_config_arguments
 
-FILTERED = ("zoh+filter", "foh+filter")
+FILTERED = ("zoh+filter", "foh+filter")     # the paper's filtered pair (its Fig. 7 and cutoff tables name them)
 FILTER_CUTOFFS = (25.0, 50.0, 100.0, 200.0, 400.0)
 VELOCITY_CUTOFFS = (10.0, 20.0, 40.0, 80.0)
 MARGIN_FILTER_CUTOFFS = (25.0, 50.0, 100.0, 150.0, 200.0, 400.0)
@@ -97,13 +97,13 @@ def section_fig3(cfg: RigConfig, rep: Report) -> list[fig3.HoldPoint]:
 def section_table2(cfg: RigConfig, rep: Report) -> dict[str, tuple[float, float]]:
     s = SensingOnlySetup.from_config(cfg)
     placement = s.sensing.filter_input
-    rows_main = table2(s, SCHEMES)
+    rows_main = table2(s, sensing_registry.names())
     alt = s.replace(sensing=dataclasses.replace(s.sensing, filter_input=_other(placement)))
     rows_alt = {r.scheme: r for r in table2(alt, FILTERED)}
     other_q = "round" if s.quantiser == "floor" else "floor"
     def flip(x: SensingOnlySetup) -> SensingOnlySetup:   # encoder and the rig's knowledge of it
         return x.replace(quantiser=other_q, sensing=dataclasses.replace(x.sensing, encoder_quantiser=other_q))
-    rows_q = {r.scheme: r for r in table2(flip(s), SCHEMES)}
+    rows_q = {r.scheme: r for r in table2(flip(s), sensing_registry.names())}
     rows_q_alt = {r.scheme: r for r in table2(flip(alt), FILTERED)}
     rows = []
     out: dict[str, tuple[float, float]] = {}
@@ -172,14 +172,14 @@ def section_table3(cfg: RigConfig, outcomes: dict[str, RunOutcome], alt: dict[st
     here = (c.sensing.filter_input, c.sensing.velocity_source)
     other = _other(c.sensing.filter_input)
     rows = []
-    for scheme in SCHEMES:
+    for scheme in sensing_registry.names():
         o, a = outcomes[scheme], alt[scheme]
         rows.append([scheme, _pct(o.pp_true), _pct(o.pp_encoder), str(o.clamped_steady), f"{o.peak_feedback_v:.2f}",
                      _pct(a.pp_true), _pct(a.pp_encoder), _pct(paper.TABLE3.get(scheme)),
                      _pct(paper.TABLE4.get(scheme))])
         if o.exit_code or a.exit_code:
             rows[-1][0] += f" (run ended: {o.reason if o.exit_code else a.reason})"
-    o0 = outcomes[SCHEMES[0]]
+    o0 = outcomes[sensing_registry.names()[0]]
     rep.add(f"## Table 3 — closed loop, lockstep runs of the full rig over CAN, pp error in % of "
             f"{2 * c.trajectory.amplitude:g} rad\n\n"
             f"{c.loop.duration:g} s per run, steady state = last {o0.cycles} whole cycles after {c.loop.settle_time:g} s. "
@@ -190,8 +190,8 @@ def section_table3(cfg: RigConfig, outcomes: dict[str, RunOutcome], alt: dict[st
             f"{c.safety.voltage_limit:g} V limit in the window; *|u| max*: largest feedback voltage |V_a − V_d|.\n\n"
             + _table(["scheme", "vs true θ", "vs encoder", "clamp", "|u| max V", f"vs true ({other})",
                       f"vs encoder ({other})", "paper Table 3 (sim)", "paper Table 4 (exp)"], rows))
-    rep.data["table3"] = {s: dataclasses.asdict(outcomes[s]) | {"error_true": None} for s in SCHEMES}
-    rep.data["table3_alt_placement"] = {s: dataclasses.asdict(alt[s]) | {"error_true": None} for s in SCHEMES}
+    rep.data["table3"] = {s: dataclasses.asdict(outcomes[s]) | {"error_true": None} for s in sensing_registry.names()}
+    rep.data["table3_alt_placement"] = {s: dataclasses.asdict(alt[s]) | {"error_true": None} for s in sensing_registry.names()}
 
 
 def _fig8_rows(cfg: RigConfig, outcomes: dict[str, RunOutcome]) -> dict[str, SpectrumComparison]:
@@ -341,7 +341,7 @@ def section_summary(cfg: RigConfig, t2: dict[str, tuple[float, float]], t3: dict
     c = cfg.control
     other = _other(c.sensing.filter_input)
     rows = []
-    for s in SCHEMES:
+    for s in sensing_registry.names():
         rows.append([s, _pct(t2[s][1]), _pct(t2[s][0]), _pct(paper.TABLE2.get(s)), _pct(t3[s].pp_true),
                      _pct(alt[s].pp_true), _pct(paper.TABLE3.get(s))])
     rep.add("## Summary — Table 2 and Table 3 beside the paper's (pp error, % of reference pp)\n\n"
@@ -371,7 +371,7 @@ def main(args: argparse.Namespace) -> int:
 
     dur = cfg.control.loop.duration
     here = cfg.control.sensing.filter_input
-    schemes = {"sensing.scheme": list(SCHEMES)}
+    schemes = {"sensing.scheme": list(sensing_registry.names())}
     table3 = [StudySweep("table3", SweepSpec(duration=dur, grid=schemes), keep_error=True),
               StudySweep("table3_alt", SweepSpec(duration=dur, fixed=flatten(_placement_overrides(_other(here))),
                                                  grid=schemes), keep_error=True)]

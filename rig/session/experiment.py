@@ -5,18 +5,18 @@ resolved against the experiment file's directory, ``output`` against the current
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 from rig.drivers.strict_config import load_dataclass, read_yaml
 
-from ..sensing import SCHEMES
+from ..sensing import registry as sensing_registry
 
 
 @dataclass(frozen=True)
 class ExperimentConfig:
-    schemes: tuple[str, ...] = SCHEMES            # run in this order
+    schemes: tuple[str, ...] = field(default_factory=sensing_registry.names)   # run in this order
     duration: float = 10.0                        # s of control per session
     clock: Literal["auto", "real", "sim"] = "auto"  # auto: sim on the embedded device, real on a bus
     config: str | None = None                     # rig config directory (None: the packaged defaults)
@@ -28,8 +28,10 @@ class ExperimentConfig:
         if not self.schemes:
             raise ValueError("schemes: must list at least one scheme")
         for s in self.schemes:
-            if s not in SCHEMES:
-                raise ValueError(f"schemes: unknown sensing scheme {s!r} (choose from {', '.join(SCHEMES)})")
+            try:
+                sensing_registry.get(s)
+            except ValueError as exc:
+                raise ValueError(f"schemes: {exc}") from None
         if not self.duration > 0:
             raise ValueError("duration: must be positive")
         if not self.pause >= 0:

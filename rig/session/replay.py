@@ -16,7 +16,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable
 
 import can
 import numpy as np
@@ -26,7 +26,7 @@ from rig.sim_device.plant import PendulumParams
 from ..control_law import hold_prediction
 from ..config import CONFIG_FILES, RigConfig, SensingSection, load_config
 from ..records import TICK_FIELDS
-from ..sensing import SCHEMES, SensingConfig, StateSensing, make_sensing
+from ..sensing import SensingConfig, StateSensing, make_sensing, registry as sensing_registry
 from ..stats import error_stats, steady_state_slice
 from ..tuning import ScheduledChanges, logged_changes
 from . import schema as S
@@ -186,10 +186,10 @@ def loop_input(theta_raw: np.ndarray) -> np.ndarray:
 
 def run_scheme(scheme: str, raw: np.ndarray, period: float, sensing_cfg: SensingConfig,
                reference: np.ndarray, command: np.ndarray, resolution: float,
-               plant: PendulumParams) -> np.ndarray:
+               plant: PendulumParams, options: Any = None) -> np.ndarray:
     """Feed the scheme exactly what rig/loop.py fed it: the sample, the reference at the instant
     the loop used it and, for a model-based scheme, the command sent after each update."""
-    s = make_sensing(scheme, period, sensing_cfg, resolution=resolution, plant=plant)
+    s = make_sensing(scheme, period, sensing_cfg, resolution=resolution, plant=plant, options=options)
     observer = s if isinstance(s, StateSensing) else None
     out = np.empty_like(raw)
     if len(raw):
@@ -222,7 +222,7 @@ class OfflineSensing:
     rows: list[SensingRow]
 
 
-def offline_sensing(session: Session, schemes: Iterable[str] = SCHEMES) -> OfflineSensing:
+def offline_sensing(session: Session, schemes: Iterable[str] | None = None) -> OfflineSensing:
     """Each scheme on the session's logged encoder stream, against the angle at the instant the
     loop used it (t_k + T/2 for feedforward_at mid): the logged true angle (simulator only,
     linearly interpolated to that instant: error ≤ θ̈T²/8 ≈ 2e-6 rad) and the reference θ_d."""
@@ -247,8 +247,10 @@ def offline_sensing(session: Session, schemes: Iterable[str] = SCHEMES) -> Offli
         true_at[-1] = math.nan
     ref_at = amp * np.sin(2.0 * math.pi * freq * (tk + offset))
     rows = []
-    for scheme in schemes:
-        sensed = run_scheme(scheme, raw, T, sensing_cfg, ref_at, session.ticks["v_a"], resolution, plant)
+    for scheme in (sensing_registry.names() if schemes is None else schemes):
+        options = sc.get("options")               # keyed by scheme: each takes its own
+        sensed = run_scheme(scheme, raw, T, sensing_cfg, ref_at, session.ticks["v_a"], resolution, plant,
+                            options)
         st = error_stats(sensed - true_at, window, amp)
         sr = error_stats(sensed - ref_at, window, amp)
         same = None

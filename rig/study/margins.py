@@ -4,29 +4,35 @@ margin (why a filter or a slow differentiator costs tracking, `rig study`).
 
 The loop broken at the command: L(z) = P(z) S(z) (K1 + K2 D(z)), with P the ZOH-discretised
 plant of eq. 8 (the command computed at tick k is held over the one period that follows, as
-the simulated amplifier does: the one-tick hold), S the sensing stage (ZOH 1; FOH (1 + lead) -
-lead z^-1; times the low-pass for +filter) and D the dirty derivative - the plant from the
-simulator's exact transition and the filters from the same coefficient designs the loop's
-objects use (rig.sensing).  Where the filter and the differentiator sit (angle or error) does
-not enter: the reference is outside the loop.  The closed loop's poles are the roots of
-den(L) + num(L).  ``edge`` and ``kalman`` are not linear time-invariant stages: no model.
+the simulated amplifier does: the one-tick hold), S the sensing stage - each scheme contributes
+its own (``Scheme.loop_stage`` in rig/sensing/schemes/: ZOH 1; FOH (1 + lead) - lead z^-1; times
+the low-pass for +filter) - and D the dirty derivative - the plant from the simulator's exact
+transition and the filters from the same coefficient designs the loop's objects use
+(rig.sensing.blocks).  Where the filter and the differentiator sit (angle or error) does not
+enter: the reference is outside the loop.  The closed loop's poles are the roots of
+den(L) + num(L).  A scheme without a stage (``edge``, ``kalman``: not linear time-invariant) has
+no model.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rig.sim_device.plant import LinearPlant, PendulumParams
 
-from ..sensing import derivative_coefficients, lowpass2_coefficients
+from ..sensing import SensingConfig, derivative_coefficients, registry as sensing_registry
 
 if TYPE_CHECKING:
     from ..config import RigConfig
 
-LINEAR_SCHEMES = ("zoh", "foh", "zoh+filter", "foh+filter")
+
+
+def linear_schemes() -> tuple[str, ...]:
+    """The schemes with a loop model: those whose module declares a ``loop_stage``."""
+    return sensing_registry.linear_names()
 
 
 @dataclass(frozen=True)
@@ -52,21 +58,18 @@ class LoopModel:
 
 def loop_model(params: PendulumParams, period: float, gains: tuple[float, float], scheme: str,
                foh_lead: float, filter_cutoff_hz: float, filter_damping: float,
-               velocity_cutoff_hz: float, feedback: bool = True) -> LoopModel:
-    """The whole sampled loop of one linear scheme (see the module docstring)."""
-    if scheme not in LINEAR_SCHEMES:
+               velocity_cutoff_hz: float, feedback: bool = True, options: Any = None) -> LoopModel:
+    """The whole sampled loop of one linear scheme (see the module docstring); ``options``: the
+    scheme's own (control.yaml sensing.options), for a scheme that declares them."""
+    stage = sensing_registry.loop_stage(scheme, period, SensingConfig(
+        filter_cutoff_hz=filter_cutoff_hz, filter_damping=filter_damping, foh_lead=foh_lead), options)
+    if stage is None:
         raise ValueError(f"no linear loop model for scheme {scheme!r}")
     (p11, p12, p21, p22), (g1, g2) = LinearPlant(params).transition(period)
     # theta/V = [1 0] (zI - phi)^-1 gam
     p_num = np.array([g1, -p22 * g1 + p12 * g2])
     p_den = np.array([1.0, -(p11 + p22), p11 * p22 - p12 * p21])
-    if scheme.startswith("zoh"):
-        s_num, s_den = np.array([1.0]), np.array([1.0])
-    else:                                        # (1 + lead) - lead z^-1 = ((1 + lead) z - lead) / z
-        s_num, s_den = np.array([1.0 + foh_lead, -foh_lead]), np.array([1.0, 0.0])
-    if scheme.endswith("+filter"):
-        b, a = lowpass2_coefficients(period, filter_cutoff_hz, filter_damping)
-        s_num, s_den = np.polymul(s_num, b), np.polymul(s_den, a)
+    s_num, s_den = (np.asarray(p, dtype=float) for p in stage)
     (d0, d1), (_, da) = derivative_coefficients(period, velocity_cutoff_hz)
     k1, k2 = gains if feedback else (0.0, 0.0)
     # K1 + K2 (d0 z + d1) / (z + da)
@@ -80,10 +83,11 @@ def config_loop_model(cfg: "RigConfig") -> LoopModel | None:
     """The model of a resolved config's loop, or None for a scheme without one (edge, kalman)."""
     c = cfg.control
     sc = c.sensing
-    if sc.scheme not in LINEAR_SCHEMES:
+    if sc.scheme not in linear_schemes():
         return None
     return loop_model(cfg.plant, c.loop.period, c.controller.gains, sc.scheme, sc.foh_lead,
-                      sc.filter_cutoff_hz, sc.filter_damping, sc.velocity_cutoff_hz, c.controller.feedback)
+                      sc.filter_cutoff_hz, sc.filter_damping, sc.velocity_cutoff_hz, c.controller.feedback,
+                      sc.options)
 
 
 def closed_loop_poles(cfg: "RigConfig") -> np.ndarray | None:

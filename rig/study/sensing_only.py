@@ -109,12 +109,15 @@ def _analogue_lowpass(u_start: np.ndarray, u_end: np.ndarray, h: float, cutoff_h
     return y
 
 
-def _run_scheme(scheme: str, s: SensingOnlySetup, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per tick: output y[k]; the hold's continuous reconstruction at OVERSAMPLE+1 points of [0, T]."""
+def _run_scheme(scheme: str, s: SensingOnlySetup, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Per tick: output y[k]; the hold's continuous reconstruction at OVERSAMPLE+1 points of [0, T]
+    (a scheme without ``reconstruct``: its output held over the period); whether it is a hold
+    followed by the low-pass (whose continuous reading runs the analogue filter)."""
     T = s.period
     cfg = s.sensing
     sensing = make_sensing(scheme, T, cfg, resolution=s.resolution, plant=s.plant)
-    hold = sensing.hold if isinstance(sensing, FilteredSensing) else sensing
+    filtered = isinstance(sensing, FilteredSensing)
+    hold = sensing.hold if filtered else sensing
     k = np.arange(n)
     x = _quantise(s, _reference(s, k * T))
     t_out = (k + s.ref_offset) * T
@@ -129,20 +132,20 @@ def _run_scheme(scheme: str, s: SensingOnlySetup, n: int) -> tuple[np.ndarray, n
     y = np.empty(n)
     recon = np.empty((n, OVERSAMPLE + 1))
     sensing.reset(float(x[0]), float(ref[0]))
-    rec = hold.reconstruct
+    rec = getattr(hold, "reconstruct", None)
     for i in range(n):
         y[i] = sensing.update(float(x[i]), float(ref[i]))
-        recon[i] = [rec(tau) for tau in taus]
+        recon[i] = [rec(tau) for tau in taus] if rec is not None else y[i]
         if command is not None:
             command(v_d[i])
-    return y, recon, ref
+    return y, recon, ref, filtered
 
 
 def sensing_only_row(scheme: str, s: SensingOnlySetup) -> SensingOnlyRow:
     T = s.period
     per_cycle = round(1.0 / (s.frequency * T))
     n = int(math.ceil(s.settle_time / T)) + RECORD_CYCLES * per_cycle
-    y, recon, ref = _run_scheme(scheme, s, n)
+    y, recon, ref, filtered = _run_scheme(scheme, s, n)
     t_ticks = np.arange(n) * T
     window = steady_state_slice(t_ticks, s.settle_time, s.frequency, T)
     discrete = _pp((ref - y)[window], s.amplitude)
@@ -152,7 +155,7 @@ def sensing_only_row(scheme: str, s: SensingOnlySetup) -> SensingOnlyRow:
     grid = t_ticks[:, None] + np.arange(OVERSAMPLE + 1)[None, :] * h
     theta = _reference(s, grid)
     err = theta - recon
-    if scheme.endswith("+filter"):
+    if filtered:
         on_error = s.sensing.filter_input == "error"
         sig = err if on_error else recon
         start, end = sig[:, :-1].ravel(), sig[:, 1:].ravel()

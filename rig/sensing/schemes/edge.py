@@ -1,63 +1,21 @@
-"""Two sensing estimators beyond the paper's four schemes (selectable like them, ``--sensing``).
+"""``edge``: count-transition timing (beyond the paper).
 
-* ``edge``   - count-transition timing.  A count change says the true angle crossed a known
-               cell boundary during the last period; a least-squares parabola through the
-               recent crossings gives a sub-count angle estimate between transitions, kept
-               inside the current count cell at the sample instants.  Needs only the
-               encoder's resolution and quantiser convention, no plant model.
-* ``kalman`` - a steady-state Kalman filter on the ZOH-discretised plant of eq. 8, driven by
-               the voltage actually commanded (the loop calls ``command``), measuring the count
-               cell centre with the uniform quantisation variance Delta^2/12.  It estimates the
-               angle *and* the velocity, so the loop uses its velocity instead of the dirty
-               derivative.  A third state, an input-voltage disturbance modelled as a random
-               walk, absorbs model error (friction, parameter error) without a bias.
-
-Both output their estimate ``lead`` of a period after the sample (the centre of the hold
-interval over which the command acts), like the FOH.  Per-tick work is plain floats.
+A count change says the true angle crossed a known cell boundary during the last period; a
+least-squares parabola through the recent crossings gives a sub-count angle estimate between
+transitions, kept inside the current count cell at the sample instants.  Needs only the
+encoder's resolution and quantiser convention, no plant model.  It outputs its estimate
+``lead`` of a period after the sample (the centre of the hold interval over which the command
+acts), like the FOH.  Per-tick work is plain floats.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from itertools import chain as _chain
-from typing import Literal
 
-import numpy as np
-import scipy.linalg
+from ..base import Scheme, SchemeInputs
+from ..encoder import EncoderModel, check_lead
 
-from rig.sim_device.plant import PendulumParams
-
-Quantiser = Literal["floor", "round"]
-
-
-@dataclass(frozen=True)
-class EncoderModel:
-    """What the rig knows of its encoder: rad per count and how counts relate to the angle.
-
-    ``floor``: count n means n*res <= theta < (n+1)*res (an incremental encoder counting edges);
-    ``round``: count n means |theta - n*res| <= res/2.
-    """
-
-    resolution: float
-    quantiser: Quantiser = "floor"
-
-    def __post_init__(self) -> None:
-        if not (self.resolution > 0.0 and math.isfinite(self.resolution)):
-            raise ValueError(f"encoder resolution must be > 0 rad, got {self.resolution!r}")
-        if self.quantiser not in ("floor", "round"):
-            raise ValueError(f"encoder_quantiser must be floor or round, got {self.quantiser!r}")
-
-    @property
-    def centre_offset(self) -> float:
-        """Cell centre minus the reported value (rad)."""
-        return 0.5 * self.resolution if self.quantiser == "floor" else 0.0
-
-
-def _lead(lead: float) -> float:
-    lead = float(lead)
-    if not (0.0 <= lead <= 1.0):
-        raise ValueError(f"foh_lead must be in [0, 1] (fraction of the period), got {lead!r}")
-    return lead
+__all__ = ["EdgeTimingSensing", "SCHEMES"]
 
 
 def _det3_of(a: float, b: float, c: float, d: float, e: float, f: float, g: float, h: float, i: float) -> float:
@@ -92,7 +50,7 @@ class EdgeTimingSensing:
                  window: float = 20.0) -> None:
         self.period = float(period)
         self.encoder = encoder
-        self.lead = _lead(lead)
+        self.lead = check_lead(lead)
         window = float(window)
         if not (window >= 0.0 and math.isfinite(window)):
             raise ValueError(f"edge_window must be >= 0 periods, got {window!r}")
@@ -227,101 +185,12 @@ class EdgeTimingSensing:
         return self._p + self._s * tau
 
 
-@dataclass(frozen=True)
-class KalmanConfig:
-    """Noise model of the ``kalman`` scheme.
-
-    ``input_noise_v``: white voltage noise per sample standing for unmodelled torque (cogging,
-    friction ripple, amplifier error).  ``disturbance_rate_v``: how fast (V per sqrt(s)) the
-    slowly varying input disturbance (Coulomb friction, parameter error times V_d) may drift.
-    """
-
-    input_noise_v: float = 0.1
-    disturbance_rate_v: float = 1.0
-
-    def validate(self) -> None:
-        if not (self.input_noise_v > 0.0 and math.isfinite(self.input_noise_v)):
-            raise ValueError(f"kalman_input_noise_v must be > 0, got {self.input_noise_v!r}")
-        if not (self.disturbance_rate_v >= 0.0 and math.isfinite(self.disturbance_rate_v)):
-            raise ValueError(f"kalman_disturbance_rate_v must be >= 0, got {self.disturbance_rate_v!r}")
+def _build(x: SchemeInputs) -> EdgeTimingSensing:
+    cfg = x.config
+    return EdgeTimingSensing(x.period, EncoderModel(float(x.resolution), cfg.encoder_quantiser),
+                             cfg.foh_lead, cfg.edge_window)
 
 
-def _zoh_model(params: PendulumParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(Phi, Gamma) of eq. 8 under a held voltage for ``dt`` (exact, by the block exponential)."""
-    A, B = (np.array(m, dtype=float) for m in params.matrices())
-    M = np.zeros((3, 3))
-    M[:2, :2], M[:2, 2] = A, B
-    E = scipy.linalg.expm(M * dt)
-    return E[:2, :2], E[:2, 2]
-
-
-class KalmanSensing:
-    """Steady-state Kalman filter on x = (theta, omega, d): plant of eq. 8 with input V + d.
-
-    Each tick: ``update(sample)`` corrects the prediction with the count cell centre and returns
-    the angle predicted ``lead`` of a period ahead; ``velocity`` is the matching velocity;
-    ``command(v)`` then propagates the state over the period with the voltage sent.
-    """
-
-    name = "kalman"
-
-    def __init__(self, period: float, params: PendulumParams, encoder: EncoderModel,
-                 cfg: KalmanConfig = KalmanConfig(), lead: float = 0.5) -> None:
-        cfg.validate()
-        self.period = float(period)
-        self.encoder, self.cfg, self.lead = encoder, cfg, _lead(lead)
-        phi2, gam2 = _zoh_model(params, self.period)
-        phi = np.zeros((3, 3))
-        phi[:2, :2], phi[:2, 2], phi[2, 2] = phi2, gam2, 1.0     # d acts like the input voltage
-        gam = np.array([gam2[0], gam2[1], 0.0])
-        c = np.array([[1.0, 0.0, 0.0]])
-        q = cfg.input_noise_v ** 2 * np.outer(gam, gam)
-        q[2, 2] += cfg.disturbance_rate_v ** 2 * self.period
-        q += 1e-18 * np.eye(3)                                  # keep the Riccati equation definite
-        r = np.array([[encoder.resolution ** 2 / 12.0]])         # uniform quantisation noise
-        p = scipy.linalg.solve_discrete_are(phi.T, c.T, q, r)   # prior covariance
-        self.gain = (p @ c.T / (c @ p @ c.T + r).item()).ravel()  # measurement update x += L*(y - theta)
-        self.phi, self.gam = phi, gam
-        ph, gh = _zoh_model(params, self.lead * self.period)     # to the output instant
-        self._out = (float(ph[0, 0]), float(ph[0, 1]), float(gh[0]), float(ph[1, 0]), float(ph[1, 1]),
-                     float(gh[1]))
-        self._phi = tuple(float(v) for v in phi.ravel())
-        self._gam = tuple(float(v) for v in gam)
-        self._l = tuple(float(v) for v in self.gain)
-        self._c0 = encoder.centre_offset
-        self.velocity = 0.0
-        self.reset(0.0)
-        self._primed = False
-
-    def reset(self, angle: float, reference: float = 0.0, velocity: float = 0.0) -> None:
-        self._th, self._om, self._d = float(angle) + self._c0, float(velocity), 0.0
-        self._u = 0.0
-        self.velocity = float(velocity)
-        self._primed = True
-
-    def update(self, angle: float, reference: float = 0.0) -> float:
-        if not self._primed:
-            self.reset(angle)
-        innov = float(angle) + self._c0 - self._th
-        l0, l1, l2 = self._l
-        th, om, d = self._th + l0 * innov, self._om + l1 * innov, self._d + l2 * innov
-        self._th, self._om, self._d = th, om, d
-        p11, p12, g1, p21, p22, g2 = self._out
-        u = self._u + d                                  # last voltage as the guess for this hold
-        self.velocity = p21 * th + p22 * om + g2 * u
-        return p11 * th + p12 * om + g1 * u
-
-    def reconstruct(self, tau: float) -> float:
-        """Angle ``tau`` after the latest sample, to first order (acceleration term ~ 1e-6 rad / T^2)."""
-        return self._th + self._om * tau
-
-    def command(self, voltage: float) -> None:
-        """The voltage sent this tick: propagate the estimate to the next sample."""
-        u = float(voltage)
-        self._u = u
-        f = self._phi
-        g0, g1, _ = self._gam
-        th, om, d = self._th, self._om, self._d
-        self._th = f[0] * th + f[1] * om + f[2] * d + g0 * u
-        self._om = f[3] * th + f[4] * om + f[5] * d + g1 * u
-        self._d = d
+SCHEMES = (Scheme("edge", _build, order=50, needs=("resolution",),
+                  fields=("foh_lead", "edge_window", "encoder_quantiser", "velocity_cutoff_hz", "velocity_source"),
+                  summary="count-transition timing: a parabola through the recent count crossings"),)

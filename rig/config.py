@@ -20,7 +20,8 @@ from rig.drivers.profiles import DEFAULT_PROFILE, load_profile
 from rig.drivers.protocol import CanLayout, layout_from
 from rig.drivers.strict_config import ConfigError, defaulted_fields, load_dataclass, read_text
 from rig.sim_device.device import SimConfig
-from rig.sim_device.plant import PendulumParams, params_from
+from rig.drivers.rig_file import params_from
+from rig.plant import PendulumParams
 
 from .model import Trajectory
 from .overrides import CONFIG_FILES, ConfigFiles, attribute

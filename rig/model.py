@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig.sim_device.plant import PendulumParams
+from rig.plant import PendulumParams
 
 
 @dataclass(frozen=True)

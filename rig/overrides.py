@@ -58,7 +58,7 @@ def _schemas() -> dict[str, tuple[str, Any, bool]]:
     from rig.config import ControlFile
     from rig.drivers.protocol import LayoutSpec
     from rig.sim_device.device import SimConfig
-    from rig.sim_device.plant import PendulumParams
+    from rig.plant import PendulumParams
 
     out: dict[str, tuple[str, Any, bool]] = {
         f.name: ("control.yaml", typing.get_type_hints(ControlFile)[f.name], True)

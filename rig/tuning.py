@@ -28,7 +28,7 @@ from multiprocessing.connection import Connection
 from typing import Any, Iterable, Protocol
 
 from rig.drivers.protocol import CanLayout
-from rig.sim_device.plant import PendulumParams
+from rig.plant import PendulumParams
 
 from .config import ControlFile, cross_check
 from .model import Trajectory

@@ -20,9 +20,10 @@ from rig.drivers.protocol import (CW_ENABLE_OPERATION, CW_FAULT_RESET, EMCY_MAST
                               NMT_STOP, STATE_BOOTUP, STATE_OPERATIONAL, STATE_PRE_OPERATIONAL,
                               STATE_STOPPED, SW_FAULT, SW_OPERATION_ENABLED, SW_READY, SW_VOLTAGE_LIMIT,
                               CanLayout)
+from rig.plant import PendulumParams, PlantOverride
 
 from .faults import FaultConfig, FaultInjector
-from .plant import PendulumParams, PlantOverride, make_plant
+from .plant import make_plant
 
 ClockMode = Literal["sim", "real"]
 

@@ -10,11 +10,13 @@ import can
 
 from rig.drivers.inproc import InProcessWire
 from rig.drivers.protocol import CanLayout
+from rig.drivers.rig_file import params_from
 from rig.drivers.strict_config import load_dataclass, read_yaml
+from rig.plant import PendulumParams
 
 from .device import ClockMode, SimConfig
 from .profiles import DEFAULT_DEVICE_PROFILE, load_device_profile
-from .plant import PendulumParams, params_from
+
 
 POLL_S = 0.001   # longest wait for a frame; the device's next timer (watchdog, delayed frame) may cut it
 STAMP_WINDOW_S = 0.05   # a frame's bus timestamp is trusted if it is at most this much before "now"

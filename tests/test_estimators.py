@@ -10,7 +10,7 @@ from rig.sensing.encoder import EncoderModel
 from rig.sensing.schemes.edge import EdgeTimingSensing
 from rig.sensing.schemes.kalman import KalmanConfig, KalmanSensing
 from rig.model import discretise, feedforward
-from rig.sim_device.plant import PendulumParams
+from rig.plant import PendulumParams
 
 T = 1e-3
 COUNT = 2 * math.pi / 4000

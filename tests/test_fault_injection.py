@@ -9,7 +9,7 @@ from rig.drivers.protocol import NMT_START, load_layout
 from rig.drivers.strict_config import ConfigError, load_dataclass
 from rig.sim_device.device import SimConfig, SimDevice
 from rig.sim_device.faults import FaultConfig
-from rig.sim_device.plant import PendulumParams
+from rig.plant import PendulumParams
 
 LAYOUT = load_layout()
 T = 1e-3

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from rig.sim_device.plant import LinearPlant, NonlinearPlant, PendulumParams
+from rig.plant import PendulumParams
+from rig.sim_device.plant import LinearPlant, NonlinearPlant
 
 P = PendulumParams()
 

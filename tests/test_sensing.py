@@ -9,7 +9,7 @@ import pytest
 from scipy import signal
 
 import rig.sensing as sensing
-from rig.sim_device.plant import PendulumParams
+from rig.plant import PendulumParams
 from rig.sensing import (
     PAPER_SCHEMES,
     SCHEMES,

@@ -11,7 +11,8 @@ from rig.drivers.encoder import EncoderDriver
 from rig.drivers.master import Master
 from rig.drivers.protocol import EMCY_MASTER_LOST, NMT_START, NMT_STOP, load_layout
 from rig.sim_device.device import SimConfig, SimDevice
-from rig.sim_device.plant import LinearPlant, PendulumParams
+from rig.plant import PendulumParams
+from rig.sim_device.plant import LinearPlant
 
 LAYOUT = load_layout()
 T = 1e-3

@@ -15,7 +15,7 @@ from rig.study.closed_loop import StudySweep, design_gains, run_sweeps
 from rig.sweep.spec import SweepSpec
 from rig.study.margins import loop_margin
 from rig.study.sensing_only import SensingOnlySetup, sensing_only_row
-from rig.sim_device.plant import PendulumParams
+from rig.plant import PendulumParams
 from tests.helpers import config_dir_copy
 
 

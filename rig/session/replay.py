@@ -21,7 +21,7 @@ from typing import Any, Callable, Iterable
 import can
 import numpy as np
 
-from rig.sim_device.plant import PendulumParams
+from rig.plant import PendulumParams
 
 from ..control_law import hold_prediction
 from ..config import CONFIG_FILES, RigConfig, SensingSection, load_config

@@ -21,7 +21,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rig.sim_device.plant import LinearPlant, PendulumParams
+from rig.plant import PendulumParams
+from rig.sim_device.plant import LinearPlant
 
 from ..sensing import SensingConfig, derivative_coefficients, registry as sensing_registry
 

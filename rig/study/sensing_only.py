@@ -27,7 +27,7 @@ import numpy as np
 import scipy.linalg
 from scipy import signal
 
-from rig.sim_device.plant import PendulumParams
+from rig.plant import PendulumParams
 
 from ..config import RigConfig
 from ..model import feedforward

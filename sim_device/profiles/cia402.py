@@ -28,7 +28,9 @@ from rig.drivers.cia406 import CODE_SEQUENCE_CCW, PositionScale
 from ..device import ClockMode, SimConfig
 from ..od_server import (ABORT_NOT_MAPPABLE, ABORT_PDO_LENGTH, ABORT_RANGE, ABORT_STATE, ObjectDictionary,
                          SdoServer)
-from ..plant import PendulumParams, make_plant
+from rig.plant import PendulumParams
+
+from ..plant import make_plant
 
 __all__ = ["Device", "device_filters"]
 

@@ -20,6 +20,7 @@ decide what to do with it. A profile is one module under ``rig.drivers.profiles`
 from __future__ import annotations
 
 import math
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
@@ -196,3 +197,77 @@ class SystemInterface(ABC):
             self.observer.on_event("can_error", kinds=list(ev.kinds), text=ev.text, severity=ev.severity)
         if ev.severity == "fatal":
             self.raise_fault(f"CAN controller error: {ev.text}")
+
+
+class SyncedSystem(SystemInterface):
+    """The frame bookkeeping of a bus where every SYNC brings one encoder answer, one drive status
+    and (from the simulator) one truth frame after the encoder answer: what the shipped profiles
+    share, so a profile module holds only what its devices do differently.
+
+    A subclass sets, before the first frame: ``_enc_id`` (the encoder answer's COB-ID),
+    ``_dispatch`` (COB-ID → (name for the malformed-frame count, data length, handler(data,
+    timestamp))) and ``_truth_unpack`` (the truth frame's decoder, angle first); and implements
+    :meth:`_late_position` and ``poll``. It keeps ``status_seen`` and ``_status_tick`` current and
+    sets ``_truth_tick`` to the tick whose encoder answer it took.
+    """
+
+    _enc_id: int = -1
+    _dispatch: dict[int, tuple[str, int, Callable[[bytes, float], None]]]
+    _truth_unpack: Callable[[bytes], tuple]
+
+    def __init__(self, bus: can.BusABC, timing: SystemTiming, observer: SystemObserver,
+                 stats: FrameStats) -> None:
+        super().__init__(bus, timing, observer, stats)
+        self._dispatch = {}
+        self._truth_tick = -1            # tick of the encoder answer the next sim_truth frame belongs to
+        self._status_tick = -1           # tick of the SYNC the next drive status answers
+        self.status_seen = -1            # tick of the last drive status received
+
+    def _late_position(self, msg: can.Message) -> bool:
+        """An encoder answer outside a tick's wait: True if it is a well-formed one (counted
+        stale); a malformed one is counted as such here and gives False."""
+        raise NotImplementedError
+
+    def finish(self) -> None:
+        """The device sends the drive status last, so in lockstep wait for the last tick's
+        (another process may be slow); then take whatever else is queued."""
+        if self.timing.lockstep:
+            self._await_status()
+        self.poll()
+
+    def _await_status(self) -> None:
+        clock, recv = time.perf_counter, self.bus.recv
+        deadline = clock() + self.timing.answer_timeout
+        while self.status_seen != self._status_tick:
+            remaining = deadline - clock()
+            msg = recv(remaining) if remaining > 0.0 else None
+            if msg is None:
+                break
+            self._leftover(msg)
+
+    def _on_truth(self, data: bytes, ts: float) -> None:
+        # the simulator sends its truth right after the encoder answer it belongs to
+        tick, self._truth_tick = self._truth_tick, -1
+        if tick >= 0:
+            self.observer.on_truth(tick, self._truth_unpack(data)[0])
+
+    def _handle_other(self, msg: can.Message) -> None:
+        entry = self._dispatch.get(msg.arbitration_id)
+        if entry is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self._odd_frame(msg)
+            return
+        name, dlc, handler = entry
+        if len(msg.data) != dlc:
+            self._malformed(name)
+            return
+        handler(msg.data, msg.timestamp)
+
+    def _leftover(self, msg: can.Message) -> None:
+        """A frame outside a tick's wait: an encoder sample then is late, the rest is handled."""
+        if msg.arbitration_id != self._enc_id:
+            self._handle_other(msg)
+        elif msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self._odd_frame(msg)
+        elif self._late_position(msg):
+            self.stats.stale_samples += 1
+            self._truth_tick = -1

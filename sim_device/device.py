@@ -22,6 +22,7 @@ from rig.drivers.protocol import (CW_ENABLE_OPERATION, CW_FAULT_RESET, EMCY_MAST
                               CanLayout)
 from rig.plant import PendulumParams, PlantOverride
 
+from .device_base import DeviceBase
 from .faults import FaultConfig, FaultInjector
 from .plant import make_plant
 
@@ -78,7 +79,7 @@ class NodeState:
         return self.state == STATE_OPERATIONAL
 
 
-class SimDevice:
+class SimDevice(DeviceBase):
     """Encoder + amplifier + motor-pendulum. ``send`` is called with every outgoing frame."""
 
     def __init__(self, layout: CanLayout, params: PendulumParams, cfg: SimConfig, clock: ClockMode,
@@ -165,10 +166,6 @@ class SimDevice:
             self.theta, self.omega = self.plant.step(self.theta, self.omega, self.applied, dt)
             self.t = now
 
-    def counts(self) -> int:
-        q = self.theta / self.rad_per_count
-        return round(q) if self._round else math.floor(q)
-
     def _update_applied(self) -> None:
         if self.amp_enabled and not self.amp_fault and self.amplifier.state == STATE_OPERATIONAL:
             lim = self.cfg.voltage_limit
@@ -185,22 +182,6 @@ class SimDevice:
         for m in (self._enc_hb, self._amp_hb):
             m.data[0] = STATE_BOOTUP
             self._send(m)
-
-    def handle(self, msg: can.Message, now: float) -> None:
-        handler = self._handlers.get(msg.arbitration_id)
-        if handler is None or msg.is_extended_id:
-            self.unknown_frames += 1
-            return
-        if msg.is_error_frame or msg.is_remote_frame:
-            return
-        faults = self.faults
-        if faults is not None:
-            if faults.drop_rx(msg):
-                return
-            if self.clock == "real":
-                self.now = faults.now = now
-                faults.release(now)
-        handler(msg, now)
 
     def _on_sync(self, msg: can.Message, now: float) -> None:
         data = msg.data
@@ -341,11 +322,6 @@ class SimDevice:
         self._update_applied()
         self._emcy(code)
         self._event("amp_fault", now, code=code, **detail)
-
-    def _event(self, kind: str, now: float, **data: object) -> None:
-        self.events.append((now, kind, data))
-        if self.on_event is not None:
-            self.on_event(kind, now, data)
 
     def _emcy(self, code: int) -> None:
         self._emcy_codec.struct.pack_into(self._amp_emcy.data, 0, code, 0x01 if code else 0x00, b"\0" * 5)

@@ -40,7 +40,7 @@ from ..bus import bus_error_text, id_filters
 from ..cia402_config import Cia402Config, load_cia402
 from ..cia406 import CODE_SEQUENCE_CCW, PositionScale
 from ..canopen_setup import MappedPdo, eds_pdo_cob_ids, SdoLink, configure_pdo, default_pdo, read, read_back, write
-from ..system import FrameStats, HardwareFault, Sample, SystemInterface, SystemObserver, SystemTiming
+from ..system import FrameStats, HardwareFault, Sample, SyncedSystem, SystemObserver, SystemTiming
 
 CONFIG_FILE = "cia402.yaml"
 NMT_START, NMT_STOP, NMT_RESET_COMM = 0x01, 0x02, 0x82
@@ -92,7 +92,7 @@ def _one_line(exc: Exception) -> str:
     return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
-class System(SystemInterface):
+class System(SyncedSystem):
     """The drive and the encoder of cia402.yaml on one bus, with the rig as NMT master and SYNC producer."""
 
     name = "cia402"
@@ -113,15 +113,11 @@ class System(SystemInterface):
         self.bootups: set[int] = set()
         self.link: SdoLink | None = None
         self.found: dict[str, Any] = {}
-        self._truth_tick = -1
-        self._status_tick = -1
-        self.status_seen = -1
         self._emcy_code = {cfg.drive.node: 0, cfg.encoder.node: 0}
         self._last_angle = math.nan
         self._prev_angle = math.nan
         self._omega = [0.0, 0.0, 0.0, 0.0]      # ω̂ used for the command of tick k, at k % 4
         self._k = 0
-        self._dispatch: dict[int, Any] = {}
 
     # -- bring-up --
     def _heartbeat_due(self) -> None:
@@ -294,11 +290,15 @@ class System(SystemInterface):
         self._signed = self.scale.signed_counts
         self._cw = sm.CONTROLWORD[sm.SHUTDOWN]
         c = self.cfg
-        self._dispatch = {self._st_id: self._on_status, c.sim_truth_cob_id: self._on_truth}
+        # COB-ID → (name counted when malformed, length, handler)
+        self._dispatch = {self._st_id: ("drive_status", self._st_size, self._on_status),
+                          c.sim_truth_cob_id: (f"0x{c.sim_truth_cob_id:03X}", 8, self._on_truth)}
         for node in (c.drive.node, c.encoder.node):
-            self._dispatch[0x80 + node] = lambda data, ts, node=node: self._on_emcy(node, data, ts)
-            self._dispatch[0x700 + node] = lambda data, ts, node=node: self._on_heartbeat(node, data)
-        self._truth_struct = struct.Struct("<ff")
+            self._dispatch[0x80 + node] = (f"0x{0x80 + node:03X}", 8,
+                                           lambda data, ts, node=node: self._on_emcy(node, data, ts))
+            self._dispatch[0x700 + node] = (f"0x{0x700 + node:03X}", 1,
+                                            lambda data, ts, node=node: self._on_heartbeat(node, data))
+        self._truth_unpack = struct.Struct("<ff").unpack
 
     def activate(self) -> None:
         """NMT start, then the CiA 402 walk over SDO: shutdown → switch on → enable operation."""
@@ -444,18 +444,6 @@ class System(SystemInterface):
         self._cmd_pack(data, self._cmd_off, hi if raw > hi else lo if raw < lo else raw)
         self.bus.send(self._rpdo)
 
-    def finish(self) -> None:
-        if self.timing.lockstep:
-            clock, recv = time.perf_counter, self.bus.recv
-            deadline = clock() + self.timing.answer_timeout
-            while self.status_seen != self._status_tick:
-                remaining = deadline - clock()
-                msg = recv(remaining) if remaining > 0.0 else None
-                if msg is None:
-                    break
-                self._leftover(msg)
-        self.poll()
-
     def describe(self) -> dict[str, Any]:
         return {"profile": self.name, "config": self.cfg.source, "operation": self.cfg.drive.operation,
                 "rpdo_transmission": self.cfg.drive.rpdo_transmission, **self.found}
@@ -498,31 +486,8 @@ class System(SystemInterface):
             self.raise_fault(f"{name} (node 0x{node:02X}) heartbeat reports NMT state "
                              f"{NMT_NAMES.get(state, hex(state))}, not operational")
 
-    def _on_truth(self, data: bytes, ts: float) -> None:
-        tick, self._truth_tick = self._truth_tick, -1
-        if tick >= 0:
-            self.observer.on_truth(tick, self._truth_struct.unpack(data)[0])
-
-    def _handle_other(self, msg: can.Message) -> None:
-        handler = self._dispatch.get(msg.arbitration_id)
-        if handler is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
-            self._odd_frame(msg)
-            return
-        cob = msg.arbitration_id
-        want = self._st_size if cob == self._st_id else 8 if cob == self.cfg.sim_truth_cob_id or \
-            cob - 0x80 in self._emcy_code else 1
-        if len(msg.data) != want:
-            self._malformed("drive_status" if cob == self._st_id else f"0x{cob:03X}")
-            return
-        handler(msg.data, msg.timestamp)
-
-    def _leftover(self, msg: can.Message) -> None:
-        if msg.arbitration_id != self._enc_id:
-            self._handle_other(msg)
-        elif msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
-            self._odd_frame(msg)
-        elif len(msg.data) != self._enc_size:
+    def _late_position(self, msg: can.Message) -> bool:
+        if len(msg.data) != self._enc_size:
             self._malformed("encoder_position")
-        else:
-            self.stats.stale_samples += 1
-            self._truth_tick = -1
+            return False
+        return True

@@ -23,7 +23,7 @@ from ..protocol import (EMCY_NO_ERROR, ENC_FAULT, ENC_INVALID, ENC_READY, NMT_RE
                         NMT_STOP, STATE_BOOTUP, STATE_OPERATIONAL, STATE_STOPPED, SW_FAULT,
                         SW_OPERATION_ENABLED, SW_READY, SW_VOLTAGE_LIMIT, SW_WARNING, CanLayout, emcy_text,
                         load_layout)
-from ..system import FrameStats, HardwareFault, Sample, SystemInterface, SystemObserver, SystemTiming
+from ..system import FrameStats, HardwareFault, Sample, SyncedSystem, SystemObserver, SystemTiming
 
 CONFIG_FILE = "can.yaml"
 DISABLE_ATTEMPTS, DISABLE_RETRY_S = 3, 0.005   # the amplifier-off command is retried on a bus error
@@ -58,7 +58,7 @@ def used_ids(layout: CanLayout) -> dict[int, str]:
     return {codec.cob_id: name for name, codec in layout.codecs.items()}
 
 
-class System(SystemInterface):
+class System(SyncedSystem):
     """The encoder and amplifier nodes of configs/can.yaml on one bus, with the rig as master."""
 
     name = "rig_nodes"
@@ -76,10 +76,7 @@ class System(SystemInterface):
         self._rad_per_count = layout.rad_per_count
         st = layout.amplifier_status
         self._st_unpack, self._st_scales = st.unpack, st.scales
-        self._truth = layout.sim_truth
-        self._truth_tick = -1            # tick of the encoder answer the next sim_truth frame belongs to
-        self._status_tick = -1           # tick of the SYNC the next amplifier status answers
-        self.status_seen = -1            # tick of the last amplifier status received
+        self._truth_unpack = layout.sim_truth.unpack
         self._counter = 0                # SYNC counter of the current tick
         self._hb_every = max(1, round(layout.spec.heartbeat_period_ms / 1000.0 / timing.period))
         self._sync_id = layout.sync.cob_id
@@ -282,23 +279,6 @@ class System(SystemInterface):
         self.master.counter = msg.data[0]
         return msg.data[0]
 
-    def finish(self) -> None:
-        """The device sends the amplifier status last, so in lockstep wait for the last tick's
-        (another process may be slow); then take whatever else is queued."""
-        if self.timing.lockstep:
-            self._await_status()
-        self.poll()
-
-    def _await_status(self) -> None:
-        clock, recv = time.perf_counter, self.bus.recv
-        deadline = clock() + self.timing.answer_timeout
-        while self.status_seen != self._status_tick:
-            remaining = deadline - clock()
-            msg = recv(remaining) if remaining > 0.0 else None
-            if msg is None:
-                break
-            self._leftover(msg)
-
     def describe(self) -> dict[str, Any]:
         return {"profile": self.name, "layout": self.layout.source,
                 "sync_source": "kernel" if self.timing.kernel_sync else "python"}
@@ -341,32 +321,8 @@ class System(SystemInterface):
         if code != EMCY_NO_ERROR:
             self.raise_fault(f"{node} EMCY 0x{code:04X}: {emcy_text(code)}")
 
-    def _on_truth(self, data: bytes, ts: float) -> None:
-        # the simulator sends its truth right after the encoder answer it belongs to
-        tick, self._truth_tick = self._truth_tick, -1
-        if tick >= 0:
-            self.observer.on_truth(tick, self._truth.unpack(data)[0])
-
-    def _handle_other(self, msg: can.Message) -> None:
-        entry = self._dispatch.get(msg.arbitration_id)
-        if entry is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
-            self._odd_frame(msg)
-            return
-        name, dlc, handler = entry
-        if len(msg.data) != dlc:
-            self._malformed(name)
-            return
-        handler(msg.data, msg.timestamp)
-
-    def _leftover(self, msg: can.Message) -> None:
-        """A frame outside a tick's wait: an encoder sample then is late, the rest is handled."""
-        if msg.arbitration_id != self._enc_id:
-            self._handle_other(msg)
-        elif msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
-            self._odd_frame(msg)
-        elif self._position(msg) is not None:
-            self.stats.stale_samples += 1
-            self._truth_tick = -1
+    def _late_position(self, msg: can.Message) -> bool:
+        return self._position(msg) is not None
 
 
 def _state_name(sw: int) -> str:

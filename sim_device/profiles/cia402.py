@@ -26,6 +26,7 @@ from rig.drivers.cia402_config import Cia402Config
 from rig.drivers.cia406 import CODE_SEQUENCE_CCW, PositionScale
 
 from ..device import ClockMode, SimConfig
+from ..device_base import DeviceBase
 from ..od_server import (ABORT_NOT_MAPPABLE, ABORT_PDO_LENGTH, ABORT_RANGE, ABORT_STATE, ObjectDictionary,
                          SdoServer)
 from rig.plant import PendulumParams
@@ -116,7 +117,7 @@ class _Node:
         return out
 
 
-class Device:
+class Device(DeviceBase):
     """The drive (node ``drive.node``) and the encoder (``encoder.node``) with the pendulum."""
 
     def __init__(self, hw: Cia402Config, params: PendulumParams, cfg: SimConfig, clock: ClockMode,
@@ -195,10 +196,6 @@ class Device:
         od = self.encoder.od
         self._torque_mode = self.drive.od.has(0x6061) and self.drive.od.get(0x6061) == TORQUE_MODE
         self._scale = PositionScale(od.get(0x6002), od.get(0x6003), bool(od.get(0x6000) & CODE_SEQUENCE_CCW))
-
-    def counts(self) -> int:
-        q = self.theta / self.rad_per_count
-        return round(q) if self._round else math.floor(q)
 
     def _driving(self) -> bool:
         return self.state402 == sm.OPERATION_ENABLED and self.drive.state == OPERATIONAL and \
@@ -328,15 +325,6 @@ class Device:
         self.t = self.now = now
         for node in self.nodes:
             node.heartbeat(BOOTUP)
-
-    def handle(self, msg: can.Message, now: float) -> None:
-        handler = self._handlers.get(msg.arbitration_id)
-        if handler is None or msg.is_extended_id:
-            self.unknown_frames += 1
-            return
-        if msg.is_error_frame or msg.is_remote_frame:
-            return
-        handler(msg, now)
 
     def _on_sdo(self, node: _Node, msg: can.Message, now: float) -> None:
         if node.state == STOPPED:
@@ -475,11 +463,6 @@ class Device:
     def _emcy(self, code: int) -> None:
         self.drive.od.set(0x1001, 0, 0x11 if code else 0)
         self.drive.send(0x80 + self.drive.node_id, EMCY.pack(code, 0x11 if code else 0, bytes(5)))
-
-    def _event(self, kind: str, now: float, **data: object) -> None:
-        self.events.append((now, kind, data))
-        if self.on_event is not None:
-            self.on_event(kind, now, data)
 
     def poll(self, now: float) -> None:
         if self.clock == "real":

@@ -22,7 +22,8 @@ controller:
   max_velocity_error: 0.3     # rad/s }
   max_feedback_voltage: 3.0   # V     }
 sensing:
-  scheme: foh             # zoh | foh | zoh+filter | foh+filter | edge | kalman
+  scheme: foh             # zoh | foh | zoh+filter | foh+filter | edge | kalman, or a plugin's (docs/extending.md)
+  # options: {NAME: {...}}  the own tunables of a scheme that declares them (none of the shipped ones)
   # 2nd-order low-pass of the +filter schemes. It sits inside the feedback loop: every 100 Hz
   # less costs phase margin at the ~17 Hz gain crossover (unfiltered 46 deg; 200 Hz: 40, 50 Hz: 18,
   # 25 Hz: unstable). 200 Hz keeps the cost under 10 deg (`rig study`, docs/paper.md).

@@ -211,13 +211,16 @@ class SyncedSystem(SystemInterface):
     sets ``_truth_tick`` to the tick whose encoder answer it took.
     """
 
-    _enc_id: int = -1
+    # annotations only: a class attribute shadowed by an instance one keeps CPython 3.11 from
+    # specialising the per-tick attribute loads
+    _enc_id: int
     _dispatch: dict[int, tuple[str, int, Callable[[bytes, float], None]]]
     _truth_unpack: Callable[[bytes], tuple]
 
     def __init__(self, bus: can.BusABC, timing: SystemTiming, observer: SystemObserver,
                  stats: FrameStats) -> None:
         super().__init__(bus, timing, observer, stats)
+        self._enc_id = -1
         self._dispatch = {}
         self._truth_tick = -1            # tick of the encoder answer the next sim_truth frame belongs to
         self._status_tick = -1           # tick of the SYNC the next drive status answers

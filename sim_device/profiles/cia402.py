@@ -150,6 +150,7 @@ class Device(DeviceBase):
         self._round = cfg.quantiser == "round"
         self.rad_per_count = 2.0 * math.pi / hw.encoder.counts_per_rev
         self.unknown_frames = 0
+        self.faults = None              # no fault injection for this profile's device (DeviceBase.handle)
         self.drive = _Node("drive", hw.drive.node, hw.eds_path(hw.drive.eds), self._tx, self)
         self.encoder = _Node("encoder", hw.encoder.node, hw.eds_path(hw.encoder.eds), self._tx, self)
         self.nodes = (self.encoder, self.drive)

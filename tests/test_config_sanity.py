@@ -154,7 +154,7 @@ def test_missing_gains_are_refused_not_zero(tmp_path, capsys) -> None:
     ({"control": {"controller": {"gains": [940.51, 2302.8]}}}, r"the sampled closed loop is unstable: pole at \|z\| = 1\.37"),
     ({"control": {"sensing": {"scheme": "kalman"}, "controller": {"gains": [940.51, 265.0]}}},
      r"control\.yaml: controller\.gains: the sampled closed loop is unstable: pole at \|z\| = 1\.13\d+ >= 1 "
-     r"\(kalman, K = \[940\.51, 265\], T = 1 ms, kalman_input_noise_v 0\.1, kalman_disturbance_rate_v 1\); "
+     r"\(kalman, K = \[940\.51, 265\], T = 1 ms, kalman_input_noise_v 0\.1, kalman_disturbance_rate_v 1, foh_lead 0\.5\); "
      r"--allow-unstable runs it anyway$"),
     ({"control": {"sensing": {"scheme": "edge"}, "controller": {"gains": [940.51, 600.0]}}},
      r"control\.yaml: controller\.gains: the sampled closed loop is unstable: pole at \|z\| = 1\.02\d+ >= 1 "

@@ -6,9 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from rig.estimators import EdgeTimingSensing, EncoderModel, KalmanConfig, KalmanSensing
+from rig.sensing.encoder import EncoderModel
+from rig.sensing.schemes.edge import EdgeTimingSensing
+from rig.sensing.schemes.kalman import KalmanConfig, KalmanSensing
 from rig.model import discretise, feedforward
-from rig.sim_device.plant import PendulumParams
+from rig.plant import PendulumParams
 
 T = 1e-3
 COUNT = 2 * math.pi / 4000

@@ -4,11 +4,12 @@ margin (why a filter or a slow differentiator costs tracking, `rig study`).
 
 The loop broken at the command: L(z) = P(z) S(z) (K1 + K2 D(z)), with P the ZOH-discretised
 plant of eq. 8 (the command computed at tick k is held over the one period that follows, as
-the simulated amplifier does: the one-tick hold), S the sensing stage (ZOH 1; FOH (1 + lead) -
-lead z^-1; times the low-pass for +filter) and D the dirty derivative - the plant from the
-simulator's exact transition and the filters from the same coefficient designs the loop's
-objects use (rig.sensing).  Where the filter and the differentiator sit (angle or error) does
-not enter: the reference is outside the loop.  The closed loop's poles are the roots of
+the simulated amplifier does: the one-tick hold), S the sensing stage - each scheme contributes
+its own (``Scheme.loop_stage`` in rig/sensing/schemes/: ZOH 1; FOH (1 + lead) - lead z^-1; times
+the low-pass for +filter) - and D the dirty derivative - the plant from the simulator's exact
+transition and the filters from the same coefficient designs the loop's objects use
+(rig.sensing.blocks).  Where the filter and the differentiator sit (angle or error) does not
+enter: the reference is outside the loop.  The closed loop's poles are the roots of
 den(L) + num(L).
 
 ``kalman`` is linear too: its controller (observer update, the lead-ahead output built with the
@@ -29,20 +30,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rig.sim_device.plant import LinearPlant, PendulumParams
+from rig.plant import PendulumParams
+from rig.sim_device.plant import LinearPlant
 
-from ..sensing import derivative_coefficients, lowpass2_coefficients
+from ..sensing import SensingConfig, derivative_coefficients, registry as sensing_registry
 
 if TYPE_CHECKING:
     from ..config import RigConfig
 
-LINEAR_SCHEMES = ("zoh", "foh", "zoh+filter", "foh+filter")
 EDGE_CHECKED_AS = "zoh"          # the linear loop the edge scheme is checked on (module docstring)
-MODELLED_SCHEMES = LINEAR_SCHEMES + ("kalman", "edge")
+
+
+def linear_schemes() -> tuple[str, ...]:
+    """The schemes with a loop model: those whose module declares a ``loop_stage``."""
+    return sensing_registry.linear_names()
 
 
 @dataclass(frozen=True)
@@ -68,21 +73,18 @@ class LoopModel:
 
 def loop_model(params: PendulumParams, period: float, gains: tuple[float, float], scheme: str,
                foh_lead: float, filter_cutoff_hz: float, filter_damping: float,
-               velocity_cutoff_hz: float, feedback: bool = True) -> LoopModel:
-    """The whole sampled loop of one linear scheme (see the module docstring)."""
-    if scheme not in LINEAR_SCHEMES:
+               velocity_cutoff_hz: float, feedback: bool = True, options: Any = None) -> LoopModel:
+    """The whole sampled loop of one linear scheme (see the module docstring); ``options``: the
+    scheme's own (control.yaml sensing.options), for a scheme that declares them."""
+    stage = sensing_registry.loop_stage(scheme, period, SensingConfig(
+        filter_cutoff_hz=filter_cutoff_hz, filter_damping=filter_damping, foh_lead=foh_lead), options)
+    if stage is None:
         raise ValueError(f"no linear loop model for scheme {scheme!r}")
     (p11, p12, p21, p22), (g1, g2) = LinearPlant(params).transition(period)
     # theta/V = [1 0] (zI - phi)^-1 gam
     p_num = np.array([g1, -p22 * g1 + p12 * g2])
     p_den = np.array([1.0, -(p11 + p22), p11 * p22 - p12 * p21])
-    if scheme.startswith("zoh"):
-        s_num, s_den = np.array([1.0]), np.array([1.0])
-    else:                                        # (1 + lead) - lead z^-1 = ((1 + lead) z - lead) / z
-        s_num, s_den = np.array([1.0 + foh_lead, -foh_lead]), np.array([1.0, 0.0])
-    if scheme.endswith("+filter"):
-        b, a = lowpass2_coefficients(period, filter_cutoff_hz, filter_damping)
-        s_num, s_den = np.polymul(s_num, b), np.polymul(s_den, a)
+    s_num, s_den = (np.asarray(p, dtype=float) for p in stage)
     (d0, d1), (_, da) = derivative_coefficients(period, velocity_cutoff_hz)
     k1, k2 = gains if feedback else (0.0, 0.0)
     # K1 + K2 (d0 z + d1) / (z + da)
@@ -104,7 +106,7 @@ def _ss_transfer(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: float) -> tuple
 def kalman_controller(sensing, gains: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
     """(num, den) of the kalman scheme's controller from the sample θ[k] to -V_a[k] (reference,
     feed-forward and the cell-centre offset are outside the loop), from ``sensing``'s own
-    coefficients (a rig.estimators.KalmanSensing). State s = (θ̂, ω̂, d̂, u[k-1]) before tick k:
+    coefficients (a rig.sensing.schemes.kalman.KalmanSensing). State s = (θ̂, ω̂, d̂, u[k-1]) before tick k:
     x⁺ = (I - l c) x̂ + l θ;  V_a = -k1 (o_θ·x⁺ + g1 u[k-1]) - k2 (o_ω·x⁺ + g2 u[k-1]);
     x̂' = Φ x⁺ + Γ V_a;  u' = V_a  (KalmanSensing.update, ControlLaw.update, KalmanSensing.command)."""
     p11, p12, g1, p21, p22, g2 = sensing._out
@@ -145,12 +147,14 @@ def control_loop_model(control, plant: PendulumParams, resolution: float) -> Loo
         return kalman_loop_model(plant, T, c.gains, sensing, c.feedback)
     scheme = EDGE_CHECKED_AS if sc.scheme == "edge" else sc.scheme
     return loop_model(plant, T, c.gains, scheme, sc.foh_lead, sc.filter_cutoff_hz, sc.filter_damping,
-                      sc.velocity_cutoff_hz, c.feedback)
+                      sc.velocity_cutoff_hz, c.feedback, None if scheme != sc.scheme else sc.options)
 
 
 def config_loop_model(cfg: "RigConfig") -> LoopModel | None:
-    """The model of a resolved config's loop (every scheme now; None is kept for callers' sake)."""
-    if cfg.control.sensing.scheme not in MODELLED_SCHEMES:
+    """The model of a resolved config's loop: a scheme with a ``loop_stage``, kalman (its observer) and
+    edge (its ZOH loop); None for a scheme without one (a plugin that declares no stage)."""
+    sc = cfg.control.sensing
+    if sc.scheme not in linear_schemes() and sc.scheme not in ("kalman", "edge"):
         return None
     return control_loop_model(cfg.control, cfg.plant, cfg.rad_per_count)
 

@@ -89,7 +89,8 @@ class InProcessWire:
         self.channel = channel
         self.closed = closed              # no sender but the callers of recv: never wait
         self._ends: list[InProcessBus] = []
-        self._ports: list[tuple[_Acceptance, Callable[[can.Message], None]]] = []
+        # (acceptance, handler, {standard id: direct handler}) per port
+        self._ports: list[tuple[_Acceptance, Callable[[can.Message], None], dict]] = []
         self.frames = 0
         self._port_routes: dict[int, tuple[InProcessBus, ...]] = {}   # id key → ends (frames from ports)
         self._burst_ts: float | None = None   # None: no burst; 0.0: a burst without its stamp yet
@@ -100,9 +101,23 @@ class InProcessWire:
     def attach(self, handler: Callable[[can.Message], None],
                can_filters: list[dict[str, Any]] | None = None) -> Callable[[can.Message], None]:
         """Attach a synchronous port; returns its ``send`` for frames the port transmits."""
-        self._ports.append((_Acceptance(can_filters), handler))
+        self._ports.append((_Acceptance(can_filters), handler, {}))
         self._routes_changed()
         return self._deliver_from_port
+
+    def direct(self, handler: Callable[[can.Message], None],
+               by_id: dict[int, Callable[[can.Message], None]]) -> None:
+        """Let the port attached with ``handler`` take frames of these standard ids straight in.
+
+        ``by_id[id]`` must do with a frame of that id exactly what ``handler`` does (it replaces
+        the port's own dispatch, one Python call layer or more per frame); frames of other ids,
+        and extended ones, still go to ``handler``. An empty mapping undoes it."""
+        for i, (accept, h, _old) in enumerate(self._ports):
+            if h == handler:
+                self._ports[i] = (accept, h, dict(by_id))
+                self._routes_changed()
+                return
+        raise ValueError("direct(): that handler is not attached to this wire")
 
     def _routes_changed(self) -> None:
         self._port_routes.clear()
@@ -113,29 +128,11 @@ class InProcessWire:
         ends = tuple(end for end in self._ends
                      if (end is not sender or end.receive_own_messages) and end.accept(msg))
         # ports get the sender's message itself: they read it synchronously and keep nothing
-        ports = tuple(handler for accept, handler in self._ports if accept(msg))
+        std = not msg.is_extended_id
+        ports = tuple(by_id.get(msg.arbitration_id, handler) if std else handler
+                      for accept, handler, by_id in self._ports if accept(msg))
         route = sender._routes[key] = (ends, ports)
         return route
-
-    def _deliver(self, sender: "InProcessBus", msg: can.Message) -> None:
-        """A frame sent by a bus end: copies to the other ends that accept it, then the ports."""
-        self.frames += 1
-        key = msg.arbitration_id if not msg.is_extended_id else -1 - msg.arbitration_id
-        route = sender._routes.get(key)
-        if route is None:
-            route = self._route(sender, key, msg)
-        ends, ports = route
-        if ends:
-            ts, channel = time.time(), self.channel
-            for end in ends:
-                end._push(_copy(msg, ts, channel))
-        if ports:
-            outer, self._burst_ts = self._burst_ts, 0.0
-            try:
-                for handler in ports:
-                    handler(msg)
-            finally:
-                self._burst_ts = outer
 
     def _deliver_from_port(self, msg: can.Message) -> None:
         """A frame sent by a port: copies to the ends that accept it (ports do not hear ports)."""
@@ -225,12 +222,34 @@ class InProcessBus(can.BusABC):
         q = self._queue
         if q:
             return q.popleft()
+        if timeout == 0.0 or self.wire.closed:       # nothing can arrive: no wait (each tick's last poll)
+            return None
         return self._recv_internal(timeout)[0]
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Copies to the other ends that accept the frame, then the ports (in this thread).
+
+        The wire's delivery is inline here: this runs for the SYNC and the command of every tick."""
         if not self._open:
             raise can.CanOperationError("in-process bus is shut down")
-        self.wire._deliver(self, msg)
+        wire = self.wire
+        wire.frames += 1
+        key = msg.arbitration_id if not msg.is_extended_id else -1 - msg.arbitration_id
+        route = self._routes.get(key)
+        if route is None:
+            route = wire._route(self, key, msg)
+        ends, ports = route
+        if ends:
+            ts, channel = time.time(), wire.channel
+            for end in ends:
+                end._push(_copy(msg, ts, channel))
+        if ports:
+            outer, wire._burst_ts = wire._burst_ts, 0.0
+            try:
+                for handler in ports:
+                    handler(msg)
+            finally:
+                wire._burst_ts = outer
 
     def shutdown(self) -> None:
         if self._open:

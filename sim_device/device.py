@@ -144,6 +144,7 @@ class SimDevice:
         self._Kb, self._Ra = params.Kb, params.Ra
         cmd = layout.amplifier_command
         self._cmd_dlc, self._cmd_unpack, self._cmd_scale = cmd.dlc, cmd.unpack, cmd.scales[1]
+        self._vlim = cfg.voltage_limit
         self._handlers: dict[int, Callable[[can.Message, float], None]] = {
             c["sync"].cob_id: self._on_sync,
             c["amplifier_command"].cob_id: self._on_command,
@@ -249,6 +250,98 @@ class SimDevice:
                            32767 if v_raw > 32767 else -32768 if v_raw < -32768 else v_raw)
             send(self._amp_msg)
         self.poll(now)
+
+    # -- lockstep port: the wire's route calls these directly (see lockstep_port_handlers) --
+    def lockstep_port_handlers(self) -> dict[int, Callable[[can.Message], None]]:
+        """SYNC and command handlers for an inline port in lockstep without fault injection.
+
+        Each does exactly what the port's generic path does with that frame — ``handle``, the
+        frame's handler, then the runner's ``poll`` at the device time the frame arrived — in one
+        Python call instead of four or five (this runs for two frames of every tick). Empty in
+        real time or with faults injected: those keep the generic path."""
+        if not self._sim or self.faults is not None:
+            return {}
+        c = self.layout.codecs
+        return {c["sync"].cob_id: self._port_sync, c["amplifier_command"].cob_id: self._port_command}
+
+    def _port_sync(self, msg: can.Message) -> None:
+        """handle() + _on_sync + poll(t) for one SYNC (lockstep, no faults); the same floats."""
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        t = self.t                                   # the runner's "now": the device time before the SYNC
+        data = msg.data
+        if len(data) != 1:
+            self.malformed_frames += 1
+            self.poll(t)
+            return
+        counter = data[0]
+        last = self._last_counter
+        if last is None:
+            self._t_first = t
+        else:
+            self._tick += (counter - last) % self._overflow
+        self._last_counter = counter
+        now = self._t_first + self._tick * self.period
+        self.syncs += 1
+        if now - t > 0.0:
+            self.theta, self.omega = self.plant.step(self.theta, self.omega, self.applied, now - t)
+            self.t = now
+        self.last_master = now
+        send = self._send
+        if self.encoder.state == STATE_OPERATIONAL:
+            q = self.theta / self.rad_per_count
+            self._enc_pack(self._enc_data, 0, round(q) if self._round else _floor(q), counter, ENC_READY)
+            send(self._enc_msg)
+            if self.cfg.truth_output:
+                self._truth_pack(self._truth_data, 0, self.theta, self.omega)
+                send(self._truth_msg)
+        if self.amplifier.state == STATE_OPERATIONAL:
+            applied, fault, enabled = self.applied, self.amp_fault, self.amp_enabled
+            sw = SW_READY
+            if enabled and not fault:
+                sw |= SW_OPERATION_ENABLED
+            if fault:
+                sw |= SW_FAULT
+            if applied != self.voltage_cmd and enabled and not fault:
+                sw |= SW_VOLTAGE_LIMIT
+            i_raw = round((applied - self._Kb * self.omega) / self._Ra * self._per_amp)
+            v_raw = round(applied * self._per_volt)
+            self._amp_pack(self._amp_data, 0, sw, 32767 if i_raw > 32767 else -32768 if i_raw < -32768 else i_raw,
+                           32767 if v_raw > 32767 else -32768 if v_raw < -32768 else v_raw)
+            send(self._amp_msg)
+        # poll(now), then the runner's poll(t ≤ now): only an injected amplifier fault or a heartbeat
+        # can fall due, and only at now; each poll leaves its time in self.now
+        if self._amp_fault_at is not None or now >= self._next_hb:
+            self.poll(now)
+        self.now = t
+
+    def _port_command(self, msg: can.Message) -> None:
+        """handle() + _on_command + poll(t) for one amplifier command (lockstep, no faults)."""
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        data = msg.data
+        if len(data) != self._cmd_dlc:
+            self.malformed_frames += 1
+        else:
+            cw, raw_v = self._cmd_unpack(data)
+            if cw & CW_FAULT_RESET:
+                if self.amp_fault:
+                    self.amp_fault = 0
+                    self._emcy(EMCY_NO_ERROR)
+                self.amp_enabled = False
+            else:
+                self.amp_enabled = (cw & CW_ENABLE_OPERATION) == CW_ENABLE_OPERATION
+            v = self.voltage_cmd = raw_v * self._cmd_scale
+            if self.amp_enabled and not self.amp_fault and self.amplifier.state == STATE_OPERATIONAL:
+                lim = self._vlim                     # _update_applied(), inline
+                self.applied = lim if v > lim else -lim if v < -lim else v
+            else:
+                self.applied = 0.0
+        t = self.t
+        if self._amp_fault_at is not None or t >= self._next_hb:
+            self.poll(t)
+        else:
+            self.now = t
 
     def _on_command(self, msg: can.Message, now: float) -> None:
         data = msg.data

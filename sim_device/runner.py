@@ -124,6 +124,11 @@ class InlineDevice:
         handler = self._on_frame if clock == "real" else self._on_frame_lockstep
         send = wire.attach(handler, prof.device_filters(layout))
         self.device = prof.Device(layout, params, cfg, clock, period, send)
+        direct = getattr(self.device, "lockstep_port_handlers", None)
+        if clock == "sim" and direct is not None:
+            by_id = direct()
+            if by_id:
+                wire.direct(handler, by_id)           # the tick's SYNC and command skip handle()/poll layers
         self.device.boot(self.now())
 
     def now(self) -> float:

@@ -66,14 +66,14 @@ class _Observer:
 
     def __init__(self, recorder: Recorder) -> None:
         self.v_applied = recorder.views["v_applied"]     # memoryview: a cheap store per status
-        self.drive_check = lambda status: None
         self.on_truth = recorder.views["theta_true"].__setitem__   # on_truth(tick, angle): one C call
         self.on_event = recorder.event
 
     def on_drive_status(self, status: DriveStatus) -> None:
+        """Records the applied value only; ControlLoop replaces it by SafetyChecks.drive, which
+        records it and judges the status, in one call per status."""
         if status.tick >= 0:
             self.v_applied[status.tick] = status.applied
-        self.drive_check(status)
 
 
 class ControlLoop:
@@ -105,8 +105,9 @@ class ControlLoop:
         observer = _Observer(self.recorder)
         self.system: SystemInterface = make_system(cfg, bus, timing, observer, self.counters)
         self.safety = SafetyChecks(cfg, self.counters, self.recorder.v_a, self.system.command_unit,
-                                   self.recorder.lateness, self.recorder.latency)
-        observer.drive_check = self.safety.drive
+                                   self.recorder.lateness, self.recorder.latency,
+                                   applied=observer.v_applied)
+        observer.on_drive_status = self.safety.drive     # records v_applied and checks: one call per status
         self.system.check_abort = self._raise_pending
         # kernel SYNC: the system's read waits for the SYNC the kernel sends; no schedule of our own
         self.kernel_sync = timing.kernel_sync

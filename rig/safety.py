@@ -7,6 +7,8 @@ drive disabled. docs/faults.md lists every check with the test that proves it.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from rig.drivers.system import DriveStatus, Sample
@@ -26,7 +28,8 @@ class SafetyChecks:
     """Encoder loss, angle limit, drive state and applied-vs-commanded, overrun budget."""
 
     def __init__(self, cfg, counters, commands: np.ndarray, unit: str = "V",
-                 lateness: np.ndarray | None = None, latency: np.ndarray | None = None) -> None:
+                 lateness: np.ndarray | None = None, latency: np.ndarray | None = None,
+                 applied: Any = None) -> None:
         c = cfg.control
         self.counters = counters
         self.period = c.loop.period
@@ -41,6 +44,9 @@ class SafetyChecks:
         self.silent_limit = s.drive_silent_ticks
         self.commands = commands          # the recorder's v_a column: the command of each tick
         self.lateness, self.latency = lateness, latency   # ... and when it went out (real clock)
+        # where each status's applied value is recorded (the recorder's v_applied column, a memoryview):
+        # the loop routes drive statuses here directly, one call per status instead of two
+        self.applied = applied
         self.unit = unit
         self.pending: StopRun | None = None
         self._stale_at_streak = 0         # stale answers counted when the current miss streak began
@@ -83,23 +89,27 @@ class SafetyChecks:
 
     # -- the drive's reports --
     def drive(self, d: DriveStatus) -> None:
-        """A drive status arrived: it must say enabled, and its applied value must follow the command."""
-        self._last_status = d.tick
-        self.status_deadline = d.tick + self.silent_limit
+        """A drive status arrived: it must say enabled, and its applied value must follow the command.
+        (Its applied value is recorded first, at its tick, when ``applied`` is given.)"""
+        tick = d.tick
+        if tick >= 0 and self.applied is not None:
+            self.applied[tick] = d.applied
+        self._last_status = tick
+        self.status_deadline = tick + self.silent_limit
         if d.fault:
             return                          # the profile raises the fault itself, with the EMCY
         if not d.enabled:
-            when = "at start" if not self._seen_enabled else f"at tick {d.tick}"
+            when = "at start" if not self._seen_enabled else f"at tick {tick}"
             verb = "is not in" if not self._seen_enabled else "left"
             self.stop(f"drive {verb} operation enabled {when}: it reports '{d.state}' "
                       f"(statusword 0x{d.word:04X})")
             return
         self._seen_enabled = True
-        if d.limiting or d.tick < 0:
+        if d.limiting or tick < 0:
             self._mismatch = 0
             return
         # the status sent at SYNC k reports what was applied during tick k-1 (0 before the first tick)
-        j = d.tick - 1
+        j = tick - 1
         if j >= 0 and not self.lockstep and self.lateness is not None and \
                 self.lateness[j] + self.latency[j] > self.period:
             return      # tick j's command went out after SYNC j+1: which command applied is unknown

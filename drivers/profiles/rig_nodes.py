@@ -70,6 +70,7 @@ class System(SystemInterface):
         self.encoder = EncoderDriver(layout)
         self.amp = AmplifierDriver(layout, bus)
         self.master = Master(layout, bus)
+        self.write = self.amp.send           # write(v) is the amplifier's command: one call layer less per tick
         self._enc_id = self.encoder.position_id
         self._enc_dlc = layout.encoder_position.dlc
         self._enc_unpack = layout.encoder_position.unpack
@@ -211,7 +212,13 @@ class System(SystemInterface):
         reporting, so each status is credited to its own SYNC however slow the device is."""
         if self.timing.lockstep and self.status_seen == self._status_tick - 1 >= 0:
             self._await_status()
-        counter = self._counter = self.master.sync() if self._sync_task is None else self._kernel_sync(k)
+        if self._sync_task is None:               # Master.sync(), inline: the counter and the frame are the master's
+            m = self.master
+            counter = self._counter = m.counter = m.counter % m.overflow + 1
+            m._sync.data[0] = counter
+            self.bus.send(m._sync)
+        else:
+            counter = self._counter = self._kernel_sync(k)
         self._status_tick = k
         if k % self._hb_every == 0 and k:
             self.master.heartbeat(STATE_OPERATIONAL)
@@ -221,14 +228,23 @@ class System(SystemInterface):
         lockstep = timing.lockstep
         clock, recv, enc_id, dlc, unpack = time.perf_counter, self.bus.recv, self._enc_id, self._enc_dlc, \
             self._enc_unpack
-        deadline = (clock() if self._sync_task is None else s.sync_clock) + timing.answer_timeout
+        # lockstep: what is queued already is taken without reading the clock (an inline device has
+        # answered inside the SYNC's send); the wait's deadline starts when the queue first runs dry
+        deadline = None if lockstep and self._sync_task is None else \
+            (clock() if self._sync_task is None else s.sync_clock) + timing.answer_timeout
         while True:
-            remaining = deadline - clock()
-            if remaining <= 0.0 and not lockstep:
-                break
-            msg = recv(remaining if remaining > 0.0 else 0.0)
-            if msg is None:
-                break
+            if deadline is None:
+                msg = recv(0.0)
+                if msg is None:
+                    deadline = clock() + timing.answer_timeout
+                    continue
+            else:
+                remaining = deadline - clock()
+                if remaining <= 0.0 and not lockstep:
+                    break
+                msg = recv(remaining if remaining > 0.0 else 0.0)
+                if msg is None:
+                    break
             if msg.arbitration_id == enc_id and not (msg.is_extended_id or msg.is_remote_frame
                                                      or msg.is_error_frame):
                 data = msg.data
@@ -256,7 +272,7 @@ class System(SystemInterface):
         return s
 
     def write(self, command: float) -> None:
-        self.amp.send(command)
+        self.amp.send(command)       # (replaced by the amplifier's own send on each instance)
 
     def _kernel_sync(self, k: int) -> int:
         """Wait for the kernel's next SYNC (the loop paces itself on it); its counter."""

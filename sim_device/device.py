@@ -144,7 +144,6 @@ class SimDevice:
         self._Kb, self._Ra = params.Kb, params.Ra
         cmd = layout.amplifier_command
         self._cmd_dlc, self._cmd_unpack, self._cmd_scale = cmd.dlc, cmd.unpack, cmd.scales[1]
-        self._vlim = cfg.voltage_limit
         self._handlers: dict[int, Callable[[can.Message, float], None]] = {
             c["sync"].cob_id: self._on_sync,
             c["amplifier_command"].cob_id: self._on_command,
@@ -331,12 +330,8 @@ class SimDevice:
                 self.amp_enabled = False
             else:
                 self.amp_enabled = (cw & CW_ENABLE_OPERATION) == CW_ENABLE_OPERATION
-            v = self.voltage_cmd = raw_v * self._cmd_scale
-            if self.amp_enabled and not self.amp_fault and self.amplifier.state == STATE_OPERATIONAL:
-                lim = self._vlim                     # _update_applied(), inline
-                self.applied = lim if v > lim else -lim if v < -lim else v
-            else:
-                self.applied = 0.0
+            self.voltage_cmd = raw_v * self._cmd_scale
+            self._update_applied()
         t = self.t
         if self._amp_fault_at is not None or t >= self._next_hb:
             self.poll(t)

@@ -68,14 +68,14 @@ def test_a_drive_leaving_operation_enabled_mid_run_is_a_stop() -> None:
     cfg = lockstep_config(3.0)
     bus = direct_bus(cfg)
     dev = bus.device
-    on_sync = dev._on_sync
+    send, encoder_id = dev._send, cfg.layout.encoder_position.cob_id
 
-    def drop_out(msg, now):
-        if dev.syncs == 1500:
+    def drop_out(m: can.Message) -> None:
+        if m.arbitration_id == encoder_id and dev.syncs == 1501:   # SYNC 1500: before its status is built
             dev.amp_enabled = False       # drops out quietly: no fault bit, no EMCY
             dev._update_applied()
-        on_sync(msg, now)
-    dev._handlers[cfg.layout.sync.cob_id] = drop_out
+        send(m)
+    dev._send = drop_out
     result, sink = run_loop(cfg, bus)
     assert result.exit_code == EXIT_FAULT
     assert result.reason.startswith("drive left operation enabled at tick 1500"), result.reason

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from itertools import chain as _chain
+from bisect import bisect_left as _bisect_left
 from typing import Literal
 
 import numpy as np
@@ -58,11 +58,6 @@ def _lead(lead: float) -> float:
     if not (0.0 <= lead <= 1.0):
         raise ValueError(f"foh_lead must be in [0, 1] (fraction of the period), got {lead!r}")
     return lead
-
-
-def _det3_of(a: float, b: float, c: float, d: float, e: float, f: float, g: float, h: float, i: float) -> float:
-    """_det3 of ((a, b, c), (d, e, f), (g, h, i)), the same products in the same order, no tuples."""
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 def _det3(m: tuple[tuple[float, float, float], ...]) -> float:
@@ -110,8 +105,10 @@ class EdgeTimingSensing:
         """At rest in the cell reported as ``angle``: no crossing seen yet."""
         self._x = float(angle)
         self._t = 0.0                     # time of the latest sample (s, own clock)
-        self._tb = [0.0] * self.HISTORY   # crossing times, ring buffer
-        self._bb = [0.0] * self.HISTORY   # their boundaries
+        # crossing times and their boundaries, a ring buffer stored twice over (entry i also at
+        # i + HISTORY), so the newest HISTORY entries are always one contiguous, ascending run
+        self._tb = [0.0] * (2 * self.HISTORY)
+        self._bb = [0.0] * (2 * self.HISTORY)
         self._events = 0
         self._t2 = self._b2 = 0.0         # the fit is written about the latest crossing time:
         self._c0 = self._v = self._a = 0.0   # theta(t) = c0 + v dt + a dt^2 / 2, dt = t - t2
@@ -123,23 +120,19 @@ class EdgeTimingSensing:
         """Least-squares parabola (or line, or point) through the recent crossings."""
         tb, bb, size = self._tb, self._bb, self.HISTORY
         n_all = min(self._events, size)
-        last = (self._events - 1) % size
-        t2 = tb[last]
+        top = (self._events - 1) % size + size + 1      # one past the newest entry's doubled index
+        t2 = tb[top - 1]
         self._t2 = t2
-        oldest = t2 - self._span
+        # the crossings in the window, at least the last three: crossing times never decrease,
+        # so those at or after the window's start are the newest ones, found by bisection
+        n = top - _bisect_left(tb, t2 - self._span, top - n_all, top)
+        if n < 3:
+            n = 3 if n_all >= 3 else n_all
         # normal equations in plain floats (no allocation on the 1 kHz path), u = dt^2 / 2,
-        # summed newest first over the crossings in the window (at least the last three)
-        n = 0
+        # summed newest first
         s1 = s2 = s3 = s4 = sy = syd = syu = 0.0
-        # ring indices newest first: last, last-1, ..., 0, size-1, ... (n_all of them)
-        newest = range(last, last - n_all, -1) if n_all <= last + 1 else \
-            _chain(range(last, -1, -1), range(size - 1, size - 1 - (n_all - last - 1), -1))
-        for j in newest:
-            tj = tb[j]
-            if n >= 3 and tj < oldest:
-                break
-            n += 1
-            d = tj - t2
+        for j in range(top - 1, top - 1 - n, -1):
+            d = tb[j] - t2
             y = bb[j]
             d2 = d * d
             s1 += d
@@ -150,7 +143,7 @@ class EdgeTimingSensing:
             syd += y * d
             syu += y * d2
         if n == 1:
-            self._c0, self._v, self._a = bb[last], 0.0, 0.0
+            self._c0, self._v, self._a = bb[top - 1], 0.0, 0.0
             return
         if n == 2:
             det = n * s2 - s1 * s1
@@ -158,16 +151,23 @@ class EdgeTimingSensing:
             self._c0 = (sy - self._v * s1) / n
             self._a = 0.0
             return
-        # [[n, s1, s2/2], [s1, s2, s3/2], [s2/2, s3/2, s4/4]] (c0, v, a) = (sy, syd, syu/2), by Cramer's rule
+        # [[n, s1, s2/2], [s1, s2, s3/2], [s2/2, s3/2, s4/4]] (c0, v, a) = (sy, syd, syu/2), by Cramer's
+        # rule: the four 3x3 determinants (as _det3 forms them) written out, their shared 2x2 minors computed once
+        # (the same products in the same order, so the same floats)
         fn, h2, h3, q4 = float(n), 0.5 * s2, 0.5 * s3, 0.25 * s4
         r0, r1, r2 = sy, syd, 0.5 * syu
-        det = _det3_of(fn, s1, h2, s1, s2, h3, h2, h3, q4)
+        m_a = s2 * q4 - h3 * h3
+        m_b = s1 * q4 - h3 * h2
+        m_c = s1 * h3 - s2 * h2
+        m_d = r1 * q4 - h3 * r2
+        m_e = s1 * r2 - r1 * h2
+        det = fn * m_a - s1 * m_b + h2 * m_c
         if det == 0.0 or not math.isfinite(det):
-            self._c0, self._v, self._a = bb[last], 0.0, 0.0
+            self._c0, self._v, self._a = bb[top - 1], 0.0, 0.0
             return
-        self._c0 = _det3_of(r0, s1, h2, r1, s2, h3, r2, h3, q4) / det
-        self._v = _det3_of(fn, r0, h2, s1, r1, h3, h2, r2, q4) / det
-        self._a = _det3_of(fn, s1, r0, s1, s2, r1, h2, h3, r2) / det
+        self._c0 = (r0 * m_a - s1 * m_d + h2 * (r1 * h3 - s2 * r2)) / det
+        self._v = (fn * m_d - r0 * m_b + h2 * m_e) / det
+        self._a = (fn * (s2 * r2 - r1 * h3) - s1 * m_e + r0 * m_c) / det
 
     def update(self, angle: float, reference: float = 0.0) -> float:
         x = float(angle)
@@ -176,48 +176,49 @@ class EdgeTimingSensing:
         t_prev = self._t
         t = t_prev + self.period
         self._t = t
+        res = self._res
         m = round((x - self._x) * self._inv_res)
         if m:
             n = abs(m)
-            step = self._res if m > 0 else -self._res
+            step = res if m > 0 else -res
             a = self._x
+            tb, bb, size, period, edge = self._tb, self._bb, self.HISTORY, self.period, self._edge
+            events = self._events
             for j in range(n):                           # each boundary crossed, in order
                 lower = a if step > 0.0 else a + step
-                i = self._events % self.HISTORY
-                self._tb[i] = t_prev + (j + 0.5) / n * self.period
-                self._bb[i] = lower + self._edge
-                self._events += 1
+                i = events % size
+                tb[i] = tb[i + size] = t_prev + (j + 0.5) / n * period
+                bb[i] = bb[i + size] = lower + edge
+                events += 1
                 a += step
+            self._events = events
             self._fit()
         self._x = x
-        self._at_sample()
-        return self._p + self._s * (self.lead * self.period)
-
-    def _at_sample(self) -> None:
-        """Angle and slope at the sample instant, consistent with the count cell there."""
-        lo = self._x + self._lo_off
-        mid = lo + 0.5 * self._res
+        # the angle and slope at the sample instant, consistent with the count cell there
+        lo = x + self._lo_off
+        mid = lo + 0.5 * res
         if self._events == 0:
             self._p, self._s = mid, 0.0
-            return
-        dt = self._t - self._t2
-        est, slope = self._c0 + dt * (self._v + 0.5 * self._a * dt), self._v + self._a * dt
-        hi = lo + self._res
-        if lo <= est <= hi:
-            self._p, self._s = est, slope
-            return
-        # The fit has left the cell but no count came.  Up to half a count beyond the edge
-        # that is fit noise: hold the edge, keep the slope.  Further out it is evidence that
-        # the motion turned inside the cell: come back from the edge, no further than the centre.
-        over = est - hi if est > hi else lo - est
-        half = 0.5 * self._res
-        edge, inward = (hi, -1.0) if est > hi else (lo, 1.0)
-        if over <= half:
-            self._p, self._s = edge, slope
-        elif over < self._res:
-            self._p, self._s = edge + inward * (over - half), -slope
         else:
-            self._p, self._s = mid, 0.0
+            dt = t - self._t2
+            est, slope = self._c0 + dt * (self._v + 0.5 * self._a * dt), self._v + self._a * dt
+            hi = lo + res
+            if lo <= est <= hi:
+                self._p, self._s = est, slope
+            else:
+                # The fit has left the cell but no count came.  Up to half a count beyond the edge
+                # that is fit noise: hold the edge, keep the slope.  Further out it is evidence that
+                # the motion turned inside the cell: come back from the edge, no further than the centre.
+                over = est - hi if est > hi else lo - est
+                half = 0.5 * res
+                edge, inward = (hi, -1.0) if est > hi else (lo, 1.0)
+                if over <= half:
+                    self._p, self._s = edge, slope
+                elif over < res:
+                    self._p, self._s = edge + inward * (over - half), -slope
+                else:
+                    self._p, self._s = mid, 0.0
+        return self._p + self._s * (self.lead * self.period)
 
     def reconstruct(self, tau: float) -> float:
         """Estimate ``tau`` after the latest sample: the sample-instant estimate moved on by its slope.

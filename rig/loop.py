@@ -197,7 +197,11 @@ class ControlLoop:
                 lateness, t_sync = sample.sync_lateness, sample.sync_clock
             th_d = law.reference(k)
             try:
-                ok = safety.sample(k, sample)
+                if sample.valid:              # safety.sample's first case, inline (nearly every tick)
+                    counters.missed_in_row = 0
+                    ok = True
+                else:
+                    ok = safety.sample(k, sample)
             except StopRun:
                 counters.ticks = k + 1
                 rec.stop_row(k, th_d)         # the row of the stop has its time

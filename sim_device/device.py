@@ -22,7 +22,7 @@ from rig.drivers.protocol import (CW_ENABLE_OPERATION, CW_FAULT_RESET, EMCY_MAST
                               CanLayout)
 
 from .faults import FaultConfig, FaultInjector
-from .plant import PendulumParams, PlantOverride, make_plant
+from .plant import LinearPlant, PendulumParams, PlantOverride, make_plant
 
 ClockMode = Literal["sim", "real"]
 
@@ -92,6 +92,8 @@ class SimDevice:
         self.now = 0.0                    # device time of the event being handled
         params = cfg.plant.apply(params)     # sim.yaml's plant section: simulated physics only
         self.plant = make_plant(params, cfg.nonlinear)
+        # the lockstep SYNC path steps a linear plant inline, through its transition cache
+        self._linear_cache = self.plant._cache if type(self.plant) is LinearPlant else None
         self.params = params
         self.theta, self.omega = cfg.initial_angle, cfg.initial_velocity
         self.t = 0.0                      # time of the plant state, s (device clock)
@@ -283,7 +285,16 @@ class SimDevice:
         now = self._t_first + self._tick * self.period
         self.syncs += 1
         if now - t > 0.0:
-            self.theta, self.omega = self.plant.step(self.theta, self.omega, self.applied, now - t)
+            dt = now - t
+            cache = self._linear_cache
+            if cache is not None:                    # LinearPlant.step, inline: the same products and sums
+                co = cache.get(dt)
+                p11, p12, p21, p22, g1, g2 = co if co is not None else self.plant._transition(dt)
+                theta, omega, v = self.theta, self.omega, self.applied
+                self.theta, self.omega = (p11 * theta + p12 * omega + g1 * v,
+                                          p21 * theta + p22 * omega + g2 * v)
+            else:
+                self.theta, self.omega = self.plant.step(self.theta, self.omega, self.applied, dt)
             self.t = now
         self.last_master = now
         send = self._send

@@ -210,6 +210,12 @@ class SimDevice(DeviceBase):
             self.theta, self.omega = self.plant.step(self.theta, self.omega, self.applied, now - self.t)
             self.t = now
         self.last_master = now
+        self._answer_sync(counter)
+        self.poll(now)
+
+    def _answer_sync(self, counter: int) -> None:
+        """The answers to SYNC ``counter`` at the plant's state now, in bus order: the encoder's
+        position, the simulator's truth right after it, the amplifier's status last."""
         send = self._send
         if self.encoder.state == STATE_OPERATIONAL:
             q = self.theta / self.rad_per_count              # counts(), inline
@@ -232,7 +238,6 @@ class SimDevice(DeviceBase):
             self._amp_pack(self._amp_data, 0, sw, 32767 if i_raw > 32767 else -32768 if i_raw < -32768 else i_raw,
                            32767 if v_raw > 32767 else -32768 if v_raw < -32768 else v_raw)
             send(self._amp_msg)
-        self.poll(now)
 
     # -- lockstep port: the wire's route calls these directly (see lockstep_port_handlers) --
     def lockstep_port_handlers(self) -> dict[int, Callable[[can.Message], None]]:
@@ -279,28 +284,7 @@ class SimDevice(DeviceBase):
                 self.theta, self.omega = self.plant.step(self.theta, self.omega, self.applied, dt)
             self.t = now
         self.last_master = now
-        send = self._send
-        if self.encoder.state == STATE_OPERATIONAL:
-            q = self.theta / self.rad_per_count
-            self._enc_pack(self._enc_data, 0, round(q) if self._round else _floor(q), counter, ENC_READY)
-            send(self._enc_msg)
-            if self.cfg.truth_output:
-                self._truth_pack(self._truth_data, 0, self.theta, self.omega)
-                send(self._truth_msg)
-        if self.amplifier.state == STATE_OPERATIONAL:
-            applied, fault, enabled = self.applied, self.amp_fault, self.amp_enabled
-            sw = SW_READY
-            if enabled and not fault:
-                sw |= SW_OPERATION_ENABLED
-            if fault:
-                sw |= SW_FAULT
-            if applied != self.voltage_cmd and enabled and not fault:
-                sw |= SW_VOLTAGE_LIMIT
-            i_raw = round((applied - self._Kb * self.omega) / self._Ra * self._per_amp)
-            v_raw = round(applied * self._per_volt)
-            self._amp_pack(self._amp_data, 0, sw, 32767 if i_raw > 32767 else -32768 if i_raw < -32768 else i_raw,
-                           32767 if v_raw > 32767 else -32768 if v_raw < -32768 else v_raw)
-            send(self._amp_msg)
+        self._answer_sync(counter)
         # poll(now), then the runner's poll(t ≤ now): only an injected amplifier fault or a heartbeat
         # can fall due, and only at now; each poll leaves its time in self.now
         if self._amp_fault_at is not None or now >= self._next_hb:

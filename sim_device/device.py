@@ -299,16 +299,7 @@ class SimDevice(DeviceBase):
         if len(data) != self._cmd_dlc:
             self.malformed_frames += 1
         else:
-            cw, raw_v = self._cmd_unpack(data)
-            if cw & CW_FAULT_RESET:
-                if self.amp_fault:
-                    self.amp_fault = 0
-                    self._emcy(EMCY_NO_ERROR)
-                self.amp_enabled = False
-            else:
-                self.amp_enabled = (cw & CW_ENABLE_OPERATION) == CW_ENABLE_OPERATION
-            self.voltage_cmd = raw_v * self._cmd_scale
-            self._update_applied()
+            self._apply_command(data)
         t = self.t
         if self._amp_fault_at is not None or t >= self._next_hb:
             self.poll(t)
@@ -322,6 +313,10 @@ class SimDevice(DeviceBase):
             return
         if self._real:
             self.advance(now)
+        self._apply_command(data)
+
+    def _apply_command(self, data: bytes) -> None:
+        """The amplifier command's controlword and voltage, as the drive takes them (both paths)."""
         cw, raw_v = self._cmd_unpack(data)
         if cw & CW_FAULT_RESET:
             if self.amp_fault:

@@ -10,6 +10,7 @@ ends with the component's safe stop sequence (docs/faults.md lists them with the
 """
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -137,7 +138,15 @@ class ControlLoop:
             self.system.configure()
             self.system.activate()
             self.event("start", scheme=self.scheme, clock=c.loop.clock)
-            self._loop()
+            # no garbage collection inside the loop: a collection of what earlier work left (another
+            # run's cycles) costs milliseconds at a random tick; the loop itself makes no cycles
+            gc_was_enabled = gc.isenabled()
+            gc.disable()
+            try:
+                self._loop()
+            finally:
+                if gc_was_enabled:
+                    gc.enable()
         except StopRun as stop:
             reason, code = stop.reason, stop.exit_code
         except HardwareFault as fault:

@@ -19,7 +19,6 @@ from .profiles import DEFAULT_DEVICE_PROFILE, load_device_profile
 
 
 POLL_S = 0.001   # longest wait for a frame; the device's next timer (watchdog, delayed frame) may cut it
-STAMP_WINDOW_S = 0.05   # a frame's bus timestamp is trusted if it is at most this much before "now"
 
 
 def load_sim_config(path: Path | str) -> SimConfig:
@@ -75,11 +74,17 @@ class DeviceRunner:
     def frame_time(self, msg: can.Message, now: float) -> float:
         """Real clock: when the frame was on the bus (its receive timestamp), not when this thread
         got round to it — a real node samples on SYNC reception and times its watchdog from the
-        last frame received. Lockstep, or a timestamp from another epoch: ``now``."""
+        last frame received. However late this thread handles it (a loaded machine starves it for
+        tens of ms): a stamp between the device's start and now is this clock's. Lockstep, or a
+        timestamp from another epoch (before the start, after now): ``now``.
+
+        (A 50 ms bound on the stamp's age made a frame handled later than that count as received
+        when handled: on a loaded machine the rig's last SYNC before a kill was then timed after
+        the kill — tests/test_fault_rows.py's kill row failed 1 run in 20.)"""
         if self.clock != "real":
             return now
         t = msg.timestamp - self._wall_offset - self._t0
-        return t if now - STAMP_WINDOW_S <= t <= now else now
+        return t if 0.0 <= t <= now else now
 
     def run(self) -> None:
         """Serve until stop(); a bus error ends the loop and is kept in ``error``."""

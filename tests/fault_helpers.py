@@ -236,15 +236,21 @@ class KillOutcome:
 # the run) a loaded machine, which leaves the freshly started device thread waiting for a CPU
 # for the first ~10 ms, stopped the run before the kill: an unrelated safety row, with tests of
 # its own (test_encoder_silent_stops_safely_after_max_missed_in_row).
+# The drive-status rows likewise: a status carries no SYNC counter, so it is credited to the tick of
+# the latest SYNC sent; a device thread that lags one tick behind for 11 ticks on a loaded machine
+# made the applied-vs-commanded row stop the run before the kill (seen 1 in 150 loaded runs:
+# "it reports -1.590 V against -1.696 V commanded", the previous tick's command). Both rows have
+# tests of their own (tests/test_drive_safety.py).
 KILL_RUN_LOOP = {"clock": "real", "duration": 30.0, "max_missed_in_row": 1_000_000}
 KILL_RUN_CONTROLLER = {"feedback": False}
+KILL_RUN_SAFETY = {"applied_mismatch_ticks": 10_000, "drive_silent_ticks": 10_000}
 
 
 def kill_rig_and_watch(timeout_ms: float | None = None, run_s: float = 0.1, extra_s: float = 0.0) -> KillOutcome:
     """Real clock, in-process: the sim device in its thread, the rig loop in another; ``extra_s``
     after ``run_s`` of control, the rig's bus freezes (as if its process were SIGKILLed: nothing
     more goes out). Returns what the amplifier did and when."""
-    cfg = load_config().replace(loop=KILL_RUN_LOOP, controller=KILL_RUN_CONTROLLER)
+    cfg = load_config().replace(loop=KILL_RUN_LOOP, controller=KILL_RUN_CONTROLLER, safety=KILL_RUN_SAFETY)
     if timeout_ms is not None:
         cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, master_timeout_ms=timeout_ms))
     lay = cfg.layout

@@ -133,3 +133,30 @@ def test_nmt_reset_is_answered_with_boot_up_and_stops_pdos() -> None:
     master.sync()                                              # pre-operational: no PDOs, no voltage
     assert wire.take("encoder_position") == [] and wire.take("amplifier_status") == []
     assert wire.dev.applied == 0.0
+
+
+def test_real_clock_frames_are_timed_at_their_bus_stamp_however_late_they_are_handled() -> None:
+    """A loaded machine may leave the device thread off the CPU for tens of ms: a frame handled
+    late is still timed when it was on the bus (the watchdog counts from there), however late;
+    only a stamp of another epoch (before the device started, or after now) falls back to now."""
+    from rig.config import load_config
+    from rig.sim_device.runner import DeviceRunner, device_filters
+    cfg = load_config()
+    bus = can.Bus(interface="virtual", channel="frame-time-test", can_filters=device_filters(cfg.layout))
+    try:
+        runner = DeviceRunner(bus, cfg.layout, cfg.plant, cfg.sim, "real", T)
+
+        def stamped(device_time: float) -> can.Message:
+            return can.Message(arbitration_id=LAYOUT.sync.cob_id, data=b"\x01",
+                               timestamp=device_time + runner._t0 + runner._wall_offset)
+
+        now = 10.0
+        for age in (0.0, 0.001, 0.049, 0.2, 5.0):
+            assert runner.frame_time(stamped(now - age), now) == pytest.approx(now - age, abs=1e-6)
+        assert runner.frame_time(stamped(-0.5), now) == now              # before the device started
+        assert runner.frame_time(stamped(now + 1.0), now) == now         # in the future
+        assert runner.frame_time(can.Message(timestamp=1234.5), now) == now   # an adapter's own epoch
+        lockstep = DeviceRunner(bus, cfg.layout, cfg.plant, cfg.sim, "sim", T)
+        assert lockstep.frame_time(stamped(now - 0.2), now) == now
+    finally:
+        bus.shutdown()

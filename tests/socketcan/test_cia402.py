@@ -30,7 +30,7 @@ from rig.drivers import cia402_state as sm
 from rig.drivers.bus import open_bus
 from rig.summary import format_summary
 from tests.helpers import config_dir_copy
-from tests.socketcan.test_two_process import ForkedRig, _summary_lines, wait_started
+from tests.socketcan.test_two_process import ForkedRig, _summary_lines, forked_device, wait_started  # noqa: F401
 from tests.test_cia402_embedded import _variant_eds
 
 pytestmark = pytest.mark.socketcan
@@ -227,7 +227,7 @@ def test_a_silent_drive_is_exit_1(tmp_path, device) -> None:
 RT_PERIOD = 0.01
 
 
-def test_sigkill_of_the_rig_the_drives_heartbeat_consumer_drops_it_to_zero(tmp_path, device) -> None:
+def test_sigkill_of_the_rig_the_drives_heartbeat_consumer_drops_it_to_zero(tmp_path, forked_device) -> None:
     """Real clock (a consumer times wall time): SIGKILL the rig mid-run; after 0x1016's T the simulated
     drive sends EMCY 0x8130 and, by 0x6007 = 2, disables its voltage: 0 V applied."""
     consumer_ms = 500
@@ -238,7 +238,7 @@ def test_sigkill_of_the_rig_the_drives_heartbeat_consumer_drops_it_to_zero(tmp_p
                  "controller": {"feedback": False}, "sensing": {"filter_cutoff_hz": 0.2 / RT_PERIOD},
                  "safety": {"angle_limit": 3.0, "applied_mismatch_ticks": 1000, "drive_silent_ticks": 1000}},
         cia402={**GUEST_CIA402, "master_heartbeat_ms": 100, "drive": {"consumer_timeout_ms": consumer_ms}})
-    dev = device("real", config)
+    dev = forked_device(["--iface", IFACE, "--hardware", "cia402", "--clock", "real", "--config", str(config)])
     mon = open_bus(IFACE, can_filters=[{"can_id": c, "can_mask": 0x7FF, "extended": False}
                                        for c in (0x701, 0x1A0, 0xA0)])
     rig = ForkedRig(["run", "--iface", IFACE, "--hardware", "cia402", "--clock", "real", "--duration", "600",
@@ -254,6 +254,9 @@ def test_sigkill_of_the_rig_the_drives_heartbeat_consumer_drops_it_to_zero(tmp_p
                                    f"rig: {rig.stdout}{rig.stderr}; device: {dev.output}")
             if m.arbitration_id == 0x701:
                 last_hb = m.timestamp
+            elif m.arbitration_id == 0xA0:
+                pytest.fail(f"the drive sent EMCY 0x{struct.unpack_from('<H', m.data)[0]:04X} before the kill; "
+                            f"rig alive: {rig.proc.is_alive()}; rig: {rig.stdout}{rig.stderr}; device: {dev.output}")
             elif m.arbitration_id == 0x1A0:
                 sw, mv = struct.unpack_from("<Hh", m.data)
                 if sm.decode_state(sw) == sm.OPERATION_ENABLED and abs(mv) > 10:

@@ -203,6 +203,88 @@ class ForkedRig:
         return self.err.read_text(encoding="utf-8") if self.err.exists() else ""
 
 
+@pytest.fixture
+def forked_device() -> Iterator:
+    """start(argv) -> a running :class:`ForkedSimDevice`; killed at the end if still alive."""
+    devs: list[ForkedSimDevice] = []
+
+    def start(argv: list[str]) -> "ForkedSimDevice":
+        devs.append(ForkedSimDevice(argv))
+        return devs[-1]
+
+    yield start
+    for d in devs:
+        d.kill()
+
+
+def _device_child(argv: list[str], out_fd: int) -> None:
+    os.dup2(out_fd, 1)
+    os.dup2(out_fd, 2)
+    os.close(out_fd)
+    sys.stdout = open(1, "w", encoding="utf-8", closefd=False, buffering=1)
+    sys.stderr = open(2, "w", encoding="utf-8", closefd=False, buffering=1)
+    # imported here, not before the fork: the module installs sim-device's start-up signal handlers
+    from rig.sim_device.cli import main
+    code = main(argv)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    sys.exit(code)
+
+
+# What `sim-device` imports: done in the test process before it forks a device (rig.sim_device.cli
+# itself only in the child, see _device_child).
+DEVICE_PREIMPORT = ("rig.sim_device.runner", "rig.sim_device.profiles.rig_nodes", "rig.sim_device.profiles.cia402",
+                    "rig.drivers.profiles.rig_nodes", "rig.drivers.profiles.cia402", "can.interfaces.socketcan")
+
+
+class ForkedSimDevice:
+    """`sim-device ARGV` (its own entry point, rig.sim_device.cli.main) in a process forked from the
+    test process, which has imported its modules already; output is collected by a reader thread.
+
+    For the SIGKILL tests, run many times in a row under load: a fresh interpreter's imports cost
+    minutes of the loaded emulated guest per start (the lockstep comparisons keep the fresh
+    `python -m rig.sim_device.cli` of :class:`SimDeviceProcess`)."""
+
+    def __init__(self, argv: list[str]) -> None:
+        for name in DEVICE_PREIMPORT:
+            importlib.import_module(name)
+        r, w = os.pipe()
+        self.proc = mp.get_context("fork").Process(target=_device_child, args=(argv, w))
+        self.proc.start()
+        os.close(w)
+        self.lines: list[str] = []
+        self._serving = threading.Event()
+        self._reader = threading.Thread(target=self._read, args=(os.fdopen(r, encoding="utf-8"),), daemon=True)
+        self._reader.start()
+        wait_started(self._serving.wait, self.proc.pid, self.proc.is_alive,
+                     f"sim-device did not start serving: {self.output}")
+        assert self.proc.is_alive(), f"sim-device did not start serving: {self.output}"
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            self.lines.append(line.rstrip("\n"))
+            if "serving on" in line:
+                self._serving.set()
+        self._serving.set()     # it ended: wake the waiter, which reports the output
+
+    def stop(self) -> int:
+        """SIGTERM (a clean stop), then its exit status."""
+        if self.proc.is_alive():
+            self.proc.terminate()
+        self.proc.join(RUN_TIMEOUT)
+        self._reader.join(RECV_TIMEOUT)
+        return self.proc.exitcode
+
+    def kill(self) -> None:
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join()
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+
 def _ids(cfg, *names: str) -> list[dict]:
     return [{"can_id": cfg.layout.codecs[n].cob_id, "can_mask": 0x7FF, "extended": False} for n in names]
 
@@ -301,7 +383,7 @@ def test_two_process_lockstep_matches_embedded(tmp_path, sim_device) -> None:
 RT_PERIOD = 0.01   # s: a real-time period the emulated guest can roughly keep (see _realtime_config)
 
 
-def _realtime_config(tmp_path: Path, master_timeout_ms: float) -> Path:
+def _realtime_config(tmp_path: Path, master_timeout_ms: float, safety: dict | None = None) -> Path:
     """Real clock in the emulated guest, which shares two host cores with everything else.
 
     A SYNC→encoder-answer round trip there takes ≈ 2–8 ms (native: tens of µs), so at 1 kHz no
@@ -316,7 +398,7 @@ def _realtime_config(tmp_path: Path, master_timeout_ms: float) -> Path:
             "max_missed_in_row": 50}
     return config_dir_copy(tmp_path, control={"loop": loop, "controller": {"feedback": False},
                                               "sensing": {"filter_cutoff_hz": 0.2 / RT_PERIOD},
-                                              "safety": {"angle_limit": 3.0}},
+                                              "safety": {"angle_limit": 3.0, **(safety or {})}},
                            sim={"master_timeout_ms": master_timeout_ms})
 
 
@@ -337,14 +419,23 @@ def test_two_process_realtime_run_completes_with_timing(tmp_path, sim_device) ->
     assert dev.stop() == 0, dev.output
 
 
-def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, sim_device) -> None:
+# The run before a kill only has to drive the amplifier and send SYNC until it dies. A drive status
+# carries no SYNC counter, so the rig credits it to the tick of its latest SYNC: when the loaded
+# guest's device answers one tick late for 11 ticks in a row, the applied-vs-commanded row (10
+# ticks, the previous tick's command against this one's) stops the run before the kill, and the
+# test then waited for frames that no longer came. Those rows have their own tests
+# (tests/test_drive_safety.py); the kill tests run without them.
+KILL_SAFETY = {"applied_mismatch_ticks": 10_000, "drive_silent_ticks": 10_000}
+
+
+def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, forked_device) -> None:
     """Heartbeat/SYNC watchdog across processes: SIGKILL the rig mid-run; after master_timeout the
     sim-device's amplifier faults (EMCY 0x8130) and applies 0 V."""
     timeout_ms = 500.0
-    config = _realtime_config(tmp_path, master_timeout_ms=timeout_ms)
+    config = _realtime_config(tmp_path, master_timeout_ms=timeout_ms, safety=KILL_SAFETY)
     cfg = load_config(config)
     lay = cfg.layout
-    dev = sim_device(IFACE, "real", config)
+    dev = forked_device(["--iface", IFACE, "--clock", "real", "--config", str(config)])
     mon = open_bus(IFACE, can_filters=_ids(cfg, "sync", "amplifier_status", "amplifier_emcy"))
     # --no-log: this test is about the watchdog. With logging, the rig's start-up also started the
     # session writer (a fresh interpreter importing numpy: tens of seconds in the emulated guest)
@@ -368,6 +459,9 @@ def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, sim_device) ->
             first = False
             if m.arbitration_id == lay.sync.cob_id:
                 last_sync = m.timestamp
+            elif m.arbitration_id == lay.amplifier_emcy.cob_id:
+                pytest.fail(f"the amplifier sent EMCY 0x{lay.amplifier_emcy.unpack(m.data)[0]:04X} before the kill; "
+                            f"rig alive: {rig.proc.is_alive()}; rig: {rig.stdout}{rig.stderr}; device: {dev.output}")
             elif m.arbitration_id == lay.amplifier_status.cob_id:
                 s = status.handle_status(m.data, m.timestamp)
                 if s.enabled and abs(s.voltage) > 0.01:

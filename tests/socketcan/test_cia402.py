@@ -30,7 +30,8 @@ from rig.drivers import cia402_state as sm
 from rig.drivers.bus import open_bus
 from rig.summary import format_summary
 from tests.helpers import config_dir_copy
-from tests.socketcan.test_two_process import ForkedRig, _summary_lines, forked_device, wait_started  # noqa: F401
+from tests.socketcan.test_two_process import (KILL_LOOP, KILL_SAFETY, ForkedRig, _summary_lines,  # noqa: F401
+                                              forked_device, wait_started)
 from tests.test_cia402_embedded import _variant_eds
 
 pytestmark = pytest.mark.socketcan
@@ -233,10 +234,12 @@ def test_sigkill_of_the_rig_the_drives_heartbeat_consumer_drops_it_to_zero(tmp_p
     consumer_ms = 500
     config = config_dir_copy(
         tmp_path,
+        # the run before the kill needs no encoder-loss or drive-status rows (KILL_LOOP, KILL_SAFETY:
+        # tests/socketcan/test_two_process.py says why)
         control={"loop": {"period": RT_PERIOD, "encoder_timeout": 0.8 * RT_PERIOD, "startup_timeout": 60.0,
-                          "max_missed_in_row": 50},
+                          **KILL_LOOP},
                  "controller": {"feedback": False}, "sensing": {"filter_cutoff_hz": 0.2 / RT_PERIOD},
-                 "safety": {"angle_limit": 3.0, "applied_mismatch_ticks": 1000, "drive_silent_ticks": 1000}},
+                 "safety": {"angle_limit": 3.0, **KILL_SAFETY}},
         cia402={**GUEST_CIA402, "master_heartbeat_ms": 100, "drive": {"consumer_timeout_ms": consumer_ms}})
     dev = forked_device(["--iface", IFACE, "--hardware", "cia402", "--clock", "real", "--config", str(config)])
     mon = open_bus(IFACE, can_filters=[{"can_id": c, "can_mask": 0x7FF, "extended": False}
@@ -248,10 +251,9 @@ def test_sigkill_of_the_rig_the_drives_heartbeat_consumer_drops_it_to_zero(tmp_p
     try:
         first = True
         while True:                          # the drive reports operation enabled and a non-zero voltage
-            m = rig.recv_first(mon) if first else mon.recv(RUN_TIMEOUT)
+            # a stop before the kill (the rig's own reason, or the drive's consumer) says which, at once
+            m = rig.recv_first(mon) if first else rig.recv_alive(mon, "the drive's voltage before the kill", dev)
             first = False
-            assert m is not None, (f"nothing received before the kill; rig alive: {rig.proc.is_alive()}; "
-                                   f"rig: {rig.stdout}{rig.stderr}; device: {dev.output}")
             if m.arbitration_id == 0x701:
                 last_hb = m.timestamp
             elif m.arbitration_id == 0xA0:

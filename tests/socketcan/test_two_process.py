@@ -194,6 +194,20 @@ class ForkedRig:
                      f"rig sent nothing: {self.stdout}{self.stderr}")
         return got[0]
 
+    def recv_alive(self, bus: can.BusABC, what: str, device: "ForkedSimDevice",
+                   timeout: float = RECV_TIMEOUT) -> can.Message:
+        """The next frame on ``bus`` while the rig lives (``what`` is waited for): a rig that stopped
+        by itself fails at once with its own and the device's output, not after the timeout."""
+        end = time.monotonic() + timeout
+        while True:
+            msg = bus.recv(0.5)
+            if msg is not None:
+                return msg
+            alive = self.proc.is_alive()
+            if not alive or time.monotonic() > end:
+                state = f"nothing within {timeout:g} s, rig alive" if alive else f"rig exited {self.proc.exitcode}"
+                pytest.fail(f"waiting for {what}: {state}; rig: {self.stdout}{self.stderr}; device: {device.output}")
+
     @property
     def stdout(self) -> str:
         return self.out.read_text(encoding="utf-8") if self.out.exists() else ""
@@ -383,7 +397,8 @@ def test_two_process_lockstep_matches_embedded(tmp_path, sim_device) -> None:
 RT_PERIOD = 0.01   # s: a real-time period the emulated guest can roughly keep (see _realtime_config)
 
 
-def _realtime_config(tmp_path: Path, master_timeout_ms: float, safety: dict | None = None) -> Path:
+def _realtime_config(tmp_path: Path, master_timeout_ms: float, safety: dict | None = None,
+                     loop_edits: dict | None = None) -> Path:
     """Real clock in the emulated guest, which shares two host cores with everything else.
 
     A SYNC→encoder-answer round trip there takes ≈ 2–8 ms (native: tens of µs), so at 1 kHz no
@@ -395,7 +410,7 @@ def _realtime_config(tmp_path: Path, master_timeout_ms: float, safety: dict | No
     the cross-process real-time machinery; the 1 kHz closed loop runs on a native kernel (README).
     """
     loop = {"period": RT_PERIOD, "encoder_timeout": 0.8 * RT_PERIOD, "startup_timeout": 60.0,
-            "max_missed_in_row": 50}
+            "max_missed_in_row": 50, **(loop_edits or {})}
     return config_dir_copy(tmp_path, control={"loop": loop, "controller": {"feedback": False},
                                               "sensing": {"filter_cutoff_hz": 0.2 / RT_PERIOD},
                                               "safety": {"angle_limit": 3.0, **(safety or {})}},
@@ -425,14 +440,18 @@ def test_two_process_realtime_run_completes_with_timing(tmp_path, sim_device) ->
 # ticks, the previous tick's command against this one's) stops the run before the kill, and the
 # test then waited for frames that no longer came. Those rows have their own tests
 # (tests/test_drive_safety.py); the kill tests run without them.
+# The same for the encoder-loss row (max_missed_in_row, tested by test_fault_rows.py's
+# test_encoder_silent_stops_safely_after_max_missed_in_row): feed-forward alone needs no sample, and
+# 50 answers in a row that miss their 8 ms window are what a starved emulated guest can give.
 KILL_SAFETY = {"applied_mismatch_ticks": 10_000, "drive_silent_ticks": 10_000}
+KILL_LOOP = {"max_missed_in_row": 1_000_000}
 
 
 def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, forked_device) -> None:
     """Heartbeat/SYNC watchdog across processes: SIGKILL the rig mid-run; after master_timeout the
     sim-device's amplifier faults (EMCY 0x8130) and applies 0 V."""
     timeout_ms = 500.0
-    config = _realtime_config(tmp_path, master_timeout_ms=timeout_ms, safety=KILL_SAFETY)
+    config = _realtime_config(tmp_path, master_timeout_ms=timeout_ms, safety=KILL_SAFETY, loop_edits=KILL_LOOP)
     cfg = load_config(config)
     lay = cfg.layout
     dev = forked_device(["--iface", IFACE, "--clock", "real", "--config", str(config)])
@@ -452,10 +471,8 @@ def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, forked_device)
         while True:
             # the first frame waits out the forked rig's start-up (its imports run in the child,
             # slow in the emulated guest): the same bound as a fresh sim-device's start
-            m = rig.recv_first(mon) if first else mon.recv(RECV_TIMEOUT)
-            # a stop before the kill (the rig's own reason, or the device's watchdog) says which
-            assert m is not None, (f"nothing received within {RECV_TIMEOUT} s before the kill; rig alive: "
-                                   f"{rig.proc.is_alive()}; rig: {rig.stdout}{rig.stderr}; device: {dev.output}")
+            # a stop before the kill (the rig's own reason, or the device's watchdog) says which, at once
+            m = rig.recv_first(mon) if first else rig.recv_alive(mon, "the drive's voltage before the kill", dev)
             first = False
             if m.arbitration_id == lay.sync.cob_id:
                 last_sync = m.timestamp

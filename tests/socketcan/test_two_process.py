@@ -4,7 +4,9 @@ Run inside the vcan VM by `bash .ci/socketcan` (skipped with the reason where th
 no SocketCAN). The guest CPU is emulated, so every timeout here is generous and only
 reached when a test is about to fail; nothing waits a fixed time for something to happen.
 
-`sim-device` always runs as its own process (``python -m rig.sim_device.cli``). The lockstep
+`sim-device` runs as its own process (``python -m rig.sim_device.cli``), except in the SIGKILL
+tests, which are run many times in a row under load (``.ci/kill-under-load``) and fork it from
+the test process (:class:`ForkedSimDevice`, the same ``rig.sim_device.cli.main``). The lockstep
 comparison runs `rig` through its real entry point too (``python -m rig.cli``); the other
 tests fork the already-imported test process and call ``rig.cli.main`` in the child — a
 separate process with its own sockets and PID (SIGKILL-able), minus the ~40 s the guest

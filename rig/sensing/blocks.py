@@ -22,8 +22,8 @@ motion) or on the tracking error reference - angle (their lag acts only on the s
 the reference itself is known exactly).  ``update`` therefore takes the reference at the
 output instant; with ``reference = 0`` both placements are the same filter.
 
-numpy and scipy are imported where a design runs (at construction), not here: listing the
-schemes must not pay for them.
+numpy is imported where a design runs (at construction), not here: listing the schemes must
+not pay for it. The designs use rig.sensing.bilinear (scipy's arithmetic without scipy.signal's import).
 """
 from __future__ import annotations
 
@@ -173,13 +173,13 @@ class SecondOrderLowPass:
         if not (damping > 0.0 and math.isfinite(damping)):
             raise ValueError(f"filter_damping must be > 0, got {damping!r}")
         self.damping = damping
-        # scipy's design, as every session so far was run with: the closed form above agrees to
-        # ~1e-16, but replay --rerun of a logged session must reproduce it bit for bit
-        import numpy as np                # lazy: a config check must not pay numpy's or scipy's import
-        from scipy import signal
+        # scipy's design (its arithmetic, rig.sensing.bilinear), as every session so far was run with:
+        # the closed form above agrees to ~1e-16, but replay --rerun must reproduce it bit for bit
+        import numpy as np                # lazy: a config check must not pay numpy's import
+        from .bilinear import bilinear
         fs = 1.0 / self.period
         wa = 2.0 * fs * math.tan(math.pi * self.cutoff_hz * self.period)
-        b, a = signal.bilinear([wa * wa], [1.0, 2.0 * damping * wa, wa * wa], fs=fs)
+        b, a = bilinear([wa * wa], [1.0, 2.0 * damping * wa, wa * wa], fs=fs)
         b = np.asarray(b, dtype=float) / a[0]
         a = np.asarray(a, dtype=float) / a[0]
         self.b: tuple[float, float, float] = (float(b[0]), float(b[1]), float(b[2]))
@@ -275,10 +275,10 @@ class VelocityEstimator:
         self._on_error = cfg.source == "error"
         # v[k] = -a1 v[k-1] + b0 x[k] + b1 x[k-1], with b1 = -b0 (pure derivative numerator)
         import numpy as np
-        from scipy import signal          # lazy, and scipy's design for bit-identical reruns (see above)
+        from .bilinear import bilinear    # lazy, and scipy's arithmetic for bit-identical reruns (see above)
         fs = 1.0 / self.period
         wa = 2.0 * fs * math.tan(math.pi * self.cutoff_hz * self.period)
-        b, a = signal.bilinear([wa, 0.0], [1.0, wa], fs=fs)
+        b, a = bilinear([wa, 0.0], [1.0, wa], fs=fs)
         b = np.asarray(b, dtype=float) / a[0]
         a = np.asarray(a, dtype=float) / a[0]
         self.b: tuple[float, float] = (float(b[0]), float(b[1]))

@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 IMPORTS = ("import rig.cli, rig.commands.report, rig.session.report, rig.session.reader; "
-           "rig.session.report._matplotlib()")          # matplotlib as the report imports it
+           "rig.plot_canvas.matplotlib_classes()")          # matplotlib as the report imports it
 
 
 CPU: dict[str, list[float]] = {}    # label → CPU seconds (user + sys) of each timed child
@@ -76,8 +76,9 @@ def main() -> int:
             startup[name].append(timed(cmd + ["--help"], env, name + " help", out))
         imports.append(timed([sys.executable, "-c", IMPORTS], label="imports", cwd=out))
     from rig.session.reader import load_session
-    from rig.session.report import _matplotlib, write_report
-    _matplotlib()                  # imports are timed above, not here
+    from rig.plot_canvas import matplotlib_classes
+    from rig.session.report import write_report
+    matplotlib_classes()           # imports are timed above, not here
     loads, renders, load_cpu, render_cpu = [], [], [], []
     for _ in range(args.repeat):
         t0, c0 = time.perf_counter(), time.process_time()

@@ -151,35 +151,9 @@ ENVELOPE_BINS_PER_COLUMN = 2
 PNG_COMPRESS_LEVEL = 3       # zlib level: the same pixels; PIL's default 6 takes ~1.5x as long for a file 2 % smaller
 
 
-def _matplotlib():
-    """matplotlib's Figure and Agg canvas only (no pyplot: no backend selection or GUI checks),
-    imported when a report first draws, so that rejecting a bad file never pays for it.
-
-    During the import, ``matplotlib.artist.kwdoc`` is a no-op: it builds the docstring of every
-    Artist subclass's ``set()`` (a third of the import's CPU time), and nothing in a report
-    process reads a docstring. Drawing does not use it; later imports get the real function.
-    If matplotlib is already loaded (a test, ``rig experiment``), this only looks it up."""
-    import sys
-    if "matplotlib.figure" not in sys.modules:
-        import matplotlib.artist as artist
-        kwdoc = getattr(artist, "kwdoc", None)
-        if kwdoc is not None:
-            artist.kwdoc = lambda *args, **kwargs: ""
-        try:
-            import matplotlib.figure  # noqa: F401
-        finally:
-            if kwdoc is not None:
-                artist.kwdoc = kwdoc
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    return Figure, FigureCanvasAgg
-
-
 def _figure(width: float, height: float):
-    Figure, FigureCanvasAgg = _matplotlib()
-    fig = Figure(figsize=(width, height), dpi=DPI)
-    FigureCanvasAgg(fig)
-    return fig
+    from ..plot_canvas import new_figure
+    return new_figure(width, height, DPI)
 
 
 def _pixel_columns(fig, ax) -> int:

@@ -15,11 +15,8 @@ DPI = 100
 
 
 def _figure(width: float, height: float):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    fig = Figure(figsize=(width, height), dpi=DPI)
-    FigureCanvasAgg(fig)
-    return fig
+    from ..plot_canvas import new_figure
+    return new_figure(width, height, DPI)
 
 
 def fig3_png(path: Path, period: float, points: list[fig3_mod.HoldPoint], f_ref: float = 2.0):

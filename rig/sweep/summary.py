@@ -50,11 +50,9 @@ def _key(x: Any) -> Any:
 
 
 def plot_axis(path: Path, axis: str, rows: list[dict[str, Any]], random_axis: bool, log_x: bool) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(PLOTTED), figsize=(5.2 * len(PLOTTED), 3.8), constrained_layout=True)
+    from ..plot_canvas import new_figure
+    fig = new_figure(5.2 * len(PLOTTED), 3.8, 110, layout="constrained")
+    axes = fig.subplots(1, len(PLOTTED))
     for ax, (metric, label) in zip(axes, PLOTTED):
         xs, schemes, stats = axis_table(axis, rows, metric)
         numeric = _numeric(xs)
@@ -83,11 +81,13 @@ def plot_axis(path: Path, axis: str, rows: list[dict[str, Any]], random_axis: bo
         ax.set_xlabel(axis)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
-        ax.legend(title="scheme", fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(title="scheme", fontsize=8)
+        else:                           # nothing to plot: say so rather than leave a blank frame
+            ax.text(0.5, 0.5, "no completed run with a value", ha="center", va="center", transform=ax.transAxes)
     what = "each point a random sample" if random_axis else "band: min–max"
     fig.suptitle(f"{axis}: mean over the other axes and repeats ({what}), completed runs only", fontsize=9)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    fig.savefig(path)
 
 
 def write_summary(out_dir: Path, spec: SweepSpec, source: str, rows: list[dict[str, Any]], info: dict[str, Any]) -> Path:

@@ -51,7 +51,11 @@ def _key(x: Any) -> Any:
 
 def plot_axis(path: Path, axis: str, rows: list[dict[str, Any]], random_axis: bool, log_x: bool) -> None:
     from ..plot_canvas import new_figure
-    fig = new_figure(5.2 * len(PLOTTED), 3.8, 110, layout="constrained")
+    width, height = 5.2 * len(PLOTTED), 3.8
+    fig = new_figure(width, height, 110)
+    # fixed margins in inches: a constrained layout measures every text and costs as much as the drawing
+    fig.subplots_adjust(left=0.75 / width, right=1 - 0.2 / width, bottom=0.85 / height, top=1 - 0.4 / height,
+                        wspace=0.75 / (width / len(PLOTTED) - 0.95))
     axes = fig.subplots(1, len(PLOTTED))
     for ax, (metric, label) in zip(axes, PLOTTED):
         xs, schemes, stats = axis_table(axis, rows, metric)

@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 import uuid
-from contextlib import contextmanager
-from typing import Iterator
+from contextlib import ExitStack, contextmanager
+from typing import Callable, Iterator
 
 import can
 
@@ -17,6 +17,7 @@ from rig.drivers.profiles import load_profile
 from .hardware import rig_filters
 from .loop import ControlLoop, RunResult
 from .sink import SessionSink
+from .startup import deferred_signals
 
 EMBEDDED = "embedded"                 # simulated device inline on an in-process wire (default)
 EMBEDDED_THREAD = "embedded:virtual"  # simulated device in a thread on python-can's virtual bus
@@ -45,38 +46,38 @@ def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
     kernel_sync = cfg.control.loop.sync_source == "kernel"
     if kernel_sync and iface in (None, EMBEDDED, EMBEDDED_THREAD):
         raise BusOpenError(KERNEL_SYNC_NEEDS_SOCKETCAN)
-    if iface in (None, EMBEDDED) and not needs_device_thread(cfg):
-        wire = InProcessWire("rig-embedded", closed=True)
-        bus = wire.bus(can_filters=rig_filters(cfg))
-        InlineDevice(wire, cfg.hardware_config, cfg.plant, cfg.sim, cfg.control.loop.clock,
-                     cfg.control.loop.period, profile=cfg.hardware)
-        try:
-            yield bus
-        finally:
-            bus.shutdown()
-    elif iface in (None, EMBEDDED, EMBEDDED_THREAD):
-        channel = f"rig-embedded-{uuid.uuid4().hex[:8]}"
-        sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
-                          can_filters=device_filters(cfg.hardware_config, cfg.hardware))
-        bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
-                      can_filters=rig_filters(cfg))
-        device = DeviceRunner(sim_bus, cfg.hardware_config, cfg.plant, cfg.sim, cfg.control.loop.clock,
-                              cfg.control.loop.period, profile=cfg.hardware).start()
-        try:
-            yield bus
-        finally:
-            device.stop()
-            bus.shutdown()
-            sim_bus.shutdown()
-    else:
-        bus = open_bus(iface, can_filters=rig_filters(cfg), bitrate=load_profile(cfg.hardware).bitrate(cfg.hardware_config))
-        if kernel_sync and type(bus).__name__ != "SocketcanBus":
-            bus.shutdown()
-            raise BusOpenError(KERNEL_SYNC_NEEDS_SOCKETCAN)
-        try:
-            yield bus
-        finally:
-            bus.shutdown()
+    with ExitStack() as stack:
+
+        def opened(make: Callable[[], can.BusABC]) -> can.BusABC:
+            """A bus whose shutdown is registered before a signal can land: a SIGINT/SIGTERM
+            during start-up then unwinds through it (never python-can's "not properly shut down")."""
+            with deferred_signals():
+                bus = make()
+                stack.callback(bus.shutdown)
+            return bus
+
+        if iface in (None, EMBEDDED) and not needs_device_thread(cfg):
+            wire = InProcessWire("rig-embedded", closed=True)
+            bus = opened(lambda: wire.bus(can_filters=rig_filters(cfg)))
+            InlineDevice(wire, cfg.hardware_config, cfg.plant, cfg.sim, cfg.control.loop.clock,
+                         cfg.control.loop.period, profile=cfg.hardware)
+        elif iface in (None, EMBEDDED, EMBEDDED_THREAD):
+            channel = f"rig-embedded-{uuid.uuid4().hex[:8]}"
+            sim_bus = opened(lambda: can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
+                                             can_filters=device_filters(cfg.hardware_config, cfg.hardware)))
+            bus = opened(lambda: can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
+                                         can_filters=rig_filters(cfg)))
+            runner = DeviceRunner(sim_bus, cfg.hardware_config, cfg.plant, cfg.sim, cfg.control.loop.clock,
+                                  cfg.control.loop.period, profile=cfg.hardware)
+            with deferred_signals():
+                device = runner.start()
+                stack.callback(device.stop)      # (exits first: the device stops before the buses shut)
+        else:
+            bus = opened(lambda: open_bus(iface, can_filters=rig_filters(cfg),
+                                          bitrate=load_profile(cfg.hardware).bitrate(cfg.hardware_config)))
+            if kernel_sync and type(bus).__name__ != "SocketcanBus":
+                raise BusOpenError(KERNEL_SYNC_NEEDS_SOCKETCAN)
+        yield bus
 
 
 def run(cfg: RigConfig, iface: str | None = None, sink: SessionSink | None = None) -> RunResult:

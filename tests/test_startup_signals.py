@@ -139,3 +139,32 @@ def test_a_signal_during_the_boot_up_wait_stops_at_once(tmp_path, sig: int, code
     assert proc.returncode == code, err
     assert time.monotonic() - t0 < 30, "waited out the startup timeout"
     assert "no boot-up" not in out + err and "Traceback" not in err, out + err
+
+
+@pytest.mark.parametrize("where", ["embedded", "embedded:virtual"])
+def test_a_signal_while_the_simulated_device_is_built_still_shuts_every_bus(monkeypatch, where: str) -> None:
+    """The bus exists, the device is being made when the signal lands: the bus is shut down on the
+    way out (before, it was left to the garbage collector, whose "InProcessBus was not properly shut
+    down" line broke the one-line exit under load)."""
+    import can
+
+    from rig import runner
+    from rig.config import load_config
+
+    made: list[can.BusABC] = []
+    real_init = can.BusABC.__init__
+
+    def spy(self, *args, **kwargs):
+        real_init(self, *args, **kwargs)
+        made.append(self)
+
+    def interrupted(*args, **kwargs):
+        raise SignalInterrupt(signal.SIGTERM)
+
+    monkeypatch.setattr(can.BusABC, "__init__", spy)
+    monkeypatch.setattr(runner, "InlineDevice" if where == "embedded" else "DeviceRunner", interrupted)
+    with pytest.raises(SignalInterrupt):
+        with runner.rig_bus(load_config().replace(loop={"clock": "sim", "duration": 2.5}), where):
+            raise AssertionError("the device was never made: no bus may be yielded")
+    assert len(made) == (1 if where == "embedded" else 2)
+    assert all(bus._is_shutdown for bus in made)

@@ -27,7 +27,7 @@ from .pacing import LockstepPacer, RealTimePacer
 from .records import TickRecords
 from .recorder import Recorder
 from .safety import EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, SafetyChecks, StopRun
-from .sink import NullSink, SessionSink, TappedBus
+from .sink import NullSink, SessionSink, tapped
 from .stats import overrun as deadline_overrun
 from .tuning import EVENT_APPLIED, EVENT_REFUSED, TunableLaw, apply as apply_change
 
@@ -87,7 +87,7 @@ class ControlLoop:
         c = cfg.control
         self.sink = sink or NullSink()
         # without a sink, skip the tap: one call less per frame on the 1 kHz path
-        bus = bus if isinstance(self.sink, NullSink) else TappedBus(bus, self.sink)
+        bus = bus if isinstance(self.sink, NullSink) else tapped(bus, self.sink)
         self.period = c.loop.period
         self.n_ticks = int(round(c.loop.duration / self.period))
         self.counters = Counters()

@@ -36,6 +36,14 @@ class NullSink:
         pass
 
 
+def tapped(bus: can.BusABC, sink: SessionSink) -> Any:
+    """The bus as the loop uses it with ``sink``: the sink's own tap when it has one (``tap(bus)``,
+    e.g. the session writer's, which stores each frame inside send/recv: one Python call per
+    frame instead of three), else :class:`TappedBus`. Either shows every frame to the sink."""
+    own = getattr(sink, "tap", None)
+    return own(bus) if own is not None else TappedBus(bus, sink)
+
+
 class TappedBus:
     """Forwards send/recv to a python-can bus and shows every frame to a sink."""
 

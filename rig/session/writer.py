@@ -90,6 +90,8 @@ def _event_encoder() -> Callable[[Any], str]:
 
 
 _event_json = _event_encoder()
+_now = time.time
+assert shm.FRAME_HEAD == 0                     # WriterTap stores the head at index 0
 
 
 def _start_writer_process(extra_fds: tuple[int, ...] = ()) -> tuple[subprocess.Popen, Connection]:
@@ -106,6 +108,74 @@ def _start_writer_process(extra_fds: tuple[int, ...] = ()) -> tuple[subprocess.P
     finally:
         theirs.close()
     return proc, Connection(ours.detach())
+
+
+def _flags(msg: can.Message, tx: bool) -> int:
+    """schema.FRAME_RECORD's flags byte of a frame (F_EXT ... F_TX)."""
+    return (msg.is_extended_id | msg.is_remote_frame << 1 | msg.is_error_frame << 2 | msg.is_fd << 3
+            | msg.bitrate_switch << 4 | msg.error_state_indicator << 5 | tx << 6)
+
+
+class WriterTap:
+    """The loop's bus with a :class:`SessionWriter` logging every frame: TappedBus's send/recv with
+    SessionWriter.frame's store inline (the same record, stamps and order), one Python call per
+    frame instead of three (logging five frames a tick, that was most of its cost)."""
+
+    def __init__(self, bus: can.BusABC, writer: "SessionWriter") -> None:
+        self.bus, self._w = bus, writer
+        self._bus_send, self._bus_recv = bus.send, bus.recv
+        self.channel_info = getattr(bus, "channel_info", "")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        # the send instant is the sent frame's bus timestamp in the log: an answer that a device
+        # gives inside send() (the in-process wire) is then never stamped before its request
+        msg.timestamp = _now()
+        self._bus_send(msg, timeout)
+        w = self._w
+        h = w._head
+        if h - w._tail >= w._cap and not w._room(w._frame_fits):
+            w._drop()
+            return
+        ts = msg.timestamp
+        data = msg.data
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd or msg.bitrate_switch \
+                or msg.error_state_indicator:
+            flags = _flags(msg, True)
+        else:
+            flags = S.F_TX
+        w._pack(w._ring, (h & w._mask) * w._size, _now() if w._real else ts, ts or _now(), msg.arbitration_id,
+                flags, msg.dlc, len(data), w._ticks, data)
+        w._head = h + 1
+        w._ctr[0] = h + 1                       # shm.FRAME_HEAD, after the record
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        msg = self._bus_recv(timeout)
+        if msg is None:
+            return None
+        w = self._w
+        h = w._head
+        if h - w._tail >= w._cap and not w._room(w._frame_fits):
+            w._drop()
+            return msg
+        ts = msg.timestamp
+        data = msg.data
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd or msg.bitrate_switch \
+                or msg.error_state_indicator:
+            flags = _flags(msg, False)
+        else:
+            flags = 0
+        w._pack(w._ring, (h & w._mask) * w._size, _now() if w._real else ts, ts, msg.arbitration_id, flags,
+                msg.dlc, len(data), w._ticks, data)
+        w._head = h + 1
+        w._ctr[0] = h + 1                       # shm.FRAME_HEAD, after the record
+        return msg
+
+    def send_periodic(self, msgs, period: float, *args, **kwargs):
+        # frames the bus sends itself (kernel SYNC) come back through recv and are logged there
+        return self.bus.send_periodic(msgs, period, *args, **kwargs)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
 
 
 def software_version() -> dict[str, str]:
@@ -231,6 +301,7 @@ class SessionWriter:
         self._event_ring[::4096] = bytes(len(range(0, len(self._event_ring), 4096)))
         self._columns = lay.columns(ticks)
         self._wait_when_full = lockstep
+        self._real = not lockstep           # real clock: each frame's log time is the rig's wall clock
         self._cap, self._mask, self._size = ring_frames, ring_frames - 1, S.FRAME_RECORD.size
         self._pack = S.FRAME_RECORD.pack_into
         self._head = self._tail = 0
@@ -300,20 +371,27 @@ class SessionWriter:
         self.close()
 
     # -- the hot path: stores into the shared memory, nothing else --
+    def tap(self, bus: can.BusABC) -> "WriterTap":
+        """The loop's bus with this writer logging every frame (rig.sink.tapped uses it)."""
+        return WriterTap(bus, self)
+
     def frame(self, msg: can.Message, tx: bool) -> None:
         h = self._head
         if h - self._tail >= self._cap and not self._room(self._frame_fits):
-            self.dropped += 1
-            self._ctr[shm.DROPPED] = self.dropped
+            self._drop()
             return
-        now = time.time()
+        ts = msg.timestamp
+        # the rig's wall clock is the log time in real clock only; lockstep logs k·T (no clock read)
+        now = time.time() if self._real or not (ts or not tx) else ts
         data = msg.data
-        self._pack(self._ring, (h & self._mask) * self._size, now, msg.timestamp if msg.timestamp or not tx else now,
-                   msg.arbitration_id, msg.is_extended_id | msg.is_remote_frame << 1 | msg.is_error_frame << 2
-                   | msg.is_fd << 3 | msg.bitrate_switch << 4 | msg.error_state_indicator << 5 | tx << 6,
-                   msg.dlc, len(data), self._ticks, data)
+        self._pack(self._ring, (h & self._mask) * self._size, now, ts if ts or not tx else now,
+                   msg.arbitration_id, _flags(msg, tx), msg.dlc, len(data), self._ticks, data)
         self._head = h + 1
         self._ctr[shm.FRAME_HEAD] = h + 1       # after the record: the writer reads the head first
+
+    def _drop(self) -> None:
+        self.dropped += 1
+        self._ctr[shm.DROPPED] = self.dropped
 
     def tick(self, k: int) -> None:
         self._ticks = k + 1

@@ -168,6 +168,45 @@ class InProcessWire:
                     end._wake()
 
 
+    def deliver_many(self, msgs: tuple[can.Message, ...] | list[can.Message]) -> None:
+        """What the port's ``send`` does with each of ``msgs``, in order, in one call: for the
+        answers a port gives to one frame (a SYNC's encoder, truth and status), which share one
+        stamp as a burst does. A port keeps nothing it sent, so each end gets its own copy."""
+        routes = self._port_routes
+        self.frames += len(msgs)
+        ts = 0.0
+        channel = self.channel
+        for msg in msgs:
+            key = msg.arbitration_id if not msg.is_extended_id else -1 - msg.arbitration_id
+            ends = routes.get(key)
+            if ends is None:
+                ends = routes[key] = tuple(end for end in self._ends if end.accept(msg))
+            if ends:
+                if not ts:
+                    ts = self._burst_ts
+                    if not ts:
+                        ts = time.time()
+                        if self._burst_ts is not None:
+                            self._burst_ts = ts
+                for end in ends:
+                    m = _new_message(can.Message)      # _copy(msg, ts, channel), inline
+                    m.timestamp = ts
+                    m.arbitration_id = msg.arbitration_id
+                    m.is_extended_id = msg.is_extended_id
+                    m.is_remote_frame = msg.is_remote_frame
+                    m.is_error_frame = msg.is_error_frame
+                    m.channel = channel
+                    m.dlc = msg.dlc
+                    m.data = bytearray(msg.data)
+                    m.is_fd = msg.is_fd
+                    m.is_rx = True
+                    m.bitrate_switch = msg.bitrate_switch
+                    m.error_state_indicator = msg.error_state_indicator
+                    end._queue.append(m)               # end._push(m), inline
+                    if end._waiting:
+                        end._wake()
+
+
 class InProcessBus(can.BusABC):
     """One end of an :class:`InProcessWire`; behaves like any python-can bus."""
 

@@ -129,6 +129,8 @@ class SimDevice(DeviceBase):
 
         self._enc_msg, self._amp_msg, self._truth_msg = msg("encoder_position"), msg("amplifier_status"), \
             msg("sim_truth")
+        self._answers = (self._enc_msg, self._truth_msg, self._amp_msg)
+        self._send_many: Callable[[tuple[can.Message, ...]], None] | None = None   # send_answers_with()
         self._enc_hb, self._amp_hb = msg("encoder_heartbeat"), msg("amplifier_heartbeat")
         self._amp_emcy = msg("amplifier_emcy")
         self._enc_codec, self._amp_codec, self._truth_codec = layout.encoder_position, \
@@ -213,18 +215,26 @@ class SimDevice(DeviceBase):
         self._answer_sync(counter)
         self.poll(now)
 
+    def send_answers_with(self, send_many: Callable[[tuple[can.Message, ...]], None]) -> None:
+        """Send the three answers of a SYNC (encoder, truth, status) in one call of ``send_many``
+        (the in-process wire's ``deliver_many``) instead of three of ``send``. Ignored with faults
+        injected: the injector judges each frame on its own."""
+        if self.faults is None:
+            self._send_many = send_many
+
     def _answer_sync(self, counter: int) -> None:
         """The answers to SYNC ``counter`` at the plant's state now, in bus order: the encoder's
-        position, the simulator's truth right after it, the amplifier's status last."""
-        send = self._send
-        if self.encoder.state == STATE_OPERATIONAL:
+        position, the simulator's truth right after it, the amplifier's status last (all three
+        packed first, then sent: sending changes neither the plant nor the frames)."""
+        enc_on = self.encoder.state == STATE_OPERATIONAL
+        truth = enc_on and self.cfg.truth_output
+        if enc_on:
             q = self.theta / self.rad_per_count              # counts(), inline
             self._enc_pack(self._enc_data, 0, round(q) if self._round else _floor(q), counter, ENC_READY)
-            send(self._enc_msg)
-            if self.cfg.truth_output:
+            if truth:
                 self._truth_pack(self._truth_data, 0, self.theta, self.omega)
-                send(self._truth_msg)
-        if self.amplifier.state == STATE_OPERATIONAL:
+        amp_on = self.amplifier.state == STATE_OPERATIONAL
+        if amp_on:
             applied, fault, enabled = self.applied, self.amp_fault, self.amp_enabled
             sw = SW_READY
             if enabled and not fault:
@@ -237,6 +247,17 @@ class SimDevice(DeviceBase):
             v_raw = round(applied * self._per_volt)
             self._amp_pack(self._amp_data, 0, sw, 32767 if i_raw > 32767 else -32768 if i_raw < -32768 else i_raw,
                            32767 if v_raw > 32767 else -32768 if v_raw < -32768 else v_raw)
+            if truth:
+                send_many = self._send_many
+                if send_many is not None:
+                    send_many(self._answers)                 # all three, in bus order, in one call
+                    return
+        send = self._send
+        if enc_on:
+            send(self._enc_msg)
+            if truth:
+                send(self._truth_msg)
+        if amp_on:
             send(self._amp_msg)
 
     # -- lockstep port: the wire's route calls these directly (see lockstep_port_handlers) --

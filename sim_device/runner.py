@@ -126,6 +126,9 @@ class InlineDevice:
         handler = self._on_frame if clock == "real" else self._on_frame_lockstep
         send = wire.attach(handler, prof.device_filters(layout))
         self.device = prof.Device(layout, params, cfg, clock, period, send)
+        burst = getattr(self.device, "send_answers_with", None)
+        if burst is not None:
+            burst(wire.deliver_many)                  # a SYNC's answers reach the wire in one call
         direct = getattr(self.device, "lockstep_port_handlers", None)
         if clock == "sim" and direct is not None:
             by_id = direct()

@@ -217,6 +217,10 @@ class InProcessBus(can.BusABC):
         self.receive_own_messages = receive_own_messages
         self.channel_info = f"in-process wire {wire.channel}"
         self._queue: deque[can.Message] = deque()
+        #: the frames delivered and not yet taken, oldest first: ``recv`` pops from its left, and a
+        #: wrapper of this bus (rig's session tap) may too, sparing a call per frame (filters were
+        #: applied at delivery)
+        self.rx_queue = self._queue
         self._ready = threading.Condition(threading.Lock())
         self._waiting = False
         self._open = True

@@ -124,6 +124,10 @@ class WriterTap:
     def __init__(self, bus: can.BusABC, writer: "SessionWriter") -> None:
         self.bus, self._w = bus, writer
         self._bus_send, self._bus_recv = bus.send, bus.recv
+        # the in-process wire's queue of delivered frames: what is queued is taken without a call
+        self._queue = getattr(bus, "rx_queue", None)
+        if self._queue is None:
+            self._queue = ()                    # never true: every frame comes through bus.recv
         self.channel_info = getattr(bus, "channel_info", "")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -149,9 +153,13 @@ class WriterTap:
         w._ctr[0] = h + 1                       # shm.FRAME_HEAD, after the record
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
-        msg = self._bus_recv(timeout)
-        if msg is None:
-            return None
+        q = self._queue
+        if q:
+            msg = q.popleft()
+        else:
+            msg = self._bus_recv(timeout)
+            if msg is None:
+                return None
         w = self._w
         h = w._head
         if h - w._tail >= w._cap and not w._room(w._frame_fits):

@@ -43,6 +43,10 @@ class SafetyChecks:
         self.mismatch_limit = s.applied_mismatch_ticks
         self.silent_limit = s.drive_silent_ticks
         self.commands = commands          # the recorder's v_a column: the command of each tick
+        try:                              # ... read through a memoryview: the same float, 2x cheaper per status
+            self._command_view = memoryview(commands)
+        except TypeError:
+            self._command_view = commands
         self.lateness, self.latency = lateness, latency   # ... and when it went out (real clock)
         # where each status's applied value is recorded (the recorder's v_applied column, a memoryview):
         # the loop routes drive statuses here directly, one call per status instead of two
@@ -113,7 +117,7 @@ class SafetyChecks:
         if j >= 0 and not self.lockstep and self.lateness is not None and \
                 self.lateness[j] + self.latency[j] > self.period:
             return      # tick j's command went out after SYNC j+1: which command applied is unknown
-        cmd = self.commands.item(j) if j >= 0 else 0.0
+        cmd = self._command_view[j] if j >= 0 else 0.0
         diff = d.applied - cmd
         if diff > self.tolerance or diff < -self.tolerance:
             self._mismatch += 1

@@ -82,6 +82,10 @@ class System(SyncedSystem):
         self.kernel_sync = KernelSync(bus, layout.sync.cob_id, layout.spec.sync_counter_overflow, timing) \
             if timing.kernel_sync else None
         self.sync_stamps = None if self.kernel_sync is None else self.kernel_sync.stamps
+        self._v_scale, self._i_scale = st.scales[2], st.scales[1]
+        self._sw_bits: dict[int, tuple[bool, bool, bool, str]] = {}   # statusword → its decoded bits
+        if timing.lockstep and self.kernel_sync is None:
+            self.read = self._read_lockstep  # the same steps, without the other modes' branches
         self._dispatch = {layout.codecs[name].cob_id: (name, layout.codecs[name].dlc, handler) for name, handler in (
             ("amplifier_status", self._on_amp_status),
             ("amplifier_emcy", functools.partial(self._on_emcy, "amplifier")),
@@ -247,6 +251,59 @@ class System(SyncedSystem):
                 self._handle_other(msg)
         return s
 
+    def _read_lockstep(self, k: int) -> Sample:
+        """read() in lockstep with the rig's own SYNC (every study, sweep and lockstep run): the
+        same frames, checks and counts as read(), without the kernel SYNC's and real clock's branches."""
+        if self.status_seen == self._status_tick - 1 >= 0:
+            self._await_status()
+        m = self.master                  # Master.sync(), inline
+        counter = self._counter = m.counter = m.counter % m.overflow + 1
+        sync = m._sync
+        sync.data[0] = counter
+        bus = self.bus
+        bus.send(sync)
+        self._status_tick = k
+        if k % self._hb_every == 0 and k:
+            m.heartbeat(STATE_OPERATIONAL)
+        s = self.sample
+        s.tick, s.received, s.valid, s.late = k, False, False, 0
+        recv, enc_id = bus.recv, self._enc_id
+        # what is queued already is taken without reading the clock (an inline device has answered
+        # inside the SYNC's send); the wait's deadline starts when the queue first runs dry
+        deadline = None
+        while True:
+            if deadline is None:
+                msg = recv(0.0)
+                if msg is None:
+                    deadline = time.perf_counter() + self.timing.answer_timeout
+                    continue
+            else:
+                remaining = deadline - time.perf_counter()
+                msg = recv(remaining if remaining > 0.0 else 0.0)
+                if msg is None:
+                    return s
+            if msg.arbitration_id == enc_id and not (msg.is_extended_id or msg.is_remote_frame
+                                                     or msg.is_error_frame):
+                data = msg.data
+                if len(data) != self._enc_dlc:
+                    self._malformed("encoder_position")
+                    continue
+                counts, echoed, status = self._enc_unpack(data)
+                if status & ENC_RESERVED:
+                    self._malformed("encoder_position")
+                elif echoed != counter:
+                    self.stats.stale_samples += 1
+                    s.late += 1
+                    self._truth_tick = -1
+                else:
+                    s.counts, s.angle, s.timestamp = counts, counts * self._rad_per_count, msg.timestamp
+                    s.received, s.valid = True, not status & ENC_NOT_VALID
+                    self._truth_tick = k
+                    self.encoder.frames += 1
+                    return s
+            else:
+                self._handle_other(msg)
+
     def write(self, command: float) -> None:
         self.amp.send(command)       # (replaced by the amplifier's own send on each instance)
 
@@ -276,14 +333,14 @@ class System(SyncedSystem):
             self._malformed("amplifier_status")     # reserved bits set: not a status this layout sends
             return
         d = self.drive
-        enabled, fault = (sw & SW_OPERATION_ENABLED) != 0, (sw & SW_FAULT) != 0
-        d.tick, d.word, d.enabled, d.fault, d.limiting = self._status_tick, sw, enabled, fault, \
-            (sw & SW_VOLTAGE_LIMIT) != 0
-        scales = self._st_scales
-        d.applied, d.current = v_raw * scales[2], i_raw * scales[1]
-        d.state = "operation enabled" if enabled and not fault else _state_name(sw)
+        bits = self._sw_bits.get(sw)
+        if bits is None:                 # a statusword not seen before (a handful per run)
+            bits = self._sw_bits[sw] = _status_bits(sw)
+        enabled, fault, d.limiting, d.state = bits
+        d.tick = self.status_seen = self._status_tick
+        d.word, d.enabled, d.fault = sw, enabled, fault
+        d.applied, d.current = v_raw * self._v_scale, i_raw * self._i_scale
         self.amp.frames += 1
-        self.status_seen = self._status_tick
         self.observer.on_drive_status(d)
         if fault:
             self.raise_fault(f"amplifier reports fault (statusword 0x{sw:04X}, last EMCY: "
@@ -299,6 +356,13 @@ class System(SyncedSystem):
 
     def _late_position(self, msg: can.Message) -> bool:
         return self._position(msg) is not None
+
+
+def _status_bits(sw: int) -> tuple[bool, bool, bool, str]:
+    """(enabled, fault, limiting, state name) of a statusword of this layout."""
+    enabled, fault = (sw & SW_OPERATION_ENABLED) != 0, (sw & SW_FAULT) != 0
+    return enabled, fault, (sw & SW_VOLTAGE_LIMIT) != 0, \
+        "operation enabled" if enabled and not fault else _state_name(sw)
 
 
 def _state_name(sw: int) -> str:

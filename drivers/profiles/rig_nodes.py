@@ -83,6 +83,9 @@ class System(SyncedSystem):
             if timing.kernel_sync else None
         self.sync_stamps = None if self.kernel_sync is None else self.kernel_sync.stamps
         self._v_scale, self._i_scale = st.scales[2], st.scales[1]
+        # on the in-process wire, what is queued is taken straight from its queue (rx_queue: recv
+        # pops from it too); None: any other bus (or the session tap), always through recv
+        self._rx_queue = getattr(bus, "rx_queue", None)
         self._sw_bits: dict[int, tuple[bool, bool, bool, str]] = {}   # statusword → its decoded bits
         if timing.lockstep and self.kernel_sync is None:
             self.read = self._read_lockstep  # the same steps, without the other modes' branches
@@ -167,9 +170,18 @@ class System(SyncedSystem):
         if self.kernel_sync is not None:
             self.kernel_sync.poll(self._leftover)
             return
-        msg = recv(0.0)
+        # the in-process wire's queue, when that is the bus: what recv(0.0) would return, without a call
+        q = self._rx_queue
         dispatch = self._dispatch
-        while msg is not None:
+        while True:
+            if q:
+                msg = q.popleft()
+            elif q is None:
+                msg = recv(0.0)
+                if msg is None:
+                    return
+            else:
+                return                   # the wire's queue is empty: recv(0.0) would give None
             # the status and truth frames of every tick take the direct way (_handle_other, inline);
             # anything else (an encoder answer now late, odd frames) goes through _leftover
             entry = dispatch.get(msg.arbitration_id)
@@ -182,7 +194,6 @@ class System(SyncedSystem):
                     handler(data, msg.timestamp)
             else:
                 self._leftover(msg)
-            msg = recv(0.0)
 
     def read(self, k: int) -> Sample:
         """SYNC k (and the master heartbeat when due), then this SYNC's encoder answer.
@@ -267,13 +278,13 @@ class System(SyncedSystem):
             m.heartbeat(STATE_OPERATIONAL)
         s = self.sample
         s.tick, s.received, s.valid, s.late = k, False, False, 0
-        recv, enc_id = bus.recv, self._enc_id
+        recv, enc_id, q = bus.recv, self._enc_id, self._rx_queue
         # what is queued already is taken without reading the clock (an inline device has answered
         # inside the SYNC's send); the wait's deadline starts when the queue first runs dry
         deadline = None
         while True:
             if deadline is None:
-                msg = recv(0.0)
+                msg = q.popleft() if q else recv(0.0)      # the wire's queue: recv(0.0), without a call
                 if msg is None:
                     deadline = time.perf_counter() + self.timing.answer_timeout
                     continue

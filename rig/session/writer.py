@@ -126,6 +126,7 @@ class WriterTap:
         self._bus_send, self._bus_recv = bus.send, bus.recv
         # the in-process wire's queue of delivered frames: what is queued is taken without a call
         self._queue = getattr(bus, "rx_queue", None)
+        self._on_wire = self._queue is not None
         if self._queue is None:
             self._queue = ()                    # never true: every frame comes through bus.recv
         self.channel_info = getattr(bus, "channel_info", "")
@@ -156,6 +157,8 @@ class WriterTap:
         q = self._queue
         if q:
             msg = q.popleft()
+        elif timeout == 0.0 and self._on_wire:
+            return None                         # the wire's queue is empty: so is its recv(0.0)
         else:
             msg = self._bus_recv(timeout)
             if msg is None:

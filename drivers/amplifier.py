@@ -51,6 +51,8 @@ class AmplifierDriver(NodeMonitor):
         self.controlword = CW_SHUTDOWN
         self.status = AmplifierStatus()
         self.last_command = 0.0
+        # statusword → (enabled, fault, limiting, state name), filled by the profile that decodes it
+        self.status_bits: dict[int, tuple[bool, bool, bool, str]] = {}
 
     @property
     def ids(self) -> list[int]:

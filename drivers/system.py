@@ -334,7 +334,8 @@ class SyncedSystem(SystemInterface):
         # the simulator sends its truth right after the encoder answer it belongs to
         tick, self._truth_tick = self._truth_tick, -1
         if tick >= 0:
-            self.observer.on_truth(tick, self._truth_unpack(data)[0])
+            unpack, on_truth = self._truth_unpack, self.observer.on_truth   # (locals: see rig_nodes' read)
+            on_truth(tick, unpack(data)[0])
 
     def _handle_other(self, msg: can.Message) -> None:
         entry = self._dispatch.get(msg.arbitration_id)

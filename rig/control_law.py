@@ -35,7 +35,9 @@ class ControlLaw:
         self.velocity_estimator = VelocityEstimator(T, c.sensing.velocity_config())
         # a model-based scheme estimates θ̇ itself and wants V_a
         self.observer = self.sensing if isinstance(self.sensing, StateSensing) else None
-        self.trajectory, self.params = c.trajectory, cfg.plant     # (the setter folds eq. 7's constants)
+        # at most 29 instance attributes: CPython 3.11 keeps them inline (the per-tick loads
+        # specialised) only up to that many
+        self.trajectory = c.trajectory   # (the setter folds eq. 7's constants)
         # eq. 9 with its constants folded once, in the same float order as model.feedforward
         p = cfg.plant
         self._damping, self._stiffness, self._gain = p.damping, p.stiffness, p.gain

@@ -189,10 +189,14 @@ class ControlLoop:
         tick = None if isinstance(sink, NullSink) else sink.tick
         wait = pacer.wait
         tuning = self.tuning
+        # the per-tick calls as locals: a call through an attribute that the instance holds (write,
+        # read) is never specialised by CPython 3.11, and each local saves the method lookup
+        poll, read, write = system.poll, system.read, system.write
+        reference, update, commanded = law.reference, law.update, law.commanded
         pacer.start()
         for k in range(self.n_ticks):
             self.k = rec.k = k
-            system.poll()                     # the previous tick's status, truth, heartbeats first
+            poll()                            # the previous tick's status, truth, heartbeats first
             if k > safety.status_deadline or system.fault is not None or safety.pending is not None:
                 safety.drive_silent(k)
                 self._raise_pending()
@@ -200,11 +204,11 @@ class ControlLoop:
                 self._retune(tuning.poll(k), k * T)
             lateness = wait(k)
             t_sync = clock()
-            sample = system.read(k)           # read: SYNC k and its encoder answer
+            sample = read(k)                  # read: SYNC k and its encoder answer
             t_sample = clock()
             if kernel_sync:                   # tick start = the kernel SYNC's reception
                 lateness, t_sync = sample.sync_lateness, sample.sync_clock
-            th_d = law.reference(k)
+            th_d = reference(k)
             try:
                 if sample.valid:              # safety.sample's first case, inline (nearly every tick)
                     counters.missed_in_row = 0
@@ -225,13 +229,13 @@ class ControlLoop:
                 counters.ticks = k + 1
                 rec.stop_row(k, th_d, raw)
                 safety.angle(raw)
-            v_a = law.update(k, raw)          # update: sensing, eq. 9 + eq. 10, clamp
+            v_a = update(k, raw)              # update: sensing, eq. 9 + eq. 10, clamp
             if law.clamped:
                 counters.voltage_clamped += 1
             t_built = clock()
-            system.write(v_a)                 # write: the command, held over [kT, (k+1)T]
+            write(v_a)                        # write: the command, held over [kT, (k+1)T]
             if model_based:
-                law.commanded(v_a)
+                commanded(v_a)
             t_cmd = clock()
             latency = t_cmd - t_sync
             col_t[k] = k * T

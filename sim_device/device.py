@@ -230,9 +230,13 @@ class SimDevice(DeviceBase):
         truth = enc_on and self.cfg.truth_output
         if enc_on:
             q = self.theta / self.rad_per_count              # counts(), inline
-            self._enc_pack(self._enc_data, 0, round(q) if self._round else _floor(q), counter, ENC_READY)
+            # the packers are called through locals: CPython 3.11 does not specialise a call through
+            # an attribute the instance holds
+            pack = self._enc_pack
+            pack(self._enc_data, 0, round(q) if self._round else _floor(q), counter, ENC_READY)
             if truth:
-                self._truth_pack(self._truth_data, 0, self.theta, self.omega)
+                pack = self._truth_pack
+                pack(self._truth_data, 0, self.theta, self.omega)
         amp_on = self.amplifier.state == STATE_OPERATIONAL
         if amp_on:
             applied, fault, enabled = self.applied, self.amp_fault, self.amp_enabled
@@ -245,8 +249,9 @@ class SimDevice(DeviceBase):
                 sw |= SW_VOLTAGE_LIMIT
             i_raw = round((applied - self._Kb * self.omega) / self._Ra * self._per_amp)   # params.current, _sat16 inline
             v_raw = round(applied * self._per_volt)
-            self._amp_pack(self._amp_data, 0, sw, 32767 if i_raw > 32767 else -32768 if i_raw < -32768 else i_raw,
-                           32767 if v_raw > 32767 else -32768 if v_raw < -32768 else v_raw)
+            pack = self._amp_pack
+            pack(self._amp_data, 0, sw, 32767 if i_raw > 32767 else -32768 if i_raw < -32768 else i_raw,
+                 32767 if v_raw > 32767 else -32768 if v_raw < -32768 else v_raw)
             if truth:
                 send_many = self._send_many
                 if send_many is not None:
@@ -338,7 +343,8 @@ class SimDevice(DeviceBase):
 
     def _apply_command(self, data: bytes) -> None:
         """The amplifier command's controlword and voltage, as the drive takes them (both paths)."""
-        cw, raw_v = self._cmd_unpack(data)
+        unpack = self._cmd_unpack
+        cw, raw_v = unpack(data)
         if cw & CW_FAULT_RESET:
             if self.amp_fault:
                 self.amp_fault = 0

@@ -64,7 +64,8 @@ class System(SyncedSystem):
     def __init__(self, bus: can.BusABC, timing: SystemTiming, observer: SystemObserver,
                  stats: FrameStats, layout: CanLayout) -> None:
         super().__init__(bus, timing, observer, stats)
-        self.layout = layout
+        # at most 29 instance attributes: CPython 3.11 keeps an instance's attributes inline (and its
+        # per-tick loads and method calls specialised) only up to that many; the layout is the amp's
         self.encoder = EncoderDriver(layout)
         self.amp = AmplifierDriver(layout, bus)
         self.master = Master(layout, bus)
@@ -76,17 +77,13 @@ class System(SyncedSystem):
         st = layout.amplifier_status
         self._st_unpack, self._st_scales = st.unpack, st.scales
         self._truth_unpack = layout.sim_truth.unpack
-        self._counter = 0                # SYNC counter of the current tick
         self._hb_every = max(1, round(layout.spec.heartbeat_period_ms / 1000.0 / timing.period))
         # kernel SYNC (loop.sync_source: kernel): the shared producer/pacing of drivers/system.py
         self.kernel_sync = KernelSync(bus, layout.sync.cob_id, layout.spec.sync_counter_overflow, timing) \
             if timing.kernel_sync else None
-        self.sync_stamps = None if self.kernel_sync is None else self.kernel_sync.stamps
-        self._v_scale, self._i_scale = st.scales[2], st.scales[1]
         # on the in-process wire, what is queued is taken straight from its queue (rx_queue: recv
         # pops from it too); None: any other bus (or the session tap), always through recv
         self._rx_queue = getattr(bus, "rx_queue", None)
-        self._sw_bits: dict[int, tuple[bool, bool, bool, str]] = {}   # statusword → its decoded bits
         if timing.lockstep and self.kernel_sync is None:
             self.read = self._read_lockstep  # the same steps, without the other modes' branches
         self._dispatch = {layout.codecs[name].cob_id: (name, layout.codecs[name].dlc, handler) for name, handler in (
@@ -97,6 +94,15 @@ class System(SyncedSystem):
             ("encoder_heartbeat", self.encoder.handle_heartbeat),
             ("sim_truth", self._on_truth),
         )}
+
+    @property
+    def layout(self) -> CanLayout:
+        return self.amp.layout
+
+    @property
+    def sync_stamps(self):
+        """Kernel SYNC: each tick's SYNC kernel receive time; None with the rig's own SYNC."""
+        return None if self.kernel_sync is None else self.kernel_sync.stamps
 
     # -- lifecycle --
     def configure(self) -> None:
@@ -205,11 +211,11 @@ class System(SyncedSystem):
         ks = self.kernel_sync
         if ks is None:               # Master.sync(), inline: the counter and the frame are the master's
             m = self.master
-            counter = self._counter = m.counter = m.counter % m.overflow + 1
+            counter = m.counter = m.counter % m.overflow + 1
             m._sync.data[0] = counter
             self.bus.send(m._sync)
         else:
-            counter = self._counter = self._kernel_sync(k)
+            counter = self._kernel_sync(k)
         self._status_tick = k
         if k % self._hb_every == 0 and k:
             self.master.heartbeat(STATE_OPERATIONAL)
@@ -268,7 +274,7 @@ class System(SyncedSystem):
         if self.status_seen == self._status_tick - 1 >= 0:
             self._await_status()
         m = self.master                  # Master.sync(), inline
-        counter = self._counter = m.counter = m.counter % m.overflow + 1
+        counter = m.counter = m.counter % m.overflow + 1
         sync = m._sync
         sync.data[0] = counter
         bus = self.bus
@@ -299,7 +305,8 @@ class System(SyncedSystem):
                 if len(data) != self._enc_dlc:
                     self._malformed("encoder_position")
                     continue
-                counts, echoed, status = self._enc_unpack(data)
+                unpack = self._enc_unpack        # (a call through a local: an instance attribute's
+                counts, echoed, status = unpack(data)   # call is not specialised by CPython 3.11)
                 if status & ENC_RESERVED:
                     self._malformed("encoder_position")
                 elif echoed != counter:
@@ -339,20 +346,24 @@ class System(SyncedSystem):
         return r
 
     def _on_amp_status(self, data: bytes, ts: float) -> None:
-        sw, i_raw, v_raw = self._st_unpack(data)
+        unpack = self._st_unpack            # (through a local: see _read_lockstep)
+        sw, i_raw, v_raw = unpack(data)
         if sw & SW_RESERVED:
             self._malformed("amplifier_status")     # reserved bits set: not a status this layout sends
             return
         d = self.drive
-        bits = self._sw_bits.get(sw)
+        known = self.amp.status_bits
+        bits = known.get(sw)
         if bits is None:                 # a statusword not seen before (a handful per run)
-            bits = self._sw_bits[sw] = _status_bits(sw)
+            bits = known[sw] = _status_bits(sw)
         enabled, fault, d.limiting, d.state = bits
         d.tick = self.status_seen = self._status_tick
         d.word, d.enabled, d.fault = sw, enabled, fault
-        d.applied, d.current = v_raw * self._v_scale, i_raw * self._i_scale
+        scales = self._st_scales
+        d.applied, d.current = v_raw * scales[2], i_raw * scales[1]
         self.amp.frames += 1
-        self.observer.on_drive_status(d)
+        on_status = self.observer.on_drive_status
+        on_status(d)
         if fault:
             self.raise_fault(f"amplifier reports fault (statusword 0x{sw:04X}, last EMCY: "
                              f"{emcy_text(self.amp.emcy_code) if self.amp.emcy_code else 'none'})")

@@ -135,7 +135,8 @@ class WriterTap:
         # the send instant is the sent frame's bus timestamp in the log: an answer that a device
         # gives inside send() (the in-process wire) is then never stamped before its request
         msg.timestamp = _now()
-        self._bus_send(msg, timeout)
+        send = self._bus_send             # (callables the instance holds are called through locals:
+        send(msg, timeout)                # CPython 3.11 does not specialise such a call)
         w = self._w
         h = w._head
         if h - w._tail >= w._cap and not w._room(w._frame_fits):
@@ -148,8 +149,9 @@ class WriterTap:
             flags = _flags(msg, True)
         else:
             flags = S.F_TX
-        w._pack(w._ring, (h & w._mask) * w._size, _now() if w._real else ts, ts or _now(), msg.arbitration_id,
-                flags, msg.dlc, len(data), w._ticks, data)
+        pack = w._pack
+        pack(w._ring, (h & w._mask) * w._size, _now() if w._real else ts, ts or _now(), msg.arbitration_id,
+             flags, msg.dlc, len(data), w._ticks, data)
         w._head = h + 1
         w._ctr[0] = h + 1                       # shm.FRAME_HEAD, after the record
 
@@ -160,7 +162,8 @@ class WriterTap:
         elif timeout == 0.0 and self._on_wire:
             return None                         # the wire's queue is empty: so is its recv(0.0)
         else:
-            msg = self._bus_recv(timeout)
+            recv = self._bus_recv
+            msg = recv(timeout)
             if msg is None:
                 return None
         w = self._w
@@ -175,8 +178,9 @@ class WriterTap:
             flags = _flags(msg, False)
         else:
             flags = 0
-        w._pack(w._ring, (h & w._mask) * w._size, _now() if w._real else ts, ts, msg.arbitration_id, flags,
-                msg.dlc, len(data), w._ticks, data)
+        pack = w._pack
+        pack(w._ring, (h & w._mask) * w._size, _now() if w._real else ts, ts, msg.arbitration_id, flags,
+             msg.dlc, len(data), w._ticks, data)
         w._head = h + 1
         w._ctr[0] = h + 1                       # shm.FRAME_HEAD, after the record
         return msg

@@ -130,7 +130,8 @@ class SimDevice(DeviceBase):
         self._enc_msg, self._amp_msg, self._truth_msg = msg("encoder_position"), msg("amplifier_status"), \
             msg("sim_truth")
         self._answers = (self._enc_msg, self._truth_msg, self._amp_msg)
-        self._send_many: Callable[[tuple[can.Message, ...]], None] | None = None   # send_answers_with()
+        self._send_many: Callable[[tuple[can.Message, ...]], None] | None = None   # send_answers_with():
+        self._send_one: Callable[[can.Message], None] | None = None   # ... and the send it stands in for
         self._enc_hb, self._amp_hb = msg("encoder_heartbeat"), msg("amplifier_heartbeat")
         self._amp_emcy = msg("amplifier_emcy")
         self._enc_codec, self._amp_codec, self._truth_codec = layout.encoder_position, \
@@ -217,27 +218,33 @@ class SimDevice(DeviceBase):
 
     def send_answers_with(self, send_many: Callable[[tuple[can.Message, ...]], None]) -> None:
         """Send the three answers of a SYNC (encoder, truth, status) in one call of ``send_many``
-        (the in-process wire's ``deliver_many``) instead of three of ``send``. Ignored with faults
-        injected: the injector judges each frame on its own."""
+        (the in-process wire's ``deliver_many``) instead of three of the device's ``send``. It stands
+        in for that send only: with faults injected, or once ``_send`` is replaced (a test's faulty
+        device), every frame goes through ``_send`` as before."""
         if self.faults is None:
-            self._send_many = send_many
+            self._send_many, self._send_one = send_many, self._send
 
     def _answer_sync(self, counter: int) -> None:
         """The answers to SYNC ``counter`` at the plant's state now, in bus order: the encoder's
-        position, the simulator's truth right after it, the amplifier's status last (all three
-        packed first, then sent: sending changes neither the plant nor the frames)."""
+        position, the simulator's truth right after it, the amplifier's status last."""
+        send = self._send
         enc_on = self.encoder.state == STATE_OPERATIONAL
+        amp_on = self.amplifier.state == STATE_OPERATIONAL
         truth = enc_on and self.cfg.truth_output
+        burst = truth and amp_on and send is self._send_one     # all three in one call (send_answers_with)
         if enc_on:
             q = self.theta / self.rad_per_count              # counts(), inline
             # the packers are called through locals: CPython 3.11 does not specialise a call through
             # an attribute the instance holds
             pack = self._enc_pack
             pack(self._enc_data, 0, round(q) if self._round else _floor(q), counter, ENC_READY)
+            if not burst:
+                send(self._enc_msg)
             if truth:
                 pack = self._truth_pack
                 pack(self._truth_data, 0, self.theta, self.omega)
-        amp_on = self.amplifier.state == STATE_OPERATIONAL
+                if not burst:
+                    send(self._truth_msg)
         if amp_on:
             applied, fault, enabled = self.applied, self.amp_fault, self.amp_enabled
             sw = SW_READY
@@ -252,18 +259,11 @@ class SimDevice(DeviceBase):
             pack = self._amp_pack
             pack(self._amp_data, 0, sw, 32767 if i_raw > 32767 else -32768 if i_raw < -32768 else i_raw,
                  32767 if v_raw > 32767 else -32768 if v_raw < -32768 else v_raw)
-            if truth:
+            if burst:
                 send_many = self._send_many
-                if send_many is not None:
-                    send_many(self._answers)                 # all three, in bus order, in one call
-                    return
-        send = self._send
-        if enc_on:
-            send(self._enc_msg)
-            if truth:
-                send(self._truth_msg)
-        if amp_on:
-            send(self._amp_msg)
+                send_many(self._answers)                     # encoder, truth, status: bus order
+            else:
+                send(self._amp_msg)
 
     # -- lockstep port: the wire's route calls these directly (see lockstep_port_handlers) --
     def lockstep_port_handlers(self) -> dict[int, Callable[[can.Message], None]]:

@@ -18,6 +18,7 @@ class DeviceBase:
     # specialising the attribute loads of the per-frame path (measured: +7 % instructions per tick)
     faults: Any
     _handlers: dict[int, Callable[[can.Message, float], None]]
+    __slots__ = ()       # a subclass may keep its attributes in slots (SimDevice does)
 
     def handle(self, msg: can.Message, now: float) -> None:
         """One received frame: an id no node consumes is counted unknown, error and remote frames

@@ -116,13 +116,52 @@ def _flags(msg: can.Message, tx: bool) -> int:
             | msg.bitrate_switch << 4 | msg.error_state_indicator << 5 | tx << 6)
 
 
+class FrameRing:
+    """The frame ring of the shared memory as the loop stores into it (schema.FRAME_RECORD slots):
+    the writer's frame() and its tap share it. A small object of its own: its per-frame loads stay
+    specialised (CPython 3.11 keeps at most 29 attributes inline; the writer has more)."""
+
+    def __init__(self, ring: memoryview, ctr: memoryview, ring_frames: int, real: bool,
+                 room: Callable[[Callable[[], bool]], bool]) -> None:
+        self.ring, self.ctr, self.real = ring, ctr, real   # real clock: the log time is the rig's wall clock
+        self.cap, self.mask, self.size = ring_frames, ring_frames - 1, S.FRAME_RECORD.size
+        self.pack = S.FRAME_RECORD.pack_into
+        self.head = self.tail = 0        # frames stored; the writer process's tail as last read
+        self.ticks = 0                   # ticks completed: each frame's k
+        self.dropped = 0
+        self.room = room                 # SessionWriter._room: full ring → wait (lockstep) or drop
+
+    def frame(self, msg: can.Message, tx: bool) -> None:
+        h = self.head
+        if h - self.tail >= self.cap and not self.room(self.fits):
+            self.drop()
+            return
+        ts = msg.timestamp
+        # the rig's wall clock is the log time in real clock only; lockstep logs k·T (no clock read)
+        now = time.time() if self.real or not (ts or not tx) else ts
+        data = msg.data
+        pack = self.pack
+        pack(self.ring, (h & self.mask) * self.size, now, ts if ts or not tx else now,
+             msg.arbitration_id, _flags(msg, tx), msg.dlc, len(data), self.ticks, data)
+        self.head = h + 1
+        self.ctr[shm.FRAME_HEAD] = h + 1        # after the record: the writer reads the head first
+
+    def fits(self) -> bool:
+        self.tail = self.ctr[shm.FRAME_TAIL]
+        return self.head - self.tail < self.cap
+
+    def drop(self) -> None:
+        self.dropped += 1
+        self.ctr[shm.DROPPED] = self.dropped
+
+
 class WriterTap:
     """The loop's bus with a :class:`SessionWriter` logging every frame: TappedBus's send/recv with
-    SessionWriter.frame's store inline (the same record, stamps and order), one Python call per
-    frame instead of three (logging five frames a tick, that was most of its cost)."""
+    FrameRing.frame's store inline (the same record, stamps and order), one Python call per frame
+    instead of three (logging five frames a tick, that was most of its cost)."""
 
-    def __init__(self, bus: can.BusABC, writer: "SessionWriter") -> None:
-        self.bus, self._w = bus, writer
+    def __init__(self, bus: can.BusABC, frames: FrameRing) -> None:
+        self.bus, self._r = bus, frames
         self._bus_send, self._bus_recv = bus.send, bus.recv
         # the in-process wire's queue of delivered frames: what is queued is taken without a call
         self._queue = getattr(bus, "rx_queue", None)
@@ -137,10 +176,10 @@ class WriterTap:
         msg.timestamp = _now()
         send = self._bus_send             # (callables the instance holds are called through locals:
         send(msg, timeout)                # CPython 3.11 does not specialise such a call)
-        w = self._w
-        h = w._head
-        if h - w._tail >= w._cap and not w._room(w._frame_fits):
-            w._drop()
+        r = self._r
+        h = r.head
+        if h - r.tail >= r.cap and not r.room(r.fits):
+            r.drop()
             return
         ts = msg.timestamp
         data = msg.data
@@ -149,11 +188,11 @@ class WriterTap:
             flags = _flags(msg, True)
         else:
             flags = S.F_TX
-        pack = w._pack
-        pack(w._ring, (h & w._mask) * w._size, _now() if w._real else ts, ts or _now(), msg.arbitration_id,
-             flags, msg.dlc, len(data), w._ticks, data)
-        w._head = h + 1
-        w._ctr[0] = h + 1                       # shm.FRAME_HEAD, after the record
+        pack = r.pack
+        pack(r.ring, (h & r.mask) * r.size, _now() if r.real else ts, ts or _now(), msg.arbitration_id,
+             flags, msg.dlc, len(data), r.ticks, data)
+        r.head = h + 1
+        r.ctr[0] = h + 1                        # shm.FRAME_HEAD, after the record
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         q = self._queue
@@ -166,10 +205,10 @@ class WriterTap:
             msg = recv(timeout)
             if msg is None:
                 return None
-        w = self._w
-        h = w._head
-        if h - w._tail >= w._cap and not w._room(w._frame_fits):
-            w._drop()
+        r = self._r
+        h = r.head
+        if h - r.tail >= r.cap and not r.room(r.fits):
+            r.drop()
             return msg
         ts = msg.timestamp
         data = msg.data
@@ -178,11 +217,11 @@ class WriterTap:
             flags = _flags(msg, False)
         else:
             flags = 0
-        pack = w._pack
-        pack(w._ring, (h & w._mask) * w._size, _now() if w._real else ts, ts, msg.arbitration_id, flags,
-             msg.dlc, len(data), w._ticks, data)
-        w._head = h + 1
-        w._ctr[0] = h + 1                       # shm.FRAME_HEAD, after the record
+        pack = r.pack
+        pack(r.ring, (h & r.mask) * r.size, _now() if r.real else ts, ts, msg.arbitration_id, flags,
+             msg.dlc, len(data), r.ticks, data)
+        r.head = h + 1
+        r.ctr[0] = h + 1                        # shm.FRAME_HEAD, after the record
         return msg
 
     def send_periodic(self, msgs, period: float, *args, **kwargs):
@@ -316,13 +355,10 @@ class SessionWriter:
         self._event_ring[::4096] = bytes(len(range(0, len(self._event_ring), 4096)))
         self._columns = lay.columns(ticks)
         self._wait_when_full = lockstep
-        self._real = not lockstep           # real clock: each frame's log time is the rig's wall clock
-        self._cap, self._mask, self._size = ring_frames, ring_frames - 1, S.FRAME_RECORD.size
-        self._pack = S.FRAME_RECORD.pack_into
-        self._head = self._tail = 0
+        self._cap = ring_frames             # 0 once the writer process is gone (nothing is stored then)
+        self._frames = FrameRing(self._ring, self._ctr, ring_frames, not lockstep, self._room)
         self._event_head = self._event_tail = self._event_need = 0
-        self._ticks = 0
-        self.dropped = self.events_dropped = 0
+        self.events_dropped = 0
 
     @property
     def ticks_written(self) -> int:
@@ -332,7 +368,12 @@ class SessionWriter:
     @property
     def ticks_seen(self) -> int:
         """Ticks the loop has completed so far (what a status line or a benchmark may read)."""
-        return self._ticks
+        return self._frames.ticks
+
+    @property
+    def dropped(self) -> int:
+        """Frames dropped on a full ring (real clock) or after the writer process was lost."""
+        return self._frames.dropped
 
     # -- set-up and end, off the hot path --
     def tick_columns(self, capacity: int) -> dict[str, np.ndarray]:
@@ -372,7 +413,7 @@ class SessionWriter:
             self.error = stats["writer_error"] or None
         except (OSError, EOFError, ValueError) as exc:   # the writer process died: the run was not logged
             self.error = f"session writer process lost: {exc!r}"
-            self._cap = 0                       # the hot path now only counts what it drops
+            self._writer_gone()                 # the hot path now only counts what it drops
         finally:
             conn.close()
             self._proc.wait()
@@ -388,28 +429,13 @@ class SessionWriter:
     # -- the hot path: stores into the shared memory, nothing else --
     def tap(self, bus: can.BusABC) -> "WriterTap":
         """The loop's bus with this writer logging every frame (rig.sink.tapped uses it)."""
-        return WriterTap(bus, self)
+        return WriterTap(bus, self._frames)
 
     def frame(self, msg: can.Message, tx: bool) -> None:
-        h = self._head
-        if h - self._tail >= self._cap and not self._room(self._frame_fits):
-            self._drop()
-            return
-        ts = msg.timestamp
-        # the rig's wall clock is the log time in real clock only; lockstep logs k·T (no clock read)
-        now = time.time() if self._real or not (ts or not tx) else ts
-        data = msg.data
-        self._pack(self._ring, (h & self._mask) * self._size, now, ts if ts or not tx else now,
-                   msg.arbitration_id, _flags(msg, tx), msg.dlc, len(data), self._ticks, data)
-        self._head = h + 1
-        self._ctr[shm.FRAME_HEAD] = h + 1       # after the record: the writer reads the head first
-
-    def _drop(self) -> None:
-        self.dropped += 1
-        self._ctr[shm.DROPPED] = self.dropped
+        self._frames.frame(msg, tx)
 
     def tick(self, k: int) -> None:
-        self._ticks = k + 1
+        self._frames.ticks = k + 1
         self._ctr[shm.TICKS] = k + 1
 
     def event(self, t: float, kind: str, **data: Any) -> None:
@@ -436,10 +462,6 @@ class SessionWriter:
         self._ctr[shm.EVENT_HEAD] = h + n
 
     # -- a full ring (rare: only when the writer process falls behind) --
-    def _frame_fits(self) -> bool:
-        self._tail = self._ctr[shm.FRAME_TAIL]
-        return self._head - self._tail < self._cap
-
     def _event_fits(self) -> bool:
         self._event_tail = self._ctr[shm.EVENT_TAIL]
         return bool(self._cap) and self._event_head + self._event_need - self._event_tail <= len(self._event_ring)
@@ -451,9 +473,13 @@ class SessionWriter:
             return True
         while self._wait_when_full and self._cap:
             if self._proc.poll() is not None:  # the writer is gone: nothing will make room
-                self._cap = 0
+                self._writer_gone()
                 break
             time.sleep(FULL_WAIT_S)
             if fits():
                 return True
         return False
+
+    def _writer_gone(self) -> None:
+        """The writer process is lost: from now on frames and events are only counted as dropped."""
+        self._cap = self._frames.cap = 0

@@ -84,8 +84,8 @@ class SimDevice(DeviceBase):
 
     # Its attributes as slots (and a __dict__ for anything else, e.g. a test's patched method): CPython
     # 3.11 keeps at most 29 dict attributes inline, and this device has over 60; past that every
-    # attribute load and method call of its per-frame path went through a dict (measured: ~7,000
-    # instructions a tick)
+    # attribute load and method call of its per-frame path went through a dict (callgrind: 2,200 of
+    # 85,000 instructions a lockstep tick)
     __slots__ = (
         "__dict__", "_Kb", "_Ra", "_amp_codec", "_amp_data", "_amp_emcy", "_amp_fault_at", "_amp_hb",
         "_amp_msg", "_amp_pack", "_answers", "_cmd_dlc", "_cmd_scale", "_cmd_unpack", "_emcy_codec",

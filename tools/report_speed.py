@@ -26,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-IMPORTS = ("import rig.cli, rig.commands.report, rig.session.report, rig.session.reader; "
+IMPORTS = ("import rig.cli, rig.commands.report, rig.session.report, rig.session.reader, rig.plot_canvas; "
            "rig.plot_canvas.matplotlib_classes()")          # matplotlib as the report imports it
 
 

@@ -3,7 +3,8 @@
     python tools/lockstep_ab.py /path/to/this,/path/to/older [ROUNDS]            # logging off, 10 s
     python tools/lockstep_ab.py /path/to/this,/path/to/older [ROUNDS] --logged 60  # foh, logged, 60 s
 
-Each checkout runs with its own .venv. Logging off: runner.run of a 10 s run per scheme.
+Each checkout runs with its own .venv. Logging off: runner.run of a 10 s run per scheme, after a
+0.05 s warm-up run of the same scheme (one-time imports are not lockstep speed).
 ``--logged S``: an S-second foh run into a SessionWriter (rig.commands.run.execute, as `rig run
 --out`), timed from the writer's creation being done until the file is closed. Also prints the
 CPU seconds of the rig process (time.process_time, less sensitive to a loaded machine).
@@ -17,6 +18,9 @@ base = load_config()
 runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}))
 out = {}
 for s in json.loads(sys.argv[1]):
+    # a warm-up run of the scheme first: what its first construction imports (kalman: scipy.linalg,
+    # since the filter designs no longer import scipy) is start-up, not lockstep speed
+    runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}, sensing={"scheme": s}))
     cfg = base.replace(loop={"clock": "sim", "duration": 10.0}, sensing={"scheme": s})
     c0 = time.process_time(); t0 = time.perf_counter(); r = runner.run(cfg)
     out[s] = (time.perf_counter() - t0, time.process_time() - c0)

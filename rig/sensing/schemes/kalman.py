@@ -67,6 +67,15 @@ class KalmanSensing:
 
     def __init__(self, period: float, params: PendulumParams, encoder: EncoderModel,
                  cfg: KalmanConfig = KalmanConfig(), lead: float = 0.5) -> None:
+        # the design on one BLAS thread: its 3x3 LAPACK calls woke OpenBLAS's worker threads, which
+        # then spun through the run beside the loop (on 2 cores, a 10 s lockstep kalman run took
+        # 180 ms of CPU instead of 95 ms); the same numbers either way (checked bit for bit)
+        from threadpoolctl import threadpool_limits
+        with threadpool_limits(limits=1, user_api="blas"):
+            self._design(period, params, encoder, cfg, lead)
+
+    def _design(self, period: float, params: PendulumParams, encoder: EncoderModel, cfg: KalmanConfig,
+                lead: float) -> None:
         import numpy as np                # lazy: listing the schemes must not pay numpy's or scipy's import
         import scipy.linalg
 

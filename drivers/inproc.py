@@ -167,7 +167,6 @@ class InProcessWire:
                 if end._waiting:
                     end._wake()
 
-
     def deliver_many(self, msgs: tuple[can.Message, ...] | list[can.Message]) -> None:
         """What the port's ``send`` does with each of ``msgs``, in order, in one call: for the
         answers a port gives to one frame (a SYNC's encoder, truth and status), which share one

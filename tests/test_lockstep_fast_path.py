@@ -43,3 +43,28 @@ def test_wire_routes_follow_filter_changes_and_new_ends() -> None:
     b.set_filters([{"can_id": 0x100, "can_mask": 0x7FF, "extended": False}])
     a.send(ext)
     assert b.recv(0.0) is None and c.recv(0.0).is_extended_id   # same number, other kind: own route
+
+
+def test_deliver_many_is_the_ports_sends_one_by_one() -> None:
+    """A SYNC's answers in one wire call reach the ends as the port's send of each would: the same
+    frames in the same order, each end its own copy, counted per frame, filters applied."""
+    import can
+
+    frames = [can.Message(arbitration_id=i, is_extended_id=False, data=bytes([n, 2 * n]))
+              for n, i in enumerate((0x181, 0x1F0, 0x281), 1)]
+    got = []
+    for many in (False, True):
+        wire = InProcessWire("burst", closed=True)
+        send = wire.attach(lambda msg: None)
+        end = wire.bus(can_filters=[{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in (0x181, 0x281)])
+        if many:
+            wire.deliver_many(frames)
+        else:
+            for m in frames:
+                send(m)
+        out = []
+        while (m := end.recv(0.0)) is not None:
+            out.append(m)
+        assert all(m is not f for m in out for f in frames) and all(m.is_rx for m in out)
+        got.append(([(m.arbitration_id, bytes(m.data)) for m in out], wire.frames))
+    assert got[0] == got[1] == ([(0x181, bytes([1, 2])), (0x281, bytes([3, 6]))], 3)

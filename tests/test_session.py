@@ -531,3 +531,26 @@ def test_plugin_round_trips_fd_remote_and_error_frames_in_order(tmp_path) -> Non
               "bitrate_switch", "error_state_indicator", "dlc", "is_rx")
     assert [tuple(getattr(m, f) for f in fields) + (bytes(m.data),) for m in back] == \
         [tuple(getattr(m, f) for f in fields) + (bytes(m.data),) for m in sent]
+
+
+def test_the_writers_tap_logs_what_tappedbus_and_frame_log(tmp_path) -> None:
+    """The session writer's own tap (WriterTap: the frame store inside send/recv) writes the same
+    frames — ids, flags, lengths, data, direction, log times, order — and ticks as the generic
+    TappedBus + SessionWriter.frame path (a sink without a tap) does."""
+    cfg = lockstep_config(0.5)
+    tables = []
+    for name, wrap in (("tap", lambda w: w), ("tee", Tee)):
+        path = tmp_path / f"{name}.mcap"
+        writer = SessionWriter(path, cfg)
+        result = execute(cfg, None, quiet=True, sink=wrap(writer))
+        writer.close()
+        assert result.exit_code == EXIT_OK and writer.error is None
+        s = load_session(path, frames=True)
+        cols = {k: v for k, v in s.frame_table.columns.items() if k != "timestamp"}
+        cols["log"] = cols["log"] - s.frame_table.columns["log"][0]
+        ticks = {k: v for k, v in s.ticks.items() if k not in ("lateness", "latency", "cpu")}
+        tables.append((cols, s.frame_table.data, ticks))
+    (a, da, ta), (b, db, tb) = tables
+    assert len(a["id"]) > 2500 and set(a) == set(b)
+    assert all(np.array_equal(a[k], b[k]) for k in a) and np.array_equal(da, db)
+    assert all(np.array_equal(ta[k], tb[k], equal_nan=ta[k].dtype.kind == "f") for k in ta)

@@ -4,7 +4,9 @@ Run inside the vcan VM by `bash .ci/socketcan` (skipped with the reason where th
 no SocketCAN). The guest CPU is emulated, so every timeout here is generous and only
 reached when a test is about to fail; nothing waits a fixed time for something to happen.
 
-`sim-device` always runs as its own process (``python -m rig.sim_device.cli``). The lockstep
+`sim-device` runs as its own process (``python -m rig.sim_device.cli``), except in the SIGKILL
+tests, which are run many times in a row under load (``.ci/kill-under-load``) and fork it from
+the test process (:class:`ForkedSimDevice`, the same ``rig.sim_device.cli.main``). The lockstep
 comparison runs `rig` through its real entry point too (``python -m rig.cli``); the other
 tests fork the already-imported test process and call ``rig.cli.main`` in the child — a
 separate process with its own sockets and PID (SIGKILL-able), minus the ~40 s the guest
@@ -194,6 +196,20 @@ class ForkedRig:
                      f"rig sent nothing: {self.stdout}{self.stderr}")
         return got[0]
 
+    def recv_alive(self, bus: can.BusABC, what: str, device: "ForkedSimDevice",
+                   timeout: float = RECV_TIMEOUT) -> can.Message:
+        """The next frame on ``bus`` while the rig lives (``what`` is waited for): a rig that stopped
+        by itself fails at once with its own and the device's output, not after the timeout."""
+        end = time.monotonic() + timeout
+        while True:
+            msg = bus.recv(0.5)
+            if msg is not None:
+                return msg
+            alive = self.proc.is_alive()
+            if not alive or time.monotonic() > end:
+                state = f"nothing within {timeout:g} s, rig alive" if alive else f"rig exited {self.proc.exitcode}"
+                pytest.fail(f"waiting for {what}: {state}; rig: {self.stdout}{self.stderr}; device: {device.output}")
+
     @property
     def stdout(self) -> str:
         return self.out.read_text(encoding="utf-8") if self.out.exists() else ""
@@ -201,6 +217,88 @@ class ForkedRig:
     @property
     def stderr(self) -> str:
         return self.err.read_text(encoding="utf-8") if self.err.exists() else ""
+
+
+@pytest.fixture
+def forked_device() -> Iterator:
+    """start(argv) -> a running :class:`ForkedSimDevice`; killed at the end if still alive."""
+    devs: list[ForkedSimDevice] = []
+
+    def start(argv: list[str]) -> "ForkedSimDevice":
+        devs.append(ForkedSimDevice(argv))
+        return devs[-1]
+
+    yield start
+    for d in devs:
+        d.kill()
+
+
+def _device_child(argv: list[str], out_fd: int) -> None:
+    os.dup2(out_fd, 1)
+    os.dup2(out_fd, 2)
+    os.close(out_fd)
+    sys.stdout = open(1, "w", encoding="utf-8", closefd=False, buffering=1)
+    sys.stderr = open(2, "w", encoding="utf-8", closefd=False, buffering=1)
+    # imported here, not before the fork: the module installs sim-device's start-up signal handlers
+    from rig.sim_device.cli import main
+    code = main(argv)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    sys.exit(code)
+
+
+# What `sim-device` imports: done in the test process before it forks a device (rig.sim_device.cli
+# itself only in the child, see _device_child).
+DEVICE_PREIMPORT = ("rig.sim_device.runner", "rig.sim_device.profiles.rig_nodes", "rig.sim_device.profiles.cia402",
+                    "rig.drivers.profiles.rig_nodes", "rig.drivers.profiles.cia402", "can.interfaces.socketcan")
+
+
+class ForkedSimDevice:
+    """`sim-device ARGV` (its own entry point, rig.sim_device.cli.main) in a process forked from the
+    test process, which has imported its modules already; output is collected by a reader thread.
+
+    For the SIGKILL tests, run many times in a row under load: a fresh interpreter's imports cost
+    minutes of the loaded emulated guest per start (the lockstep comparisons keep the fresh
+    `python -m rig.sim_device.cli` of :class:`SimDeviceProcess`)."""
+
+    def __init__(self, argv: list[str]) -> None:
+        for name in DEVICE_PREIMPORT:
+            importlib.import_module(name)
+        r, w = os.pipe()
+        self.proc = mp.get_context("fork").Process(target=_device_child, args=(argv, w))
+        self.proc.start()
+        os.close(w)
+        self.lines: list[str] = []
+        self._serving = threading.Event()
+        self._reader = threading.Thread(target=self._read, args=(os.fdopen(r, encoding="utf-8"),), daemon=True)
+        self._reader.start()
+        wait_started(self._serving.wait, self.proc.pid, self.proc.is_alive,
+                     f"sim-device did not start serving: {self.output}")
+        assert self.proc.is_alive(), f"sim-device did not start serving: {self.output}"
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            self.lines.append(line.rstrip("\n"))
+            if "serving on" in line:
+                self._serving.set()
+        self._serving.set()     # it ended: wake the waiter, which reports the output
+
+    def stop(self) -> int:
+        """SIGTERM (a clean stop), then its exit status."""
+        if self.proc.is_alive():
+            self.proc.terminate()
+        self.proc.join(RUN_TIMEOUT)
+        self._reader.join(RECV_TIMEOUT)
+        return self.proc.exitcode
+
+    def kill(self) -> None:
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join()
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
 
 
 def _ids(cfg, *names: str) -> list[dict]:
@@ -301,7 +399,8 @@ def test_two_process_lockstep_matches_embedded(tmp_path, sim_device) -> None:
 RT_PERIOD = 0.01   # s: a real-time period the emulated guest can roughly keep (see _realtime_config)
 
 
-def _realtime_config(tmp_path: Path, master_timeout_ms: float) -> Path:
+def _realtime_config(tmp_path: Path, master_timeout_ms: float, safety: dict | None = None,
+                     loop_edits: dict | None = None) -> Path:
     """Real clock in the emulated guest, which shares two host cores with everything else.
 
     A SYNC→encoder-answer round trip there takes ≈ 2–8 ms (native: tens of µs), so at 1 kHz no
@@ -313,10 +412,10 @@ def _realtime_config(tmp_path: Path, master_timeout_ms: float) -> Path:
     the cross-process real-time machinery; the 1 kHz closed loop runs on a native kernel (README).
     """
     loop = {"period": RT_PERIOD, "encoder_timeout": 0.8 * RT_PERIOD, "startup_timeout": 60.0,
-            "max_missed_in_row": 50}
+            "max_missed_in_row": 50, **(loop_edits or {})}
     return config_dir_copy(tmp_path, control={"loop": loop, "controller": {"feedback": False},
                                               "sensing": {"filter_cutoff_hz": 0.2 / RT_PERIOD},
-                                              "safety": {"angle_limit": 3.0}},
+                                              "safety": {"angle_limit": 3.0, **(safety or {})}},
                            sim={"master_timeout_ms": master_timeout_ms})
 
 
@@ -337,14 +436,27 @@ def test_two_process_realtime_run_completes_with_timing(tmp_path, sim_device) ->
     assert dev.stop() == 0, dev.output
 
 
-def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, sim_device) -> None:
+# The run before a kill only has to drive the amplifier and send SYNC until it dies. A drive status
+# carries no SYNC counter, so the rig credits it to the tick of its latest SYNC: when the loaded
+# guest's device answers one tick late for 11 ticks in a row, the applied-vs-commanded row (10
+# ticks, the previous tick's command against this one's) stops the run before the kill, and the
+# test then waited for frames that no longer came. Those rows have their own tests
+# (tests/test_drive_safety.py); the kill tests run without them.
+# The same for the encoder-loss row (max_missed_in_row, tested by test_fault_rows.py's
+# test_encoder_silent_stops_safely_after_max_missed_in_row): feed-forward alone needs no sample, and
+# 50 answers in a row that miss their 8 ms window are what a starved emulated guest can give.
+KILL_SAFETY = {"applied_mismatch_ticks": 10_000, "drive_silent_ticks": 10_000}
+KILL_LOOP = {"max_missed_in_row": 1_000_000}
+
+
+def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, forked_device) -> None:
     """Heartbeat/SYNC watchdog across processes: SIGKILL the rig mid-run; after master_timeout the
     sim-device's amplifier faults (EMCY 0x8130) and applies 0 V."""
     timeout_ms = 500.0
-    config = _realtime_config(tmp_path, master_timeout_ms=timeout_ms)
+    config = _realtime_config(tmp_path, master_timeout_ms=timeout_ms, safety=KILL_SAFETY, loop_edits=KILL_LOOP)
     cfg = load_config(config)
     lay = cfg.layout
-    dev = sim_device(IFACE, "real", config)
+    dev = forked_device(["--iface", IFACE, "--clock", "real", "--config", str(config)])
     mon = open_bus(IFACE, can_filters=_ids(cfg, "sync", "amplifier_status", "amplifier_emcy"))
     # --no-log: this test is about the watchdog. With logging, the rig's start-up also started the
     # session writer (a fresh interpreter importing numpy: tens of seconds in the emulated guest)
@@ -361,13 +473,14 @@ def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, sim_device) ->
         while True:
             # the first frame waits out the forked rig's start-up (its imports run in the child,
             # slow in the emulated guest): the same bound as a fresh sim-device's start
-            m = rig.recv_first(mon) if first else mon.recv(RECV_TIMEOUT)
-            # a stop before the kill (the rig's own reason, or the device's watchdog) says which
-            assert m is not None, (f"nothing received within {RECV_TIMEOUT} s before the kill; rig alive: "
-                                   f"{rig.proc.is_alive()}; rig: {rig.stdout}{rig.stderr}; device: {dev.output}")
+            # a stop before the kill (the rig's own reason, or the device's watchdog) says which, at once
+            m = rig.recv_first(mon) if first else rig.recv_alive(mon, "the drive's voltage before the kill", dev)
             first = False
             if m.arbitration_id == lay.sync.cob_id:
                 last_sync = m.timestamp
+            elif m.arbitration_id == lay.amplifier_emcy.cob_id:
+                pytest.fail(f"the amplifier sent EMCY 0x{lay.amplifier_emcy.unpack(m.data)[0]:04X} before the kill; "
+                            f"rig alive: {rig.proc.is_alive()}; rig: {rig.stdout}{rig.stderr}; device: {dev.output}")
             elif m.arbitration_id == lay.amplifier_status.cob_id:
                 s = status.handle_status(m.data, m.timestamp)
                 if s.enabled and abs(s.voltage) > 0.01:

@@ -82,6 +82,22 @@ class NodeState:
 class SimDevice(DeviceBase):
     """Encoder + amplifier + motor-pendulum. ``send`` is called with every outgoing frame."""
 
+    # Its attributes as slots (and a __dict__ for anything else, e.g. a test's patched method): CPython
+    # 3.11 keeps at most 29 dict attributes inline, and this device has over 60; past that every
+    # attribute load and method call of its per-frame path went through a dict (callgrind: 2,200 of
+    # 85,000 instructions a lockstep tick)
+    __slots__ = (
+        "__dict__", "_Kb", "_Ra", "_amp_codec", "_amp_data", "_amp_emcy", "_amp_fault_at", "_amp_hb",
+        "_amp_msg", "_amp_pack", "_answers", "_cmd_dlc", "_cmd_scale", "_cmd_unpack", "_emcy_codec",
+        "_enc_codec", "_enc_data", "_enc_hb", "_enc_msg", "_enc_pack", "_handlers", "_last_counter",
+        "_linear_cache", "_next_hb", "_overflow", "_per_amp", "_per_volt", "_real", "_round", "_send",
+        "_send_many", "_send_one", "_sim", "_t_first", "_tick", "_truth_codec", "_truth_data", "_truth_msg",
+        "_truth_pack", "amp_enabled", "amp_fault", "amplifier", "applied", "cfg", "clock", "encoder",
+        "events", "faults", "hb_period", "last_master", "layout", "malformed_frames", "master_lost_at",
+        "master_lost_events", "master_timeout", "now", "omega", "on_event", "params", "period", "plant",
+        "rad_per_count", "syncs", "t", "theta", "unknown_frames", "voltage_cmd",
+    )
+
     def __init__(self, layout: CanLayout, params: PendulumParams, cfg: SimConfig, clock: ClockMode,
                  period: float, send: Callable[[can.Message], None],
                  on_event: Callable[[str, float, dict], None] | None = None) -> None:
@@ -129,6 +145,9 @@ class SimDevice(DeviceBase):
 
         self._enc_msg, self._amp_msg, self._truth_msg = msg("encoder_position"), msg("amplifier_status"), \
             msg("sim_truth")
+        self._answers = (self._enc_msg, self._truth_msg, self._amp_msg)
+        self._send_many: Callable[[tuple[can.Message, ...]], None] | None = None   # send_answers_with():
+        self._send_one: Callable[[can.Message], None] | None = None   # ... and the send it stands in for
         self._enc_hb, self._amp_hb = msg("encoder_heartbeat"), msg("amplifier_heartbeat")
         self._amp_emcy = msg("amplifier_emcy")
         self._enc_codec, self._amp_codec, self._truth_codec = layout.encoder_position, \
@@ -213,18 +232,36 @@ class SimDevice(DeviceBase):
         self._answer_sync(counter)
         self.poll(now)
 
+    def send_answers_with(self, send_many: Callable[[tuple[can.Message, ...]], None]) -> None:
+        """Send the three answers of a SYNC (encoder, truth, status) in one call of ``send_many``
+        (the in-process wire's ``deliver_many``) instead of three of the device's ``send``. It stands
+        in for that send only: with faults injected, or once ``_send`` is replaced (a test's faulty
+        device), every frame goes through ``_send`` as before."""
+        if self.faults is None:
+            self._send_many, self._send_one = send_many, self._send
+
     def _answer_sync(self, counter: int) -> None:
         """The answers to SYNC ``counter`` at the plant's state now, in bus order: the encoder's
         position, the simulator's truth right after it, the amplifier's status last."""
         send = self._send
-        if self.encoder.state == STATE_OPERATIONAL:
+        enc_on = self.encoder.state == STATE_OPERATIONAL
+        amp_on = self.amplifier.state == STATE_OPERATIONAL
+        truth = enc_on and self.cfg.truth_output
+        burst = truth and amp_on and send is self._send_one     # all three in one call (send_answers_with)
+        if enc_on:
             q = self.theta / self.rad_per_count              # counts(), inline
-            self._enc_pack(self._enc_data, 0, round(q) if self._round else _floor(q), counter, ENC_READY)
-            send(self._enc_msg)
-            if self.cfg.truth_output:
-                self._truth_pack(self._truth_data, 0, self.theta, self.omega)
-                send(self._truth_msg)
-        if self.amplifier.state == STATE_OPERATIONAL:
+            # the packers are called through locals: CPython 3.11 does not specialise a call through
+            # an attribute the instance holds
+            pack = self._enc_pack
+            pack(self._enc_data, 0, round(q) if self._round else _floor(q), counter, ENC_READY)
+            if not burst:
+                send(self._enc_msg)
+            if truth:
+                pack = self._truth_pack
+                pack(self._truth_data, 0, self.theta, self.omega)
+                if not burst:
+                    send(self._truth_msg)
+        if amp_on:
             applied, fault, enabled = self.applied, self.amp_fault, self.amp_enabled
             sw = SW_READY
             if enabled and not fault:
@@ -235,9 +272,14 @@ class SimDevice(DeviceBase):
                 sw |= SW_VOLTAGE_LIMIT
             i_raw = round((applied - self._Kb * self.omega) / self._Ra * self._per_amp)   # params.current, _sat16 inline
             v_raw = round(applied * self._per_volt)
-            self._amp_pack(self._amp_data, 0, sw, 32767 if i_raw > 32767 else -32768 if i_raw < -32768 else i_raw,
-                           32767 if v_raw > 32767 else -32768 if v_raw < -32768 else v_raw)
-            send(self._amp_msg)
+            pack = self._amp_pack
+            pack(self._amp_data, 0, sw, 32767 if i_raw > 32767 else -32768 if i_raw < -32768 else i_raw,
+                 32767 if v_raw > 32767 else -32768 if v_raw < -32768 else v_raw)
+            if burst:
+                send_many = self._send_many
+                send_many(self._answers)                     # encoder, truth, status: bus order
+            else:
+                send(self._amp_msg)
 
     # -- lockstep port: the wire's route calls these directly (see lockstep_port_handlers) --
     def lockstep_port_handlers(self) -> dict[int, Callable[[can.Message], None]]:
@@ -317,7 +359,8 @@ class SimDevice(DeviceBase):
 
     def _apply_command(self, data: bytes) -> None:
         """The amplifier command's controlword and voltage, as the drive takes them (both paths)."""
-        cw, raw_v = self._cmd_unpack(data)
+        unpack = self._cmd_unpack
+        cw, raw_v = unpack(data)
         if cw & CW_FAULT_RESET:
             if self.amp_fault:
                 self.amp_fault = 0

@@ -64,7 +64,8 @@ class System(SyncedSystem):
     def __init__(self, bus: can.BusABC, timing: SystemTiming, observer: SystemObserver,
                  stats: FrameStats, layout: CanLayout) -> None:
         super().__init__(bus, timing, observer, stats)
-        self.layout = layout
+        # at most 29 instance attributes: CPython 3.11 keeps an instance's attributes inline (and its
+        # per-tick loads and method calls specialised) only up to that many; the layout is the amp's
         self.encoder = EncoderDriver(layout)
         self.amp = AmplifierDriver(layout, bus)
         self.master = Master(layout, bus)
@@ -76,12 +77,15 @@ class System(SyncedSystem):
         st = layout.amplifier_status
         self._st_unpack, self._st_scales = st.unpack, st.scales
         self._truth_unpack = layout.sim_truth.unpack
-        self._counter = 0                # SYNC counter of the current tick
         self._hb_every = max(1, round(layout.spec.heartbeat_period_ms / 1000.0 / timing.period))
         # kernel SYNC (loop.sync_source: kernel): the shared producer/pacing of drivers/system.py
         self.kernel_sync = KernelSync(bus, layout.sync.cob_id, layout.spec.sync_counter_overflow, timing) \
             if timing.kernel_sync else None
-        self.sync_stamps = None if self.kernel_sync is None else self.kernel_sync.stamps
+        # on the in-process wire, what is queued is taken straight from its queue (rx_queue: recv
+        # pops from it too); None: any other bus (or the session tap), always through recv
+        self._rx_queue = getattr(bus, "rx_queue", None)
+        if timing.lockstep and self.kernel_sync is None:
+            self.read = self._read_lockstep  # the same steps, without the other modes' branches
         self._dispatch = {layout.codecs[name].cob_id: (name, layout.codecs[name].dlc, handler) for name, handler in (
             ("amplifier_status", self._on_amp_status),
             ("amplifier_emcy", functools.partial(self._on_emcy, "amplifier")),
@@ -90,6 +94,15 @@ class System(SyncedSystem):
             ("encoder_heartbeat", self.encoder.handle_heartbeat),
             ("sim_truth", self._on_truth),
         )}
+
+    @property
+    def layout(self) -> CanLayout:
+        return self.amp.layout
+
+    @property
+    def sync_stamps(self):
+        """Kernel SYNC: each tick's SYNC kernel receive time; None with the rig's own SYNC."""
+        return None if self.kernel_sync is None else self.kernel_sync.stamps
 
     # -- lifecycle --
     def configure(self) -> None:
@@ -163,9 +176,18 @@ class System(SyncedSystem):
         if self.kernel_sync is not None:
             self.kernel_sync.poll(self._leftover)
             return
-        msg = recv(0.0)
+        # the in-process wire's queue, when that is the bus: what recv(0.0) would return, without a call
+        q = self._rx_queue
         dispatch = self._dispatch
-        while msg is not None:
+        while True:
+            if q:
+                msg = q.popleft()
+            elif q is None:
+                msg = recv(0.0)
+                if msg is None:
+                    return
+            else:
+                return                   # the wire's queue is empty: recv(0.0) would give None
             # the status and truth frames of every tick take the direct way (_handle_other, inline);
             # anything else (an encoder answer now late, odd frames) goes through _leftover
             entry = dispatch.get(msg.arbitration_id)
@@ -178,7 +200,6 @@ class System(SyncedSystem):
                     handler(data, msg.timestamp)
             else:
                 self._leftover(msg)
-            msg = recv(0.0)
 
     def read(self, k: int) -> Sample:
         """SYNC k (and the master heartbeat when due), then this SYNC's encoder answer.
@@ -190,11 +211,11 @@ class System(SyncedSystem):
         ks = self.kernel_sync
         if ks is None:               # Master.sync(), inline: the counter and the frame are the master's
             m = self.master
-            counter = self._counter = m.counter = m.counter % m.overflow + 1
+            counter = m.counter = m.counter % m.overflow + 1
             m._sync.data[0] = counter
             self.bus.send(m._sync)
         else:
-            counter = self._counter = self._kernel_sync(k)
+            counter = self._kernel_sync(k)
         self._status_tick = k
         if k % self._hb_every == 0 and k:
             self.master.heartbeat(STATE_OPERATIONAL)
@@ -247,6 +268,60 @@ class System(SyncedSystem):
                 self._handle_other(msg)
         return s
 
+    def _read_lockstep(self, k: int) -> Sample:
+        """read() in lockstep with the rig's own SYNC (every study, sweep and lockstep run): the
+        same frames, checks and counts as read(), without the kernel SYNC's and real clock's branches."""
+        if self.status_seen == self._status_tick - 1 >= 0:
+            self._await_status()
+        m = self.master                  # Master.sync(), inline
+        counter = m.counter = m.counter % m.overflow + 1
+        sync = m._sync
+        sync.data[0] = counter
+        bus = self.bus
+        bus.send(sync)
+        self._status_tick = k
+        if k % self._hb_every == 0 and k:
+            m.heartbeat(STATE_OPERATIONAL)
+        s = self.sample
+        s.tick, s.received, s.valid, s.late = k, False, False, 0
+        recv, enc_id, q = bus.recv, self._enc_id, self._rx_queue
+        # what is queued already is taken without reading the clock (an inline device has answered
+        # inside the SYNC's send); the wait's deadline starts when the queue first runs dry
+        deadline = None
+        while True:
+            if deadline is None:
+                msg = q.popleft() if q else recv(0.0)      # the wire's queue: recv(0.0), without a call
+                if msg is None:
+                    deadline = time.perf_counter() + self.timing.answer_timeout
+                    continue
+            else:
+                remaining = deadline - time.perf_counter()
+                msg = recv(remaining if remaining > 0.0 else 0.0)
+                if msg is None:
+                    return s
+            if msg.arbitration_id == enc_id and not (msg.is_extended_id or msg.is_remote_frame
+                                                     or msg.is_error_frame):
+                data = msg.data
+                if len(data) != self._enc_dlc:
+                    self._malformed("encoder_position")
+                    continue
+                unpack = self._enc_unpack        # (a call through a local: an instance attribute's
+                counts, echoed, status = unpack(data)   # call is not specialised by CPython 3.11)
+                if status & ENC_RESERVED:
+                    self._malformed("encoder_position")
+                elif echoed != counter:
+                    self.stats.stale_samples += 1
+                    s.late += 1
+                    self._truth_tick = -1
+                else:
+                    s.counts, s.angle, s.timestamp = counts, counts * self._rad_per_count, msg.timestamp
+                    s.received, s.valid = True, not status & ENC_NOT_VALID
+                    self._truth_tick = k
+                    self.encoder.frames += 1
+                    return s
+            else:
+                self._handle_other(msg)
+
     def write(self, command: float) -> None:
         self.amp.send(command)       # (replaced by the amplifier's own send on each instance)
 
@@ -271,20 +346,24 @@ class System(SyncedSystem):
         return r
 
     def _on_amp_status(self, data: bytes, ts: float) -> None:
-        sw, i_raw, v_raw = self._st_unpack(data)
+        unpack = self._st_unpack            # (through a local: see _read_lockstep)
+        sw, i_raw, v_raw = unpack(data)
         if sw & SW_RESERVED:
             self._malformed("amplifier_status")     # reserved bits set: not a status this layout sends
             return
         d = self.drive
-        enabled, fault = (sw & SW_OPERATION_ENABLED) != 0, (sw & SW_FAULT) != 0
-        d.tick, d.word, d.enabled, d.fault, d.limiting = self._status_tick, sw, enabled, fault, \
-            (sw & SW_VOLTAGE_LIMIT) != 0
+        known = self.amp.status_bits
+        bits = known.get(sw)
+        if bits is None:                 # a statusword not seen before (a handful per run)
+            bits = known[sw] = _status_bits(sw)
+        enabled, fault, d.limiting, d.state = bits
+        d.tick = self.status_seen = self._status_tick
+        d.word, d.enabled, d.fault = sw, enabled, fault
         scales = self._st_scales
         d.applied, d.current = v_raw * scales[2], i_raw * scales[1]
-        d.state = "operation enabled" if enabled and not fault else _state_name(sw)
         self.amp.frames += 1
-        self.status_seen = self._status_tick
-        self.observer.on_drive_status(d)
+        on_status = self.observer.on_drive_status
+        on_status(d)
         if fault:
             self.raise_fault(f"amplifier reports fault (statusword 0x{sw:04X}, last EMCY: "
                              f"{emcy_text(self.amp.emcy_code) if self.amp.emcy_code else 'none'})")
@@ -299,6 +378,13 @@ class System(SyncedSystem):
 
     def _late_position(self, msg: can.Message) -> bool:
         return self._position(msg) is not None
+
+
+def _status_bits(sw: int) -> tuple[bool, bool, bool, str]:
+    """(enabled, fault, limiting, state name) of a statusword of this layout."""
+    enabled, fault = (sw & SW_OPERATION_ENABLED) != 0, (sw & SW_FAULT) != 0
+    return enabled, fault, (sw & SW_VOLTAGE_LIMIT) != 0, \
+        "operation enabled" if enabled and not fault else _state_name(sw)
 
 
 def _state_name(sw: int) -> str:

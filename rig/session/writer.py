@@ -90,6 +90,8 @@ def _event_encoder() -> Callable[[Any], str]:
 
 
 _event_json = _event_encoder()
+_now = time.time
+assert shm.FRAME_HEAD == 0                     # WriterTap stores the head at index 0
 
 
 def _start_writer_process(extra_fds: tuple[int, ...] = ()) -> tuple[subprocess.Popen, Connection]:
@@ -106,6 +108,128 @@ def _start_writer_process(extra_fds: tuple[int, ...] = ()) -> tuple[subprocess.P
     finally:
         theirs.close()
     return proc, Connection(ours.detach())
+
+
+def _flags(msg: can.Message, tx: bool) -> int:
+    """schema.FRAME_RECORD's flags byte of a frame (F_EXT ... F_TX)."""
+    return (msg.is_extended_id | msg.is_remote_frame << 1 | msg.is_error_frame << 2 | msg.is_fd << 3
+            | msg.bitrate_switch << 4 | msg.error_state_indicator << 5 | tx << 6)
+
+
+class FrameRing:
+    """The frame ring of the shared memory as the loop stores into it (schema.FRAME_RECORD slots):
+    the writer's frame() and its tap share it. A small object of its own: its per-frame loads stay
+    specialised (CPython 3.11 keeps at most 29 attributes inline; the writer has more)."""
+
+    def __init__(self, ring: memoryview, ctr: memoryview, ring_frames: int, real: bool,
+                 room: Callable[[Callable[[], bool]], bool]) -> None:
+        self.ring, self.ctr, self.real = ring, ctr, real   # real clock: the log time is the rig's wall clock
+        self.cap, self.mask, self.size = ring_frames, ring_frames - 1, S.FRAME_RECORD.size
+        self.pack = S.FRAME_RECORD.pack_into
+        self.head = self.tail = 0        # frames stored; the writer process's tail as last read
+        self.ticks = 0                   # ticks completed: each frame's k
+        self.dropped = 0
+        self.room = room                 # SessionWriter._room: full ring → wait (lockstep) or drop
+
+    def frame(self, msg: can.Message, tx: bool) -> None:
+        h = self.head
+        if h - self.tail >= self.cap and not self.room(self.fits):
+            self.drop()
+            return
+        ts = msg.timestamp
+        # the rig's wall clock is the log time in real clock only; lockstep logs k·T (no clock read)
+        now = time.time() if self.real or not (ts or not tx) else ts
+        data = msg.data
+        pack = self.pack
+        pack(self.ring, (h & self.mask) * self.size, now, ts if ts or not tx else now,
+             msg.arbitration_id, _flags(msg, tx), msg.dlc, len(data), self.ticks, data)
+        self.head = h + 1
+        self.ctr[shm.FRAME_HEAD] = h + 1        # after the record: the writer reads the head first
+
+    def fits(self) -> bool:
+        self.tail = self.ctr[shm.FRAME_TAIL]
+        return self.head - self.tail < self.cap
+
+    def drop(self) -> None:
+        self.dropped += 1
+        self.ctr[shm.DROPPED] = self.dropped
+
+
+class WriterTap:
+    """The loop's bus with a :class:`SessionWriter` logging every frame: TappedBus's send/recv with
+    FrameRing.frame's store inline (the same record, stamps and order), one Python call per frame
+    instead of three (logging five frames a tick, that was most of its cost)."""
+
+    def __init__(self, bus: can.BusABC, frames: FrameRing) -> None:
+        self.bus, self._r = bus, frames
+        self._bus_send, self._bus_recv = bus.send, bus.recv
+        # the in-process wire's queue of delivered frames: what is queued is taken without a call
+        self._queue = getattr(bus, "rx_queue", None)
+        self._on_wire = self._queue is not None
+        if self._queue is None:
+            self._queue = ()                    # never true: every frame comes through bus.recv
+        self.channel_info = getattr(bus, "channel_info", "")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        # the send instant is the sent frame's bus timestamp in the log: an answer that a device
+        # gives inside send() (the in-process wire) is then never stamped before its request
+        msg.timestamp = _now()
+        send = self._bus_send             # (callables the instance holds are called through locals:
+        send(msg, timeout)                # CPython 3.11 does not specialise such a call)
+        r = self._r
+        h = r.head
+        if h - r.tail >= r.cap and not r.room(r.fits):
+            r.drop()
+            return
+        ts = msg.timestamp
+        data = msg.data
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd or msg.bitrate_switch \
+                or msg.error_state_indicator:
+            flags = _flags(msg, True)
+        else:
+            flags = S.F_TX
+        pack = r.pack
+        pack(r.ring, (h & r.mask) * r.size, _now() if r.real else ts, ts or _now(), msg.arbitration_id,
+             flags, msg.dlc, len(data), r.ticks, data)
+        r.head = h + 1
+        r.ctr[0] = h + 1                        # shm.FRAME_HEAD, after the record
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        q = self._queue
+        if q:
+            msg = q.popleft()
+        elif timeout == 0.0 and self._on_wire:
+            return None                         # the wire's queue is empty: so is its recv(0.0)
+        else:
+            recv = self._bus_recv
+            msg = recv(timeout)
+            if msg is None:
+                return None
+        r = self._r
+        h = r.head
+        if h - r.tail >= r.cap and not r.room(r.fits):
+            r.drop()
+            return msg
+        ts = msg.timestamp
+        data = msg.data
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd or msg.bitrate_switch \
+                or msg.error_state_indicator:
+            flags = _flags(msg, False)
+        else:
+            flags = 0
+        pack = r.pack
+        pack(r.ring, (h & r.mask) * r.size, _now() if r.real else ts, ts, msg.arbitration_id, flags,
+             msg.dlc, len(data), r.ticks, data)
+        r.head = h + 1
+        r.ctr[0] = h + 1                        # shm.FRAME_HEAD, after the record
+        return msg
+
+    def send_periodic(self, msgs, period: float, *args, **kwargs):
+        # frames the bus sends itself (kernel SYNC) come back through recv and are logged there
+        return self.bus.send_periodic(msgs, period, *args, **kwargs)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
 
 
 def software_version() -> dict[str, str]:
@@ -231,12 +355,10 @@ class SessionWriter:
         self._event_ring[::4096] = bytes(len(range(0, len(self._event_ring), 4096)))
         self._columns = lay.columns(ticks)
         self._wait_when_full = lockstep
-        self._cap, self._mask, self._size = ring_frames, ring_frames - 1, S.FRAME_RECORD.size
-        self._pack = S.FRAME_RECORD.pack_into
-        self._head = self._tail = 0
+        self._cap = ring_frames             # 0 once the writer process is gone (nothing is stored then)
+        self._frames = FrameRing(self._ring, self._ctr, ring_frames, not lockstep, self._room)
         self._event_head = self._event_tail = self._event_need = 0
-        self._ticks = 0
-        self.dropped = self.events_dropped = 0
+        self.events_dropped = 0
 
     @property
     def ticks_written(self) -> int:
@@ -246,7 +368,12 @@ class SessionWriter:
     @property
     def ticks_seen(self) -> int:
         """Ticks the loop has completed so far (what a status line or a benchmark may read)."""
-        return self._ticks
+        return self._frames.ticks
+
+    @property
+    def dropped(self) -> int:
+        """Frames dropped on a full ring (real clock) or after the writer process was lost."""
+        return self._frames.dropped
 
     # -- set-up and end, off the hot path --
     def tick_columns(self, capacity: int) -> dict[str, np.ndarray]:
@@ -286,7 +413,7 @@ class SessionWriter:
             self.error = stats["writer_error"] or None
         except (OSError, EOFError, ValueError) as exc:   # the writer process died: the run was not logged
             self.error = f"session writer process lost: {exc!r}"
-            self._cap = 0                       # the hot path now only counts what it drops
+            self._writer_gone()                 # the hot path now only counts what it drops
         finally:
             conn.close()
             self._proc.wait()
@@ -300,23 +427,15 @@ class SessionWriter:
         self.close()
 
     # -- the hot path: stores into the shared memory, nothing else --
+    def tap(self, bus: can.BusABC) -> "WriterTap":
+        """The loop's bus with this writer logging every frame (rig.sink.tapped uses it)."""
+        return WriterTap(bus, self._frames)
+
     def frame(self, msg: can.Message, tx: bool) -> None:
-        h = self._head
-        if h - self._tail >= self._cap and not self._room(self._frame_fits):
-            self.dropped += 1
-            self._ctr[shm.DROPPED] = self.dropped
-            return
-        now = time.time()
-        data = msg.data
-        self._pack(self._ring, (h & self._mask) * self._size, now, msg.timestamp if msg.timestamp or not tx else now,
-                   msg.arbitration_id, msg.is_extended_id | msg.is_remote_frame << 1 | msg.is_error_frame << 2
-                   | msg.is_fd << 3 | msg.bitrate_switch << 4 | msg.error_state_indicator << 5 | tx << 6,
-                   msg.dlc, len(data), self._ticks, data)
-        self._head = h + 1
-        self._ctr[shm.FRAME_HEAD] = h + 1       # after the record: the writer reads the head first
+        self._frames.frame(msg, tx)
 
     def tick(self, k: int) -> None:
-        self._ticks = k + 1
+        self._frames.ticks = k + 1
         self._ctr[shm.TICKS] = k + 1
 
     def event(self, t: float, kind: str, **data: Any) -> None:
@@ -343,10 +462,6 @@ class SessionWriter:
         self._ctr[shm.EVENT_HEAD] = h + n
 
     # -- a full ring (rare: only when the writer process falls behind) --
-    def _frame_fits(self) -> bool:
-        self._tail = self._ctr[shm.FRAME_TAIL]
-        return self._head - self._tail < self._cap
-
     def _event_fits(self) -> bool:
         self._event_tail = self._ctr[shm.EVENT_TAIL]
         return bool(self._cap) and self._event_head + self._event_need - self._event_tail <= len(self._event_ring)
@@ -358,9 +473,13 @@ class SessionWriter:
             return True
         while self._wait_when_full and self._cap:
             if self._proc.poll() is not None:  # the writer is gone: nothing will make room
-                self._cap = 0
+                self._writer_gone()
                 break
             time.sleep(FULL_WAIT_S)
             if fits():
                 return True
         return False
+
+    def _writer_gone(self) -> None:
+        """The writer process is lost: from now on frames and events are only counted as dropped."""
+        self._cap = self._frames.cap = 0

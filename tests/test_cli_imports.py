@@ -99,3 +99,23 @@ def test_figures_import_leaves_matplotlibs_docstring_builder_in_place() -> None:
             "result = [a.kwdoc is before, 'linewidth' in a.kwdoc(__import__('matplotlib.lines').lines.Line2D)]\n")
     result, _, _ = probe(body)
     assert result == [True, True]
+
+
+def test_the_cli_runs_blas_on_one_thread_unless_the_user_says_otherwise() -> None:
+    """BLAS worker threads spin beside the loop after each small design (kalman's CPU was twice its
+    wall time): `rig` sets one thread before numpy loads; a user's own setting is kept."""
+    body = ("import numpy, scipy.linalg\n"
+            "from threadpoolctl import threadpool_info\n"
+            "result = sorted({i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'})\n")
+    code = PROBE.format(body=body, heavy=HEAVY)
+    for env, expected in (({}, [1]), ({"OPENBLAS_NUM_THREADS": "2"}, None)):
+        full = {k: v for k, v in __import__("os").environ.items()
+                if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                              env={**full, **env})
+        assert proc.returncode == 0, proc.stderr
+        threads = json.loads(proc.stdout.strip().splitlines()[-1])["result"]
+        if expected is not None:
+            assert threads == expected
+        else:
+            assert threads and threads != [1] or __import__("os").cpu_count() == 1, threads

@@ -24,18 +24,28 @@ def run_batch(files: ConfigFiles, tasks: Sequence[Task], evaluate: Evaluate, log
     exception into that run's outcome, so one broken point does not lose the sweep.
     """
     out = []
-    for task in tasks:
-        t0 = time.perf_counter()
-        try:
-            cfg = load_config(files=files, overrides=task.overrides)
-            result = run(cfg) if log_dir is None else logged_run(cfg, Path(log_dir) / f"{task.run_id}.mcap", task)
-            outcome = evaluate(cfg, result, task)
-        except Exception as exc:         # noqa: BLE001 - recorded as the run's outcome, see on_crash
-            if on_crash is None:
-                raise
-            outcome = on_crash(task, exc)
-        out.append((task.run_id, outcome, time.perf_counter() - t0))
+    # one BLAS thread (as the rig CLI sets for its own processes): a Ray worker did not start from
+    # it, and BLAS threads spinning after each run's small designs take a core from the other worker
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(limits=1, user_api="blas"):
+        for task in tasks:
+            out.append(_one(files, task, evaluate, log_dir, on_crash))
     return out
+
+
+def _one(files: ConfigFiles, task: Task, evaluate: Evaluate, log_dir: str | None,
+         on_crash: OnCrash | None) -> tuple[str, Any, float]:
+    """One run: (run_id, outcome, wall seconds)."""
+    t0 = time.perf_counter()
+    try:
+        cfg = load_config(files=files, overrides=task.overrides)
+        result = run(cfg) if log_dir is None else logged_run(cfg, Path(log_dir) / f"{task.run_id}.mcap", task)
+        outcome = evaluate(cfg, result, task)
+    except Exception as exc:         # noqa: BLE001 - recorded as the run's outcome, see on_crash
+        if on_crash is None:
+            raise
+        outcome = on_crash(task, exc)
+    return task.run_id, outcome, time.perf_counter() - t0
 
 
 def logged_run(cfg: RigConfig, path: Path, task: Task) -> RunResult:

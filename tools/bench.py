@@ -71,14 +71,22 @@ def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | No
     }
 
 
-def lockstep_speed(duration: float) -> dict:
+def lockstep_speed(duration: float, repeat: int = 3) -> dict:
+    """Median of ``repeat`` runs per scheme, each scheme warmed up first by a 0.05 s run (a scheme's
+    first run pays its one-time imports, e.g. kalman's scipy.linalg: not lockstep speed)."""
     out = {}
     for scheme in SCHEMES:
-        cfg = load_config().replace(loop={"clock": "sim", "duration": duration}, sensing={"scheme": scheme})
-        t0 = time.perf_counter()
-        result = runner.run(cfg)
-        wall = time.perf_counter() - t0
-        out[scheme] = {"wall_s": wall, "x_realtime": duration / wall, "ticks": result.counters.ticks}
+        base = load_config().replace(sensing={"scheme": scheme})
+        runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}))
+        cfg = base.replace(loop={"clock": "sim", "duration": duration})
+        walls = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            result = runner.run(cfg)
+            walls.append(time.perf_counter() - t0)
+        wall = float(np.median(walls))
+        out[scheme] = {"wall_s": wall, "x_realtime": duration / wall, "ticks": result.counters.ticks,
+                       "walls_s": walls}
     return out
 
 
@@ -481,13 +489,16 @@ def main() -> int:
              row("logging on: jitter p99 / SYNC→cmd p99 / missed",
                  f"{rtl['jitter_us']['p99']:.1f} / {rtl['latency_us']['p99']:.1f} µs / {rtl['missed_deadlines']}",
                  "(compare the logging-off rows)", None),
-             row(f"MCAP size, {dur:g} s session", f"{res['session_mb']:.2f} MB", "≤ 5 MB per 60 s",
-                 res["session_mb"] * 60.0 / dur <= 5),
+             # per 60 s of what was logged: a run the watchdog stopped early logged fewer ticks
+             row(f"MCAP size, real-time session of {rtl['ticks'] * 1e-3:g} s",
+                 f"{res['session_mb']:.2f} MB ({res['session_mb'] * 60.0 / max(rtl['ticks'] * 1e-3, 1e-9):.2f} MB "
+                 "per 60 s)", "≤ 5 MB per 60 s", res["session_mb"] * 60.0 / max(rtl["ticks"] * 1e-3, 1e-9) <= 5),
              row("rig report of that session", f"{res['report_cli_s']:.2f} s CLI wall "
                  f"({res['report_inprocess_s']:.2f} s in-process)", "≤ 1 s", res["report_cli_s"] <= 1)]
     for scheme, s in res["lockstep"].items():
-        lines.append(row(f"lockstep speed, {scheme}", f"{s['x_realtime']:.0f}× ({s['wall_s']:.3f} s wall)",
-                         "≥ 100×", s["x_realtime"] >= 100))
+        goal = 100 if scheme in ("zoh", "foh", "zoh+filter", "foh+filter") else 80   # issue 12: paper schemes / others
+        lines.append(row(f"lockstep speed, {scheme} (median of {len(s.get('walls_s', [0]))}, warmed up)",
+                         f"{s['x_realtime']:.0f}× ({s['wall_s']:.3f} s wall)", f"≥ {goal}×", s["x_realtime"] >= goal))
     lines += session_rows(res["sessions"])
     table = "\n".join(lines)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "

@@ -8,14 +8,7 @@ install_import_handlers("rig")
 
 import argparse  # noqa: E402
 import importlib  # noqa: E402
-import os  # noqa: E402
 import sys  # noqa: E402
-
-# rig's linear algebra is on 2x2 to 4x4 matrices: BLAS worker threads gain nothing there, and after
-# each call they spin for ~0.1 s of a core beside the 1 kHz loop (or beside another sweep worker's
-# run). Set before numpy is imported in this process; a value the user has set is kept.
-for _blas_threads in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_blas_threads, "1")
 
 from rig.startup import describe, exit_status, install_startup_handlers  # noqa: E402
 

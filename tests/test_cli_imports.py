@@ -101,9 +101,9 @@ def test_figures_import_leaves_matplotlibs_docstring_builder_in_place() -> None:
     assert result == [True, True]
 
 
-def test_the_cli_runs_blas_on_one_thread_unless_the_user_says_otherwise() -> None:
+def test_rig_runs_blas_on_one_thread_unless_the_user_says_otherwise() -> None:
     """BLAS worker threads spin beside the loop after each small design (kalman's CPU was twice its
-    wall time): `rig` sets one thread before numpy loads; a user's own setting is kept."""
+    wall time): importing rig sets one thread before numpy loads; a user's own setting is kept."""
     body = ("import numpy, scipy.linalg\n"
             "from threadpoolctl import threadpool_info\n"
             "result = sorted({i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'})\n")

@@ -48,9 +48,15 @@ def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
         raise BusOpenError(KERNEL_SYNC_NEEDS_SOCKETCAN)
     with ExitStack() as stack:
 
-        def opened(make: Callable[[], can.BusABC]) -> can.BusABC:
+        def opened(make: Callable[[], can.BusABC], defer: bool = True) -> can.BusABC:
             """A bus whose shutdown is registered before a signal can land: a SIGINT/SIGTERM
-            during start-up then unwinds through it (never python-can's "not properly shut down")."""
+            during start-up then unwinds through it (never python-can's "not properly shut down").
+            ``defer`` False for a hardware interface, whose opening may block: Ctrl-C must still
+            interrupt it (the bus is registered the instant it exists)."""
+            if not defer:
+                bus = make()
+                stack.callback(bus.shutdown)
+                return bus
             with deferred_signals():
                 bus = make()
                 stack.callback(bus.shutdown)
@@ -74,7 +80,8 @@ def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
                 stack.callback(device.stop)      # (exits first: the device stops before the buses shut)
         else:
             bus = opened(lambda: open_bus(iface, can_filters=rig_filters(cfg),
-                                          bitrate=load_profile(cfg.hardware).bitrate(cfg.hardware_config)))
+                                          bitrate=load_profile(cfg.hardware).bitrate(cfg.hardware_config)),
+                         defer=False)
             if kernel_sync and type(bus).__name__ != "SocketcanBus":
                 raise BusOpenError(KERNEL_SYNC_NEEDS_SOCKETCAN)
         yield bus

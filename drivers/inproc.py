@@ -136,36 +136,7 @@ class InProcessWire:
 
     def _deliver_from_port(self, msg: can.Message) -> None:
         """A frame sent by a port: copies to the ends that accept it (ports do not hear ports)."""
-        self.frames += 1
-        key = msg.arbitration_id if not msg.is_extended_id else -1 - msg.arbitration_id
-        ends = self._port_routes.get(key)
-        if ends is None:
-            ends = self._port_routes[key] = tuple(end for end in self._ends if end.accept(msg))
-        if ends:
-            ts = self._burst_ts
-            if not ts:
-                if ts is None:
-                    ts = time.time()
-                else:
-                    ts = self._burst_ts = time.time()
-            channel = self.channel
-            for end in ends:
-                m = _new_message(can.Message)          # _copy(msg, ts, channel), inline
-                m.timestamp = ts
-                m.arbitration_id = msg.arbitration_id
-                m.is_extended_id = msg.is_extended_id
-                m.is_remote_frame = msg.is_remote_frame
-                m.is_error_frame = msg.is_error_frame
-                m.channel = channel
-                m.dlc = msg.dlc
-                m.data = bytearray(msg.data)
-                m.is_fd = msg.is_fd
-                m.is_rx = True
-                m.bitrate_switch = msg.bitrate_switch
-                m.error_state_indicator = msg.error_state_indicator
-                end._queue.append(m)                   # end._push(m), inline
-                if end._waiting:
-                    end._wake()
+        self.deliver_many((msg,))
 
     def deliver_many(self, msgs: tuple[can.Message, ...] | list[can.Message]) -> None:
         """What the port's ``send`` does with each of ``msgs``, in order, in one call: for the

@@ -10,7 +10,6 @@ canopen RemoteNode on its own socket (with canopen's Notifier: it is not the loo
 """
 from __future__ import annotations
 
-import re
 import signal
 import struct
 import subprocess
@@ -20,7 +19,6 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import can
 import canopen
 import pytest
 
@@ -31,7 +29,7 @@ from rig.drivers.bus import open_bus
 from rig.summary import format_summary
 from tests.helpers import config_dir_copy
 from tests.socketcan.test_two_process import (KILL_LOOP, KILL_SAFETY, ForkedRig, _summary_lines,  # noqa: F401
-                                              forked_device, wait_started)
+                                               assert_kernel_sync_as_monitored, wait_started)
 from tests.test_cia402_embedded import _variant_eds
 
 pytestmark = pytest.mark.socketcan
@@ -312,18 +310,9 @@ def test_kernel_sync_paces_the_loop_from_the_broadcast_manager(tmp_path, device)
         print(out)
         assert code == 0, out + rig.stderr
         assert "clock real, 60 ticks (3.000 s of 3.000 s)" in out and "completed" in out, out
-        m = re.search(r"kernel SYNC on the bus \(receive timestamps\): period ([0-9.]+) µs mean", out)
-        assert m, out
-        # the figure is the bus's: the same BCM frames as a monitor sees them (kernel receive stamps).
-        # Against T itself no bound holds on an emulated guest of a loaded host (57-63 ms seen for 50).
-        syncs = [msg for msg in iter(lambda: mon.recv(0.0), None) if len(msg.data) == 1]
-        seen = (syncs[-1].timestamp - syncs[0].timestamp) / (len(syncs) - 1) * 1e6
-        assert abs(float(m.group(1)) - seen) < 0.02 * seen, (seen, out)
-        assert "unknown 0 " in out, out          # the SYNCs it received were ticks, not strays
         # the SDO bring-up sends no SYNC: every SYNC on the bus is the BCM's counter sequence
-        counters = [msg.data[0] for msg in syncs]
-        assert len(counters) >= 59
-        assert all(b == a % 240 + 1 for a, b in zip(counters, counters[1:])), counters[:20]
+        assert_kernel_sync_as_monitored(out, [msg for msg in iter(lambda: mon.recv(0.0), None)
+                                              if len(msg.data) == 1])
     finally:
         mon.shutdown()
     assert dev.stop() == 0, dev.output

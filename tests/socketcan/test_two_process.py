@@ -633,18 +633,7 @@ def test_kernel_sync_paces_the_loop_from_the_broadcast_manager(tmp_path, sim_dev
         out = rig.stdout
         print(out)
         assert "clock real, 60 ticks (3.000 s of 3.000 s)" in out and "completed" in out, out
-        m = re.search(r"kernel SYNC on the bus \(receive timestamps\): period ([0-9.]+) µs mean", out)
-        assert m, out
-        # the figure is the bus's: the same BCM frames as a monitor sees them (kernel receive stamps).
-        # Against T itself no bound holds on an emulated guest of a loaded host (57-63 ms seen for 50).
-        syncs = list(iter(lambda: mon.recv(0.0), None))
-        seen = (syncs[-1].timestamp - syncs[0].timestamp) / (len(syncs) - 1) * 1e6
-        assert abs(float(m.group(1)) - seen) < 0.02 * seen, (seen, out)
-        assert "unknown 0 " in out, out          # the SYNCs it received were ticks, not strays
-        counters = [msg.data[0] for msg in syncs]
-        # the BCM's counter sequence, as CANopen's SYNC counter runs: each next one is +1 (mod 240)
-        assert len(counters) >= 59
-        assert all(b == a % 240 + 1 for a, b in zip(counters, counters[1:])), counters[:20]
+        assert_kernel_sync_as_monitored(out, list(iter(lambda: mon.recv(0.0), None)))
     finally:
         mon.shutdown()
     assert dev.stop() == 0, dev.output
@@ -658,3 +647,19 @@ def test_kernel_sync_is_refused_on_a_non_socketcan_bus_and_in_lockstep(tmp_path)
     r = subprocess.run([sys.executable, "-m", "rig.cli", "run", "--clock", "sim", "--duration", "1",
                         "--config", str(config), "--no-log"], capture_output=True, text=True)
     assert r.returncode == 2 and "sync_source" in r.stderr, r.stderr
+
+
+def assert_kernel_sync_as_monitored(out: str, syncs: list[can.Message]) -> None:
+    """The rig's summary reports the kernel SYNC period the bus carried, and the SYNCs were its ticks.
+
+    The figure is the bus's: the same BCM frames as a monitor sees them (kernel receive stamps).
+    Against T itself no bound holds on an emulated guest of a loaded host (57-63 ms seen for 50)."""
+    m = re.search(r"kernel SYNC on the bus \(receive timestamps\): period ([0-9.]+) µs mean", out)
+    assert m, out
+    seen = (syncs[-1].timestamp - syncs[0].timestamp) / (len(syncs) - 1) * 1e6
+    assert abs(float(m.group(1)) - seen) < 0.02 * seen, (seen, out)
+    assert "unknown 0 " in out, out          # the SYNCs it received were ticks, not strays
+    counters = [msg.data[0] for msg in syncs]
+    # the BCM's counter sequence, as CANopen's SYNC counter runs: each next one is +1 (mod 240)
+    assert len(counters) >= 59
+    assert all(b == a % 240 + 1 for a, b in zip(counters, counters[1:])), counters[:20]

@@ -29,7 +29,7 @@ from rig.drivers.bus import open_bus
 from rig.summary import format_summary
 from tests.helpers import config_dir_copy
 from tests.socketcan.test_two_process import (KILL_LOOP, KILL_SAFETY, ForkedRig, _summary_lines,  # noqa: F401
-                                               assert_kernel_sync_as_monitored, wait_started)
+                                               assert_kernel_sync_as_monitored, forked_device, wait_started)
 from tests.test_cia402_embedded import _variant_eds
 
 pytestmark = pytest.mark.socketcan

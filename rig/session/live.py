@@ -81,7 +81,10 @@ def _array_schema(title: str, fields: dict[str, dict], description: str) -> dict
     return {"title": title, "description": description, "type": "object", "properties": fields}
 
 
-_NUMS = {"type": "array", "items": {"type": ["number", "null"]}}
+# One JSON type per field, no ["number", "null"] unions: the JSON-schema reader of Foxglove-protocol
+# viewers (Lichtblick's/Foxglove's mcap-support parseJsonSchema) refuses a whole channel that has one.
+# A non-finite value still goes out as null (the descriptions say so); the viewers plot it as a gap.
+_NUMS = {"type": "array", "items": {"type": "number"}, "description": "null = no value (NaN/inf)"}
 STATE_SCHEMA = _array_schema(
     "rig.TickStateBatch",
     {"k0": {"type": "integer", "description": "tick index of the first entry"},
@@ -90,7 +93,8 @@ STATE_SCHEMA = _array_schema(
      "voltage_limit": {"type": "number", "description": "safety.voltage_limit, V (the clamp)"},
      **{name: dict(_NUMS) for name in TICK_FIELDS}},
     "Consecutive ticks of /loop/state (rig/records.py TICK_FIELDS), one array per field; null = no value.")
-_STATS = {"type": "object", "properties": {q: {"type": ["number", "null"]} for q in ("p50", "p99", "max")}}
+_STATS = {"type": "object", "properties": {q: {"type": "number", "description": "null: no tick in the window"}
+                                             for q in ("p50", "p99", "max")}}
 TIMING_SCHEMA = _array_schema(
     "rig.TimingHealth",
     {"k0": {"type": "integer"}, "t": dict(_NUMS),
@@ -111,7 +115,7 @@ FRAME_SCHEMA: dict[str, Any] = {
     "type": "object",
     "properties": {"timestamp": {"type": "number", "description": "bus timestamp, s"},
                    "id": {"type": "integer", "description": "arbitration id"},
-                   "name": {"type": ["string", "null"], "description": "frame name in configs/can.yaml"},
+                   "name": {"type": "string", "description": "frame name in configs/can.yaml (null: not in it)"},
                    **{f: {"type": "boolean"} for f in ("extended", "remote", "error", "fd", "brs", "esi")},
                    "dlc": {"type": "integer"}, "data": {"type": "string", "description": "payload bytes, hex"}}}
 EVENT_SCHEMA: dict[str, Any] = {

@@ -1,22 +1,24 @@
 #!/usr/bin/env python3
-"""A REAL screenshot of rig's layout in Lichtblick (the open-source Foxglove Studio fork), connected
-live to `rig run --live`, taken with headless Chromium.
+"""A REAL screenshot of rig's Foxglove layout in Lichtblick (the open-source Foxglove Studio fork,
+a Foxglove-WebSocket-protocol viewer), connected live to `rig run --live`, taken with headless Chromium.
 
 Heavy and machine-specific: NOT part of .ci/run or the test suite. It needs
-  * a built Lichtblick web app (its static files, e.g. lichtblick/web/.webpack): see
-    docs/foxglove/README.md for the exact build steps;
+  * a built Lichtblick web app (its static files): tools/build_lichtblick.sh DIR builds one
+    (→ DIR/lichtblick/web/.webpack);
   * Chromium (Debian: `apt-get install chromium`) and playwright-python (`pip install -e '.[screenshot]'`),
-    which only drives that Chromium (no browser download);
+    which only drives that Chromium (no browser download).
 
-    python tools/foxglove_screenshot.py --viewer /work/viewer/lichtblick/web/.webpack
+    python tools/foxglove_screenshot.py --viewer DIR/lichtblick/web/.webpack
         # → docs/img/foxglove_layout_lichtblick.png
 
-What it does, all on 127.0.0.1: serves the viewer's files (index.html with the layout
-docs/foxglove/rig-layout.lichtblick.json put in its default-layout slot), starts
-`rig run --clock real --live 127.0.0.1:PORT --live-tune --live-wait 120 --duration D` (the embedded
-simulated device), opens the viewer on `?ds=foxglove-websocket&ds.url=ws://127.0.0.1:PORT` in a fresh
-Chromium profile, waits until the run has gone on for --at seconds, screenshots the page, then stops
-everything it started. With --mcap FILE it opens that session file instead of connecting live.
+All on 127.0.0.1: it serves the viewer's files (index.html with docs/foxglove/rig-layout.lichtblick.json
+in its default-layout slot, as Lichtblick's Docker image does), opens
+`?ds=foxglove-websocket&ds.url=ws://127.0.0.1:PORT` in a fresh headless Chromium, lets the app load,
+hides the left sidebar, then starts `rig run --clock real --duration 30 --live 127.0.0.1:PORT
+--live-tune --live-wait 120` (the embedded simulated device; the run starts when the viewer
+subscribes), sets trajectory.amplitude 0.1 → 0.12 through the Parameters panel 3 s in, screenshots
+the page 25 s in, lets the run finish and prints rig's summary. The browser is pinned to the second
+CPU at nice 19 (see --browser-cpu) so its software rendering disturbs the 1 kHz loop less.
 """
 from __future__ import annotations
 
@@ -108,25 +110,35 @@ def _place(cpu: int | None, nice: int) -> None:
         os.sched_setaffinity(0, {cpu})
     try:
         os.nice(nice - os.nice(0))
-        if nice > 0:         # the browser: CPU only when nothing else wants it
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     except OSError:
         pass
 
 
-def _stop(rig: subprocess.Popen) -> None:
-    """SIGTERM = Ctrl-C (rig stops safely and writes its summary); the whole group if it hangs."""
-    if rig.poll() is None:
-        rig.send_signal(signal.SIGTERM)
+def _stop(rig: subprocess.Popen, finish: float) -> None:
+    """Let the run finish (up to ``finish`` s), else SIGTERM = Ctrl-C (rig stops safely and writes its
+    summary); the whole process group if even that hangs."""
     try:
-        out, err = rig.communicate(timeout=180)     # a pending --live-wait holds the signal back
+        out, err = rig.communicate(timeout=finish)
     except subprocess.TimeoutExpired:
-        os.killpg(rig.pid, signal.SIGKILL)
-        out, err = rig.communicate()
-    for line in out.strip().splitlines()[:5]:
+        rig.send_signal(signal.SIGTERM)
+        try:
+            out, err = rig.communicate(timeout=180)     # a pending --live-wait holds the signal back
+        except subprocess.TimeoutExpired:
+            os.killpg(rig.pid, signal.SIGKILL)
+            out, err = rig.communicate()
+    for line in out.strip().splitlines():
         print("rig:", line, file=sys.stderr)
     if rig.returncode not in (0, 128 + signal.SIGTERM, -signal.SIGTERM):
         print(f"rig run exited {rig.returncode}: {err.strip()[-500:]}", file=sys.stderr)
+
+
+def set_parameter(page, name: str, value: str) -> None:
+    """Type ``value`` into the Parameters panel's field for ``name`` and press its submit button,
+    as a user does (the viewer sends the protocol's setParameters)."""
+    row = page.locator("tr", has_text=name).first
+    row.locator("textarea").fill(value)
+    row.get_by_role("button", name="Submit change").click(timeout=30_000)
+    page.keyboard.press("Escape")            # deselect the panel again
 
 
 def shrink_png(path: Path, limit: int) -> None:
@@ -142,12 +154,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--viewer", type=Path, help="built Lichtblick web dir (has index.html)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "img" / "foxglove_layout_lichtblick.png")
-    ap.add_argument("--duration", type=float, default=60.0, help="s of control (real clock)")
-    ap.add_argument("--at", type=float, default=12.0, help="screenshot this many s after the page loads")
+    ap.add_argument("--duration", type=float, default=30.0, help="s of control (real clock)")
+    ap.add_argument("--at", type=float, default=25.0, help="screenshot this many s after rig starts")
+    ap.add_argument("--settle", type=float, default=10.0, help="s to let the viewer load before rig starts")
+    ap.add_argument("--tune-at", type=float, default=3.0,
+                    help="s after rig starts: set trajectory.amplitude to 0.12 in the Parameters panel")
     ap.add_argument("--mcap", type=Path, help="open this session file instead of a live run")
     ap.add_argument("--chromium", default="/usr/bin/chromium")
     ap.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", help="passed to rig run")
-    ap.add_argument("--rig-cpu", type=int, default=0, help="pin rig to this CPU (-1: do not pin)")
+    ap.add_argument("--rig-cpu", type=int, default=-1, help="pin rig (and its writer process) to this CPU (-1: do not)")
     ap.add_argument("--browser-cpu", type=int, default=1, help="pin the browser to this CPU (-1: do not pin)")
     ap.add_argument("--size", default="1600x1000", help="window WIDTHxHEIGHT")
     ap.add_argument("--write-layout", action="store_true",
@@ -171,18 +186,12 @@ def main() -> int:
     httpd, http_port = serve(args.viewer, layout, extra)
     rig = None
     with tempfile.TemporaryDirectory() as tmp:
+        failed = True
         try:
-            if args.mcap:
-                url = f"http://127.0.0.1:{http_port}/?ds=remote-file&ds.url=http://127.0.0.1:{http_port}/session.mcap"
-            else:
-                ws_port = free_port()
-                rig = subprocess.Popen(
-                    [sys.executable, "-m", "rig.cli", "run", "--quiet", "--clock", "real", "--duration", str(args.duration),
-                     "--live", f"127.0.0.1:{ws_port}", "--live-tune", "--live-wait", "120",
-                     "--out", str(Path(tmp) / "live.mcap"), *(a for kv in args.set for a in ("--set", kv))],
-                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp, start_new_session=True,
-                    preexec_fn=functools.partial(_place, args.rig_cpu, -10))
-                url = f"http://127.0.0.1:{http_port}/?ds=foxglove-websocket&ds.url=ws://127.0.0.1:{ws_port}"
+            ws_port = free_port()
+            url = (f"http://127.0.0.1:{http_port}/?ds=remote-file&ds.url=http://127.0.0.1:{http_port}/session.mcap"
+                   if args.mcap else
+                   f"http://127.0.0.1:{http_port}/?ds=foxglove-websocket&ds.url=ws://127.0.0.1:{ws_port}")
             _place(args.browser_cpu, 19)     # this process: the browser and its driver inherit it
             with sync_playwright() as pw:
                 browser = pw.chromium.launch(executable_path=args.chromium, headless=True,
@@ -191,21 +200,38 @@ def main() -> int:
                 alerts: list[str] = []
                 page.on("console", lambda m: alerts.append(m.text[:200]) if "Player alert" in m.text else None)
                 page.goto(url)
+                # Load the app first (seconds of JavaScript at full CPU), then start the run: the
+                # viewer retries the connection until rig listens, and the run starts when it
+                # subscribes to /live/state (--live-wait).
+                page.wait_for_timeout(args.settle * 1000)
+                page.get_by_role("button", name="Hide left sidebar").click(timeout=30_000)   # room for the panels
+                if not args.mcap:
+                    rig = subprocess.Popen(
+                        [sys.executable, "-m", "rig.cli", "run", "--quiet", "--clock", "real", "--duration",
+                         str(args.duration), "--live", f"127.0.0.1:{ws_port}", "--live-tune", "--live-wait", "120",
+                         "--out", str(Path(tmp) / "live.mcap"), *(a for kv in args.set for a in ("--set", kv))],
+                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp, start_new_session=True,
+                        preexec_fn=functools.partial(_place, args.rig_cpu, -10))
                 t0 = time.monotonic()
-                # the run starts when the viewer subscribes to /live/state (--live-wait): count from load
+                changes = [] if args.mcap else [(args.tune_at, "trajectory.amplitude", "0.12")]
                 while time.monotonic() - t0 < args.at:
                     if rig is not None and rig.poll() is not None:
+                        page.wait_for_timeout(3000)      # the run ended early: let the panels draw what came
                         break
+                    if changes and time.monotonic() - t0 >= changes[0][0]:
+                        _, name, value = changes.pop(0)
+                        set_parameter(page, name, value)
                     page.wait_for_timeout(250)
                 args.out.parent.mkdir(parents=True, exist_ok=True)
                 page.screenshot(path=str(args.out))
                 browser.close()
-            for a in dict.fromkeys(alerts):
+            failed = False
+            for a in dict.fromkeys(a for a in alerts if "connection-failed" not in a):   # (before rig listened)
                 print("viewer:", a, file=sys.stderr)
         finally:
             httpd.shutdown()
             if rig is not None:
-                _stop(rig)
+                _stop(rig, finish=0.0 if failed else args.duration + 30.0)
     shrink_png(args.out, 500_000)
     print(f"{args.out}  {args.out.stat().st_size // 1000} kB  (viewer: {url})")
     return 0

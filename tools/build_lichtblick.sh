@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Build Lichtblick's web app (the open-source Foxglove Studio fork, MPL-2.0) from source, for
-# tools/foxglove_screenshot.py. NOT part of .ci/run or the tests: ~1.5 GB of node_modules, a
+# tools/foxglove_screenshot.py. NOT part of .ci/run or the tests: ~1.6 GB of node_modules and yarn cache, a
 # webpack build of minutes. Run it outside the checkout; nothing here is committed.
 #
 #   tools/build_lichtblick.sh DIR [GIT_SOURCE]     # → DIR/lichtblick/web/.webpack (static files)

@@ -67,8 +67,8 @@ class ViewerHandler(http.server.SimpleHTTPRequestHandler):
     extensions_map = {**http.server.SimpleHTTPRequestHandler.extensions_map, ".wasm": "application/wasm",
                       ".js": "text/javascript"}
 
-    def __init__(self, *args, layout_json: str, extra_files: dict[str, Path], **kwargs):
-        self.layout_json, self.extra_files = layout_json, extra_files
+    def __init__(self, *args, layout_json: str, **kwargs):
+        self.layout_json = layout_json
         super().__init__(*args, **kwargs)
 
     def do_GET(self) -> None:
@@ -79,8 +79,6 @@ class ViewerHandler(http.server.SimpleHTTPRequestHandler):
                 self.send_error(500, "index.html has no default-layout slot: not a Lichtblick web build?")
                 return
             self._send(html.replace(PLACEHOLDER, self.layout_json).encode(), "text/html")
-        elif path in self.extra_files:
-            self._send(self.extra_files[path].read_bytes(), "application/octet-stream")
         else:
             super().do_GET()
 
@@ -95,9 +93,8 @@ class ViewerHandler(http.server.SimpleHTTPRequestHandler):
         pass
 
 
-def serve(viewer: Path, layout: dict, extra_files: dict[str, Path]) -> tuple[http.server.ThreadingHTTPServer, int]:
-    handler = functools.partial(ViewerHandler, directory=str(viewer), layout_json=json.dumps(layout),
-                                extra_files=extra_files)
+def serve(viewer: Path, layout: dict) -> tuple[http.server.ThreadingHTTPServer, int]:
+    handler = functools.partial(ViewerHandler, directory=str(viewer), layout_json=json.dumps(layout))
     httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     threading.Thread(target=httpd.serve_forever, daemon=True).start()
     return httpd, httpd.server_address[1]
@@ -114,7 +111,7 @@ def _place(cpu: int | None, nice: int) -> None:
         pass
 
 
-def _stop(rig: subprocess.Popen, finish: float) -> None:
+def _stop(rig: subprocess.Popen, finish: float) -> int:
     """Let the run finish (up to ``finish`` s), else SIGTERM = Ctrl-C (rig stops safely and writes its
     summary); the whole process group if even that hangs."""
     try:
@@ -128,8 +125,9 @@ def _stop(rig: subprocess.Popen, finish: float) -> None:
             out, err = rig.communicate()
     for line in out.strip().splitlines():
         print("rig:", line, file=sys.stderr)
-    if rig.returncode not in (0, 128 + signal.SIGTERM, -signal.SIGTERM):
-        print(f"rig run exited {rig.returncode}: {err.strip()[-500:]}", file=sys.stderr)
+    if rig.returncode:
+        print(f"rig run exited {rig.returncode} (the run did not complete): {err.strip()[-500:]}", file=sys.stderr)
+    return rig.returncode
 
 
 def set_parameter(page, name: str, value: str) -> None:
@@ -159,7 +157,6 @@ def main() -> int:
     ap.add_argument("--settle", type=float, default=10.0, help="s to let the viewer load before rig starts")
     ap.add_argument("--tune-at", type=float, default=3.0,
                     help="s after rig starts: set trajectory.amplitude to 0.12 in the Parameters panel")
-    ap.add_argument("--mcap", type=Path, help="open this session file instead of a live run")
     ap.add_argument("--chromium", default="/usr/bin/chromium")
     ap.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", help="passed to rig run")
     ap.add_argument("--rig-cpu", type=int, default=-1, help="pin rig (and its writer process) to this CPU (-1: do not)")
@@ -182,16 +179,13 @@ def main() -> int:
     if len(os.sched_getaffinity(0)) < 2:
         args.rig_cpu = args.browser_cpu = -1
     args.rig_cpu, args.browser_cpu = (None if c < 0 else c for c in (args.rig_cpu, args.browser_cpu))
-    extra = {"/session.mcap": args.mcap} if args.mcap else {}
-    httpd, http_port = serve(args.viewer, layout, extra)
-    rig = None
+    httpd, http_port = serve(args.viewer, layout)
+    rig, status = None, 1
     with tempfile.TemporaryDirectory() as tmp:
         failed = True
         try:
             ws_port = free_port()
-            url = (f"http://127.0.0.1:{http_port}/?ds=remote-file&ds.url=http://127.0.0.1:{http_port}/session.mcap"
-                   if args.mcap else
-                   f"http://127.0.0.1:{http_port}/?ds=foxglove-websocket&ds.url=ws://127.0.0.1:{ws_port}")
+            url = f"http://127.0.0.1:{http_port}/?ds=foxglove-websocket&ds.url=ws://127.0.0.1:{ws_port}"
             _place(args.browser_cpu, 19)     # this process: the browser and its driver inherit it
             with sync_playwright() as pw:
                 browser = pw.chromium.launch(executable_path=args.chromium, headless=True,
@@ -205,17 +199,16 @@ def main() -> int:
                 # subscribes to /live/state (--live-wait).
                 page.wait_for_timeout(args.settle * 1000)
                 page.get_by_role("button", name="Hide left sidebar").click(timeout=30_000)   # room for the panels
-                if not args.mcap:
-                    rig = subprocess.Popen(
-                        [sys.executable, "-m", "rig.cli", "run", "--quiet", "--clock", "real", "--duration",
-                         str(args.duration), "--live", f"127.0.0.1:{ws_port}", "--live-tune", "--live-wait", "120",
-                         "--out", str(Path(tmp) / "live.mcap"), *(a for kv in args.set for a in ("--set", kv))],
-                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp, start_new_session=True,
-                        preexec_fn=functools.partial(_place, args.rig_cpu, -10))
+                rig = subprocess.Popen(
+                    [sys.executable, "-m", "rig.cli", "run", "--quiet", "--clock", "real", "--duration",
+                     str(args.duration), "--live", f"127.0.0.1:{ws_port}", "--live-tune", "--live-wait", "120",
+                     "--out", str(Path(tmp) / "live.mcap"), *(a for kv in args.set for a in ("--set", kv))],
+                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp, start_new_session=True,
+                    preexec_fn=functools.partial(_place, args.rig_cpu, -10))
                 t0 = time.monotonic()
-                changes = [] if args.mcap else [(args.tune_at, "trajectory.amplitude", "0.12")]
+                changes = [(args.tune_at, "trajectory.amplitude", "0.12")]
                 while time.monotonic() - t0 < args.at:
-                    if rig is not None and rig.poll() is not None:
+                    if rig.poll() is not None:
                         page.wait_for_timeout(3000)      # the run ended early: let the panels draw what came
                         break
                     if changes and time.monotonic() - t0 >= changes[0][0]:
@@ -231,10 +224,10 @@ def main() -> int:
         finally:
             httpd.shutdown()
             if rig is not None:
-                _stop(rig, finish=0.0 if failed else args.duration + 30.0)
+                status = _stop(rig, finish=0.0 if failed else args.duration + 30.0)
     shrink_png(args.out, 500_000)
     print(f"{args.out}  {args.out.stat().st_size // 1000} kB  (viewer: {url})")
-    return 0
+    return 0 if status == 0 else 1
 
 
 if __name__ == "__main__":

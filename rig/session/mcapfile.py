@@ -55,8 +55,18 @@ def library_id() -> str:
 
 @dataclass
 class _Open:
-    """A chunk being filled: message records of one group."""
-    data: bytearray = field(default_factory=bytearray)
+    """A chunk being filled: message records of one group, compressed as they come.
+
+    Streaming (one zstd frame per chunk, fed batch by batch) spreads the compression over the
+    run, in the writer process's own time; closing a chunk then compresses only its last block.
+    Compressing the whole chunk at its close put up to 4 MiB at level 9 into the close of every
+    session: ~70 ms of a 20 s lockstep run's 0.4 s. The frame header then has no content size;
+    the chunk record's uncompressed size is what readers decompress to (the spec's rule; mcap's
+    own readers and ours pass it)."""
+    z: "zstandard.ZstdCompressionObj"
+    size: int = 0                       # uncompressed bytes so far
+    crc: int = 0                        # their CRC-32, kept as they come
+    parts: list = field(default_factory=list)   # the compressed bytes so far
     start: int = 0
     end: int = 0
 
@@ -67,8 +77,9 @@ class McapFile:
     def __init__(self, stream: IO[bytes], profile: str, chunk_size: int = CHUNK_SIZE,
                  level: int = ZSTD_LEVEL) -> None:
         self.stream, self.chunk_size = stream, chunk_size
-        self._zstd = {g: zstandard.ZstdCompressor(level=lv) for g, lv in GROUP_LEVELS.items()}
-        self._zstd_default = zstandard.ZstdCompressor(level=level)
+        self._level = level
+        # one compressor per group: a compressor drives one streaming frame at a time
+        self._zstd: dict[str, zstandard.ZstdCompressor] = {}
         self._crc = 0
         self.pos = 0
         self.schemas: dict[int, Schema] = {}
@@ -129,47 +140,55 @@ class McapFile:
             return
         c = self._open.get(group)
         if c is None:
-            c = self._open[group] = _Open(start=t_min, end=t_max)
-        elif not c.data:
-            c.start, c.end = t_min, t_max
+            c = self._open[group] = self._new_chunk(group, t_min, t_max)
         else:
             c.start, c.end = min(c.start, t_min), max(c.end, t_max)
-        c.data += records
+        c.size += len(records)
+        c.crc = zlib.crc32(records, c.crc)
+        part = c.z.compress(records)
+        if part:
+            c.parts.append(part)
         for ch, n in counts.items():
             self.counts[ch] += n
             self.message_count += n
         self.t_first = t_min if self.t_first is None else min(self.t_first, t_min)
         self.t_last = max(self.t_last, t_max)
-        if len(c.data) >= self.chunk_size:
-            self._close_chunk(c, group)
+        if c.size >= self.chunk_size:
+            self._close_chunk(group)
 
-    def _close_chunk(self, c: _Open, group: str) -> None:
-        if not c.data:
+    def _new_chunk(self, group: str, t_min: int, t_max: int) -> _Open:
+        z = self._zstd.get(group)
+        if z is None:
+            z = self._zstd[group] = zstandard.ZstdCompressor(level=GROUP_LEVELS.get(group, self._level))
+        return _Open(z=z.compressobj(), start=t_min, end=t_max)
+
+    def _close_chunk(self, group: str) -> None:
+        c = self._open.pop(group, None)
+        if c is None:
             return
-        raw = bytes(c.data)
-        data = self._zstd.get(group, self._zstd_default).compress(raw)
+        c.parts.append(c.z.flush())
+        data = b"".join(c.parts)
         offset = self.pos
-        body = _CHUNK.pack(c.start, c.end, len(raw), zlib.crc32(raw)) + struct.pack("<I4sQ", 4, b"zstd", len(data))
+        body = _CHUNK.pack(c.start, c.end, c.size, c.crc) + struct.pack("<I4sQ", 4, b"zstd", len(data))
         self._write(_HEAD.pack(Opcode.CHUNK, len(body) + len(data)) + body)
         self._write(data)
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=c.start, message_end_time=c.end, chunk_start_offset=offset,
             chunk_length=self.pos - offset, message_index_offsets={}, message_index_length=0,
-            compression="zstd", compressed_size=len(data), uncompressed_size=len(raw)))
-        c.data = bytearray()
+            compression="zstd", compressed_size=len(data), uncompressed_size=c.size))
 
     def flush(self) -> None:
         """Close every open chunk and push the bytes to the OS (what a crash would lose)."""
-        for g, c in self._open.items():
-            self._close_chunk(c, g)
+        for g in list(self._open):
+            self._close_chunk(g)
         self.stream.flush()
 
     def finish(self) -> None:
         if self._finished:
             return
         self._finished = True
-        for g, c in self._open.items():
-            self._close_chunk(c, g)
+        for g in list(self._open):
+            self._close_chunk(g)
         self._record(DataEnd(data_section_crc=self._crc))
         summary_start = self.pos
         b = RecordBuilder()

@@ -358,4 +358,9 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv))
+    code = main(sys.argv)
+    # the file is finished and closed, the parent has its answer: exit without the interpreter's
+    # teardown (freeing every module and array: ~30 ms that the rig's close() waited for)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

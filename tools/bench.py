@@ -42,6 +42,17 @@ def pct(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q)) if len(x) else float("nan")
 
 
+def steal_ms() -> float | None:
+    """The hypervisor's steal time so far, all vCPUs (/proc/stat, in clock ticks): a stall of the
+    loop while it grows was the host taking the virtual CPU away, not rig."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | None = None) -> dict:
     """One embedded real-clock run through `rig run`'s own path, logged to ``session`` or not.
 
@@ -51,11 +62,14 @@ def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | No
     cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000,
                                       "realtime_priority": fifo, "cpu": cpu})
     writer = SessionWriter(session, cfg, iface=None) if session is not None else None
+    import resource
+    steal0, use0 = steal_ms(), resource.getrusage(resource.RUSAGE_SELF)
     try:
         result = execute(cfg, None, quiet=True, sink=writer)
     finally:
         if writer is not None:
             writer.close()
+    steal1, use1 = steal_ms(), resource.getrusage(resource.RUSAGE_SELF)
     rt_report = result.realtime
     rec = result.records
     late, lat, cpu_t = (rec[n][np.isfinite(rec[n])] * 1e6 for n in ("lateness", "latency", "cpu"))
@@ -68,6 +82,11 @@ def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | No
         "cpu_us": {"p50": pct(cpu_t, 50), "p99": pct(cpu_t, 99), "max": float(cpu_t.max())},
         "missed_deadlines": result.counters.missed_deadlines,
         "lost_frames": result.counters.missed_samples,
+        # what may explain a stall: ticks started > 5 ms late, the host's steal time over the run,
+        # the rig process's involuntary context switches (preempted) over the run
+        "stalls_over_5ms": int((late > 5000.0).sum()),
+        "host_steal_ms": None if steal0 is None or steal1 is None else steal1 - steal0,
+        "involuntary_switches": use1.ru_nivcsw - use0.ru_nivcsw,
     }
 
 
@@ -503,7 +522,13 @@ def main() -> int:
     table = "\n".join(lines)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}")
-    print(f"real-time aids: {rt['realtime_aids']}; run: {rt['reason']}\n")
+    print(f"real-time aids: {rt['realtime_aids']}; run: {rt['reason']}")
+    for label, r in (("logging off", rt), ("logging on", rtl)):
+        steal = "n/a" if r["host_steal_ms"] is None else f"{r['host_steal_ms']:.0f} ms"
+        print(f"real-time run, {label}: {r['ticks']} ticks ({r['reason']}); ticks > 5 ms late: "
+              f"{r['stalls_over_5ms']}; host steal time during it: {steal}; involuntary context switches: "
+              f"{r['involuntary_switches']}")
+    print()
     print(table)
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))

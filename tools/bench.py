@@ -7,6 +7,7 @@ speed, report speed and session size. Prints a table with percentiles; ``--json`
     python tools/bench.py --quick               # 5 s runs, to check the tool itself
     python tools/bench.py --fifo 50 --cpu 1     # ask for SCHED_FIFO 50 pinned to CPU 1
     python tools/bench.py --live-cost           # only: live view + logging on vs both off (issue #14)
+    python tools/bench.py --live-cost --fifo 50 # the same with the loop at SCHED_FIFO 50 (CAP_SYS_NICE)
     python tools/bench.py --sessions-only --baseline /tmp/rig-72a4433   # session-file figures only,
                                                 # beside a checkout of an older commit (its own .venv)
 
@@ -210,7 +211,8 @@ def _loop_figures(result) -> dict:
     rec = result.records
     late, lat, cpu_t = (rec[n][np.isfinite(rec[n])] * 1e6 for n in ("lateness", "latency", "cpu"))
     return {"cpu_p99": pct(cpu_t, 99), "jitter_p99": pct(late, 99), "latency_p99": pct(lat, 99),
-            "missed": result.counters.missed_deadlines, "ticks": result.counters.ticks, "reason": result.reason}
+            "missed": result.counters.missed_deadlines, "ticks": result.counters.ticks, "reason": result.reason,
+            "aids": result.realtime}
 
 
 LIVE_KINDS = ("off", "on", "on_client_normal", "log_only")
@@ -220,7 +222,7 @@ def _idle() -> None:
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
 
-def live_cost(rounds: int, duration: float, tmp: Path) -> dict:
+def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0) -> dict:
     """Issue #14: the loop's cost of `--live` plus logging, against both off, under normal scheduling.
 
     Interleaved real-clock runs of ``duration`` s, the order rotated each round: "off" (no
@@ -232,7 +234,8 @@ def live_cost(rounds: int, duration: float, tmp: Path) -> dict:
     logging, no live view) shows what the live view adds to the writer process's CPU.
     """
     from rig.session.live import LiveOptions
-    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000})
+    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000,
+                                      "realtime_priority": fifo})
     runs: dict[str, list[dict]] = {k: [] for k in LIVE_KINDS}
     clients: dict[str, list[dict]] = {k: [] for k in ("on", "on_client_normal")}
     n, m = 0, len(LIVE_KINDS)
@@ -553,11 +556,13 @@ def live_cost_main(args: argparse.Namespace) -> int:
     dur = 5.0 if args.quick else min(args.duration, 20.0) if args.duration == 60.0 else args.duration
     res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
     with tempfile.TemporaryDirectory(prefix="rig-bench-live-") as tmp:
-        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp))
+        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp), args.fifo)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}; "
-          f"{args.rounds} rounds of {dur:g} s real-time runs, normal scheduling; load at the end "
+          f"{args.rounds} rounds of {dur:g} s real-time runs, "
+          f"{f'SCHED_FIFO {args.fifo} asked for the loop' if args.fifo else 'normal scheduling'}; load at the end "
           f"{os.getloadavg()[0]:.2f}\n")
+    print(f"real-time aids granted (first run): {res['live_cost']['runs']['off'][0]['aids']}\n")
     print(live_cost_table(res["live_cost"]))
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))

@@ -37,6 +37,7 @@ MIN_CUTOFF_HZ = 0.01             # below this the Tustin designs lose every digi
 # The amplifier command's resolution (can.yaml scale, V/bit) must be finer than this fraction of
 # safety.voltage_limit, else feedback rounds to nothing (1 mV/bit is 1e-4 of 10 V).
 MAX_COMMAND_STEP_FRACTION = 0.01
+SLICE_MIN_US, SLICE_MAX_US = 100.0, 100_000.0   # the custom EEVDF slices Linux accepts (0.1 ms .. 100 ms)
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,7 @@ class LoopConfig:
     spin_us: float = 200.0           # final part of each wait spent spinning instead of sleeping
     overrun_budget: int | None = None  # overruns (command after the next tick's start) tolerated; None: no limit
     realtime_priority: int = 0       # SCHED_FIFO priority for the run (0: normal scheduling)
+    slice_us: float = 100.0          # the loop thread's EEVDF time slice (Linux >= 6.12, unprivileged); 0: the kernel's
     cpu: int | None = None           # pin the run to this CPU (None: let the OS choose)
     # python: the loop sends each SYNC on its own schedule | kernel: SocketCAN's broadcast manager
     # sends them (a 240-frame sequence, one per period) and the loop paces itself on their reception
@@ -81,6 +83,9 @@ class LoopConfig:
             raise ValueError("overrun_budget: must not be negative (null: no limit)")
         if not 0 <= self.realtime_priority <= 99:
             raise ValueError("realtime_priority: must be 0..99")
+        if not (self.slice_us == 0 or SLICE_MIN_US <= self.slice_us <= SLICE_MAX_US):
+            raise ValueError(f"slice_us: must be 0 (the kernel's slice) or {SLICE_MIN_US:g}..{SLICE_MAX_US:g} µs "
+                             "(the range Linux accepts)")
         if self.cpu is not None:
             ncpu = os.cpu_count() or 1
             if not 0 <= self.cpu < ncpu:

@@ -2,6 +2,9 @@
 
 * garbage collector frozen and disabled for the run (a full collection costs milliseconds);
 * timer slack of 1 ns (Linux's default 50 µs slack makes every short sleep oversleep);
+* a short EEVDF time slice for the loop thread (Linux >= 6.12, no privileges needed): the kernel
+  then lets the waking loop preempt a neighbour at once instead of at the end of the
+  neighbour's slice (~1.4 ms here); measured with a Foxglove-like client busy on the same cores;
 * optional SCHED_FIFO priority and CPU affinity, which need privileges (CAP_SYS_NICE).
 What was granted is reported, so a benchmark says under which conditions it ran.
 A lockstep run has no deadlines and never sleeps: it takes only the CPU affinity asked for (the
@@ -13,9 +16,21 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import platform
 from dataclasses import dataclass, field
 
 PR_SET_TIMERSLACK, PR_GET_TIMERSLACK = 29, 30
+# sched_setattr / sched_getattr (no wrapper in glibc or in Python's os module)
+_SCHED_ATTR_CALLS = {"x86_64": (314, 315), "aarch64": (274, 275)}
+
+
+class _SchedAttr(ctypes.Structure):
+    """struct sched_attr (linux/sched/types.h), SCHED_ATTR_SIZE_VER1. For a SCHED_OTHER thread,
+    ``runtime`` is its custom time slice in ns (Linux >= 6.12; older kernels ignore it)."""
+    _fields_ = [("size", ctypes.c_uint32), ("policy", ctypes.c_uint32), ("flags", ctypes.c_uint64),
+                ("nice", ctypes.c_int32), ("priority", ctypes.c_uint32), ("runtime", ctypes.c_uint64),
+                ("deadline", ctypes.c_uint64), ("period", ctypes.c_uint64), ("util_min", ctypes.c_uint32),
+                ("util_max", ctypes.c_uint32)]
 
 
 @dataclass
@@ -41,8 +56,10 @@ def _libc() -> ctypes.CDLL:
 class RealtimeSetup:
     """Context manager around a run; restores everything it changed."""
 
-    def __init__(self, priority: int = 0, cpu: int | None = None, lockstep: bool = False) -> None:
-        self.priority, self.cpu, self.lockstep = priority, cpu, lockstep
+    def __init__(self, priority: int = 0, cpu: int | None = None, lockstep: bool = False,
+                 slice_us: float = 0.0) -> None:
+        self.priority, self.cpu, self.lockstep, self.slice_us = priority, cpu, lockstep, slice_us
+        self._slice: tuple[ctypes.CDLL, int, _SchedAttr] | None = None   # libc, setattr call, the attrs before
         self.report = RealtimeReport()
         self._gc_was_enabled = gc.isenabled()
         self._frozen = False
@@ -89,8 +106,41 @@ class RealtimeSetup:
                 self.report.refused.append("timer slack")
         except (OSError, AttributeError):
             self.report.refused.append("timer slack")
+        if self.slice_us > 0 and self.priority == 0:     # SCHED_FIFO has no slices
+            self._short_slice()
+
+    def _short_slice(self) -> None:
+        """Ask for a ``slice_us`` EEVDF slice for this thread; read it back: a kernel before 6.12
+        accepts the call and ignores the value, which is then reported as refused."""
+        calls = _SCHED_ATTR_CALLS.get(platform.machine())
+        if calls is None:
+            self.report.refused.append(f"time slice (no sched_setattr number for {platform.machine()})")
+            return
+        try:
+            libc = _libc()
+            size = ctypes.sizeof(_SchedAttr)
+            before = _SchedAttr()
+            if libc.syscall(calls[1], 0, ctypes.byref(before), size, 0) != 0 or before.policy != 0:
+                self.report.refused.append("time slice (sched_getattr failed or not SCHED_OTHER)")
+                return
+            want = round(self.slice_us * 1e3)
+            attr = _SchedAttr(size=size, policy=0, nice=before.nice, runtime=want)
+            if libc.syscall(calls[0], 0, ctypes.byref(attr), 0) != 0:
+                self.report.refused.append(f"time slice ({os.strerror(ctypes.get_errno())})")
+                return
+            self._slice = (libc, calls[0], before)
+            now = _SchedAttr()
+            if libc.syscall(calls[1], 0, ctypes.byref(now), size, 0) != 0 or now.runtime != want:
+                self.report.refused.append("time slice (this kernel has no custom EEVDF slices)")
+                return
+            self.report.granted.append(f"time slice {self.slice_us:g} µs (was {before.runtime / 1e3:g} µs)")
+        except (OSError, AttributeError):
+            self.report.refused.append("time slice")
 
     def __exit__(self, *exc: object) -> None:
+        if self._slice is not None:
+            libc, call, before = self._slice
+            libc.syscall(call, 0, ctypes.byref(before), 0)
         if self._sched is not None:
             try:
                 os.sched_setscheduler(0, *self._sched)

@@ -127,8 +127,8 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
         loop = ControlLoop(cfg, bus, sink, tuning if tuning is not None else getattr(sink, "tuning", None))
         if hasattr(sink, "attach"):
             sink.attach(loop.records)
-        with StopSignals(loop), RealtimeSetup(lc.realtime_priority, lc.cpu,
-                                                lockstep=lc.clock == "sim") as rt:
+        with StopSignals(loop), RealtimeSetup(lc.realtime_priority, lc.cpu, lockstep=lc.clock == "sim",
+                                                slice_us=lc.slice_us) as rt:
             print(f"rig run: sensing {loop.scheme}, clock {lc.clock}, {lc.duration:g} s on "
                   f"{iface or 'the embedded simulated device'} (hardware {cfg.hardware}); Ctrl-C stops safely",
                   file=sys.stderr, flush=True)

@@ -2,7 +2,7 @@
 """Benchmarks of the rig: real-time loop timing, rig CPU per tick, logging cost, lockstep
 speed, report speed and session size. Prints a table with percentiles; ``--json`` saves it.
 
-    python tools/bench.py                       # 60 s real-time runs + the rest (~3 min)
+    python tools/bench.py                       # 60 s real-time runs + the rest (~6 min)
     python tools/bench.py --duration 600        # the 10-minute real-time run
     python tools/bench.py --quick               # 5 s runs, to check the tool itself
     python tools/bench.py --fifo 50 --cpu 1     # ask for SCHED_FIFO 50 pinned to CPU 1
@@ -11,7 +11,10 @@ speed, report speed and session size. Prints a table with percentiles; ``--json`
     python tools/bench.py --sessions-only --baseline /tmp/rig-72a4433   # session-file figures only,
                                                 # beside a checkout of an older commit (its own .venv)
 
-Targets (issue #6) are printed beside each figure; they are for this benchmark, never for
+Lockstep rows are the --lockstep-only runs: each round a fresh process (as every `rig run
+--clock sim` is), every scheme on the in-process wire logging off and on, and on python-can's
+virtual bus, shuffled, median of --lockstep-runs rounds; --lockstep-baseline adds an older checkout.
+Targets (issues #6, #12) are printed beside each figure; they are for this benchmark, never for
 unit tests. Run it on an idle machine: anything else on the cores shows up in the tails.
 """
 from __future__ import annotations
@@ -91,25 +94,6 @@ def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | No
     }
 
 
-def lockstep_speed(duration: float, repeat: int = 3) -> dict:
-    """Median of ``repeat`` runs per scheme, each scheme warmed up first by a 0.05 s run (a scheme's
-    first run pays its one-time imports, e.g. kalman's scipy.linalg: not lockstep speed)."""
-    out = {}
-    for scheme in SCHEMES:
-        base = load_config().replace(sensing={"scheme": scheme})
-        runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}))
-        cfg = base.replace(loop={"clock": "sim", "duration": duration})
-        walls = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            result = runner.run(cfg)
-            walls.append(time.perf_counter() - t0)
-        wall = float(np.median(walls))
-        out[scheme] = {"wall_s": wall, "x_realtime": duration / wall, "ticks": result.counters.ticks,
-                       "walls_s": walls}
-    return out
-
-
 # -- lockstep speed side by side: python-can's virtual bus vs the in-process wire, logging off/on,
 #    this checkout vs an older one (--baseline), medians of interleaved runs --
 
@@ -124,7 +108,10 @@ plan = json.loads(sys.argv[1])
 base = load_config()
 out = []
 with tempfile.TemporaryDirectory(prefix="rig-bench-lockstep-") as tmp:
-    runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}))     # warm: first-run costs aside
+    # warm-up: each scheme's and bus's first construction imports (kalman: scipy.linalg) are start-up
+    for iface, scheme in sorted({(p[0], p[1]) for p in plan}):
+        runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}, sensing={"scheme": scheme}),
+                   None if iface == "embedded" else iface)
     for i, (iface, scheme, logged, duration) in enumerate(plan):
         cfg = base.replace(loop={"clock": "sim", "duration": duration}, sensing={"scheme": scheme})
         iface = None if iface == "embedded" else iface
@@ -491,8 +478,11 @@ def main() -> int:
         t0 = time.perf_counter()
         write_report([load_session(session)], Path(tmp) / "rep2")
         res["report_inprocess_s"] = time.perf_counter() - t0
-    print(f"lockstep runs, {args.lockstep_duration:g} s each ...", file=sys.stderr)
-    res["lockstep"] = lockstep_speed(args.lockstep_duration)
+    # lockstep: fresh processes, as a `rig run --clock sim` is one (the same runs as --lockstep-only)
+    runs, logged = (1, 10.0) if args.quick else (args.lockstep_runs, args.lockstep_logged_duration)
+    res["lockstep_side_by_side"] = lockstep_side_by_side(args.lockstep_duration, logged, runs,
+                                                         args.lockstep_baseline,
+                                                         tuple(args.lockstep_peer_schemes.split(",")))
     res["sessions"] = session_file_figures(args.session_duration, args.baseline, args.runs)
     rt, rtl = res["realtime"], res["realtime_logged"]
     j, l, c = rt["jitter_us"], rt["latency_us"], rt["cpu_us"]
@@ -517,10 +507,7 @@ def main() -> int:
                  "per 60 s)", "≤ 5 MB per 60 s", res["session_mb"] * 60.0 / max(rtl["ticks"] * 1e-3, 1e-9) <= 5),
              row("rig report of that session", f"{res['report_cli_s']:.2f} s CLI wall "
                  f"({res['report_inprocess_s']:.2f} s in-process)", "≤ 1 s", res["report_cli_s"] <= 1)]
-    for scheme, s in res["lockstep"].items():
-        goal = 100 if scheme in ("zoh", "foh", "zoh+filter", "foh+filter") else 80   # issue 12: paper schemes / others
-        lines.append(row(f"lockstep speed, {scheme} (median of {len(s.get('walls_s', [0]))}, warmed up)",
-                         f"{s['x_realtime']:.0f}× ({s['wall_s']:.3f} s wall)", f"≥ {goal}×", s["x_realtime"] >= goal))
+    lines += lockstep_rows(res["lockstep_side_by_side"])
     lines += session_rows(res["sessions"])
     table = "\n".join(lines)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "

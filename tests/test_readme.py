@@ -47,7 +47,7 @@ SKIPPED = {
     "sudo ip link set can0 up": ROOT_CAN,
     "ip -details -statistics link show can0": CAN,
     "rig run --iface can0 --sensing foh": CAN,
-    "python tools/bench.py --json bench.json": "minutes of benchmark (60 s real-time runs, ~3 min)",
+    "python tools/bench.py --json bench.json": "minutes of benchmark (60 s real-time runs, ~6 min)",
     "python tools/bench.py --sessions-only --baseline /tmp/rig-OLD":
         "minutes of benchmark, beside an older checkout the reader makes at /tmp/rig-OLD",
     "python tools/fuzz.py sessions --rounds 2000": "minutes of fuzzing (2000 damaged files, ~4 min on 2 busy cores)",

@@ -8,6 +8,7 @@ speed, report speed and session size. Prints a table with percentiles; ``--json`
     python tools/bench.py --fifo 50 --cpu 1     # ask for SCHED_FIFO 50 pinned to CPU 1
     python tools/bench.py --live-cost           # only: live view + logging on vs both off (issue #14)
     python tools/bench.py --live-cost --fifo 50 # the same with the loop at SCHED_FIFO 50 (CAP_SYS_NICE)
+    python tools/bench.py --live-cost --slice-us 0   # ... with the kernel's own time slice for the loop
     python tools/bench.py --sessions-only --baseline /tmp/rig-72a4433   # session-file figures only,
                                                 # beside a checkout of an older commit (its own .venv)
 
@@ -57,14 +58,18 @@ def steal_ms() -> float | None:
         return None
 
 
-def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | None = None) -> dict:
+def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | None = None,
+                 slice_us: float | None = None) -> dict:
     """One embedded real-clock run through `rig run`'s own path, logged to ``session`` or not.
 
     The encoder-loss stop is relaxed (a loaded machine would end the run early); lost samples
     are counted and printed instead.
     """
-    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000,
-                                      "realtime_priority": fifo, "cpu": cpu})
+    loop = {"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000, "realtime_priority": fifo,
+            "cpu": cpu}
+    if slice_us is not None:
+        loop["slice_us"] = slice_us
+    cfg = load_config().replace(loop=loop)
     writer = SessionWriter(session, cfg, iface=None) if session is not None else None
     import resource
     steal0, use0 = steal_ms(), resource.getrusage(resource.RUSAGE_SELF)
@@ -209,7 +214,7 @@ def _idle() -> None:
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
 
-def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0) -> dict:
+def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0, slice_us: float | None = None) -> dict:
     """Issue #14: the loop's cost of `--live` plus logging, against both off, under normal scheduling.
 
     Interleaved real-clock runs of ``duration`` s, the order rotated each round: "off" (no
@@ -221,8 +226,10 @@ def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0) -> dict:
     logging, no live view) shows what the live view adds to the writer process's CPU.
     """
     from rig.session.live import LiveOptions
-    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000,
-                                      "realtime_priority": fifo})
+    loop = {"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000, "realtime_priority": fifo}
+    if slice_us is not None:
+        loop["slice_us"] = slice_us
+    cfg = load_config().replace(loop=loop)
     runs: dict[str, list[dict]] = {k: [] for k in LIVE_KINDS}
     clients: dict[str, list[dict]] = {k: [] for k in ("on", "on_client_normal")}
     n, m = 0, len(LIVE_KINDS)
@@ -426,6 +433,8 @@ def main() -> int:
                     help="simulated seconds per lockstep speed run, one per sensing scheme (default 10)")
     ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority to ask for (0: none)")
     ap.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU")
+    ap.add_argument("--slice-us", type=float, default=None, metavar="US",
+                    help="the loop's EEVDF time slice for the real-time runs (loop.slice_us; 0: the kernel's)")
     ap.add_argument("--quick", action="store_true", help="5 s runs")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
     ap.add_argument("--lockstep-only", action="store_true",
@@ -464,9 +473,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
         session = Path(tmp) / "bench.mcap"
         print(f"real-time run, logging off, {dur:g} s ...", file=sys.stderr)
-        res["realtime"] = realtime_run(dur, args.fifo, args.cpu)
+        res["realtime"] = realtime_run(dur, args.fifo, args.cpu, slice_us=args.slice_us)
         print(f"real-time run, logging on, {dur:g} s ...", file=sys.stderr)
-        res["realtime_logged"] = realtime_run(dur, args.fifo, args.cpu, session)
+        res["realtime_logged"] = realtime_run(dur, args.fifo, args.cpu, session, args.slice_us)
         res["session_mb"] = session.stat().st_size / 1e6
         print("rig report on that session ...", file=sys.stderr)
         t0 = time.perf_counter()
@@ -543,7 +552,7 @@ def live_cost_main(args: argparse.Namespace) -> int:
     dur = 5.0 if args.quick else min(args.duration, 20.0) if args.duration == 60.0 else args.duration
     res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
     with tempfile.TemporaryDirectory(prefix="rig-bench-live-") as tmp:
-        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp), args.fifo)
+        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp), args.fifo, args.slice_us)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}; "
           f"{args.rounds} rounds of {dur:g} s real-time runs, "

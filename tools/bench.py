@@ -2,15 +2,20 @@
 """Benchmarks of the rig: real-time loop timing, rig CPU per tick, logging cost, lockstep
 speed, report speed and session size. Prints a table with percentiles; ``--json`` saves it.
 
-    python tools/bench.py                       # 60 s real-time runs + the rest (~3 min)
+    python tools/bench.py                       # 60 s real-time runs + the rest (~6 min)
     python tools/bench.py --duration 600        # the 10-minute real-time run
     python tools/bench.py --quick               # 5 s runs, to check the tool itself
     python tools/bench.py --fifo 50 --cpu 1     # ask for SCHED_FIFO 50 pinned to CPU 1
     python tools/bench.py --live-cost           # only: live view + logging on vs both off (issue #14)
+    python tools/bench.py --live-cost --fifo 50 # the same with the loop at SCHED_FIFO 50 (CAP_SYS_NICE)
+    python tools/bench.py --live-cost --slice-us 0   # ... with the kernel's own time slice for the loop
     python tools/bench.py --sessions-only --baseline /tmp/rig-72a4433   # session-file figures only,
                                                 # beside a checkout of an older commit (its own .venv)
 
-Targets (issue #6) are printed beside each figure; they are for this benchmark, never for
+Lockstep rows are the --lockstep-only runs: each round a fresh process (as every `rig run
+--clock sim` is), every scheme on the in-process wire logging off and on, and on python-can's
+virtual bus, shuffled, median of --lockstep-runs rounds; --lockstep-baseline adds an older checkout.
+Targets (issues #6, #12) are printed beside each figure; they are for this benchmark, never for
 unit tests. Run it on an idle machine: anything else on the cores shows up in the tails.
 """
 from __future__ import annotations
@@ -42,20 +47,38 @@ def pct(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q)) if len(x) else float("nan")
 
 
-def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | None = None) -> dict:
+def steal_ms() -> float | None:
+    """The hypervisor's steal time so far, all vCPUs (/proc/stat, in clock ticks): a stall of the
+    loop while it grows was the host taking the virtual CPU away, not rig."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | None = None,
+                 slice_us: float | None = None) -> dict:
     """One embedded real-clock run through `rig run`'s own path, logged to ``session`` or not.
 
     The encoder-loss stop is relaxed (a loaded machine would end the run early); lost samples
     are counted and printed instead.
     """
-    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000,
-                                      "realtime_priority": fifo, "cpu": cpu})
+    loop = {"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000, "realtime_priority": fifo,
+            "cpu": cpu}
+    if slice_us is not None:
+        loop["slice_us"] = slice_us
+    cfg = load_config().replace(loop=loop)
     writer = SessionWriter(session, cfg, iface=None) if session is not None else None
+    import resource
+    steal0, use0 = steal_ms(), resource.getrusage(resource.RUSAGE_SELF)
     try:
         result = execute(cfg, None, quiet=True, sink=writer)
     finally:
         if writer is not None:
             writer.close()
+    steal1, use1 = steal_ms(), resource.getrusage(resource.RUSAGE_SELF)
     rt_report = result.realtime
     rec = result.records
     late, lat, cpu_t = (rec[n][np.isfinite(rec[n])] * 1e6 for n in ("lateness", "latency", "cpu"))
@@ -68,26 +91,12 @@ def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | No
         "cpu_us": {"p50": pct(cpu_t, 50), "p99": pct(cpu_t, 99), "max": float(cpu_t.max())},
         "missed_deadlines": result.counters.missed_deadlines,
         "lost_frames": result.counters.missed_samples,
+        # what may explain a stall: ticks started > 5 ms late, the host's steal time over the run,
+        # the rig process's involuntary context switches (preempted) over the run
+        "stalls_over_5ms": int((late > 5000.0).sum()),
+        "host_steal_ms": None if steal0 is None or steal1 is None else steal1 - steal0,
+        "involuntary_switches": use1.ru_nivcsw - use0.ru_nivcsw,
     }
-
-
-def lockstep_speed(duration: float, repeat: int = 3) -> dict:
-    """Median of ``repeat`` runs per scheme, each scheme warmed up first by a 0.05 s run (a scheme's
-    first run pays its one-time imports, e.g. kalman's scipy.linalg: not lockstep speed)."""
-    out = {}
-    for scheme in SCHEMES:
-        base = load_config().replace(sensing={"scheme": scheme})
-        runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}))
-        cfg = base.replace(loop={"clock": "sim", "duration": duration})
-        walls = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            result = runner.run(cfg)
-            walls.append(time.perf_counter() - t0)
-        wall = float(np.median(walls))
-        out[scheme] = {"wall_s": wall, "x_realtime": duration / wall, "ticks": result.counters.ticks,
-                       "walls_s": walls}
-    return out
 
 
 # -- lockstep speed side by side: python-can's virtual bus vs the in-process wire, logging off/on,
@@ -104,7 +113,10 @@ plan = json.loads(sys.argv[1])
 base = load_config()
 out = []
 with tempfile.TemporaryDirectory(prefix="rig-bench-lockstep-") as tmp:
-    runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}))     # warm: first-run costs aside
+    # warm-up: each scheme's and bus's first construction imports (kalman: scipy.linalg) are start-up
+    for iface, scheme in sorted({(p[0], p[1]) for p in plan}):
+        runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}, sensing={"scheme": scheme}),
+                   None if iface == "embedded" else iface)
     for i, (iface, scheme, logged, duration) in enumerate(plan):
         cfg = base.replace(loop={"clock": "sim", "duration": duration}, sensing={"scheme": scheme})
         iface = None if iface == "embedded" else iface
@@ -191,7 +203,8 @@ def _loop_figures(result) -> dict:
     rec = result.records
     late, lat, cpu_t = (rec[n][np.isfinite(rec[n])] * 1e6 for n in ("lateness", "latency", "cpu"))
     return {"cpu_p99": pct(cpu_t, 99), "jitter_p99": pct(late, 99), "latency_p99": pct(lat, 99),
-            "missed": result.counters.missed_deadlines, "ticks": result.counters.ticks, "reason": result.reason}
+            "missed": result.counters.missed_deadlines, "ticks": result.counters.ticks, "reason": result.reason,
+            "aids": result.realtime}
 
 
 LIVE_KINDS = ("off", "on", "on_client_normal", "log_only")
@@ -201,7 +214,7 @@ def _idle() -> None:
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
 
-def live_cost(rounds: int, duration: float, tmp: Path) -> dict:
+def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0, slice_us: float | None = None) -> dict:
     """Issue #14: the loop's cost of `--live` plus logging, against both off, under normal scheduling.
 
     Interleaved real-clock runs of ``duration`` s, the order rotated each round: "off" (no
@@ -213,7 +226,10 @@ def live_cost(rounds: int, duration: float, tmp: Path) -> dict:
     logging, no live view) shows what the live view adds to the writer process's CPU.
     """
     from rig.session.live import LiveOptions
-    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000})
+    loop = {"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000, "realtime_priority": fifo}
+    if slice_us is not None:
+        loop["slice_us"] = slice_us
+    cfg = load_config().replace(loop=loop)
     runs: dict[str, list[dict]] = {k: [] for k in LIVE_KINDS}
     clients: dict[str, list[dict]] = {k: [] for k in ("on", "on_client_normal")}
     n, m = 0, len(LIVE_KINDS)
@@ -417,6 +433,8 @@ def main() -> int:
                     help="simulated seconds per lockstep speed run, one per sensing scheme (default 10)")
     ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority to ask for (0: none)")
     ap.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU")
+    ap.add_argument("--slice-us", type=float, default=None, metavar="US",
+                    help="the loop's EEVDF time slice for the real-time runs (loop.slice_us; 0: the kernel's)")
     ap.add_argument("--quick", action="store_true", help="5 s runs")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
     ap.add_argument("--lockstep-only", action="store_true",
@@ -455,9 +473,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
         session = Path(tmp) / "bench.mcap"
         print(f"real-time run, logging off, {dur:g} s ...", file=sys.stderr)
-        res["realtime"] = realtime_run(dur, args.fifo, args.cpu)
+        res["realtime"] = realtime_run(dur, args.fifo, args.cpu, slice_us=args.slice_us)
         print(f"real-time run, logging on, {dur:g} s ...", file=sys.stderr)
-        res["realtime_logged"] = realtime_run(dur, args.fifo, args.cpu, session)
+        res["realtime_logged"] = realtime_run(dur, args.fifo, args.cpu, session, args.slice_us)
         res["session_mb"] = session.stat().st_size / 1e6
         print("rig report on that session ...", file=sys.stderr)
         t0 = time.perf_counter()
@@ -469,8 +487,11 @@ def main() -> int:
         t0 = time.perf_counter()
         write_report([load_session(session)], Path(tmp) / "rep2")
         res["report_inprocess_s"] = time.perf_counter() - t0
-    print(f"lockstep runs, {args.lockstep_duration:g} s each ...", file=sys.stderr)
-    res["lockstep"] = lockstep_speed(args.lockstep_duration)
+    # lockstep: fresh processes, as a `rig run --clock sim` is one (the same runs as --lockstep-only)
+    runs, logged = (1, 10.0) if args.quick else (args.lockstep_runs, args.lockstep_logged_duration)
+    res["lockstep_side_by_side"] = lockstep_side_by_side(args.lockstep_duration, logged, runs,
+                                                         args.lockstep_baseline,
+                                                         tuple(args.lockstep_peer_schemes.split(",")))
     res["sessions"] = session_file_figures(args.session_duration, args.baseline, args.runs)
     rt, rtl = res["realtime"], res["realtime_logged"]
     j, l, c = rt["jitter_us"], rt["latency_us"], rt["cpu_us"]
@@ -495,15 +516,18 @@ def main() -> int:
                  "per 60 s)", "≤ 5 MB per 60 s", res["session_mb"] * 60.0 / max(rtl["ticks"] * 1e-3, 1e-9) <= 5),
              row("rig report of that session", f"{res['report_cli_s']:.2f} s CLI wall "
                  f"({res['report_inprocess_s']:.2f} s in-process)", "≤ 1 s", res["report_cli_s"] <= 1)]
-    for scheme, s in res["lockstep"].items():
-        goal = 100 if scheme in ("zoh", "foh", "zoh+filter", "foh+filter") else 80   # issue 12: paper schemes / others
-        lines.append(row(f"lockstep speed, {scheme} (median of {len(s.get('walls_s', [0]))}, warmed up)",
-                         f"{s['x_realtime']:.0f}× ({s['wall_s']:.3f} s wall)", f"≥ {goal}×", s["x_realtime"] >= goal))
+    lines += lockstep_rows(res["lockstep_side_by_side"])
     lines += session_rows(res["sessions"])
     table = "\n".join(lines)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}")
-    print(f"real-time aids: {rt['realtime_aids']}; run: {rt['reason']}\n")
+    print(f"real-time aids: {rt['realtime_aids']}; run: {rt['reason']}")
+    for label, r in (("logging off", rt), ("logging on", rtl)):
+        steal = "n/a" if r["host_steal_ms"] is None else f"{r['host_steal_ms']:.0f} ms"
+        print(f"real-time run, {label}: {r['ticks']} ticks ({r['reason']}); ticks > 5 ms late: "
+              f"{r['stalls_over_5ms']}; host steal time during it: {steal}; involuntary context switches: "
+              f"{r['involuntary_switches']}")
+    print()
     print(table)
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))
@@ -528,11 +552,13 @@ def live_cost_main(args: argparse.Namespace) -> int:
     dur = 5.0 if args.quick else min(args.duration, 20.0) if args.duration == 60.0 else args.duration
     res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
     with tempfile.TemporaryDirectory(prefix="rig-bench-live-") as tmp:
-        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp))
+        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp), args.fifo, args.slice_us)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}; "
-          f"{args.rounds} rounds of {dur:g} s real-time runs, normal scheduling; load at the end "
+          f"{args.rounds} rounds of {dur:g} s real-time runs, "
+          f"{f'SCHED_FIFO {args.fifo} asked for the loop' if args.fifo else 'normal scheduling'}; load at the end "
           f"{os.getloadavg()[0]:.2f}\n")
+    print(f"real-time aids granted (first run): {res['live_cost']['runs']['off'][0]['aids']}\n")
     print(live_cost_table(res["live_cost"]))
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))

@@ -28,6 +28,12 @@ from rig.session.writer import SessionWriter
 from rig.session.writer_proc import SharedFeed
 from tests.helpers import lockstep_config
 
+
+def _logged(result, name: str) -> np.ndarray:
+    """A run's tick column as the session file keeps it (timing columns: schema.quantise_timing)."""
+    col = result.records[name]
+    return S.quantise_timing(col) if name in S.TIMING_FIELDS else col
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -78,6 +84,33 @@ def session(tmp_path_factory):
     return path, cfg, result, frames
 
 
+def test_timing_columns_keep_every_nanosecond_and_drop_the_float_noise(session) -> None:
+    # lateness/latency/cpu are perf_counter differences: whole ns plus ps of float rounding. The
+    # file keeps them on the 2^-30 s grid: within 0.47 ns, and each one's whole ns comes back.
+    path, cfg, result, frames = session
+    s = load_session(path)
+    for name in S.TIMING_FIELDS:
+        got, run = s.ticks[name], result.records[name]
+        assert np.isnan(got).tolist() == np.isnan(run).tolist(), name
+        ok = np.isfinite(run)
+        assert ok.sum() > 900, name
+        if name != "lateness":                                      # lockstep has no deadlines: 0
+            assert len(np.unique(run[ok])) > 100, name                  # measured, not constant
+        assert np.all(got[ok] * 2.0 ** 30 == np.round(got[ok] * 2.0 ** 30)), name        # on the grid
+        assert np.max(np.abs(got[ok] - run[ok])) <= 2.0 ** -31, name
+        assert np.array_equal(np.round(got[ok] * 1e9), np.round(run[ok] * 1e9)), name   # the same ns
+
+
+def test_quantise_timing_rounds_to_the_binary_grid() -> None:
+    q = S.TIMING_QUANTUM_S
+    x = np.array([0.0, 1e-9, -2.5e-6, 50043e-9, 3 * q + 0.4 * q, 3 * q + 0.6 * q, np.nan, 1.5])
+    y = S.quantise_timing(x)
+    assert y[0] == 0.0 and np.isnan(y[6]) and y[7] == 1.5
+    assert y[4] == 3 * q and y[5] == 4 * q
+    assert np.all(np.abs(y[:6] - x[:6]) <= q / 2)
+    assert np.round(y[3] * 1e9) == 50043 and np.round(y[1] * 1e9) == 1
+
+
 def test_lockstep_session_round_trips(session) -> None:
     path, cfg, result, frames = session
     assert result.exit_code == EXIT_OK
@@ -86,7 +119,7 @@ def test_lockstep_session_round_trips(session) -> None:
     assert s.n == result.records.n == 1000
     assert np.array_equal(s.ticks["k"], np.arange(1000))
     for name in TICK_FIELDS:                     # every tick, every column, bit for bit
-        assert np.array_equal(s.ticks[name], result.records[name], equal_nan=True), name
+        assert np.array_equal(s.ticks[name], _logged(result, name), equal_nan=True), name
     assert [(f.tx, f.arbitration_id, f.data) for f in s.frames] == frames     # every frame, in order
     assert sum(f.tx for f in s.frames) > 2000 and sum(not f.tx for f in s.frames) > 3000
     assert s.frames[0].name == "nmt" and any(f.name == "encoder_position" for f in s.frames)
@@ -124,7 +157,7 @@ def test_every_channel_decodes_through_the_schema_in_the_file(session) -> None:
     assert [t.k for t in ticks] == list(range(1000))
     for name in TICK_FIELDS:                   # /loop/state.<field>, what the Plot panel plots
         got = np.array([getattr(t, name) for t in ticks], dtype=TICK_FIELDS[name])
-        assert np.array_equal(got, result.records[name], equal_nan=True), name
+        assert np.array_equal(got, _logged(result, name), equal_nan=True), name
     # frames: tx and rx in file order, each with the logged id and payload
     decoded = []
     for topic in (S.TOPIC_TX, S.TOPIC_RX):
@@ -448,7 +481,7 @@ def test_lockstep_waits_for_a_full_ring_and_loses_nothing(tmp_path) -> None:
     assert s.result["dropped"] == "0" and s.n == 300
     assert [(f.tx, f.arbitration_id, f.data) for f in s.frames] == frames
     for name in TICK_FIELDS:
-        assert np.array_equal(s.ticks[name], result.records[name], equal_nan=True), name
+        assert np.array_equal(s.ticks[name], _logged(result, name), equal_nan=True), name
 
 
 def test_event_ring_waits_in_lockstep_and_counts_drops_in_real_time(tmp_path) -> None:

@@ -32,6 +32,11 @@ from mcap.records import (Attachment, AttachmentIndex, Channel, ChunkIndex, Data
 CHUNK_SIZE = 4 * 1024 * 1024   # uncompressed bytes per chunk (zstd finds the 2 Hz reference's repeats)
 ZSTD_LEVEL = 3                  # frames: higher levels are slower and no smaller here
 GROUP_LEVELS = {"ticks": 9}     # float64 state: level 9 is ~10 % smaller, ~0.1 s per 60 s session
+# Real clock: the writer has a minute of mostly idle CPU per minute of session, and wall-clock
+# stamps, jitter and noisy state compress far worse than lockstep's k*T (docs/benchmarks.md,
+# session size): frames at 9 are ~9 % smaller than at 3, ticks at 15 ~7 % smaller than at 9
+# (tools/session_bytes.py on a 60 s real-time foh session), ~1.3 s more writer CPU per 60 s.
+REALTIME_GROUP_LEVELS = {"frames": 9, "ticks": 15}
 MAGIC = b"\x89MCAP0\r\n"
 _HEAD = struct.Struct("<BQ")            # record opcode, body length
 _MSG = struct.Struct("<HIQQ")           # message: channel id, sequence, log time, publish time
@@ -65,9 +70,10 @@ class McapFile:
     """An MCAP writer with one open chunk per channel group, a data-section CRC and a summary."""
 
     def __init__(self, stream: IO[bytes], profile: str, chunk_size: int = CHUNK_SIZE,
-                 level: int = ZSTD_LEVEL) -> None:
+                 level: int = ZSTD_LEVEL, group_levels: dict[str, int] | None = None) -> None:
         self.stream, self.chunk_size = stream, chunk_size
-        self._zstd = {g: zstandard.ZstdCompressor(level=lv) for g, lv in GROUP_LEVELS.items()}
+        levels = GROUP_LEVELS if group_levels is None else group_levels
+        self._zstd = {g: zstandard.ZstdCompressor(level=lv) for g, lv in levels.items()}
         self._zstd_default = zstandard.ZstdCompressor(level=level)
         self._crc = 0
         self.pos = 0

@@ -80,9 +80,22 @@ _TICK_DOC = {
     "theta_true": "simulator's true angle (NaN on hardware), rad", "sensed": "sensing stage output, rad",
     "velocity": "velocity estimate, rad/s", "error": "theta_d - theta_raw, rad", "v_d": "feed-forward, V",
     "v_a": "commanded voltage, V", "v_applied": "voltage the amplifier reports, V",
-    "lateness": "tick start - ideal start, s", "latency": "SYNC sent -> command sent, s",
-    "cpu": "rig code time this tick, s", "missed": "1: no encoder sample at this tick"}
+    "lateness": "tick start - ideal start, s (to 2^-30 s)", "latency": "SYNC sent -> command sent, s (to 2^-30 s)",
+    "cpu": "rig code time this tick, s (to 2^-30 s)", "missed": "1: no encoder sample at this tick"}
 _ROS_TYPE = {"f8": "float64", "u1": "uint8", "u4": "uint32"}
+
+# Wall-clock measurements of a tick (perf_counter differences): stored rounded to a multiple of
+# TIMING_QUANTUM_S = 2^-30 s (0.93 ns). A clock read costs tens of ns, so the digits below 1 ns
+# are noise; as float64 seconds they filled every mantissa byte (~1 B/tick each after zstd). A
+# multiple of 2^-30 s below 4 s has at most 32 significant bits: the low mantissa bytes are zero.
+# Scaling by a power of two is exact, so the value stays in seconds and no reader changes.
+TIMING_FIELDS = ("lateness", "latency", "cpu")
+TIMING_QUANTUM_S = 2.0 ** -30
+
+
+def quantise_timing(x: np.ndarray) -> np.ndarray:
+    """``x`` (s) rounded to the nearest multiple of TIMING_QUANTUM_S (NaN stays NaN; |error| <= 0.47 ns)."""
+    return np.round(np.asarray(x, np.float64) * 2.0 ** 30) * TIMING_QUANTUM_S
 
 
 def _tick_msg() -> str:

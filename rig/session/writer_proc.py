@@ -28,16 +28,19 @@ from ..records import TICK_FIELDS
 from . import live as L
 from . import schema as S
 from . import shm
-from .mcapfile import McapFile
+from .mcapfile import REALTIME_GROUP_LEVELS, McapFile
 
 FEED_FRAMES = 4096         # frames / tick rows per batch to the file and the live view
 ORPHANED = "unknown: the rig process ended without closing the session (killed?)"
 _EVENT_HEAD = struct.Struct("<BQHIQQ")
 
 
-def open_session_mcap(stream, chunk_size: int) -> tuple[McapFile, dict[str, int]]:
-    """An MCAP file with the session's ros2msg schemas and CDR channels; topic → channel id."""
-    mcap = McapFile(stream, S.PROFILE, chunk_size)
+def open_session_mcap(stream, chunk_size: int, real: bool = False) -> tuple[McapFile, dict[str, int]]:
+    """An MCAP file with the session's ros2msg schemas and CDR channels; topic → channel id.
+
+    ``real``: a real-clock session, compressed harder (mcapfile.REALTIME_GROUP_LEVELS): its writer
+    has idle CPU to spare, while a lockstep session's close time is what a sweep waits on."""
+    mcap = McapFile(stream, S.PROFILE, chunk_size, group_levels=REALTIME_GROUP_LEVELS if real else None)
     sids = {name: mcap.add_schema(name, S.SCHEMA_ENCODING, text.encode()) for name, text in S.SCHEMAS.items()}
     return mcap, {topic: mcap.add_channel(topic, S.MESSAGE_ENCODING, sids[name])
                   for topic, name in S.TOPIC_SCHEMAS.items()}
@@ -105,8 +108,8 @@ class SessionFile:
 
     def __init__(self, path: str, setup: dict[str, Any]) -> None:
         self.file = open(path, "wb")
-        self.mcap, self.ch = open_session_mcap(self.file, setup["chunk_size"])
         self.real = setup["clock"] == "real"
+        self.mcap, self.ch = open_session_mcap(self.file, setup["chunk_size"], self.real)
         self.start_ns, self.period_ns = setup["start_ns"], setup["period_ns"]
         self.sync_id = setup["sync_id"]
         for name, data in setup["metadata"].items():
@@ -149,6 +152,8 @@ class SessionFile:
 
     def tick_rows(self, first: int, raw: dict[str, bytes]) -> None:
         columns = {name: np.frombuffer(raw[name], dtype=dtype) for name, dtype in TICK_FIELDS.items()}
+        for name in S.TIMING_FIELDS:        # sub-ns clock noise is not kept (schema.quantise_timing)
+            columns[name] = S.quantise_timing(columns[name])
         n = len(columns["t"])
         if not n:
             return

@@ -13,10 +13,9 @@ import sys
 from collections import defaultdict
 
 import numpy as np
-import zstandard
 
 from rig.session import schema as S
-from rig.session.mcapfile import GROUP_LEVELS, ZSTD_LEVEL, fixed_stride, scan
+from rig.session.mcapfile import GROUP_LEVELS, REALTIME_GROUP_LEVELS, ZSTD_LEVEL, compressor, fixed_stride, scan
 
 
 def _leaves(dtype: np.dtype, prefix: str = ""):
@@ -38,8 +37,8 @@ def analyse(path: str) -> None:
     sc = scan(path)
     total = sc.file_size
     chunk_bytes: dict[str, int] = defaultdict(int)
-    for off, length, *_ in sc.chunk_offsets:
-        pass
+    real = sc.metadata.get(S.META_SESSION, {}).get("clock") == "real"
+    levels = REALTIME_GROUP_LEVELS if real else GROUP_LEVELS
     # group of a chunk: its first channel's topic
     by_group: dict[str, list[bytes]] = defaultdict(list)
     for b in sc.blocks:
@@ -56,13 +55,13 @@ def analyse(path: str) -> None:
         if not stride:
             continue
         group = "ticks" if topic == S.TOPIC_TICK else "frames"
-        level = GROUP_LEVELS.get(group, ZSTD_LEVEL)
+        level = levels.get(group, ZSTD_LEVEL)
         rec = S.TICK_REC if topic == S.TOPIC_TICK else (S.FRAME_REC if stride == S.FRAME_REC.itemsize
                                                           else S.FD_FRAME_REC)
         arr = np.frombuffer(data, rec)
-        z = zstandard.ZstdCompressor(level=level)
+        z = compressor(level)
         whole = len(z.compress(data))
-        print(f"  {group} ({len(arr)} records of {stride} B, zstd {level}): all {whole / 1e6:.3f} MB")
+        print(f"  {group} ({len(arr)} records of {stride} B, zstd {level}): all in one {whole / 1e6:.3f} MB")
         rows = []
         for leaf in _leaves(rec):
             col = np.ascontiguousarray(_get(arr, leaf))

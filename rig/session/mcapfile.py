@@ -34,9 +34,21 @@ ZSTD_LEVEL = 3                  # frames: higher levels are slower and no smalle
 GROUP_LEVELS = {"ticks": 9}     # float64 state: level 9 is ~10 % smaller, ~0.1 s per 60 s session
 # Real clock: the writer has a minute of mostly idle CPU per minute of session, and wall-clock
 # stamps, jitter and noisy state compress far worse than lockstep's k*T (docs/benchmarks.md,
-# session size): frames at 9 are ~9 % smaller than at 3, ticks at 15 ~7 % smaller than at 9
-# (tools/session_bytes.py on a 60 s real-time foh session), ~1.3 s more writer CPU per 60 s.
-REALTIME_GROUP_LEVELS = {"frames": 9, "ticks": 15}
+# session size). Frames: zstd's optimal parser with a short search, ~15 % smaller than level 3
+# (it finds the publish time that repeats the log time 8 bytes back); ticks: level 15, ~7 %
+# smaller than 9. Measured with tools/session_bytes.py-style recompression of a 60 s real-time
+# foh session in 1 s chunks; ~2.5 s more writer CPU per 60 s, at idle priority.
+REALTIME_GROUP_LEVELS: dict[str, int | dict[str, int]] = {
+    "frames": {"strategy": zstandard.STRATEGY_BTOPT, "window_log": 20, "hash_log": 17, "chain_log": 17,
+               "search_log": 3, "min_match": 4, "target_length": 32},
+    "ticks": 15}
+
+
+def compressor(spec: int | dict[str, int]) -> zstandard.ZstdCompressor:
+    """A zstd compressor for a level, or for explicit compression parameters (a dict)."""
+    if isinstance(spec, int):
+        return zstandard.ZstdCompressor(level=spec)
+    return zstandard.ZstdCompressor(compression_params=zstandard.ZstdCompressionParameters(**spec))
 MAGIC = b"\x89MCAP0\r\n"
 _HEAD = struct.Struct("<BQ")            # record opcode, body length
 _MSG = struct.Struct("<HIQQ")           # message: channel id, sequence, log time, publish time
@@ -70,10 +82,10 @@ class McapFile:
     """An MCAP writer with one open chunk per channel group, a data-section CRC and a summary."""
 
     def __init__(self, stream: IO[bytes], profile: str, chunk_size: int = CHUNK_SIZE,
-                 level: int = ZSTD_LEVEL, group_levels: dict[str, int] | None = None) -> None:
+                 level: int = ZSTD_LEVEL, group_levels: dict[str, int | dict[str, int]] | None = None) -> None:
         self.stream, self.chunk_size = stream, chunk_size
         levels = GROUP_LEVELS if group_levels is None else group_levels
-        self._zstd = {g: zstandard.ZstdCompressor(level=lv) for g, lv in levels.items()}
+        self._zstd = {g: compressor(spec) for g, spec in levels.items()}
         self._zstd_default = zstandard.ZstdCompressor(level=level)
         self._crc = 0
         self.pos = 0

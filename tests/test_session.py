@@ -587,3 +587,22 @@ def test_the_writers_tap_logs_what_tappedbus_and_frame_log(tmp_path) -> None:
     assert len(a["id"]) > 2500 and set(a) == set(b)
     assert all(np.array_equal(a[k], b[k]) for k in a) and np.array_equal(da, db)
     assert all(np.array_equal(ta[k], tb[k], equal_nan=ta[k].dtype.kind == "f") for k in ta)
+
+
+def test_session_rewrite_tool_reproduces_every_field(session, tmp_path) -> None:
+    # tools/session_rewrite.py (the load-independent size comparison of two writers) feeds a
+    # recorded session to the writer again: what it writes must be the same session
+    path, cfg, result, frames = session
+    out = tmp_path / "again.mcap"
+    tool = REPO / "tools" / "session_rewrite.py"
+    done = subprocess.run([sys.executable, str(tool), str(path), str(out)], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    a, b = load_session(path, frames=True), load_session(out, frames=True)
+    assert b.complete and not b.damage and b.n == a.n == 1000
+    for name in S.TICK_KEYS:
+        assert np.array_equal(a.ticks[name], b.ticks[name], equal_nan=True), name
+    for name, col in a.frame_table.columns.items():
+        assert np.array_equal(col, b.frame_table.columns[name]), name
+    assert np.array_equal(a.frame_table.data, b.frame_table.data)
+    assert [(e["kind"], e["t"]) for e in a.events] == [(e["kind"], e["t"]) for e in b.events]

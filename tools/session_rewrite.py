@@ -6,10 +6,12 @@ device's SYNC timeout). To compare two writers on the *same* data, this feeds on
 frames, tick rows and events to ``rig.session.writer_proc.SessionFile`` as the writer process
 would have taken them: a poll every ``--poll`` s of the session's log time, the tick rows
 shm.TICK_LAG ticks behind, a flush (every open chunk closed) every ``--flush`` s of log time
-(default: the imported rig's FLUSH_REAL_S / FLUSH_SIM_S). Run it with another checkout's
+(default: the imported rig's FLUSH_REAL_S; lockstep: none, a lockstep minute is written
+in about a second). Run it with another checkout's
 interpreter to measure that checkout's writer (``/path/to/other/.venv/bin/python tools/...``).
 
-Frames are re-created from the file: the rig's wall time from the log time (ns → s), the tick
+Frames are re-created from the file: the rig's wall time from the log time (the float that
+rounds back to it), the tick
 index of each SYNC from the SYNCs' order; events get their session time as wall time (events
 are a few kB). Prints the input and output sizes and the writer's CPU seconds.
 
@@ -31,11 +33,18 @@ from rig.session.reader import load_session, read_frames
 from rig.session.writer_proc import SessionFile
 
 
-def ring_rows(fr, sync_id: int) -> np.ndarray:
+def ring_rows(fr, sync_id: int, real: bool, start_ns: int, period_ns: int) -> np.ndarray:
     """The frames as the loop stored them (schema.RING_DTYPE)."""
     c = fr.columns
     ring = np.zeros(len(fr), S.RING_DTYPE)
-    ring["wall"] = c["log"].astype(np.float64) * 1e-9
+    log = c["log"].astype(np.int64)
+    wall = log.astype(np.float64) * 1e-9
+    for _ in range(8):                        # the float whose ns the writer rounds back to the log time
+        off = np.round(wall * 1e9).astype(np.int64) - log
+        if not off.any():
+            break
+        wall = np.where(off > 0, np.nextafter(wall, -np.inf), np.where(off < 0, np.nextafter(wall, np.inf), wall))
+    ring["wall"] = wall
     ring["ts"] = c["timestamp"]
     ring["id"] = c["id"]
     flags = (c["is_extended"].astype(np.uint8) * S.F_EXT | c["is_rtr"].astype(np.uint8) * S.F_RTR
@@ -45,8 +54,11 @@ def ring_rows(fr, sync_id: int) -> np.ndarray:
     ring["flags"] = flags
     ring["dlc"] = c["dlc"]
     ring["n"] = c["len"]
-    sync = (c["id"] == sync_id) & c["tx"].astype(bool) & ~c["is_extended"].astype(bool)
-    ring["k"] = np.maximum(np.cumsum(sync) - 1, 0)
+    if real:                                  # a real-clock tick's SYNC: its order
+        sync = (c["id"] == sync_id) & c["tx"].astype(bool) & ~c["is_extended"].astype(bool)
+        ring["k"] = np.maximum(np.cumsum(sync) - 1, 0)
+    else:                                     # lockstep: the log time is start + k*T
+        ring["k"] = (log - start_ns) // period_ns
     w = fr.data.shape[1]
     ring["data"][:, :w] = fr.data
     return ring
@@ -63,9 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     meta = sc.metadata[S.META_SESSION]
     s = load_session(args.session)
     _, fr = read_frames(args.session)
-    cfg = json.loads(sc.metadata[S.META_CONFIG]["resolved"])
     real = meta["clock"] == "real"
-    flush = args.flush if args.flush is not None else (writer.FLUSH_REAL_S if real else writer.FLUSH_SIM_S)
+    # lockstep: a minute is written in about a second of wall time, less than FLUSH_SIM_S: no timed flush
+    flush = args.flush if args.flush is not None else (writer.FLUSH_REAL_S if real else float("inf"))
     names = {int(k): v for k, v in json.loads(meta["frame_names"]).items()}
     sync_id = next(k for k, v in names.items() if v == "sync")
     period_ns = round(float(meta["period"]) * 1e9)
@@ -73,8 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     setup = {"chunk_size": CHUNK_SIZE, "clock": meta["clock"], "start_ns": start_ns, "period_ns": period_ns,
              "sync_id": sync_id, "metadata": {k: v for k, v in sc.metadata.items() if k != S.META_RESULT},
              "attachments": {n: (a.media_type, a.data) for n, a in sc.attachments.items()}}
-    del cfg
-    ring = ring_rows(fr, sync_id)
+    ring = ring_rows(fr, sync_id, real, start_ns, period_ns)
     flog = fr.columns["log"].astype(np.int64)
     tlog = start_ns + np.arange(s.n, dtype=np.int64) * period_ns
     sync_log = flog[(ring["id"] == sync_id) & ((ring["flags"] & (S.F_TX | S.F_EXT)) == S.F_TX)]
@@ -85,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
 
     out = SessionFile(args.out, setup)
     cpu0 = time.process_time()
-    poll_ns, flush_ns = round(args.poll * 1e9), round(flush * 1e9)
+    poll_ns = round(args.poll * 1e9)
+    flush_ns = round(flush * 1e9) if flush != float("inf") else 1 << 62
     t0 = int(min(flog[0] if len(flog) else start_ns, start_ns))
     t_end = int(max(flog[-1] if len(flog) else 0, tlog[-1] if len(tlog) else 0)) + poll_ns
     fi = ti = ei = 0

@@ -68,6 +68,7 @@ def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | No
         "cpu_us": {"p50": pct(cpu_t, 50), "p99": pct(cpu_t, 99), "max": float(cpu_t.max())},
         "missed_deadlines": result.counters.missed_deadlines,
         "lost_frames": result.counters.missed_samples,
+        "writer_cpu_s": writer.cpu_s if writer is not None else None,
     }
 
 
@@ -492,7 +493,7 @@ def main() -> int:
              # per 60 s of what was logged: a run the watchdog stopped early logged fewer ticks
              row(f"MCAP size, real-time session of {rtl['ticks'] * 1e-3:g} s",
                  f"{res['session_mb']:.2f} MB ({res['session_mb'] * 60.0 / max(rtl['ticks'] * 1e-3, 1e-9):.2f} MB "
-                 "per 60 s)", "≤ 5 MB per 60 s", res["session_mb"] * 60.0 / max(rtl["ticks"] * 1e-3, 1e-9) <= 5),
+                 f"per 60 s; writer CPU {rtl['writer_cpu_s']:.2f} s)", "≤ 5 MB per 60 s", res["session_mb"] * 60.0 / max(rtl["ticks"] * 1e-3, 1e-9) <= 5),
              row("rig report of that session", f"{res['report_cli_s']:.2f} s CLI wall "
                  f"({res['report_inprocess_s']:.2f} s in-process)", "≤ 1 s", res["report_cli_s"] <= 1)]
     for scheme, s in res["lockstep"].items():

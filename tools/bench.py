@@ -7,6 +7,7 @@ speed, report speed and session size. Prints a table with percentiles; ``--json`
     python tools/bench.py --quick               # 5 s runs, to check the tool itself
     python tools/bench.py --fifo 50 --cpu 1     # ask for SCHED_FIFO 50 pinned to CPU 1
     python tools/bench.py --live-cost           # only: live view + logging on vs both off (issue #14)
+    python tools/bench.py --live-cost --fifo 50 # the same with the loop at SCHED_FIFO 50 (CAP_SYS_NICE)
     python tools/bench.py --sessions-only --baseline /tmp/rig-72a4433   # session-file figures only,
                                                 # beside a checkout of an older commit (its own .venv)
 
@@ -42,6 +43,17 @@ def pct(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q)) if len(x) else float("nan")
 
 
+def steal_ms() -> float | None:
+    """The hypervisor's steal time so far, all vCPUs (/proc/stat, in clock ticks): a stall of the
+    loop while it grows was the host taking the virtual CPU away, not rig."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | None = None) -> dict:
     """One embedded real-clock run through `rig run`'s own path, logged to ``session`` or not.
 
@@ -51,11 +63,14 @@ def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | No
     cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000,
                                       "realtime_priority": fifo, "cpu": cpu})
     writer = SessionWriter(session, cfg, iface=None) if session is not None else None
+    import resource
+    steal0, use0 = steal_ms(), resource.getrusage(resource.RUSAGE_SELF)
     try:
         result = execute(cfg, None, quiet=True, sink=writer)
     finally:
         if writer is not None:
             writer.close()
+    steal1, use1 = steal_ms(), resource.getrusage(resource.RUSAGE_SELF)
     rt_report = result.realtime
     rec = result.records
     late, lat, cpu_t = (rec[n][np.isfinite(rec[n])] * 1e6 for n in ("lateness", "latency", "cpu"))
@@ -69,6 +84,11 @@ def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | No
         "missed_deadlines": result.counters.missed_deadlines,
         "lost_frames": result.counters.missed_samples,
         "writer_cpu_s": writer.cpu_s if writer is not None else None,
+        # what may explain a stall: ticks started > 5 ms late, the host's steal time over the run,
+        # the rig process's involuntary context switches (preempted) over the run
+        "stalls_over_5ms": int((late > 5000.0).sum()),
+        "host_steal_ms": None if steal0 is None or steal1 is None else steal1 - steal0,
+        "involuntary_switches": use1.ru_nivcsw - use0.ru_nivcsw,
     }
 
 
@@ -192,7 +212,8 @@ def _loop_figures(result) -> dict:
     rec = result.records
     late, lat, cpu_t = (rec[n][np.isfinite(rec[n])] * 1e6 for n in ("lateness", "latency", "cpu"))
     return {"cpu_p99": pct(cpu_t, 99), "jitter_p99": pct(late, 99), "latency_p99": pct(lat, 99),
-            "missed": result.counters.missed_deadlines, "ticks": result.counters.ticks, "reason": result.reason}
+            "missed": result.counters.missed_deadlines, "ticks": result.counters.ticks, "reason": result.reason,
+            "aids": result.realtime}
 
 
 LIVE_KINDS = ("off", "on", "on_client_normal", "log_only")
@@ -202,7 +223,7 @@ def _idle() -> None:
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
 
-def live_cost(rounds: int, duration: float, tmp: Path) -> dict:
+def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0) -> dict:
     """Issue #14: the loop's cost of `--live` plus logging, against both off, under normal scheduling.
 
     Interleaved real-clock runs of ``duration`` s, the order rotated each round: "off" (no
@@ -214,7 +235,8 @@ def live_cost(rounds: int, duration: float, tmp: Path) -> dict:
     logging, no live view) shows what the live view adds to the writer process's CPU.
     """
     from rig.session.live import LiveOptions
-    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000})
+    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000,
+                                      "realtime_priority": fifo})
     runs: dict[str, list[dict]] = {k: [] for k in LIVE_KINDS}
     clients: dict[str, list[dict]] = {k: [] for k in ("on", "on_client_normal")}
     n, m = 0, len(LIVE_KINDS)
@@ -493,7 +515,8 @@ def main() -> int:
              # per 60 s of what was logged: a run the watchdog stopped early logged fewer ticks
              row(f"MCAP size, real-time session of {rtl['ticks'] * 1e-3:g} s",
                  f"{res['session_mb']:.2f} MB ({res['session_mb'] * 60.0 / max(rtl['ticks'] * 1e-3, 1e-9):.2f} MB "
-                 f"per 60 s; writer CPU {rtl['writer_cpu_s']:.2f} s)", "≤ 5 MB per 60 s", res["session_mb"] * 60.0 / max(rtl["ticks"] * 1e-3, 1e-9) <= 5),
+                 f"per 60 s; writer CPU {rtl['writer_cpu_s']:.2f} s)", "≤ 5 MB per 60 s",
+                 res["session_mb"] * 60.0 / max(rtl["ticks"] * 1e-3, 1e-9) <= 5),
              row("rig report of that session", f"{res['report_cli_s']:.2f} s CLI wall "
                  f"({res['report_inprocess_s']:.2f} s in-process)", "≤ 1 s", res["report_cli_s"] <= 1)]
     for scheme, s in res["lockstep"].items():
@@ -504,7 +527,13 @@ def main() -> int:
     table = "\n".join(lines)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}")
-    print(f"real-time aids: {rt['realtime_aids']}; run: {rt['reason']}\n")
+    print(f"real-time aids: {rt['realtime_aids']}; run: {rt['reason']}")
+    for label, r in (("logging off", rt), ("logging on", rtl)):
+        steal = "n/a" if r["host_steal_ms"] is None else f"{r['host_steal_ms']:.0f} ms"
+        print(f"real-time run, {label}: {r['ticks']} ticks ({r['reason']}); ticks > 5 ms late: "
+              f"{r['stalls_over_5ms']}; host steal time during it: {steal}; involuntary context switches: "
+              f"{r['involuntary_switches']}")
+    print()
     print(table)
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))
@@ -529,11 +558,13 @@ def live_cost_main(args: argparse.Namespace) -> int:
     dur = 5.0 if args.quick else min(args.duration, 20.0) if args.duration == 60.0 else args.duration
     res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
     with tempfile.TemporaryDirectory(prefix="rig-bench-live-") as tmp:
-        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp))
+        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp), args.fifo)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}; "
-          f"{args.rounds} rounds of {dur:g} s real-time runs, normal scheduling; load at the end "
+          f"{args.rounds} rounds of {dur:g} s real-time runs, "
+          f"{f'SCHED_FIFO {args.fifo} asked for the loop' if args.fifo else 'normal scheduling'}; load at the end "
           f"{os.getloadavg()[0]:.2f}\n")
+    print(f"real-time aids granted (first run): {res['live_cost']['runs']['off'][0]['aids']}\n")
     print(live_cost_table(res["live_cost"]))
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))

@@ -34,14 +34,17 @@ ZSTD_LEVEL = 3                  # frames: higher levels are slower and no smalle
 GROUP_LEVELS = {"ticks": 9}     # float64 state: level 9 is ~10 % smaller, ~0.1 s per 60 s session
 # Real clock: the writer has a minute of mostly idle CPU per minute of session, and wall-clock
 # stamps, jitter and noisy state compress far worse than lockstep's k*T (docs/benchmarks.md,
-# session size). Frames: zstd's optimal parser with a short search, ~15 % smaller than level 3
-# (it finds the publish time that repeats the log time 8 bytes back); ticks: level 15, ~7 %
-# smaller than 9. Measured with tools/session_bytes.py-style recompression of a 60 s real-time
-# foh session in 1 s chunks; ~2.5 s more writer CPU per 60 s, at idle priority.
+# session size). zstd's optimal parser (btopt) for both groups, with explicit parameters: a
+# streaming compressor does not know the chunk's size and would take a level's large-input
+# parameters, which for these ~0.3 MB chunks are worse. Frames: a short search (~15 % smaller
+# than level 3: it finds the publish time that repeats the log time 8 bytes back); ticks: zstd's
+# level-15 parameters for inputs up to 256 KiB. On a recorded 60 s real-time foh session
+# (tools/session_rewrite.py) 9.58 -> 7.45 MB with REALTIME flush 2 s, ~2.9 s more writer CPU.
 REALTIME_GROUP_LEVELS: dict[str, int | dict[str, int]] = {
     "frames": {"strategy": zstandard.STRATEGY_BTOPT, "window_log": 20, "hash_log": 17, "chain_log": 17,
                "search_log": 3, "min_match": 4, "target_length": 32},
-    "ticks": 15}
+    "ticks": {"strategy": zstandard.STRATEGY_BTOPT, "window_log": 18, "hash_log": 19, "chain_log": 18,
+              "search_log": 6, "min_match": 3, "target_length": 128}}
 
 
 def compressor(spec: int | dict[str, int]) -> zstandard.ZstdCompressor:

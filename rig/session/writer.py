@@ -65,8 +65,9 @@ TICK_LAG = shm.TICK_LAG    # rows this many ticks behind the loop are final (the
 RING_FRAMES = 1 << 18      # frames the ring holds (24 MB: ~50 s of real-clock traffic if the idle-priority
                            # writer gets no CPU at all; past that frames are dropped and counted)
 FULL_WAIT_S = 0.0005       # lockstep only: a full ring makes the loop wait (no deadlines, and no gaps)
-FLUSH_REAL_S = 1.0         # real clock: a crash of the writer process loses at most this much (the rig's
-                           # death loses nothing); 2 reference periods a chunk: ticks ~14 % smaller than at 0.25 s
+FLUSH_REAL_S = 2.0         # real clock: a crash of the writer process loses at most this much (the rig's
+                           # death loses nothing); 4 reference periods a chunk: the file ~11 % smaller than
+                           # at 0.25 s (docs/benchmarks.md, real-time session size)
 FLUSH_SIM_S = 2.0          # lockstep (wall s): the run is deterministic, a re-run recovers it
 _REPO = Path(__file__).resolve().parents[2]
 _START_TIMEOUT_S = 60.0

@@ -606,3 +606,14 @@ def test_session_rewrite_tool_reproduces_every_field(session, tmp_path) -> None:
         assert np.array_equal(col, b.frame_table.columns[name]), name
     assert np.array_equal(a.frame_table.data, b.frame_table.data)
     assert [(e["kind"], e["t"]) for e in a.events] == [(e["kind"], e["t"]) for e in b.events]
+
+
+def test_writer_process_runs_this_rig_whatever_the_working_directory(tmp_path, monkeypatch) -> None:
+    # `python -m` puts the working directory first on sys.path: a `rig/` there (another
+    # checkout) used to become the writer process's rig. This one cannot even be imported.
+    (tmp_path / "rig").mkdir()
+    (tmp_path / "rig" / "__init__.py").write_text("raise ImportError('the rig of the working directory')\n")
+    monkeypatch.chdir(tmp_path)
+    cfg, result, frames = record_session(tmp_path / "cwd.mcap", duration=0.1)
+    s = load_session(tmp_path / "cwd.mcap", frames=True)
+    assert s.complete and s.n == 100 and len(s.frames) == len(frames)

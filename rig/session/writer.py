@@ -104,7 +104,9 @@ def _start_writer_process(extra_fds: tuple[int, ...] = ()) -> tuple[subprocess.P
     env = dict(os.environ)
     env["PYTHONPATH"] = str(_REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "rig.session.writer_proc", str(theirs.fileno())],
+        # -P: not the current directory first on sys.path (``-m`` would put it there), so a
+        # ``rig/`` in the user's working directory (another checkout) does not replace this rig
+        proc = subprocess.Popen([sys.executable, "-P", "-m", "rig.session.writer_proc", str(theirs.fileno())],
                                 pass_fds=[theirs.fileno(), *extra_fds], stdin=subprocess.DEVNULL,
                                 stdout=subprocess.DEVNULL, env=env, close_fds=True)
     finally:

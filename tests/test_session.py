@@ -617,3 +617,41 @@ def test_writer_process_runs_this_rig_whatever_the_working_directory(tmp_path, m
     cfg, result, frames = record_session(tmp_path / "cwd.mcap", duration=0.1)
     s = load_session(tmp_path / "cwd.mcap", frames=True)
     assert s.complete and s.n == 100 and len(s.frames) == len(frames)
+
+
+def test_real_clock_compression_decodes_through_the_mcap_library(session, tmp_path) -> None:
+    # the real-clock chunks (zstd btopt, explicit parameters, streamed) are plain zstd frames:
+    # the session's records written with them read back through mcap's own reader and decoder
+    import io
+    from mcap_ros2.decoder import DecoderFactory
+    from rig.session.mcapfile import REALTIME_GROUP_LEVELS, McapFile, scan
+    path = session[0]
+    sc = scan(str(path))
+    buf = io.BytesIO()
+    m = McapFile(buf, S.PROFILE, chunk_size=1 << 18, group_levels=REALTIME_GROUP_LEVELS)
+    for sid, sch in sc.schemas.items():
+        assert m.add_schema(sch.name, sch.encoding, sch.data) == sid
+    for cid, ch in sc.channels.items():
+        assert m.add_channel(ch.topic, ch.message_encoding, ch.schema_id) == cid
+    counts: dict[str, int] = {}
+    for b in sc.blocks:
+        topic = sc.topic(b.first_channel)
+        group = "ticks" if topic == S.TOPIC_TICK else "events" if topic == S.TOPIC_EVENT else "frames"
+        data = bytes(b.data)
+        per = {}
+        pos = 0
+        while pos < len(data):                      # count the block's messages per channel
+            length = int.from_bytes(data[pos + 1:pos + 9], "little")
+            ch = int.from_bytes(data[pos + 9:pos + 11], "little")
+            per[ch] = per.get(ch, 0) + 1
+            pos += 9 + length
+        for ch, k in per.items():
+            counts[sc.topic(ch)] = counts.get(sc.topic(ch), 0) + k
+        m.add_records(group, data, per, 0, 1)
+    m.finish()
+    buf.seek(0)
+    reader = make_reader(buf, decoder_factories=[DecoderFactory()])
+    decoded: dict[str, int] = {}
+    for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=False):
+        decoded[channel.topic] = decoded.get(channel.topic, 0) + 1
+    assert decoded == counts and counts[S.TOPIC_TICK] == 1000

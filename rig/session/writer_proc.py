@@ -152,7 +152,7 @@ class SessionFile:
 
     def tick_rows(self, first: int, raw: dict[str, bytes]) -> None:
         columns = {name: np.frombuffer(raw[name], dtype=dtype) for name, dtype in TICK_FIELDS.items()}
-        for name in S.TIMING_FIELDS:        # sub-ns clock noise is not kept (schema.quantise_timing)
+        for name in S.TIMING_FIELDS:        # sub-ns clock noise is not kept (schema.quantise_timing; idempotent)
             columns[name] = S.quantise_timing(columns[name])
         n = len(columns["t"])
         if not n:
@@ -233,6 +233,8 @@ class SharedFeed:
             if tail == head and first < stop:
                 last = min(stop, first + piece)
                 columns = {name: col[first:last].tobytes() for name, col in self.columns.items()}
+                for name in S.TIMING_FIELDS:    # the file's precision, for the live view too (the same values)
+                    columns[name] = S.quantise_timing(self.columns[name][first:last]).tobytes()
                 self.rows = last
                 ctr[shm.ROWS_TAKEN] = last
             yield frames, events, first, columns

@@ -2,16 +2,20 @@
 """Benchmarks of the rig: real-time loop timing, rig CPU per tick, logging cost, lockstep
 speed, report speed and session size. Prints a table with percentiles; ``--json`` saves it.
 
-    python tools/bench.py                       # 60 s real-time runs + the rest (~3 min)
+    python tools/bench.py                       # 60 s real-time runs + the rest (~6 min)
     python tools/bench.py --duration 600        # the 10-minute real-time run
     python tools/bench.py --quick               # 5 s runs, to check the tool itself
     python tools/bench.py --fifo 50 --cpu 1     # ask for SCHED_FIFO 50 pinned to CPU 1
     python tools/bench.py --live-cost           # only: live view + logging on vs both off (issue #14)
     python tools/bench.py --live-cost --fifo 50 # the same with the loop at SCHED_FIFO 50 (CAP_SYS_NICE)
+    python tools/bench.py --live-cost --slice-us 0   # ... with the kernel's own time slice for the loop
     python tools/bench.py --sessions-only --baseline /tmp/rig-72a4433   # session-file figures only,
                                                 # beside a checkout of an older commit (its own .venv)
 
-Targets (issue #6) are printed beside each figure; they are for this benchmark, never for
+Lockstep rows are the --lockstep-only runs: each round a fresh process (as every `rig run
+--clock sim` is), every scheme on the in-process wire logging off and on, and on python-can's
+virtual bus, shuffled, median of --lockstep-runs rounds; --lockstep-baseline adds an older checkout.
+Targets (issues #6, #12) are printed beside each figure; they are for this benchmark, never for
 unit tests. Run it on an idle machine: anything else on the cores shows up in the tails.
 """
 from __future__ import annotations
@@ -54,14 +58,18 @@ def steal_ms() -> float | None:
         return None
 
 
-def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | None = None) -> dict:
+def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | None = None,
+                 slice_us: float | None = None) -> dict:
     """One embedded real-clock run through `rig run`'s own path, logged to ``session`` or not.
 
     The encoder-loss stop is relaxed (a loaded machine would end the run early); lost samples
     are counted and printed instead.
     """
-    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000,
-                                      "realtime_priority": fifo, "cpu": cpu})
+    loop = {"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000, "realtime_priority": fifo,
+            "cpu": cpu}
+    if slice_us is not None:
+        loop["slice_us"] = slice_us
+    cfg = load_config().replace(loop=loop)
     writer = SessionWriter(session, cfg, iface=None) if session is not None else None
     import resource
     steal0, use0 = steal_ms(), resource.getrusage(resource.RUSAGE_SELF)
@@ -92,25 +100,6 @@ def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | No
     }
 
 
-def lockstep_speed(duration: float, repeat: int = 3) -> dict:
-    """Median of ``repeat`` runs per scheme, each scheme warmed up first by a 0.05 s run (a scheme's
-    first run pays its one-time imports, e.g. kalman's scipy.linalg: not lockstep speed)."""
-    out = {}
-    for scheme in SCHEMES:
-        base = load_config().replace(sensing={"scheme": scheme})
-        runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}))
-        cfg = base.replace(loop={"clock": "sim", "duration": duration})
-        walls = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            result = runner.run(cfg)
-            walls.append(time.perf_counter() - t0)
-        wall = float(np.median(walls))
-        out[scheme] = {"wall_s": wall, "x_realtime": duration / wall, "ticks": result.counters.ticks,
-                       "walls_s": walls}
-    return out
-
-
 # -- lockstep speed side by side: python-can's virtual bus vs the in-process wire, logging off/on,
 #    this checkout vs an older one (--baseline), medians of interleaved runs --
 
@@ -125,7 +114,10 @@ plan = json.loads(sys.argv[1])
 base = load_config()
 out = []
 with tempfile.TemporaryDirectory(prefix="rig-bench-lockstep-") as tmp:
-    runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}))     # warm: first-run costs aside
+    # warm-up: each scheme's and bus's first construction imports (kalman: scipy.linalg) are start-up
+    for iface, scheme in sorted({(p[0], p[1]) for p in plan}):
+        runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}, sensing={"scheme": scheme}),
+                   None if iface == "embedded" else iface)
     for i, (iface, scheme, logged, duration) in enumerate(plan):
         cfg = base.replace(loop={"clock": "sim", "duration": duration}, sensing={"scheme": scheme})
         iface = None if iface == "embedded" else iface
@@ -223,7 +215,7 @@ def _idle() -> None:
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
 
-def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0) -> dict:
+def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0, slice_us: float | None = None) -> dict:
     """Issue #14: the loop's cost of `--live` plus logging, against both off, under normal scheduling.
 
     Interleaved real-clock runs of ``duration`` s, the order rotated each round: "off" (no
@@ -235,8 +227,10 @@ def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0) -> dict:
     logging, no live view) shows what the live view adds to the writer process's CPU.
     """
     from rig.session.live import LiveOptions
-    cfg = load_config().replace(loop={"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000,
-                                      "realtime_priority": fifo})
+    loop = {"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000, "realtime_priority": fifo}
+    if slice_us is not None:
+        loop["slice_us"] = slice_us
+    cfg = load_config().replace(loop=loop)
     runs: dict[str, list[dict]] = {k: [] for k in LIVE_KINDS}
     clients: dict[str, list[dict]] = {k: [] for k in ("on", "on_client_normal")}
     n, m = 0, len(LIVE_KINDS)
@@ -440,6 +434,8 @@ def main() -> int:
                     help="simulated seconds per lockstep speed run, one per sensing scheme (default 10)")
     ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority to ask for (0: none)")
     ap.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU")
+    ap.add_argument("--slice-us", type=float, default=None, metavar="US",
+                    help="the loop's EEVDF time slice for the real-time runs (loop.slice_us; 0: the kernel's)")
     ap.add_argument("--quick", action="store_true", help="5 s runs")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
     ap.add_argument("--lockstep-only", action="store_true",
@@ -478,9 +474,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
         session = Path(tmp) / "bench.mcap"
         print(f"real-time run, logging off, {dur:g} s ...", file=sys.stderr)
-        res["realtime"] = realtime_run(dur, args.fifo, args.cpu)
+        res["realtime"] = realtime_run(dur, args.fifo, args.cpu, slice_us=args.slice_us)
         print(f"real-time run, logging on, {dur:g} s ...", file=sys.stderr)
-        res["realtime_logged"] = realtime_run(dur, args.fifo, args.cpu, session)
+        res["realtime_logged"] = realtime_run(dur, args.fifo, args.cpu, session, args.slice_us)
         res["session_mb"] = session.stat().st_size / 1e6
         print("rig report on that session ...", file=sys.stderr)
         t0 = time.perf_counter()
@@ -492,8 +488,11 @@ def main() -> int:
         t0 = time.perf_counter()
         write_report([load_session(session)], Path(tmp) / "rep2")
         res["report_inprocess_s"] = time.perf_counter() - t0
-    print(f"lockstep runs, {args.lockstep_duration:g} s each ...", file=sys.stderr)
-    res["lockstep"] = lockstep_speed(args.lockstep_duration)
+    # lockstep: fresh processes, as a `rig run --clock sim` is one (the same runs as --lockstep-only)
+    runs, logged = (1, 10.0) if args.quick else (args.lockstep_runs, args.lockstep_logged_duration)
+    res["lockstep_side_by_side"] = lockstep_side_by_side(args.lockstep_duration, logged, runs,
+                                                         args.lockstep_baseline,
+                                                         tuple(args.lockstep_peer_schemes.split(",")))
     res["sessions"] = session_file_figures(args.session_duration, args.baseline, args.runs)
     rt, rtl = res["realtime"], res["realtime_logged"]
     j, l, c = rt["jitter_us"], rt["latency_us"], rt["cpu_us"]
@@ -519,10 +518,7 @@ def main() -> int:
                  res["session_mb"] * 60.0 / max(rtl["ticks"] * 1e-3, 1e-9) <= 5),
              row("rig report of that session", f"{res['report_cli_s']:.2f} s CLI wall "
                  f"({res['report_inprocess_s']:.2f} s in-process)", "≤ 1 s", res["report_cli_s"] <= 1)]
-    for scheme, s in res["lockstep"].items():
-        goal = 100 if scheme in ("zoh", "foh", "zoh+filter", "foh+filter") else 80   # issue 12: paper schemes / others
-        lines.append(row(f"lockstep speed, {scheme} (median of {len(s.get('walls_s', [0]))}, warmed up)",
-                         f"{s['x_realtime']:.0f}× ({s['wall_s']:.3f} s wall)", f"≥ {goal}×", s["x_realtime"] >= goal))
+    lines += lockstep_rows(res["lockstep_side_by_side"])
     lines += session_rows(res["sessions"])
     table = "\n".join(lines)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
@@ -558,7 +554,7 @@ def live_cost_main(args: argparse.Namespace) -> int:
     dur = 5.0 if args.quick else min(args.duration, 20.0) if args.duration == 60.0 else args.duration
     res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
     with tempfile.TemporaryDirectory(prefix="rig-bench-live-") as tmp:
-        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp), args.fifo)
+        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp), args.fifo, args.slice_us)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}; "
           f"{args.rounds} rounds of {dur:g} s real-time runs, "

@@ -36,22 +36,16 @@ GROUP_LEVELS = {"ticks": 9}     # float64 state: level 9 is ~10 % smaller, ~0.1 
 # stamps, jitter and noisy state compress far worse than lockstep's k*T (docs/benchmarks.md,
 # session size). zstd's optimal parser (btopt) for both groups, with explicit parameters: a
 # streaming compressor does not know the chunk's size and would take a level's large-input
-# parameters, which for these ~0.3 MB chunks are worse. Frames: a short search (~15 % smaller
-# than level 3: it finds the publish time that repeats the log time 8 bytes back); ticks: zstd's
-# level-15 parameters for inputs up to 256 KiB. On a recorded 60 s real-time foh session
-# (tools/session_rewrite.py) 9.58 -> 7.45 MB with REALTIME flush 2 s, ~2.9 s more writer CPU.
+# parameters, which for these ~0.3 MB chunks are worse. Frames: a short search (15-18 % smaller
+# than level 3, within 3 % of level 19 at a fifth of its CPU); ticks: zstd's level-15
+# parameters for inputs up to 256 KiB. On a recorded 60 s real-time foh session
+# (tools/session_rewrite.py) 9.58 -> 7.45 MB with 2 s chunks; ~3.5 s more writer CPU per 60 s.
 REALTIME_GROUP_LEVELS: dict[str, int | dict[str, int]] = {
     "frames": {"strategy": zstandard.STRATEGY_BTOPT, "window_log": 20, "hash_log": 17, "chain_log": 17,
                "search_log": 3, "min_match": 4, "target_length": 32},
     "ticks": {"strategy": zstandard.STRATEGY_BTOPT, "window_log": 18, "hash_log": 19, "chain_log": 18,
               "search_log": 6, "min_match": 3, "target_length": 128}}
 
-
-def compressor(spec: int | dict[str, int]) -> zstandard.ZstdCompressor:
-    """A zstd compressor for a level, or for explicit compression parameters (a dict)."""
-    if isinstance(spec, int):
-        return zstandard.ZstdCompressor(level=spec)
-    return zstandard.ZstdCompressor(compression_params=zstandard.ZstdCompressionParameters(**spec))
 MAGIC = b"\x89MCAP0\r\n"
 _HEAD = struct.Struct("<BQ")            # record opcode, body length
 _MSG = struct.Struct("<HIQQ")           # message: channel id, sequence, log time, publish time
@@ -62,6 +56,13 @@ KNOWN_OPCODES = frozenset(int(o) for o in Opcode)
 # what a damaged record can raise while being parsed
 _BAD = (McapError, EOFError, struct.error, zstandard.ZstdError, ValueError, UnicodeDecodeError, MemoryError,
         OverflowError, IndexError, KeyError)
+
+
+def compressor(spec: int | dict[str, int]) -> zstandard.ZstdCompressor:
+    """A zstd compressor for a level, or for explicit compression parameters (a dict)."""
+    if isinstance(spec, int):
+        return zstandard.ZstdCompressor(level=spec)
+    return zstandard.ZstdCompressor(compression_params=zstandard.ZstdCompressionParameters(**spec))
 
 
 def library_id() -> str:

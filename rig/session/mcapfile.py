@@ -32,6 +32,20 @@ from mcap.records import (Attachment, AttachmentIndex, Channel, ChunkIndex, Data
 CHUNK_SIZE = 4 * 1024 * 1024   # uncompressed bytes per chunk (zstd finds the 2 Hz reference's repeats)
 ZSTD_LEVEL = 3                  # frames: higher levels are slower and no smaller here
 GROUP_LEVELS = {"ticks": 9}     # float64 state: level 9 is ~10 % smaller, ~0.1 s per 60 s session
+# Real clock: the writer has a minute of mostly idle CPU per minute of session, and wall-clock
+# stamps, jitter and noisy state compress far worse than lockstep's k*T (docs/benchmarks.md,
+# session size). zstd's optimal parser (btopt) for both groups, with explicit parameters: a
+# streaming compressor does not know the chunk's size and would take a level's large-input
+# parameters, which for these ~0.3 MB chunks are worse. Frames: a short search (15-18 % smaller
+# than level 3, within 3 % of level 19 at a fifth of its CPU); ticks: zstd's level-15
+# parameters for inputs up to 256 KiB. On a recorded 60 s real-time foh session
+# (tools/session_rewrite.py) 9.58 -> 7.45 MB with 2 s chunks; ~3.5 s more writer CPU per 60 s.
+REALTIME_GROUP_LEVELS: dict[str, int | dict[str, int]] = {
+    "frames": {"strategy": zstandard.STRATEGY_BTOPT, "window_log": 20, "hash_log": 17, "chain_log": 17,
+               "search_log": 3, "min_match": 4, "target_length": 32},
+    "ticks": {"strategy": zstandard.STRATEGY_BTOPT, "window_log": 18, "hash_log": 19, "chain_log": 18,
+              "search_log": 6, "min_match": 3, "target_length": 128}}
+
 MAGIC = b"\x89MCAP0\r\n"
 _HEAD = struct.Struct("<BQ")            # record opcode, body length
 _MSG = struct.Struct("<HIQQ")           # message: channel id, sequence, log time, publish time
@@ -42,6 +56,13 @@ KNOWN_OPCODES = frozenset(int(o) for o in Opcode)
 # what a damaged record can raise while being parsed
 _BAD = (McapError, EOFError, struct.error, zstandard.ZstdError, ValueError, UnicodeDecodeError, MemoryError,
         OverflowError, IndexError, KeyError)
+
+
+def compressor(spec: int | dict[str, int]) -> zstandard.ZstdCompressor:
+    """A zstd compressor for a level, or for explicit compression parameters (a dict)."""
+    if isinstance(spec, int):
+        return zstandard.ZstdCompressor(level=spec)
+    return zstandard.ZstdCompressor(compression_params=zstandard.ZstdCompressionParameters(**spec))
 
 
 def library_id() -> str:
@@ -75,9 +96,10 @@ class McapFile:
     """An MCAP writer with one open chunk per channel group, a data-section CRC and a summary."""
 
     def __init__(self, stream: IO[bytes], profile: str, chunk_size: int = CHUNK_SIZE,
-                 level: int = ZSTD_LEVEL) -> None:
+                 level: int = ZSTD_LEVEL, group_levels: dict[str, int | dict[str, int]] | None = None) -> None:
         self.stream, self.chunk_size = stream, chunk_size
         self._level = level
+        self._levels = GROUP_LEVELS if group_levels is None else group_levels
         # one compressor per group: a compressor drives one streaming frame at a time
         self._zstd: dict[str, zstandard.ZstdCompressor] = {}
         self._crc = 0
@@ -159,7 +181,7 @@ class McapFile:
     def _new_chunk(self, group: str, t_min: int, t_max: int) -> _Open:
         z = self._zstd.get(group)
         if z is None:
-            z = self._zstd[group] = zstandard.ZstdCompressor(level=GROUP_LEVELS.get(group, self._level))
+            z = self._zstd[group] = compressor(self._levels.get(group, self._level))
         return _Open(z=z.compressobj(), start=t_min, end=t_max)
 
     def _close_chunk(self, group: str) -> None:

@@ -65,7 +65,9 @@ TICK_LAG = shm.TICK_LAG    # rows this many ticks behind the loop are final (the
 RING_FRAMES = 1 << 18      # frames the ring holds (24 MB: ~50 s of real-clock traffic if the idle-priority
                            # writer gets no CPU at all; past that frames are dropped and counted)
 FULL_WAIT_S = 0.0005       # lockstep only: a full ring makes the loop wait (no deadlines, and no gaps)
-FLUSH_REAL_S = 0.25        # real clock: a crash of the writer loses at most this much
+FLUSH_REAL_S = 2.0         # real clock: a crash of the writer process loses at most this much (the rig's
+                           # death loses nothing); 4 reference periods a chunk: the file ~11 % smaller than
+                           # at 0.25 s (docs/benchmarks.md, real-time session size)
 FLUSH_SIM_S = 2.0          # lockstep (wall s): the run is deterministic, a re-run recovers it
 _REPO = Path(__file__).resolve().parents[2]
 _START_TIMEOUT_S = 60.0
@@ -102,7 +104,9 @@ def _start_writer_process(extra_fds: tuple[int, ...] = ()) -> tuple[subprocess.P
     env = dict(os.environ)
     env["PYTHONPATH"] = str(_REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "rig.session.writer_proc", str(theirs.fileno())],
+        # -P: not the current directory first on sys.path (``-m`` would put it there), so a
+        # ``rig/`` in the user's working directory (another checkout) does not replace this rig
+        proc = subprocess.Popen([sys.executable, "-P", "-m", "rig.session.writer_proc", str(theirs.fileno())],
                                 pass_fds=[theirs.fileno(), *extra_fds], stdin=subprocess.DEVNULL,
                                 stdout=subprocess.DEVNULL, env=env, close_fds=True)
     finally:

@@ -194,6 +194,34 @@ def test_live_only_without_a_session_file(tmp_path):
     assert not list(tmp_path.rglob("*.mcap"))
 
 
+def test_ctrl_c_during_the_live_wait_stops_at_once_and_finishes_the_file(tmp_path):
+    # the wait for a client is outside the signal-deferred set-up: the URL is printed before it,
+    # and SIGINT ends it (before, the run sat out all of --live-wait, 120 s here, and only then
+    # printed the URL)
+    import signal
+    import subprocess
+    import time
+    port = free_port()
+    t0 = time.monotonic()
+    proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "1", "--out", "w.mcap")
+    try:
+        for line in proc.stderr:                  # the URL line says the writer is up and waiting
+            if f"ws://127.0.0.1:{port}" in line:
+                break
+        else:
+            raise AssertionError(f"rig exited before serving: {proc.communicate()}")
+        # printed before the wait, not at its end (a bound, not a timing: the wait is 120 s)
+        assert time.monotonic() - t0 < 60.0, "the URL came only after the --live-wait"
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)   # far less than the 120 s wait
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise AssertionError("SIGINT did not end --live-wait") from None
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert load_session(tmp_path / "w.mcap").n == 0          # a finished, readable file: no tick ran
+
+
 def test_bad_live_address_or_busy_port_is_one_line_exit_2(tmp_path):
     import socket
     import subprocess

@@ -123,6 +123,9 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     from ..loop import ControlLoop
     from ..realtime import RealtimeSetup
     lc = cfg.control.loop
+    wait_for_client = getattr(sink, "wait_for_client", None)
+    if wait_for_client is not None:           # --live-wait, where Ctrl-C interrupts it (run set-up's handlers)
+        wait_for_client()
     with rig_bus(cfg, iface) as bus:
         loop = ControlLoop(cfg, bus, sink, tuning if tuning is not None else getattr(sink, "tuning", None))
         if hasattr(sink, "attach"):

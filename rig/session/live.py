@@ -436,8 +436,8 @@ def live_setup(opts: LiveOptions, cfg: Any) -> tuple[dict[str, Any], Any, tuple[
 
 
 def start(setup: dict[str, Any]) -> LiveServer | None:
-    """The live server a session's setup asks for (None without --live); with ``wait``, returns
-    once a client subscribes to /live/state or the wait is over."""
+    """The live server a session's setup asks for (None without --live). (``--live-wait`` is
+    waited out after the writer process has reported ready: writer_proc._await_subscriber.)"""
     live = setup.get("live")
     if not live:
         return None
@@ -447,8 +447,6 @@ def start(setup: dict[str, Any]) -> LiveServer | None:
         server = LiveServer(setup, opts, tune_conn)
     except Exception as exc:
         raise LiveError(f"--live {opts.host}:{opts.port}: cannot serve ({exc})") from None
-    if opts.wait > 0:
-        server.subscribed.wait(opts.wait)
     return server
 
 

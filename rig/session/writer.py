@@ -321,7 +321,8 @@ class SessionWriter:
             for fd in (*fds, *tune_fd):
                 os.close(fd)                    # the child's ends (inherited by now); the mappings stay
         self._init_hot_path(block, ticks, ring_frames, c.loop.clock == "sim")
-        start_timeout = _START_TIMEOUT_S + (live.wait if live is not None else 0.0)
+        start_timeout = _START_TIMEOUT_S
+        self._live_wait = live.wait if live is not None else 0.0
         try:
             self._conn.send((None if self.path is None else str(self.path), setup))
             if not self._conn.poll(start_timeout):
@@ -380,6 +381,22 @@ class SessionWriter:
         return self._frames.dropped
 
     # -- set-up and end, off the hot path --
+    def wait_for_client(self) -> bool:
+        """With ``live.wait``: block until a client subscribes to /live/state (True) or the wait is
+        over (False). Not part of the construction, so that the caller waits where a signal may
+        interrupt it (Ctrl-C during ``--live-wait`` stops at once; close() still finishes the file)."""
+        wait, self._live_wait = self._live_wait, 0.0
+        if wait <= 0.0:
+            return True
+        conn = self._conn
+        try:
+            if not conn.poll(wait + _START_TIMEOUT_S):
+                return False
+            kind, subscribed = conn.recv()
+        except (OSError, EOFError):
+            return False                        # the writer process is gone: close() says so
+        return kind == "subscribed" and bool(subscribed)
+
     def tick_columns(self, capacity: int) -> dict[str, np.ndarray]:
         """The loop's per-tick columns, in the memory the writer process reads (rig/recorder.py)."""
         if capacity != self._layout.capacity:
@@ -408,7 +425,9 @@ class SessionWriter:
         conn = self._conn
         try:
             conn.send(("close", self._result, {}))
-            _, stats = conn.recv()
+            kind, stats = conn.recv()
+            while kind != "done":               # ("subscribed", ...) sent as the rig stopped waiting
+                kind, stats = conn.recv()
             self.frames_written = int(stats["frames"])
             self.events_written = int(stats["events"])
             self._ticks_written = int(stats["ticks"])

@@ -254,6 +254,18 @@ class SharedFeed:
                 "max_backlog": str(self.max_backlog)}
 
 
+def _await_subscriber(conn: Connection, live: "L.LiveServer", wait: float) -> None:
+    """--live-wait: tell the rig (waiting in SessionWriter.wait_for_client) when a client has
+    subscribed to /live/state or the wait is over; a message from the rig meanwhile (close: it
+    was interrupted) ends the wait at once, and the main loop takes that message."""
+    deadline = time.monotonic() + wait
+    while not live.subscribed.wait(0.05):
+        if conn.poll(0) or time.monotonic() >= deadline:
+            break
+    if not conn.poll(0):
+        conn.send(("subscribed", live.subscribed.is_set()))
+
+
 def child_main(conn: Connection, path: str | None, setup: dict[str, Any]) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -267,6 +279,8 @@ def child_main(conn: Connection, path: str | None, setup: dict[str, Any]) -> Non
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return
     conn.send(("ready", {"pid": os.getpid(), "live_port": live.port if live else None}))
+    if live is not None and setup["live"]["options"].get("wait", 0.0) > 0:
+        _await_subscriber(conn, live, setup["live"]["options"]["wait"])
     cpu0 = time.process_time()               # the work, not the start-up imports
     flush_every, poll = setup["flush_interval"], setup["poll"]
     last_flush = time.monotonic()

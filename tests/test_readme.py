@@ -112,7 +112,11 @@ def _until_interrupted(cmd: str, product: Path, tmp: Path) -> subprocess.Complet
     proc = subprocess.Popen(["bash", "-c", f"exec {cmd}"], cwd=tmp, env=_env(tmp), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while not product.exists() and proc.poll() is None and time.monotonic() < deadline:
+    # the logger has begun once its file holds the MCAP header (the writer flushes it as the last
+    # step of its set-up; a file that merely exists may still be inside that set-up, where a Ctrl-C
+    # is python-can's logger's own traceback)
+    while not (product.exists() and product.stat().st_size > 0) and proc.poll() is None \
+            and time.monotonic() < deadline:
         time.sleep(0.05)                       # wait for a condition, not for a time
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)

@@ -47,6 +47,7 @@ class McapWriter(MessageWriter):
         self.flush_interval = flush_interval
         self._last_flush = time.monotonic()
         self._stopped = False
+        self._mcap.flush()          # the header, schemas and channels on disk: the log has begun
 
     def on_message_received(self, msg: can.Message) -> None:
         ts = float(msg.timestamp)

@@ -5,11 +5,13 @@ least-squares parabola through the recent crossings gives a sub-count angle esti
 transitions, kept inside the current count cell at the sample instants.  Needs only the
 encoder's resolution and quantiser convention, no plant model.  It outputs its estimate
 ``lead`` of a period after the sample (the centre of the hold interval over which the command
-acts), like the FOH.  Per-tick work is plain floats.
+acts), like the FOH.  Per-tick work is plain floats; the fit is memoised (:func:`_parabola` is
+a pure function of the window's crossings, looked up by their exact bytes).
 """
 from __future__ import annotations
 
 import math
+from array import array
 from bisect import bisect_left as _bisect_left
 
 from ..base import Scheme, SchemeInputs
@@ -17,11 +19,53 @@ from ..encoder import EncoderModel, check_lead
 
 __all__ = ["EdgeTimingSensing", "SCHEMES"]
 
+_HISTORY = 64                 # crossings kept
+_MEMO_LIMIT = 4096            # memoised fits kept before the memo starts afresh (about 0.5 kB each)
+
 
 def _det3(m: tuple[tuple[float, float, float], ...]) -> float:
     return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
             - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
             + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+
+
+def _parabola(tb: list[float], bb: list[float], top: int, n: int, t2: float) -> tuple[float, float, float, float]:
+    """(c0, v, a, a/2) of the least-squares parabola through the ``n`` (>= 3) crossings ending
+    before ``top``: times ``tb``, boundaries ``bb``, written about ``t2``.
+
+    Uses only ``n``, ``d = tb[j] - t2`` and ``y = bb[j]``, in this order (the floats of every
+    session recorded so far depend on it).
+    """
+    # normal equations in plain floats (no allocation on the 1 kHz path), u = dt^2 / 2,
+    # summed newest first
+    s1 = s2 = s3 = s4 = sy = syd = syu = 0.0
+    for j in range(top - 1, top - 1 - n, -1):
+        d = tb[j] - t2
+        y = bb[j]
+        d2 = d * d
+        s1 += d
+        s2 += d2
+        s3 += d2 * d
+        s4 += d2 * d2
+        sy += y
+        syd += y * d
+        syu += y * d2
+    # [[n, s1, s2/2], [s1, s2, s3/2], [s2/2, s3/2, s4/4]] (c0, v, a) = (sy, syd, syu/2), by Cramer's
+    # rule: the four 3x3 determinants (as _det3 forms them) written out, their shared 2x2 minors computed once
+    # (the same products in the same order, so the same floats)
+    fn, h2, h3, q4 = float(n), 0.5 * s2, 0.5 * s3, 0.25 * s4
+    r0, r1, r2 = sy, syd, 0.5 * syu
+    m_a = s2 * q4 - h3 * h3
+    m_b = s1 * q4 - h3 * h2
+    m_c = s1 * h3 - s2 * h2
+    m_d = r1 * q4 - h3 * r2
+    m_e = s1 * r2 - r1 * h2
+    det = fn * m_a - s1 * m_b + h2 * m_c
+    if det == 0.0 or not math.isfinite(det):
+        return bb[top - 1], 0.0, 0.0, 0.0
+    a = (fn * (s2 * r2 - r1 * h3) - s1 * m_e + r0 * m_c) / det
+    return ((r0 * m_a - s1 * m_d + h2 * (r1 * h3 - s2 * r2)) / det, (fn * m_d - r0 * m_b + h2 * m_e) / det,
+            a, 0.5 * a)
 
 
 class EdgeTimingSensing:
@@ -36,10 +80,17 @@ class EdgeTimingSensing:
     the cell without a count change holds the edge while within half a count of it (fit
     noise); further out the motion must have turned inside the cell, and the estimate comes
     back from the edge as far as the cell centre.
+
+    ``period``, ``encoder``, ``lead`` and ``window`` are fixed at construction: the constant
+    products of the per-tick arithmetic are folded once (the same floats).
     """
 
     name = "edge"
-    HISTORY = 64                          # crossings kept
+    HISTORY = _HISTORY
+
+    __slots__ = ("period", "encoder", "lead", "window", "_span", "_res", "_inv_res", "_half_res",
+                 "_half_period", "_lead_t", "_edge", "_lo_off", "_x", "_t", "_tb", "_bb", "_kb", "_events",
+                 "_t2", "_b2", "_c0", "_v", "_a", "_ha", "_p", "_s", "_primed", "_memo")
 
     def __init__(self, period: float, encoder: EncoderModel, lead: float = 0.5,
                  window: float = 20.0) -> None:
@@ -53,9 +104,13 @@ class EdgeTimingSensing:
         self._span = window * self.period
         self._res = encoder.resolution
         self._inv_res = 1.0 / encoder.resolution
+        self._half_res = 0.5 * self._res
+        self._half_period = 0.5 * self.period     # (j + 0.5) / n * period of a single crossing
+        self._lead_t = self.lead * self.period
         # boundary between the cells reported as a and a + res
         self._edge = encoder.resolution if encoder.quantiser == "floor" else 0.5 * encoder.resolution
         self._lo_off = 0.0 if encoder.quantiser == "floor" else -0.5 * encoder.resolution
+        self._memo: dict[bytes, tuple[float, float, float, float]] = {}
         self.reset(0.0)
         self._primed = False
 
@@ -64,21 +119,46 @@ class EdgeTimingSensing:
         self._x = float(angle)
         self._t = 0.0                     # time of the latest sample (s, own clock)
         # crossing times and their boundaries, a ring buffer stored twice over (entry i also at
-        # i + HISTORY), so the newest HISTORY entries are always one contiguous, ascending run
-        self._tb = [0.0] * (2 * self.HISTORY)
-        self._bb = [0.0] * (2 * self.HISTORY)
+        # i + HISTORY), so the newest HISTORY entries are always one contiguous, ascending run;
+        # _kb the same run as raw doubles, (gap to the crossing before, boundary) per entry: the memo's key
+        self._tb = [0.0] * (2 * _HISTORY)
+        self._bb = [0.0] * (2 * _HISTORY)
+        self._kb = array("d", bytes(32 * _HISTORY))
         self._events = 0
         self._t2 = self._b2 = 0.0         # the fit is written about the latest crossing time:
         self._c0 = self._v = self._a = 0.0   # theta(t) = c0 + v dt + a dt^2 / 2, dt = t - t2
+        self._ha = 0.0                    # a / 2, as the estimate's Horner form multiplies it
         self._p = self._x + self._lo_off + 0.5 * self._res   # estimate at the sample instant
         self._s = 0.0                     # and its slope
         self._primed = True
 
+    def _record(self, t: float, y: float) -> None:
+        """The next crossing: boundary ``y`` at time ``t``."""
+        i = self._events % _HISTORY
+        j = i + _HISTORY
+        tb, kb = self._tb, self._kb
+        kb[2 * i] = kb[2 * j] = t - tb[j - 1]
+        kb[2 * i + 1] = kb[2 * j + 1] = y
+        tb[i] = tb[j] = t
+        self._bb[i] = self._bb[j] = y
+        self._events += 1
+
     def _fit(self) -> None:
-        """Least-squares parabola (or line, or point) through the recent crossings."""
-        tb, bb, size = self._tb, self._bb, self.HISTORY
-        n_all = min(self._events, size)
-        top = (self._events - 1) % size + size + 1      # one past the newest entry's doubled index
+        """Least-squares parabola (or line, or point) through the recent crossings.
+
+        Memoised: :func:`_parabola` depends on the window's ``n``, ``y`` and ``d = tb[j] - t2``
+        alone.  While the window spans less than a factor two in time (``2 tb[oldest] >= t2``:
+        all but a run's first window), each gap between successive crossings was computed
+        exactly (Sterbenz's lemma), so ``tb[j] - t2`` is, in exact arithmetic, minus the sum of
+        the stored gaps after ``j``, and ``d``, its correctly rounded value, a function of those
+        gaps.  The exact bytes of the gaps and boundaries then key the fit (repeating crossing
+        patterns: steady speeds, periodic motion).  A miss, and any other window, computes the
+        fit as it always did.
+        """
+        tb = self._tb
+        events = self._events
+        n_all = events if events < _HISTORY else _HISTORY
+        top = (events - 1) % _HISTORY + _HISTORY + 1    # one past the newest entry's doubled index
         t2 = tb[top - 1]
         self._t2 = t2
         # the crossings in the window, at least the last three: crossing times never decrease,
@@ -86,46 +166,41 @@ class EdgeTimingSensing:
         n = top - _bisect_left(tb, t2 - self._span, top - n_all, top)
         if n < 3:
             n = 3 if n_all >= 3 else n_all
-        # normal equations in plain floats (no allocation on the 1 kHz path), u = dt^2 / 2,
-        # summed newest first
-        s1 = s2 = s3 = s4 = sy = syd = syu = 0.0
+        if n == 1:
+            self._c0, self._v, self._a, self._ha = self._bb[top - 1], 0.0, 0.0, 0.0
+            return
+        if n == 2:
+            self._line(top, t2)
+            return
+        lo = top - n
+        if 2.0 * tb[lo] < t2:
+            self._c0, self._v, self._a, self._ha = _parabola(tb, self._bb, top, n, t2)
+            return
+        key = self._kb[2 * lo + 1:2 * top].tobytes()    # boundary of the oldest, then (gap, boundary) of the rest
+        memo = self._memo
+        fit = memo.get(key)
+        if fit is None:
+            fit = _parabola(tb, self._bb, top, n, t2)
+            if len(memo) >= _MEMO_LIMIT:
+                memo.clear()
+            memo[key] = fit
+        self._c0, self._v, self._a, self._ha = fit
+
+    def _line(self, top: int, t2: float) -> None:
+        """Least-squares line through the only two crossings seen."""
+        tb, bb, n = self._tb, self._bb, 2
+        s1 = s2 = sy = syd = 0.0
         for j in range(top - 1, top - 1 - n, -1):
             d = tb[j] - t2
             y = bb[j]
-            d2 = d * d
             s1 += d
-            s2 += d2
-            s3 += d2 * d
-            s4 += d2 * d2
+            s2 += d * d
             sy += y
             syd += y * d
-            syu += y * d2
-        if n == 1:
-            self._c0, self._v, self._a = bb[top - 1], 0.0, 0.0
-            return
-        if n == 2:
-            det = n * s2 - s1 * s1
-            self._v = (n * syd - s1 * sy) / det
-            self._c0 = (sy - self._v * s1) / n
-            self._a = 0.0
-            return
-        # [[n, s1, s2/2], [s1, s2, s3/2], [s2/2, s3/2, s4/4]] (c0, v, a) = (sy, syd, syu/2), by Cramer's
-        # rule: the four 3x3 determinants (as _det3 forms them) written out, their shared 2x2 minors computed once
-        # (the same products in the same order, so the same floats)
-        fn, h2, h3, q4 = float(n), 0.5 * s2, 0.5 * s3, 0.25 * s4
-        r0, r1, r2 = sy, syd, 0.5 * syu
-        m_a = s2 * q4 - h3 * h3
-        m_b = s1 * q4 - h3 * h2
-        m_c = s1 * h3 - s2 * h2
-        m_d = r1 * q4 - h3 * r2
-        m_e = s1 * r2 - r1 * h2
-        det = fn * m_a - s1 * m_b + h2 * m_c
-        if det == 0.0 or not math.isfinite(det):
-            self._c0, self._v, self._a = bb[top - 1], 0.0, 0.0
-            return
-        self._c0 = (r0 * m_a - s1 * m_d + h2 * (r1 * h3 - s2 * r2)) / det
-        self._v = (fn * m_d - r0 * m_b + h2 * m_e) / det
-        self._a = (fn * (s2 * r2 - r1 * h3) - s1 * m_e + r0 * m_c) / det
+        det = n * s2 - s1 * s1
+        self._v = (n * syd - s1 * sy) / det
+        self._c0 = (sy - self._v * s1) / n
+        self._a = self._ha = 0.0
 
     def update(self, angle: float, reference: float = 0.0) -> float:
         x = float(angle)
@@ -134,49 +209,52 @@ class EdgeTimingSensing:
         t_prev = self._t
         t = t_prev + self.period
         self._t = t
-        res = self._res
         m = round((x - self._x) * self._inv_res)
         if m:
-            n = abs(m)
-            step = res if m > 0 else -res
-            a = self._x
-            tb, bb, size, period, edge = self._tb, self._bb, self.HISTORY, self.period, self._edge
-            events = self._events
-            for j in range(n):                           # each boundary crossed, in order
-                lower = a if step > 0.0 else a + step
-                i = events % size
-                tb[i] = tb[i + size] = t_prev + (j + 0.5) / n * period
-                bb[i] = bb[i + size] = lower + edge
-                events += 1
-                a += step
-            self._events = events
+            if m == 1:                                   # one boundary crossed, upwards
+                self._record(t_prev + self._half_period, self._x + self._edge)
+            elif m == -1:                                # downwards (x - r is x + (-r) in IEEE 754)
+                self._record(t_prev + self._half_period, (self._x - self._res) + self._edge)
+            else:
+                n = abs(m)
+                res = self._res
+                step = res if m > 0 else -res
+                a = self._x
+                period, edge = self.period, self._edge
+                for j in range(n):                       # each boundary crossed, in order
+                    lower = a if step > 0.0 else a + step
+                    self._record(t_prev + (j + 0.5) / n * period, lower + edge)
+                    a += step
             self._fit()
         self._x = x
         # the angle and slope at the sample instant, consistent with the count cell there
         lo = x + self._lo_off
-        mid = lo + 0.5 * res
         if self._events == 0:
-            self._p, self._s = mid, 0.0
+            p, s = lo + self._half_res, 0.0
         else:
             dt = t - self._t2
-            est, slope = self._c0 + dt * (self._v + 0.5 * self._a * dt), self._v + self._a * dt
-            hi = lo + res
+            v = self._v
+            est = self._c0 + dt * (v + self._ha * dt)
+            hi = lo + self._res
             if lo <= est <= hi:
-                self._p, self._s = est, slope
+                p, s = est, v + self._a * dt
             else:
                 # The fit has left the cell but no count came.  Up to half a count beyond the edge
                 # that is fit noise: hold the edge, keep the slope.  Further out it is evidence that
                 # the motion turned inside the cell: come back from the edge, no further than the centre.
+                slope = v + self._a * dt
                 over = est - hi if est > hi else lo - est
-                half = 0.5 * res
+                half = self._half_res
                 edge, inward = (hi, -1.0) if est > hi else (lo, 1.0)
                 if over <= half:
-                    self._p, self._s = edge, slope
-                elif over < res:
-                    self._p, self._s = edge + inward * (over - half), -slope
+                    p, s = edge, slope
+                elif over < self._res:
+                    p, s = edge + inward * (over - half), -slope
                 else:
-                    self._p, self._s = mid, 0.0
-        return self._p + self._s * (self.lead * self.period)
+                    p, s = lo + half, 0.0
+        self._p = p
+        self._s = s
+        return p + s * self._lead_t
 
     def reconstruct(self, tau: float) -> float:
         """Estimate ``tau`` after the latest sample: the sample-instant estimate moved on by its slope.

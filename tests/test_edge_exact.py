@@ -241,7 +241,8 @@ def _motions(draw) -> tuple[list[float], float, float, float, str]:
 # ---------------------------------------------------------------- properties
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, derandomize=True, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(_motions(), st.sampled_from([4096, 7, 1]))
 def test_random_crossing_sequences_give_the_oracles_bits(motion, memo_limit: int) -> None:
     angles, period, window, lead, quantiser = motion

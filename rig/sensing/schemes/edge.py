@@ -15,11 +15,13 @@ from array import array
 from bisect import bisect_left as _bisect_left
 
 from ..base import Scheme, SchemeInputs
+from ..blocks import check_period
 from ..encoder import EncoderModel, check_lead
 
 __all__ = ["EdgeTimingSensing", "SCHEMES"]
 
 _HISTORY = 64                 # crossings kept
+_BUFFER = 4 * _HISTORY        # crossing buffers cut back to the newest _HISTORY past this length
 _MEMO_LIMIT = 4096            # memoised fits kept before the memo starts afresh (about 0.5 kB each)
 
 
@@ -36,10 +38,14 @@ def _parabola(tb: list[float], bb: list[float], top: int, n: int, t2: float) -> 
     Uses only ``n``, ``d = tb[j] - t2`` and ``y = bb[j]``, in this order (the floats of every
     session recorded so far depend on it).
     """
-    # normal equations in plain floats (no allocation on the 1 kHz path), u = dt^2 / 2,
-    # summed newest first
-    s1 = s2 = s3 = s4 = sy = syd = syu = 0.0
-    for j in range(top - 1, top - 1 - n, -1):
+    # normal equations in plain floats, u = dt^2 / 2, summed newest first.  The newest crossing
+    # is t2 itself: its d = t2 - t2 = +0.0 (t2 is finite), so it adds 0.0 + 0.0 = +0.0 to the
+    # sums in d alone, y to sy and y * (+0.0) to syd and syu, written out here
+    y = bb[top - 1]
+    s1 = s2 = s3 = s4 = 0.0
+    sy = 0.0 + y
+    syd = syu = 0.0 + y * 0.0
+    for j in range(top - 2, top - 1 - n, -1):
         d = tb[j] - t2
         y = bb[j]
         d2 = d * d
@@ -90,11 +96,11 @@ class EdgeTimingSensing:
 
     __slots__ = ("period", "encoder", "lead", "window", "_span", "_res", "_inv_res", "_half_res",
                  "_half_period", "_lead_t", "_edge", "_lo_off", "_x", "_t", "_tb", "_bb", "_kb", "_events",
-                 "_t2", "_b2", "_c0", "_v", "_a", "_ha", "_p", "_s", "_primed", "_memo")
+                 "_t2", "_coef", "_p", "_s", "_primed", "_memo")
 
     def __init__(self, period: float, encoder: EncoderModel, lead: float = 0.5,
                  window: float = 20.0) -> None:
-        self.period = float(period)
+        self.period = check_period(period)      # finite: so are all crossing times (see _parabola)
         self.encoder = encoder
         self.lead = check_lead(lead)
         window = float(window)
@@ -118,30 +124,33 @@ class EdgeTimingSensing:
         """At rest in the cell reported as ``angle``: no crossing seen yet."""
         self._x = float(angle)
         self._t = 0.0                     # time of the latest sample (s, own clock)
-        # crossing times and their boundaries, a ring buffer stored twice over (entry i also at
-        # i + HISTORY), so the newest HISTORY entries are always one contiguous, ascending run;
-        # _kb the same run as raw doubles, (gap to the crossing before, boundary) per entry: the memo's key
-        self._tb = [0.0] * (2 * _HISTORY)
-        self._bb = [0.0] * (2 * _HISTORY)
-        self._kb = array("d", bytes(32 * _HISTORY))
+        # crossing times and their boundaries, oldest first after a 0.0 sentinel, appended to and
+        # cut back to the newest HISTORY now and then; _kb the same as raw doubles, (gap to the
+        # crossing before, boundary) per entry: the memo's key
+        self._tb = [0.0]
+        self._bb = [0.0]
+        self._kb = array("d", (0.0, 0.0))
         self._events = 0
-        self._t2 = self._b2 = 0.0         # the fit is written about the latest crossing time:
-        self._c0 = self._v = self._a = 0.0   # theta(t) = c0 + v dt + a dt^2 / 2, dt = t - t2
-        self._ha = 0.0                    # a / 2, as the estimate's Horner form multiplies it
+        # the fit, written about the latest crossing time t2: theta(t) = c0 + v dt + a dt^2 / 2,
+        # dt = t - t2, as (c0, v, a, a / 2) (the estimate's Horner form multiplies a / 2)
+        self._t2 = 0.0
+        self._coef = (0.0, 0.0, 0.0, 0.0)
         self._p = self._x + self._lo_off + 0.5 * self._res   # estimate at the sample instant
         self._s = 0.0                     # and its slope
         self._primed = True
 
     def _record(self, t: float, y: float) -> None:
         """The next crossing: boundary ``y`` at time ``t``."""
-        i = self._events % _HISTORY
-        j = i + _HISTORY
         tb, kb = self._tb, self._kb
-        kb[2 * i] = kb[2 * j] = t - tb[j - 1]
-        kb[2 * i + 1] = kb[2 * j + 1] = y
-        tb[i] = tb[j] = t
-        self._bb[i] = self._bb[j] = y
+        kb.append(t - tb[-1])
+        kb.append(y)
+        tb.append(t)
+        self._bb.append(y)
         self._events += 1
+        if len(tb) > _BUFFER:                           # only the newest HISTORY are ever looked at
+            del tb[:-_HISTORY]
+            del self._bb[:-_HISTORY]
+            del kb[:-2 * _HISTORY]
 
     def _fit(self) -> None:
         """Least-squares parabola (or line, or point) through the recent crossings.
@@ -156,37 +165,37 @@ class EdgeTimingSensing:
         fit as it always did.
         """
         tb = self._tb
+        top = len(tb)
         events = self._events
-        n_all = events if events < _HISTORY else _HISTORY
-        top = (events - 1) % _HISTORY + _HISTORY + 1    # one past the newest entry's doubled index
         t2 = tb[top - 1]
         self._t2 = t2
         # the crossings in the window, at least the last three: crossing times never decrease,
         # so those at or after the window's start are the newest ones, found by bisection
-        n = top - _bisect_left(tb, t2 - self._span, top - n_all, top)
+        n = top - _bisect_left(tb, t2 - self._span, top - (events if events < _HISTORY else _HISTORY), top)
         if n < 3:
-            n = 3 if n_all >= 3 else n_all
-        if n == 1:
-            self._c0, self._v, self._a, self._ha = self._bb[top - 1], 0.0, 0.0, 0.0
-            return
-        if n == 2:
-            self._line(top, t2)
-            return
+            if events >= 3:
+                n = 3
+            elif events == 1:
+                self._coef = (self._bb[top - 1], 0.0, 0.0, 0.0)
+                return
+            else:
+                self._coef = self._line(top, t2)
+                return
         lo = top - n
         if 2.0 * tb[lo] < t2:
-            self._c0, self._v, self._a, self._ha = _parabola(tb, self._bb, top, n, t2)
+            self._coef = _parabola(tb, self._bb, top, n, t2)
             return
         key = self._kb[2 * lo + 1:2 * top].tobytes()    # boundary of the oldest, then (gap, boundary) of the rest
-        memo = self._memo
-        fit = memo.get(key)
+        fit = self._memo.get(key)
         if fit is None:
             fit = _parabola(tb, self._bb, top, n, t2)
+            memo = self._memo
             if len(memo) >= _MEMO_LIMIT:
                 memo.clear()
             memo[key] = fit
-        self._c0, self._v, self._a, self._ha = fit
+        self._coef = fit
 
-    def _line(self, top: int, t2: float) -> None:
+    def _line(self, top: int, t2: float) -> tuple[float, float, float, float]:
         """Least-squares line through the only two crossings seen."""
         tb, bb, n = self._tb, self._bb, 2
         s1 = s2 = sy = syd = 0.0
@@ -198,17 +207,15 @@ class EdgeTimingSensing:
             sy += y
             syd += y * d
         det = n * s2 - s1 * s1
-        self._v = (n * syd - s1 * sy) / det
-        self._c0 = (sy - self._v * s1) / n
-        self._a = self._ha = 0.0
+        v = (n * syd - s1 * sy) / det
+        return (sy - v * s1) / n, v, 0.0, 0.0
 
     def update(self, angle: float, reference: float = 0.0) -> float:
         x = float(angle)
         if not self._primed:
             self.reset(x)
         t_prev = self._t
-        t = t_prev + self.period
-        self._t = t
+        self._t = t = t_prev + self.period
         m = round((x - self._x) * self._inv_res)
         if m:
             if m == 1:                                   # one boundary crossed, upwards
@@ -229,29 +236,30 @@ class EdgeTimingSensing:
         self._x = x
         # the angle and slope at the sample instant, consistent with the count cell there
         lo = x + self._lo_off
-        if self._events == 0:
+        if not self._events:
             p, s = lo + self._half_res, 0.0
         else:
+            c0, v, a, ha = self._coef
             dt = t - self._t2
-            v = self._v
-            est = self._c0 + dt * (v + self._ha * dt)
+            est = c0 + dt * (v + ha * dt)
             hi = lo + self._res
             if lo <= est <= hi:
-                p, s = est, v + self._a * dt
+                self._p = est
+                self._s = s = v + a * dt
+                return est + s * self._lead_t
+            # The fit has left the cell but no count came.  Up to half a count beyond the edge
+            # that is fit noise: hold the edge, keep the slope.  Further out it is evidence that
+            # the motion turned inside the cell: come back from the edge, no further than the centre.
+            slope = v + a * dt
+            over = est - hi if est > hi else lo - est
+            half = self._half_res
+            edge, inward = (hi, -1.0) if est > hi else (lo, 1.0)
+            if over <= half:
+                p, s = edge, slope
+            elif over < self._res:
+                p, s = edge + inward * (over - half), -slope
             else:
-                # The fit has left the cell but no count came.  Up to half a count beyond the edge
-                # that is fit noise: hold the edge, keep the slope.  Further out it is evidence that
-                # the motion turned inside the cell: come back from the edge, no further than the centre.
-                slope = v + self._a * dt
-                over = est - hi if est > hi else lo - est
-                half = self._half_res
-                edge, inward = (hi, -1.0) if est > hi else (lo, 1.0)
-                if over <= half:
-                    p, s = edge, slope
-                elif over < self._res:
-                    p, s = edge + inward * (over - half), -slope
-                else:
-                    p, s = lo + half, 0.0
+                p, s = lo + half, 0.0
         self._p = p
         self._s = s
         return p + s * self._lead_t

@@ -211,13 +211,16 @@ class EdgeTimingSensing:
         return (sy - v * s1) / n, v, 0.0, 0.0
 
     def update(self, angle: float, reference: float = 0.0) -> float:
-        x = float(angle)
+        x = angle if type(angle) is float else float(angle)
         if not self._primed:
             self.reset(x)
         t_prev = self._t
         self._t = t = t_prev + self.period
-        m = round((x - self._x) * self._inv_res)
-        if m:
+        z = (x - self._x) * self._inv_res
+        # round(z) (half to even) is 0 exactly for -0.5 <= z <= 0.5: most ticks skip the call
+        # (a NaN or infinite z still goes to round, which refuses it as it always did)
+        if not -0.5 <= z <= 0.5:
+            m = round(z)
             if m == 1:                                   # one boundary crossed, upwards
                 self._record(t_prev + self._half_period, self._x + self._edge)
             elif m == -1:                                # downwards (x - r is x + (-r) in IEEE 754)

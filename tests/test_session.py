@@ -28,6 +28,12 @@ from rig.session.writer import SessionWriter
 from rig.session.writer_proc import SharedFeed
 from tests.helpers import lockstep_config
 
+
+def _logged(result, name: str) -> np.ndarray:
+    """A run's tick column as the session file keeps it (timing columns: schema.quantise_timing)."""
+    col = result.records[name]
+    return S.quantise_timing(col) if name in S.TIMING_FIELDS else col
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -78,6 +84,33 @@ def session(tmp_path_factory):
     return path, cfg, result, frames
 
 
+def test_timing_columns_keep_every_nanosecond_and_drop_the_float_noise(session) -> None:
+    # lateness/latency/cpu are perf_counter differences: whole ns plus ps of float rounding. The
+    # file keeps them on the 2^-30 s grid: within 0.47 ns, and each one's whole ns comes back.
+    path, cfg, result, frames = session
+    s = load_session(path)
+    for name in S.TIMING_FIELDS:
+        got, run = s.ticks[name], result.records[name]
+        assert np.isnan(got).tolist() == np.isnan(run).tolist(), name
+        ok = np.isfinite(run)
+        assert ok.sum() > 900, name
+        if name != "lateness":                                      # lockstep has no deadlines: 0
+            assert len(np.unique(run[ok])) > 100, name                  # measured, not constant
+        assert np.all(got[ok] * 2.0 ** 30 == np.round(got[ok] * 2.0 ** 30)), name        # on the grid
+        assert np.max(np.abs(got[ok] - run[ok])) <= 2.0 ** -31, name
+        assert np.array_equal(np.round(got[ok] * 1e9), np.round(run[ok] * 1e9)), name   # the same ns
+
+
+def test_quantise_timing_rounds_to_the_binary_grid() -> None:
+    q = S.TIMING_QUANTUM_S
+    x = np.array([0.0, 1e-9, -2.5e-6, 50043e-9, 3 * q + 0.4 * q, 3 * q + 0.6 * q, np.nan, 1.5])
+    y = S.quantise_timing(x)
+    assert y[0] == 0.0 and np.isnan(y[6]) and y[7] == 1.5
+    assert y[4] == 3 * q and y[5] == 4 * q
+    assert np.all(np.abs(y[:6] - x[:6]) <= q / 2)
+    assert np.round(y[3] * 1e9) == 50043 and np.round(y[1] * 1e9) == 1
+
+
 def test_lockstep_session_round_trips(session) -> None:
     path, cfg, result, frames = session
     assert result.exit_code == EXIT_OK
@@ -86,7 +119,7 @@ def test_lockstep_session_round_trips(session) -> None:
     assert s.n == result.records.n == 1000
     assert np.array_equal(s.ticks["k"], np.arange(1000))
     for name in TICK_FIELDS:                     # every tick, every column, bit for bit
-        assert np.array_equal(s.ticks[name], result.records[name], equal_nan=True), name
+        assert np.array_equal(s.ticks[name], _logged(result, name), equal_nan=True), name
     assert [(f.tx, f.arbitration_id, f.data) for f in s.frames] == frames     # every frame, in order
     assert sum(f.tx for f in s.frames) > 2000 and sum(not f.tx for f in s.frames) > 3000
     assert s.frames[0].name == "nmt" and any(f.name == "encoder_position" for f in s.frames)
@@ -124,7 +157,7 @@ def test_every_channel_decodes_through_the_schema_in_the_file(session) -> None:
     assert [t.k for t in ticks] == list(range(1000))
     for name in TICK_FIELDS:                   # /loop/state.<field>, what the Plot panel plots
         got = np.array([getattr(t, name) for t in ticks], dtype=TICK_FIELDS[name])
-        assert np.array_equal(got, result.records[name], equal_nan=True), name
+        assert np.array_equal(got, _logged(result, name), equal_nan=True), name
     # frames: tx and rx in file order, each with the logged id and payload
     decoded = []
     for topic in (S.TOPIC_TX, S.TOPIC_RX):
@@ -448,7 +481,7 @@ def test_lockstep_waits_for_a_full_ring_and_loses_nothing(tmp_path) -> None:
     assert s.result["dropped"] == "0" and s.n == 300
     assert [(f.tx, f.arbitration_id, f.data) for f in s.frames] == frames
     for name in TICK_FIELDS:
-        assert np.array_equal(s.ticks[name], result.records[name], equal_nan=True), name
+        assert np.array_equal(s.ticks[name], _logged(result, name), equal_nan=True), name
 
 
 def test_event_ring_waits_in_lockstep_and_counts_drops_in_real_time(tmp_path) -> None:
@@ -554,3 +587,71 @@ def test_the_writers_tap_logs_what_tappedbus_and_frame_log(tmp_path) -> None:
     assert len(a["id"]) > 2500 and set(a) == set(b)
     assert all(np.array_equal(a[k], b[k]) for k in a) and np.array_equal(da, db)
     assert all(np.array_equal(ta[k], tb[k], equal_nan=ta[k].dtype.kind == "f") for k in ta)
+
+
+def test_session_rewrite_tool_reproduces_every_field(session, tmp_path) -> None:
+    # tools/session_rewrite.py (the load-independent size comparison of two writers) feeds a
+    # recorded session to the writer again: what it writes must be the same session
+    path, cfg, result, frames = session
+    out = tmp_path / "again.mcap"
+    tool = REPO / "tools" / "session_rewrite.py"
+    done = subprocess.run([sys.executable, str(tool), str(path), str(out)], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    a, b = load_session(path, frames=True), load_session(out, frames=True)
+    assert b.complete and not b.damage and b.n == a.n == 1000
+    for name in S.TICK_KEYS:
+        assert np.array_equal(a.ticks[name], b.ticks[name], equal_nan=True), name
+    for name, col in a.frame_table.columns.items():
+        assert np.array_equal(col, b.frame_table.columns[name]), name
+    assert np.array_equal(a.frame_table.data, b.frame_table.data)
+    assert [(e["kind"], e["t"]) for e in a.events] == [(e["kind"], e["t"]) for e in b.events]
+
+
+def test_writer_process_runs_this_rig_whatever_the_working_directory(tmp_path, monkeypatch) -> None:
+    # `python -m` puts the working directory first on sys.path: a `rig/` there (another
+    # checkout) used to become the writer process's rig. This one cannot even be imported.
+    (tmp_path / "rig").mkdir()
+    (tmp_path / "rig" / "__init__.py").write_text("raise ImportError('the rig of the working directory')\n")
+    monkeypatch.chdir(tmp_path)
+    cfg, result, frames = record_session(tmp_path / "cwd.mcap", duration=0.1)
+    s = load_session(tmp_path / "cwd.mcap", frames=True)
+    assert s.complete and s.n == 100 and len(s.frames) == len(frames)
+
+
+def test_real_clock_compression_decodes_through_the_mcap_library(session, tmp_path) -> None:
+    # the real-clock chunks (zstd btopt, explicit parameters, streamed) are plain zstd frames:
+    # the session's records written with them read back through mcap's own reader and decoder
+    import io
+    from mcap_ros2.decoder import DecoderFactory
+    from rig.session.mcapfile import REALTIME_GROUP_LEVELS, McapFile, scan
+    path = session[0]
+    sc = scan(str(path))
+    buf = io.BytesIO()
+    m = McapFile(buf, S.PROFILE, chunk_size=1 << 18, group_levels=REALTIME_GROUP_LEVELS)
+    for sid, sch in sc.schemas.items():
+        assert m.add_schema(sch.name, sch.encoding, sch.data) == sid
+    for cid, ch in sc.channels.items():
+        assert m.add_channel(ch.topic, ch.message_encoding, ch.schema_id) == cid
+    counts: dict[str, int] = {}
+    for b in sc.blocks:
+        topic = sc.topic(b.first_channel)
+        group = "ticks" if topic == S.TOPIC_TICK else "events" if topic == S.TOPIC_EVENT else "frames"
+        data = bytes(b.data)
+        per = {}
+        pos = 0
+        while pos < len(data):                      # count the block's messages per channel
+            length = int.from_bytes(data[pos + 1:pos + 9], "little")
+            ch = int.from_bytes(data[pos + 9:pos + 11], "little")
+            per[ch] = per.get(ch, 0) + 1
+            pos += 9 + length
+        for ch, k in per.items():
+            counts[sc.topic(ch)] = counts.get(sc.topic(ch), 0) + k
+        m.add_records(group, data, per, 0, 1)
+    m.finish()
+    buf.seek(0)
+    reader = make_reader(buf, decoder_factories=[DecoderFactory()])
+    decoded: dict[str, int] = {}
+    for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=False):
+        decoded[channel.topic] = decoded.get(channel.topic, 0) + 1
+    assert decoded == counts and counts[S.TOPIC_TICK] == 1000

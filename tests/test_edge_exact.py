@@ -278,6 +278,13 @@ def _floor(theta: float) -> float:
     return math.floor(theta / COUNT) * COUNT
 
 
+@pytest.mark.parametrize("period", [0.0, -1e-3, math.inf, math.nan])
+def test_a_period_that_is_not_a_positive_finite_number_is_refused(period: float) -> None:
+    # finite crossing times are what _parabola's written-out newest term relies on
+    with pytest.raises(ValueError, match="period"):
+        EdgeTimingSensing(period, EncoderModel(COUNT))
+
+
 # ---------------------------------------------------------------- whole lockstep runs
 
 

@@ -467,7 +467,7 @@ def main() -> int:
               f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}\n")
         print("\n".join(["| figure | measured | target | |", "|---|---|---|---|"] + session_rows(res["sessions"])))
         if args.json:
-            args.json.write_text(json.dumps(res, indent=2))
+            args.json.write_text(json.dumps(res, indent=2, default=str))
         return 0
     dur = 5.0 if args.quick else args.duration
     res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
@@ -478,11 +478,15 @@ def main() -> int:
         print(f"real-time run, logging on, {dur:g} s ...", file=sys.stderr)
         res["realtime_logged"] = realtime_run(dur, args.fifo, args.cpu, session, args.slice_us)
         res["session_mb"] = session.stat().st_size / 1e6
-        print("rig report on that session ...", file=sys.stderr)
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "rig.cli", "report", str(session), "-o", str(Path(tmp) / "rep")],
-                       check=True, capture_output=True, cwd=ROOT)
-        res["report_cli_s"] = time.perf_counter() - t0
+        print("rig report on that session (median of 5) ...", file=sys.stderr)
+        walls = []
+        for i in range(5):                  # issue #12: the median of 5 (the first also warms the file cache)
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "rig.cli", "report", str(session), "-o", str(Path(tmp) / f"rep{i}")],
+                           check=True, capture_output=True, cwd=ROOT)
+            walls.append(time.perf_counter() - t0)
+        res["report_cli_s"] = float(np.median(walls))
+        res["report_cli_all_s"] = walls
         from rig.session.reader import load_session
         from rig.session.report import write_report
         t0 = time.perf_counter()
@@ -516,7 +520,7 @@ def main() -> int:
                  f"{res['session_mb']:.2f} MB ({res['session_mb'] * 60.0 / max(rtl['ticks'] * 1e-3, 1e-9):.2f} MB "
                  f"per 60 s; writer CPU {rtl['writer_cpu_s']:.2f} s)", "≤ 5 MB per 60 s",
                  res["session_mb"] * 60.0 / max(rtl["ticks"] * 1e-3, 1e-9) <= 5),
-             row("rig report of that session", f"{res['report_cli_s']:.2f} s CLI wall "
+             row("rig report of that session", f"{res['report_cli_s']:.2f} s CLI wall, median of 5 "
                  f"({res['report_inprocess_s']:.2f} s in-process)", "≤ 1 s", res["report_cli_s"] <= 1)]
     lines += lockstep_rows(res["lockstep_side_by_side"])
     lines += session_rows(res["sessions"])
@@ -532,7 +536,7 @@ def main() -> int:
     print()
     print(table)
     if args.json:
-        args.json.write_text(json.dumps(res, indent=2))
+        args.json.write_text(json.dumps(res, indent=2, default=str))
         print(f"\nwrote {args.json}")
     return 0
 
@@ -542,7 +546,7 @@ def lockstep_main(args: argparse.Namespace) -> int:
         args.lockstep_duration, args.lockstep_logged_duration, args.lockstep_runs, args.lockstep_baseline,
         tuple(args.lockstep_peer_schemes.split(",")))}
     if args.json:
-        args.json.write_text(json.dumps(res, indent=2))
+        args.json.write_text(json.dumps(res, indent=2, default=str))
     m = res["machine"]
     print(f"\nmachine: {m['cpu']} ({m['cores']} cores), Python {m['python']}, load {m['loadavg_at_start'][0]:.2f}")
     print("\n".join(["| figure | measured | target | |", "|---|---|---|---|"]
@@ -563,7 +567,7 @@ def live_cost_main(args: argparse.Namespace) -> int:
     print(f"real-time aids granted (first run): {res['live_cost']['runs']['off'][0]['aids']}\n")
     print(live_cost_table(res["live_cost"]))
     if args.json:
-        args.json.write_text(json.dumps(res, indent=2))
+        args.json.write_text(json.dumps(res, indent=2, default=str))
         print(f"\nwrote {args.json}")
     return 0
 

@@ -300,7 +300,7 @@ def live_cost_table(lc: dict) -> str:
                  f"{'yes' if every['on_client_normal'] else 'NO'} | | |")
     rate = {k: (min(c["min_messages_per_s"] for c in lc["clients"][k]), min(c["min_ticks_per_s"] for c in lc["clients"][k]),
                 min(c["mean_messages_per_s"] for c in lc["clients"][k])) for k in lc["clients"]}
-    lines.append(f"| /live/state: fewest in any whole second of log time; lowest run mean | | {rate['on'][0]} msgs, "
+    lines.append(f"| /live/state: fewest in any whole second of the schedule (by tick); lowest run mean (by log time) | | {rate['on'][0]} msgs, "
                  f"{rate['on'][1]} ticks; {rate['on'][2]:.2f} msgs/s | | {rate['on_client_normal'][0]} msgs, "
                  f"{rate['on_client_normal'][1]} ticks; {rate['on_client_normal'][2]:.2f} msgs/s | | ≥ 25 msgs, 1000 ticks |")
     return "\n".join(lines)

@@ -25,9 +25,11 @@ async def main(port: int) -> dict:
     await c.read_to_the_end(timeout=24 * 3600)
     states = [m for m in c.messages.get("/live/state", []) if m.data["n"]]
     ks = [k for m in states for k in range(m.data["k0"], m.data["k0"] + m.data["n"])]
-    # messages and ticks per whole second of their log time (the SYNC time of each batch's first tick)
+    # messages and ticks per whole second of the loop's schedule (k0 // 1000 of each batch's first
+    # tick, at 1 kHz). Not by log time: that is the first tick's SYNC wall time, so the jitter of
+    # the ticks a window boundary falls between moves a batch across it (24 or 26 in a second)
     t0 = states[0].log_time if states else 0
-    secs = [(m.log_time - t0) // 1_000_000_000 for m in states]
+    secs = [m.data["k0"] // 1000 for m in states]
     whole = range(max(secs) if secs else 0)          # the last, partial second left out
     per_s = [sum(1 for s in secs if s == i) for i in whole]
     ticks_s = [sum(m.data["n"] for m, s in zip(states, secs) if s == i) for i in whole]

@@ -87,6 +87,9 @@ class RealtimeSetup:
             except OSError as exc:
                 self._sched = None
                 self.report.refused.append(f"SCHED_FIFO ({exc.strerror})")
+        # SCHED_FIFO has no slices; a FIFO request that was refused still gets the short slice
+        if self.slice_us > 0 and not self.lockstep and self._sched is None:
+            self._short_slice()
         return self
 
     def _real_time_aids(self) -> None:
@@ -106,8 +109,6 @@ class RealtimeSetup:
                 self.report.refused.append("timer slack")
         except (OSError, AttributeError):
             self.report.refused.append("timer slack")
-        if self.slice_us > 0 and self.priority == 0:     # SCHED_FIFO has no slices
-            self._short_slice()
 
     def _short_slice(self) -> None:
         """Ask for a ``slice_us`` EEVDF slice for this thread; read it back: a kernel before 6.12
@@ -137,10 +138,23 @@ class RealtimeSetup:
         except (OSError, AttributeError):
             self.report.refused.append("time slice")
 
+    @staticmethod
+    def _restore_slice(libc: ctypes.CDLL, call: int, before: _SchedAttr) -> None:
+        """Back to the slice the thread had. sched_getattr reports the slice in use either way, so
+        writing that value back would make the kernel's default a custom slice (one that no longer
+        follows the kernel's setting): the default is asked for first (runtime 0), and the value
+        read before is set only if the default is not it (a slice the user had set)."""
+        size = ctypes.sizeof(before)
+        default = _SchedAttr(size=size, policy=0, nice=before.nice, runtime=0)
+        now = _SchedAttr()
+        get = _SCHED_ATTR_CALLS[platform.machine()][1]
+        if libc.syscall(call, 0, ctypes.byref(default), 0) != 0 or \
+                libc.syscall(get, 0, ctypes.byref(now), size, 0) != 0 or now.runtime != before.runtime:
+            libc.syscall(call, 0, ctypes.byref(before), 0)
+
     def __exit__(self, *exc: object) -> None:
         if self._slice is not None:
-            libc, call, before = self._slice
-            libc.syscall(call, 0, ctypes.byref(before), 0)
+            self._restore_slice(*self._slice)
         if self._sched is not None:
             try:
                 os.sched_setscheduler(0, *self._sched)

@@ -56,3 +56,49 @@ def test_no_slice_asked_for_by_default_nor_in_lockstep() -> None:
     with RealtimeSetup() as rt:
         assert _slice_ns() == before
     assert "slice" not in str(rt.report)
+
+
+def _set_slice_ns(ns: int) -> bool:
+    import ctypes
+    import platform
+    from rig.realtime import _SCHED_ATTR_CALLS, _SchedAttr, _libc
+    calls = _SCHED_ATTR_CALLS.get(platform.machine())
+    if calls is None:
+        return False
+    a = _SchedAttr(size=ctypes.sizeof(_SchedAttr), policy=0, nice=0, runtime=ns)
+    return _libc().syscall(calls[0], 0, ctypes.byref(a), 0) == 0
+
+
+def test_a_slice_the_user_had_set_is_the_one_given_back() -> None:
+    # the restore asks for the kernel's default first; a custom slice that was there before must
+    # come back (a kernel without custom slices keeps its own value, and then there is nothing to see)
+    import pytest
+    if not _set_slice_ns(500_000) or _slice_ns() != 500_000:
+        pytest.skip("this kernel has no custom EEVDF slices (Linux < 6.12)")
+    try:
+        with RealtimeSetup(slice_us=100.0):
+            assert _slice_ns() == 100_000
+        assert _slice_ns() == 500_000
+    finally:
+        _set_slice_ns(0)                    # the kernel's default again, for the other tests
+
+
+def test_a_refused_fifo_request_still_gets_the_short_slice(monkeypatch) -> None:
+    # without CAP_SYS_NICE SCHED_FIFO is refused; the loop then runs under normal scheduling
+    # and should still get the short slice (before, a FIFO request meant no slice either way)
+    import errno
+    import os
+
+    def refuse(*_args):
+        raise OSError(errno.EPERM, os.strerror(errno.EPERM))
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    before = _slice_ns()
+    with RealtimeSetup(priority=50, slice_us=100.0) as rt:
+        during = _slice_ns()
+    text = str(rt.report)
+    assert "SCHED_FIFO" in text and "refused" in text
+    if during == 100_000:
+        assert "time slice 100 µs" in text
+    else:
+        assert "time slice" in text      # asked for, and reported refused by this kernel
+    assert _slice_ns() == before

@@ -84,9 +84,11 @@ def session(tmp_path_factory):
     return path, cfg, result, frames
 
 
-def test_timing_columns_keep_every_nanosecond_and_drop_the_float_noise(session) -> None:
-    # lateness/latency/cpu are perf_counter differences: whole ns plus ps of float rounding. The
-    # file keeps them on the 2^-30 s grid: within 0.47 ns, and each one's whole ns comes back.
+def test_timing_columns_are_kept_within_half_a_quantum(session) -> None:
+    # lateness/latency/cpu are perf_counter differences: whole ns plus float rounding that grows
+    # with the clock's value (uptime). The file keeps them on the 2^-30 s grid, within 0.47 ns.
+    # (Not "the same whole ns": after ~36 h of uptime the float noise plus the grid's half
+    # quantum can pass 0.5 ns, and round(x * 1e9) would differ by one.)
     path, cfg, result, frames = session
     s = load_session(path)
     for name in S.TIMING_FIELDS:
@@ -98,7 +100,6 @@ def test_timing_columns_keep_every_nanosecond_and_drop_the_float_noise(session) 
             assert len(np.unique(run[ok])) > 100, name                  # measured, not constant
         assert np.all(got[ok] * 2.0 ** 30 == np.round(got[ok] * 2.0 ** 30)), name        # on the grid
         assert np.max(np.abs(got[ok] - run[ok])) <= 2.0 ** -31, name
-        assert np.array_equal(np.round(got[ok] * 1e9), np.round(run[ok] * 1e9)), name   # the same ns
 
 
 def test_quantise_timing_rounds_to_the_binary_grid() -> None:

@@ -247,7 +247,7 @@ def _motions(draw) -> tuple[list[float], float, float, float, str]:
 def test_random_crossing_sequences_give_the_oracles_bits(motion, memo_limit: int) -> None:
     angles, period, window, lead, quantiser = motion
     saved = edge_module._MEMO_LIMIT
-    edge_module._MEMO_LIMIT = memo_limit          # also a memo that starts afresh all the time
+    edge_module._MEMO_LIMIT = memo_limit          # also a memo that evicts at every miss
     try:
         enc = EncoderModel(COUNT, quantiser)
         taus = (0.0, 0.3 * period)

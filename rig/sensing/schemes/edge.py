@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from array import array
 from bisect import bisect_left as _bisect_left
+from collections import OrderedDict
 
 from ..base import Scheme, SchemeInputs
 from ..blocks import check_period
@@ -22,13 +23,7 @@ __all__ = ["EdgeTimingSensing", "SCHEMES"]
 
 _HISTORY = 64                 # crossings kept
 _BUFFER = 4 * _HISTORY        # crossing buffers cut back to the newest _HISTORY past this length
-_MEMO_LIMIT = 4096            # memoised fits kept before the memo starts afresh (about 0.5 kB each)
-
-
-def _det3(m: tuple[tuple[float, float, float], ...]) -> float:
-    return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+_MEMO_LIMIT = 4096            # memoised fits kept (about 0.5 kB each); past it the oldest goes, one per new fit
 
 
 def _parabola(tb: list[float], bb: list[float], top: int, n: int, t2: float) -> tuple[float, float, float, float]:
@@ -57,7 +52,7 @@ def _parabola(tb: list[float], bb: list[float], top: int, n: int, t2: float) -> 
         syd += y * d
         syu += y * d2
     # [[n, s1, s2/2], [s1, s2, s3/2], [s2/2, s3/2, s4/4]] (c0, v, a) = (sy, syd, syu/2), by Cramer's
-    # rule: the four 3x3 determinants (as _det3 forms them) written out, their shared 2x2 minors computed once
+    # rule: the four 3x3 determinants (as the cofactor expansion along the first row forms them) written out, their shared 2x2 minors computed once
     # (the same products in the same order, so the same floats)
     fn, h2, h3, q4 = float(n), 0.5 * s2, 0.5 * s3, 0.25 * s4
     r0, r1, r2 = sy, syd, 0.5 * syu
@@ -92,7 +87,6 @@ class EdgeTimingSensing:
     """
 
     name = "edge"
-    HISTORY = _HISTORY
 
     __slots__ = ("period", "encoder", "lead", "window", "_span", "_res", "_inv_res", "_half_res",
                  "_half_period", "_lead_t", "_edge", "_lo_off", "_x", "_t", "_tb", "_bb", "_kb", "_events",
@@ -116,7 +110,7 @@ class EdgeTimingSensing:
         # boundary between the cells reported as a and a + res
         self._edge = encoder.resolution if encoder.quantiser == "floor" else 0.5 * encoder.resolution
         self._lo_off = 0.0 if encoder.quantiser == "floor" else -0.5 * encoder.resolution
-        self._memo: dict[bytes, tuple[float, float, float, float]] = {}
+        self._memo: OrderedDict[bytes, tuple[float, float, float, float]] = OrderedDict()
         self.reset(0.0)
         self._primed = False
 
@@ -191,7 +185,9 @@ class EdgeTimingSensing:
             fit = _parabola(tb, self._bb, top, n, t2)
             memo = self._memo
             if len(memo) >= _MEMO_LIMIT:
-                memo.clear()
+                # the oldest fit out, one per miss: clearing all 4,096 at once freed ~25,000
+                # objects in one tick (a latency spike for a real-clock run)
+                memo.popitem(last=False)
             memo[key] = fit
         self._coef = fit
 

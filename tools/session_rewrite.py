@@ -92,7 +92,10 @@ def main(argv: list[str] | None = None) -> int:
     tlog[:min(len(sync_log), s.n)] = sync_log[:s.n]           # a real-clock row is taken after its SYNC
     events = [(start_ns * 1e-9 + e["t"], e["t"], e["kind"], e["data"]) for e in s.events]
     elog = np.array([round(e[0] * 1e9) for e in events], dtype=np.int64)
-    cols = {name: np.ascontiguousarray(s.ticks[name]) for name in S.TICK_KEYS[1:]}
+    # what the writer process's feed hands over: the timing columns on the file's grid (an older
+    # file may hold them unrounded)
+    cols = {name: np.ascontiguousarray(S.quantise_timing(s.ticks[name]) if name in S.TIMING_FIELDS else s.ticks[name])
+            for name in S.TICK_KEYS[1:]}
 
     out = SessionFile(args.out, setup)
     cpu0 = time.process_time()

@@ -151,9 +151,8 @@ class SessionFile:
             self.mcap.add_records("events", bytes(out), {ch: len(events)}, t0, t1)
 
     def tick_rows(self, first: int, raw: dict[str, bytes]) -> None:
+        # (the timing columns arrive on the file's grid: SharedFeed.take quantises them)
         columns = {name: np.frombuffer(raw[name], dtype=dtype) for name, dtype in TICK_FIELDS.items()}
-        for name in S.TIMING_FIELDS:        # sub-ns clock noise is not kept (schema.quantise_timing; idempotent)
-            columns[name] = S.quantise_timing(columns[name])
         n = len(columns["t"])
         if not n:
             return
@@ -232,9 +231,10 @@ class SharedFeed:
             first, columns = self.rows, None
             if tail == head and first < stop:
                 last = min(stop, first + piece)
-                columns = {name: col[first:last].tobytes() for name, col in self.columns.items()}
-                for name in S.TIMING_FIELDS:    # the file's precision, for the live view too (the same values)
-                    columns[name] = S.quantise_timing(self.columns[name][first:last]).tobytes()
+                # the timing columns at the file's precision (sub-ns clock noise dropped,
+                # schema.quantise_timing), for the live view too: the same values
+                columns = {name: (S.quantise_timing(col[first:last]) if name in S.TIMING_FIELDS
+                                  else col[first:last]).tobytes() for name, col in self.columns.items()}
                 self.rows = last
                 ctr[shm.ROWS_TAKEN] = last
             yield frames, events, first, columns

@@ -656,3 +656,25 @@ def test_real_clock_compression_decodes_through_the_mcap_library(session, tmp_pa
     for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=False):
         decoded[channel.topic] = decoded.get(channel.topic, 0) + 1
     assert decoded == counts and counts[S.TOPIC_TICK] == 1000
+
+
+def test_a_finish_that_fails_still_leaves_what_was_written_on_disk(tmp_path) -> None:
+    # the writer process leaves by os._exit (no interpreter teardown to flush a file object's
+    # buffer), so SessionFile.finish must close its file even when finishing the MCAP fails
+    from rig.session.writer_proc import SessionFile
+
+    class FullDisk:
+        def add_metadata(self, name, data) -> None:
+            pass
+
+        def finish(self) -> None:
+            raise OSError(28, "No space left on device")
+
+    out = SessionFile.__new__(SessionFile)
+    out.file = open(tmp_path / "s.mcap", "wb")
+    out.file.write(b"the chunks so far")        # still in the file object's buffer
+    out.mcap = FullDisk()
+    with pytest.raises(OSError):
+        out.finish({})
+    assert out.file.closed
+    assert (tmp_path / "s.mcap").read_bytes() == b"the chunks so far"

@@ -175,10 +175,19 @@ class SessionFile:
         self.mcap.flush()
 
     def finish(self, result: dict[str, str]) -> None:
-        self.mcap.add_metadata(S.META_RESULT, result)
-        self.mcap.finish()
-        self.file.flush()
-        os.fsync(self.file.fileno())
+        # the file is closed however this ends: the process leaves by os._exit (no interpreter
+        # teardown), which would otherwise drop what a failed finish left in the file's buffer
+        try:
+            self.mcap.add_metadata(S.META_RESULT, result)
+            self.mcap.finish()
+            self.file.flush()
+            os.fsync(self.file.fileno())
+        except BaseException:
+            try:
+                self.file.close()
+            except OSError:
+                pass                        # the first error is the one reported
+            raise
         self.file.close()
 
 

@@ -18,7 +18,9 @@ hides the left sidebar, then starts `rig run --clock real --duration 30 --live 1
 --live-tune --live-wait 120` (the embedded simulated device; the run starts when the viewer
 subscribes), sets trajectory.amplitude 0.1 → 0.12 through the Parameters panel 3 s in, screenshots
 the page 25 s in, lets the run finish and prints rig's summary. The browser is pinned to the second
-CPU at nice 19 (see --browser-cpu) so its software rendering disturbs the 1 kHz loop less.
+CPU at nice 19 (see --browser-cpu) so its software rendering disturbs the 1 kHz loop less; rig runs
+on the other CPUs at nice -10 (with CAP_SYS_NICE). Until 2026-12-15 rig inherited the browser's CPU
+pin: the README's screenshot run was made that way.
 """
 from __future__ import annotations
 
@@ -100,11 +102,11 @@ def serve(viewer: Path, layout: dict) -> tuple[http.server.ThreadingHTTPServer, 
     return httpd, httpd.server_address[1]
 
 
-def _place(cpu: int | None, nice: int) -> None:
-    """Pin to ``cpu`` and renice (best effort): on a small shared machine the browser's software
+def _place(cpus: set[int] | None, nice: int) -> None:
+    """Pin to ``cpus`` and renice (best effort): on a small shared machine the browser's software
     rendering otherwise steals the 1 kHz loop's core and the simulated amplifier's 20 ms watchdog trips."""
-    if cpu is not None:
-        os.sched_setaffinity(0, {cpu})
+    if cpus:
+        os.sched_setaffinity(0, cpus)
     try:
         os.nice(nice - os.nice(0))
     except OSError:
@@ -119,7 +121,7 @@ def _stop(rig: subprocess.Popen, finish: float) -> int:
     except subprocess.TimeoutExpired:
         rig.send_signal(signal.SIGTERM)
         try:
-            out, err = rig.communicate(timeout=180)     # a pending --live-wait holds the signal back
+            out, err = rig.communicate(timeout=180)     # rig's safe stop and its file's close
         except subprocess.TimeoutExpired:
             os.killpg(rig.pid, signal.SIGKILL)
             out, err = rig.communicate()
@@ -186,7 +188,12 @@ def main() -> int:
         try:
             ws_port = free_port()
             url = f"http://127.0.0.1:{http_port}/?ds=foxglove-websocket&ds.url=ws://127.0.0.1:{ws_port}"
-            _place(args.browser_cpu, 19)     # this process: the browser and its driver inherit it
+            # this process: the browser and its driver inherit it; rig runs on the other CPUs at
+            # nice -10 (a process can raise its niceness, but lowering it again needs CAP_SYS_NICE:
+            # checked once rig runs)
+            mine, my_nice = os.sched_getaffinity(0), os.nice(0)
+            rig_cpus = {args.rig_cpu} if args.rig_cpu is not None else (mine - {args.browser_cpu} or mine)
+            _place(None if args.browser_cpu is None else {args.browser_cpu}, 19)
             with sync_playwright() as pw:
                 browser = pw.chromium.launch(executable_path=args.chromium, headless=True,
                                              args=["--no-sandbox", "--disable-dev-shm-usage"])
@@ -204,7 +211,11 @@ def main() -> int:
                      str(args.duration), "--live", f"127.0.0.1:{ws_port}", "--live-tune", "--live-wait", "120",
                      "--out", str(Path(tmp) / "live.mcap"), *(a for kv in args.set for a in ("--set", kv))],
                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp, start_new_session=True,
-                    preexec_fn=functools.partial(_place, args.rig_cpu, -10))
+                    preexec_fn=functools.partial(_place, rig_cpus, -10))
+                if os.getpriority(os.PRIO_PROCESS, rig.pid) > my_nice:
+                    print(f"foxglove_screenshot: rig runs at nice {os.getpriority(os.PRIO_PROCESS, rig.pid)}, not "
+                          f"{my_nice} (lowering niceness needs CAP_SYS_NICE): run as root, or --browser-cpu -1",
+                          file=sys.stderr)
                 t0 = time.monotonic()
                 changes = [(args.tune_at, "trajectory.amplitude", "0.12")]
                 while time.monotonic() - t0 < args.at:

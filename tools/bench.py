@@ -36,7 +36,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rig import runner  # noqa: E402
 from rig.commands.run import execute  # noqa: E402
 from rig.session.writer import SessionWriter  # noqa: E402
 from rig.config import load_config  # noqa: E402

@@ -321,12 +321,11 @@ class SessionWriter:
             for fd in (*fds, *tune_fd):
                 os.close(fd)                    # the child's ends (inherited by now); the mappings stay
         self._init_hot_path(block, ticks, ring_frames, c.loop.clock == "sim")
-        start_timeout = _START_TIMEOUT_S
         self._live_wait = live.wait if live is not None else 0.0
         try:
             self._conn.send((None if self.path is None else str(self.path), setup))
-            if not self._conn.poll(start_timeout):
-                raise OSError(f"session writer process did not start in {start_timeout:g} s")
+            if not self._conn.poll(_START_TIMEOUT_S):
+                raise OSError(f"session writer process did not start in {_START_TIMEOUT_S:g} s")
             kind, info = self._conn.recv()
         except (OSError, EOFError) as exc:
             self._proc.kill()

@@ -15,7 +15,7 @@ from collections import defaultdict
 import numpy as np
 
 from rig.session import schema as S
-from rig.session.mcapfile import GROUP_LEVELS, REALTIME_GROUP_LEVELS, ZSTD_LEVEL, compressor, fixed_stride, scan
+from rig.session.mcapfile import ZSTD_LEVEL, compressor, fixed_stride, group_levels, scan
 
 
 def _leaves(dtype: np.dtype, prefix: str = ""):
@@ -38,7 +38,7 @@ def analyse(path: str) -> None:
     total = sc.file_size
     chunk_bytes: dict[str, int] = defaultdict(int)
     real = sc.metadata.get(S.META_SESSION, {}).get("clock") == "real"
-    levels = REALTIME_GROUP_LEVELS if real else GROUP_LEVELS
+    levels = group_levels(real)
     # group of a chunk: its first channel's topic
     by_group: dict[str, list[bytes]] = defaultdict(list)
     for b in sc.blocks:
@@ -61,7 +61,8 @@ def analyse(path: str) -> None:
         arr = np.frombuffer(data, rec)
         z = compressor(level)
         whole = len(z.compress(data))
-        print(f"  {group} ({len(arr)} records of {stride} B, zstd {level}): all in one {whole / 1e6:.3f} MB")
+        how = f"zstd {level}" if isinstance(level, int) else f"zstd {level.get('strategy', '?')}-strategy parameters"
+        print(f"  {group} ({len(arr)} records of {stride} B, {how}): all in one {whole / 1e6:.3f} MB")
         rows = []
         for leaf in _leaves(rec):
             col = np.ascontiguousarray(_get(arr, leaf))

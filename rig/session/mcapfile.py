@@ -46,6 +46,13 @@ REALTIME_GROUP_LEVELS: dict[str, int | dict[str, int]] = {
     "ticks": {"strategy": zstandard.STRATEGY_BTOPT, "window_log": 18, "hash_log": 19, "chain_log": 18,
               "search_log": 6, "min_match": 3, "target_length": 128}}
 
+
+
+def group_levels(real: bool) -> dict[str, int | dict[str, int]]:
+    """The zstd level (or parameters) per channel group of a session: harder for the real clock."""
+    return REALTIME_GROUP_LEVELS if real else GROUP_LEVELS
+
+
 MAGIC = b"\x89MCAP0\r\n"
 _HEAD = struct.Struct("<BQ")            # record opcode, body length
 _MSG = struct.Struct("<HIQQ")           # message: channel id, sequence, log time, publish time

@@ -28,7 +28,7 @@ from ..records import TICK_FIELDS
 from . import live as L
 from . import schema as S
 from . import shm
-from .mcapfile import REALTIME_GROUP_LEVELS, McapFile
+from .mcapfile import McapFile, group_levels
 
 FEED_FRAMES = 4096         # frames / tick rows per batch to the file and the live view
 ORPHANED = "unknown: the rig process ended without closing the session (killed?)"
@@ -40,7 +40,7 @@ def open_session_mcap(stream, chunk_size: int, real: bool = False) -> tuple[Mcap
 
     ``real``: a real-clock session, compressed harder (mcapfile.REALTIME_GROUP_LEVELS): its writer
     has idle CPU to spare, while a lockstep session's close time is what a sweep waits on."""
-    mcap = McapFile(stream, S.PROFILE, chunk_size, group_levels=REALTIME_GROUP_LEVELS if real else None)
+    mcap = McapFile(stream, S.PROFILE, chunk_size, group_levels=group_levels(real))
     sids = {name: mcap.add_schema(name, S.SCHEMA_ENCODING, text.encode()) for name, text in S.SCHEMAS.items()}
     return mcap, {topic: mcap.add_channel(topic, S.MESSAGE_ENCODING, sids[name])
                   for topic, name in S.TOPIC_SCHEMAS.items()}

@@ -9,6 +9,7 @@ speed, report speed and session size. Prints a table with percentiles; ``--json`
     python tools/bench.py --live-cost           # only: live view + logging on vs both off (issue #14)
     python tools/bench.py --live-cost --fifo 50 # the same with the loop at SCHED_FIFO 50 (CAP_SYS_NICE)
     python tools/bench.py --live-cost --slice-us 0   # ... with the kernel's own time slice for the loop
+    python tools/bench.py --live-cost --cpu 0   # ... with the loop pinned to CPU 0 (loop.cpu)
     python tools/bench.py --sessions-only --baseline /tmp/rig-72a4433   # session-file figures only,
                                                 # beside a checkout of an older commit (its own .venv)
 
@@ -214,7 +215,8 @@ def _idle() -> None:
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
 
-def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0, slice_us: float | None = None) -> dict:
+def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0, slice_us: float | None = None,
+              cpu: int | None = None) -> dict:
     """Issue #14: the loop's cost of `--live` plus logging, against both off, under normal scheduling.
 
     Interleaved real-clock runs of ``duration`` s, the order rotated each round: "off" (no
@@ -223,12 +225,15 @@ def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0, slice_us: 
     take the rig's CPU, e.g. on another machine); "on_client_normal" (the same client at normal
     priority on this machine: it competes with the loop for the cores). Medians over the runs of
     each kind of rig CPU per tick p99, period jitter p99 and SYNC→command p99. "log_only" (MCAP
-    logging, no live view) shows what the live view adds to the writer process's CPU.
+    logging, no live view) shows what the live view adds to the writer process's CPU. ``cpu``:
+    the loop pinned there (loop.cpu) in every kind of run; the writer process and the client are not pinned.
     """
     from rig.session.live import LiveOptions
     loop = {"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000, "realtime_priority": fifo}
     if slice_us is not None:
         loop["slice_us"] = slice_us
+    if cpu is not None:
+        loop["cpu"] = cpu
     cfg = load_config().replace(loop=loop)
     runs: dict[str, list[dict]] = {k: [] for k in LIVE_KINDS}
     clients: dict[str, list[dict]] = {k: [] for k in ("on", "on_client_normal")}
@@ -557,11 +562,12 @@ def live_cost_main(args: argparse.Namespace) -> int:
     dur = 5.0 if args.quick else min(args.duration, 20.0) if args.duration == 60.0 else args.duration
     res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
     with tempfile.TemporaryDirectory(prefix="rig-bench-live-") as tmp:
-        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp), args.fifo, args.slice_us)
+        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp), args.fifo, args.slice_us, args.cpu)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}; "
           f"{args.rounds} rounds of {dur:g} s real-time runs, "
-          f"{f'SCHED_FIFO {args.fifo} asked for the loop' if args.fifo else 'normal scheduling'}; load at the end "
+          f"{f'SCHED_FIFO {args.fifo} asked for the loop' if args.fifo else 'normal scheduling'}"
+          f"{f', the loop pinned to CPU {args.cpu}' if args.cpu is not None else ''}; load at the end "
           f"{os.getloadavg()[0]:.2f}\n")
     print(f"real-time aids granted (first run): {res['live_cost']['runs']['off'][0]['aids']}\n")
     print(live_cost_table(res["live_cost"]))

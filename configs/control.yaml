@@ -12,7 +12,7 @@ loop:
   overrun_budget: null    # overruns (command after the next tick's start) tolerated before a safe stop; null: no limit
   realtime_priority: 0    # SCHED_FIFO priority (1..99) if the OS grants it; 0 = normal scheduling
   slice_us: 100.0         # loop's EEVDF time slice (Linux >= 6.12, unprivileged): preempts a busy neighbour at once; 0 = kernel's
-  cpu: null               # pin the loop to this CPU (one no device IRQ goes to: /proc/interrupts), or null
+  cpu: null               # pin the loop to this CPU; auto: the one with the fewest device IRQs (real clock; the writer kept off it); null: not pinned
   sync_source: python     # python: the loop sends SYNC; kernel: SocketCAN's broadcast manager does (real clock only)
 controller:
   gains: [940.51, 23.028] # K (V/rad, V s/rad) for u = -K e, from `rig gains` (poles -49.8 +- 40.8j /s)

@@ -247,7 +247,13 @@ def _hints(cls: type) -> dict[str, Any]:
 
 
 def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", str(tp).replace("typing.", ""))
+    """What a value of ``tp`` looks like in YAML, for 'expected X or Y' messages."""
+    if tp is type(None):
+        return "null"
+    if typing.get_origin(tp) is typing.Literal:
+        return " or ".join(map(repr, typing.get_args(tp)))
+    words = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+    return words.get(tp, getattr(tp, "__name__", str(tp).replace("typing.", "")))
 
 
 def _convert(value: Any, tp: Any, source: str, field: str) -> Any:

@@ -54,7 +54,9 @@ class LoopConfig:
     overrun_budget: int | None = None  # overruns (command after the next tick's start) tolerated; None: no limit
     realtime_priority: int = 0       # SCHED_FIFO priority for the run (0: normal scheduling)
     slice_us: float = 100.0          # the loop thread's EEVDF time slice (Linux >= 6.12, unprivileged); 0: the kernel's
-    cpu: int | None = None           # pin the run to this CPU (None: let the OS choose)
+    # pin the loop to this CPU; auto: the one with the fewest device IRQs, real clock only, the
+    # session writer kept off it (rig/realtime.py: loop_cpu); None: let the OS choose
+    cpu: int | Literal["auto"] | None = None
     # python: the loop sends each SYNC on its own schedule | kernel: SocketCAN's broadcast manager
     # sends them (a 240-frame sequence, one per period) and the loop paces itself on their reception
     sync_source: Literal["python", "kernel"] = "python"
@@ -86,10 +88,10 @@ class LoopConfig:
         if not (self.slice_us == 0 or SLICE_MIN_US <= self.slice_us <= SLICE_MAX_US):
             raise ValueError(f"slice_us: must be 0 (the kernel's slice) or {SLICE_MIN_US:g}..{SLICE_MAX_US:g} µs "
                              "(the range Linux accepts)")
-        if self.cpu is not None:
+        if self.cpu is not None and self.cpu != "auto":
             ncpu = os.cpu_count() or 1
             if not 0 <= self.cpu < ncpu:
-                raise ValueError(f"cpu: {self.cpu} is not a CPU of this machine (0..{ncpu - 1}, or null)")
+                raise ValueError(f"cpu: {self.cpu} is not a CPU of this machine (0..{ncpu - 1}, auto or null)")
         if self.sync_source == "kernel" and self.clock == "sim":
             raise ValueError("sync_source: kernel SYNC is timed by the kernel's clock; lockstep (clock sim) "
                              "needs the loop's own SYNC (sync_source: python)")

@@ -5,7 +5,10 @@
 * a short EEVDF time slice for the loop thread (Linux >= 6.12, no privileges needed): the kernel
   then lets the waking loop preempt a neighbour at once instead of at the end of the
   neighbour's slice (~1.4 ms here); measured with a Foxglove-like client busy on the same cores;
-* optional SCHED_FIFO priority and CPU affinity, which need privileges (CAP_SYS_NICE).
+* optional SCHED_FIFO priority, which needs privileges (CAP_SYS_NICE);
+* CPU affinity: a CPU named in the config, or with ``cpu: auto`` (real clock only) the CPU that
+  takes the fewest device interrupts, the session writer and its live server kept off it
+  (:func:`loop_cpu`, :func:`quiet_cpu`).
 What was granted is reported, so a benchmark says under which conditions it ran.
 A lockstep run has no deadlines and never sleeps: it takes only the CPU affinity asked for (the
 loop keeps the collector off by itself); the full collection alone cost ~30 ms per run.
@@ -18,6 +21,10 @@ import gc
 import os
 import platform
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .config import LoopConfig
 
 PR_SET_TIMERSLACK, PR_GET_TIMERSLACK = 29, 30
 # sched_setattr / sched_getattr (no wrapper in glibc or in Python's os module)
@@ -43,6 +50,51 @@ class RealtimeReport:
         if self.refused:
             text += f" (refused: {', '.join(self.refused)})"
         return text
+
+
+def device_interrupts(text: str) -> dict[int, int]:
+    """Interrupts per CPU column of /proc/interrupts from devices: the numbered IRQ lines (a
+    disk's or a network card's completions), not the named per-CPU ones (timer, IPIs), which
+    every CPU takes."""
+    lines = text.splitlines()
+    if not lines:
+        return {}
+    cpus = [int(c[3:]) for c in lines[0].split() if c.startswith("CPU") and c[3:].isdigit()]
+    counts = dict.fromkeys(cpus, 0)
+    for line in lines[1:]:
+        irq, _, rest = line.partition(":")
+        if not irq.strip().isdigit():
+            continue
+        for cpu, cell in zip(cpus, rest.split()):
+            if not cell.isdigit():
+                break
+            counts[cpu] += int(cell)
+    return counts
+
+
+def quiet_cpu(allowed: set[int], counts: dict[int, int]) -> int | None:
+    """The CPU of ``allowed`` with the fewest device interrupts (the highest-numbered of a tie:
+    CPU 0 takes most housekeeping), or None with fewer than two CPUs: pinning the loop is only
+    worth it where the rest of the process and the writer have somewhere else to go."""
+    if len(allowed) < 2:
+        return None
+    return min(sorted(allowed), key=lambda c: (counts.get(c, 0), -c))
+
+
+def loop_cpu(loop: "LoopConfig") -> int | None:
+    """The CPU the loop is pinned to: ``loop.cpu`` as given; ``auto``: the quietest CPU, in
+    real time only (lockstep has no deadlines, and the workers of a sweep would all pile onto
+    the same CPU)."""
+    if loop.cpu != "auto":
+        return loop.cpu
+    if loop.clock != "real" or not hasattr(os, "sched_getaffinity"):
+        return None
+    try:
+        with open("/proc/interrupts", encoding="ascii", errors="replace") as f:
+            counts = device_interrupts(f.read())
+    except OSError:
+        counts = {}
+    return quiet_cpu(os.sched_getaffinity(0), counts)
 
 
 def _libc() -> ctypes.CDLL:

@@ -24,6 +24,8 @@ from tests.helpers import config_dir_copy
     ({"control": {"loop": {"max_missed_in_row": 0}}}, r"control\.yaml: loop\.max_missed_in_row: must be at least 1"),
     ({"control": {"loop": {"overrun_budget": -1}}}, r"control\.yaml: loop\.overrun_budget: must not be negative"),
     ({"control": {"loop": {"overrun_budget": 2.5}}}, r"control\.yaml: loop\.overrun_budget: expected an integer"),
+    ({"control": {"loop": {"cpu": "fastest"}}}, r"control\.yaml: loop\.cpu: expected an integer or 'auto' or null, got 'fastest'"),
+    ({"control": {"loop": {"cpu": 4096}}}, r"control\.yaml: loop\.cpu: 4096 is not a CPU of this machine"),
     ({"control": {"trajectory": {"frequency": 600.0}}}, r"control\.yaml: trajectory\.frequency: 600 Hz must be below the Nyquist"),
     ({"control": {"sensing": {"filter_cutoff_hz": 800.0}}}, r"control\.yaml: sensing\.filter_cutoff_hz: 800 Hz must be below"),
     # the simulated device and its faults

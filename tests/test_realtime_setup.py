@@ -102,3 +102,72 @@ def test_a_refused_fifo_request_still_gets_the_short_slice(monkeypatch) -> None:
     else:
         assert "time slice" in text      # asked for, and reported refused by this kernel
     assert _slice_ns() == before
+
+
+# -- loop.cpu: auto (the CPU with the fewest device interrupts, the writer kept off it) --
+
+INTERRUPTS = """\
+           CPU0       CPU1       CPU2
+ 24:          1          0          0  IO-APIC   5-edge      ACPI:Ged
+ 36:          0      10373          0  PCI-MSIX-0000:00:02.0   1-edge      virtio1-req.0
+ 39:       5054          0          7  PCI-MSIX-0000:00:03.0   2-edge      virtio2-output.0
+NMI:          0          0          0   Non-maskable interrupts
+LOC:      67233      77418     900000   Local timer interrupts
+CAL:      37857      21794     500000   Function call interrupts
+ERR:          0
+"""
+
+
+def test_device_interrupts_count_the_numbered_irq_lines_only() -> None:
+    from rig.realtime import device_interrupts
+    # the timer and IPI rows (LOC, CAL) come to every CPU; they are not what makes a CPU noisy
+    assert device_interrupts(INTERRUPTS) == {0: 5055, 1: 10373, 2: 7}
+    assert device_interrupts("") == {}
+    assert device_interrupts("garbage\n 1: x y\n") == {}
+
+
+def test_the_quiet_cpu_is_the_allowed_one_with_fewest_device_interrupts() -> None:
+    from rig.realtime import device_interrupts, quiet_cpu
+    counts = device_interrupts(INTERRUPTS)
+    assert quiet_cpu({0, 1, 2}, counts) == 2
+    assert quiet_cpu({0, 1}, counts) == 0          # CPU 2 is not ours to take (cpuset)
+    assert quiet_cpu({0, 1}, {}) == 1              # a tie: the highest-numbered (CPU 0 has the housekeeping)
+    assert quiet_cpu({1}, counts) is None          # one CPU: nowhere else for the writer, no pinning
+
+
+def test_auto_pins_real_clock_runs_only() -> None:
+    import os
+    from rig.config import load_config
+    from rig.realtime import loop_cpu
+    base = load_config()
+    sim = base.replace(loop={"clock": "sim", "cpu": "auto"}).control.loop
+    assert loop_cpu(sim) is None                   # lockstep: sweep workers would all pile onto one CPU
+    real = base.replace(loop={"clock": "real", "cpu": "auto"}).control.loop
+    allowed = os.sched_getaffinity(0)
+    assert loop_cpu(real) in (allowed if len(allowed) > 1 else {None})
+    assert loop_cpu(base.replace(loop={"clock": "sim", "cpu": 0}).control.loop) == 0   # as given
+    assert loop_cpu(base.control.loop) is None
+
+
+def test_the_writer_process_runs_off_the_loops_cpu(tmp_path) -> None:
+    import os
+    import pytest
+    from rig.config import load_config
+    from rig.session.writer import SessionWriter
+    allowed = os.sched_getaffinity(0)
+    if len(allowed) < 2:
+        pytest.skip("one CPU: nothing to keep the writer off")
+    cpu = min(allowed)
+    cfg = load_config().replace(loop={"clock": "real", "duration": 0.01, "cpu": cpu})
+    writer = SessionWriter(tmp_path / "s.mcap", cfg, iface=None)
+    try:
+        assert writer.loop_cpu == cpu
+        # set before the writer said it was ready, so before any of its threads started
+        assert os.sched_getaffinity(writer._proc.pid) == allowed - {cpu}
+    finally:
+        writer.close()
+    unpinned = SessionWriter(tmp_path / "u.mcap", cfg.replace(loop={"cpu": None}), iface=None)
+    try:
+        assert unpinned.loop_cpu is None and os.sched_getaffinity(unpinned._proc.pid) == allowed
+    finally:
+        unpinned.close()

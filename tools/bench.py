@@ -58,7 +58,7 @@ def steal_ms() -> float | None:
         return None
 
 
-def realtime_run(duration: float, fifo: int, cpu: int | None, session: Path | None = None,
+def realtime_run(duration: float, fifo: int, cpu: int | str | None, session: Path | None = None,
                  slice_us: float | None = None) -> dict:
     """One embedded real-clock run through `rig run`'s own path, logged to ``session`` or not.
 
@@ -216,7 +216,7 @@ def _idle() -> None:
 
 
 def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0, slice_us: float | None = None,
-              cpu: int | None = None) -> dict:
+              cpu: int | str | None = None) -> dict:
     """Issue #14: the loop's cost of `--live` plus logging, against both off, under normal scheduling.
 
     Interleaved real-clock runs of ``duration`` s, the order rotated each round: "off" (no
@@ -226,7 +226,8 @@ def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0, slice_us: 
     priority on this machine: it competes with the loop for the cores). Medians over the runs of
     each kind of rig CPU per tick p99, period jitter p99 and SYNC→command p99. "log_only" (MCAP
     logging, no live view) shows what the live view adds to the writer process's CPU. ``cpu``:
-    the loop pinned there (loop.cpu) in every kind of run; the writer process and the client are not pinned.
+    the loop pinned there (loop.cpu; ``auto`` included) in every kind of run; the writer process then
+    runs on the other CPUs; the client is not pinned.
     """
     from rig.session.live import LiveOptions
     loop = {"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000, "realtime_priority": fifo}
@@ -437,7 +438,9 @@ def main() -> int:
     ap.add_argument("--lockstep-duration", type=float, default=10.0, metavar="S",
                     help="simulated seconds per lockstep speed run, one per sensing scheme (default 10)")
     ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority to ask for (0: none)")
-    ap.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU")
+    ap.add_argument("--cpu", type=lambda v: v if v == "auto" else int(v), default=None,
+                    help="pin the loop to this CPU, or auto (loop.cpu: the CPU with the fewest device IRQs, "
+                         "the writer process kept off it)")
     ap.add_argument("--slice-us", type=float, default=None, metavar="US",
                     help="the loop's EEVDF time slice for the real-time runs (loop.slice_us; 0: the kernel's)")
     ap.add_argument("--quick", action="store_true", help="5 s runs")

@@ -121,7 +121,7 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     """One run; a sink with attach()/set_result() (the session writer) gets the records and the result.
     Online tuning: ``tuning`` (e.g. a replay's logged changes), else the session writer's inbox."""
     from ..loop import ControlLoop
-    from ..realtime import RealtimeSetup
+    from ..realtime import RealtimeSetup, loop_cpu
     lc = cfg.control.loop
     wait_for_client = getattr(sink, "wait_for_client", None)
     if wait_for_client is not None:           # --live-wait, where Ctrl-C interrupts it (run set-up's handlers)
@@ -130,7 +130,9 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
         loop = ControlLoop(cfg, bus, sink, tuning if tuning is not None else getattr(sink, "tuning", None))
         if hasattr(sink, "attach"):
             sink.attach(loop.records)
-        with StopSignals(loop), RealtimeSetup(lc.realtime_priority, lc.cpu, lockstep=lc.clock == "sim",
+        # the session writer chose the loop's CPU when it kept its own process off it
+        cpu = sink.loop_cpu if hasattr(sink, "loop_cpu") else loop_cpu(lc)
+        with StopSignals(loop), RealtimeSetup(lc.realtime_priority, cpu, lockstep=lc.clock == "sim",
                                                 slice_us=lc.slice_us) as rt:
             print(f"rig run: sensing {loop.scheme}, clock {lc.clock}, {lc.duration:g} s on "
                   f"{iface or 'the embedded simulated device'} (hardware {cfg.hardware}); Ctrl-C stops safely",

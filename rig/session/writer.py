@@ -52,6 +52,7 @@ import can
 import numpy as np
 
 from ..config import CONFIG_FILES, RigConfig
+from ..realtime import loop_cpu
 from ..records import TickRecords
 from . import schema as S
 from . import shm
@@ -304,6 +305,11 @@ class SessionWriter:
                  "idle_priority": c.loop.clock == "real",   # real time: the writer runs only on idle CPU
                  "attachments": {f"configs/{n}": ("application/yaml", cfg.files[n].encode("utf-8"))
                                  for n in CONFIG_FILES if n in cfg.files}}
+        #: the CPU the loop will be pinned to (None: not pinned); the writer process and its live
+        #: server then run on the other CPUs, off the loop's
+        self.loop_cpu = loop_cpu(c.loop)
+        if self.loop_cpu is not None and hasattr(os, "sched_getaffinity"):
+            setup["cpus"] = sorted(os.sched_getaffinity(0) - {self.loop_cpu})
         self.tuning = None
         tune_fd: tuple[int, ...] = ()
         if live is not None:

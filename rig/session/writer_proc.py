@@ -373,6 +373,17 @@ def lower_priority() -> str:
         return "normal"
 
 
+def keep_off_loop_cpu(cpus: list[int]) -> bool:
+    """Run on ``cpus`` (all but the loop's), before any thread starts: the live server's threads
+    inherit it. On a CPU of its own the loop never has to preempt the writer to wake, nor share
+    a cache with it. Best effort: a refusal (a container's cpuset) leaves the writer where it was."""
+    try:
+        os.sched_setaffinity(0, cpus)
+        return True
+    except (AttributeError, OSError, ValueError):
+        return False
+
+
 def main(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -383,6 +394,8 @@ def main(argv: list[str]) -> int:
         return 1
     if setup.get("idle_priority"):
         lower_priority()
+    if setup.get("cpus"):
+        keep_off_loop_cpu(setup["cpus"])
     child_main(conn, path, setup)
     return 0
 

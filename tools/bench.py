@@ -10,6 +10,8 @@ speed, report speed and session size. Prints a table with percentiles; ``--json`
     python tools/bench.py --live-cost --fifo 50 # the same with the loop at SCHED_FIFO 50 (CAP_SYS_NICE)
     python tools/bench.py --live-cost --slice-us 0   # ... with the kernel's own time slice for the loop
     python tools/bench.py --live-cost --cpu 0   # ... with the loop pinned to CPU 0 (loop.cpu)
+    python tools/bench.py --live-cost --cpu auto --client-cpus 1   # ... loop.cpu auto, the client
+                                                # kept on CPU 1 (as if on another machine)
     python tools/bench.py --sessions-only --baseline /tmp/rig-72a4433   # session-file figures only,
                                                 # beside a checkout of an older commit (its own .venv)
 
@@ -215,8 +217,22 @@ def _idle() -> None:
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
 
+def _client_setup(idle: bool, cpus: set[int] | None):
+    """The subscribing client's scheduling: SCHED_IDLE for the "client idle" kind; ``cpus``: its
+    CPUs (--client-cpus, a diagnosis: a client on another machine takes none of this one's)."""
+    if not idle and cpus is None:
+        return None
+
+    def setup() -> None:
+        if cpus is not None:
+            os.sched_setaffinity(0, cpus)
+        if idle:
+            _idle()
+    return setup
+
+
 def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0, slice_us: float | None = None,
-              cpu: int | str | None = None) -> dict:
+              cpu: int | str | None = None, client_cpus: set[int] | None = None) -> dict:
     """Issue #14: the loop's cost of `--live` plus logging, against both off, under normal scheduling.
 
     Interleaved real-clock runs of ``duration`` s, the order rotated each round: "off" (no
@@ -227,7 +243,7 @@ def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0, slice_us: 
     each kind of rig CPU per tick p99, period jitter p99 and SYNC→command p99. "log_only" (MCAP
     logging, no live view) shows what the live view adds to the writer process's CPU. ``cpu``:
     the loop pinned there (loop.cpu; ``auto`` included) in every kind of run; the writer process then
-    runs on the other CPUs; the client is not pinned.
+    runs on the other CPUs; the client is not pinned unless ``client_cpus`` says where it runs.
     """
     from rig.session.live import LiveOptions
     loop = {"clock": "real", "duration": duration, "max_missed_in_row": 1_000_000, "realtime_priority": fifo}
@@ -259,7 +275,8 @@ def live_cost(rounds: int, duration: float, tmp: Path, fifo: int = 0, slice_us: 
                 sock.bind(("127.0.0.1", 0))
                 port = sock.getsockname()[1]
             sub = subprocess.Popen([sys.executable, str(ROOT / "tools" / "live_subscribe.py"), str(port)],
-                                   stdout=subprocess.PIPE, text=True, preexec_fn=_idle if kind == "on" else None)
+                                   stdout=subprocess.PIPE, text=True,
+                                   preexec_fn=_client_setup(kind == "on", client_cpus))
             writer = SessionWriter(tmp / f"live{n}.mcap", cfg, iface=None, live=LiveOptions(port=port, wait=120.0))
             try:
                 result = execute(cfg, None, quiet=True, sink=writer)
@@ -438,6 +455,9 @@ def main() -> int:
     ap.add_argument("--lockstep-duration", type=float, default=10.0, metavar="S",
                     help="simulated seconds per lockstep speed run, one per sensing scheme (default 10)")
     ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority to ask for (0: none)")
+    ap.add_argument("--client-cpus", type=lambda v: {int(c) for c in v.split(",")}, default=None,
+                    help="--live-cost: run the subscribing client on these CPUs (comma-separated; a "
+                         "diagnosis: a client on another machine takes none of the loop's CPU)")
     ap.add_argument("--cpu", type=lambda v: v if v == "auto" else int(v), default=None,
                     help="pin the loop to this CPU, or auto (loop.cpu: the CPU with the fewest device IRQs, "
                          "the writer process kept off it)")
@@ -565,12 +585,14 @@ def live_cost_main(args: argparse.Namespace) -> int:
     dur = 5.0 if args.quick else min(args.duration, 20.0) if args.duration == 60.0 else args.duration
     res: dict = {"machine": machine(), "args": vars(args) | {"json": str(args.json)}}
     with tempfile.TemporaryDirectory(prefix="rig-bench-live-") as tmp:
-        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp), args.fifo, args.slice_us, args.cpu)
+        res["live_cost"] = live_cost(args.rounds, dur, Path(tmp), args.fifo, args.slice_us, args.cpu,
+                                     args.client_cpus)
     print(f"\nmachine: {res['machine']['cpu']} ({res['machine']['cores']} cores), Python "
           f"{res['machine']['python']}, load {res['machine']['loadavg_at_start'][0]:.2f}; "
           f"{args.rounds} rounds of {dur:g} s real-time runs, "
           f"{f'SCHED_FIFO {args.fifo} asked for the loop' if args.fifo else 'normal scheduling'}"
-          f"{f', the loop pinned to CPU {args.cpu}' if args.cpu is not None else ''}; load at the end "
+          f"{f', the loop pinned to CPU {args.cpu}' if args.cpu is not None else ''}"
+          f"{f', the client on CPUs {sorted(args.client_cpus)}' if args.client_cpus else ''}; load at the end "
           f"{os.getloadavg()[0]:.2f}\n")
     print(f"real-time aids granted (first run): {res['live_cost']['runs']['off'][0]['aids']}\n")
     print(live_cost_table(res["live_cost"]))

@@ -9,6 +9,7 @@ either, nor of rig.drivers (tests/test_import_direction.py checks it).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 __all__ = ["PARAM_RANGES", "UNITS", "PendulumParams", "PlantOverride"]
@@ -74,6 +75,33 @@ class PendulumParams:
     def current(self, voltage: float, velocity: float) -> float:
         """Armature current with the inductance neglected, as eq. 8 does."""
         return (voltage - self.Kb * velocity) / self.Ra
+
+
+def zoh_transition(a: float, c: float, bg: float, dt: float) -> tuple[float, float, float, float, float, float]:
+    """(p11, p12, p21, p22, g1, g2): Φ and Γ of x' = [[0, 1], [−a, −c]] x + [0, bg] V over ``dt``
+    under a held V, in closed form with plain floats and libm. The simulated plant steps with it
+    and the Kalman design discretises with it: the same bits on every machine, which a LAPACK
+    matrix exponential does not give (its kernels differ between CPUs)."""
+    s = 0.5 * c                      # A + sI = M with M² = (s² − a) I
+    delta = s * s - a
+    e = math.exp(-s * dt)
+    if delta < 0.0:
+        w = math.sqrt(-delta)
+        co, si = math.cos(w * dt), math.sin(w * dt) / w
+    elif delta > 0.0:
+        w = math.sqrt(delta)
+        co, si = math.cosh(w * dt), math.sinh(w * dt) / w
+    else:
+        co, si = 1.0, dt
+    # Φ = e^{-s dt} (co·I + si·M),  M = [[s, 1], [-a, s - c]]
+    p11 = e * (co + si * s)
+    p12 = e * si
+    p21 = e * (-si * a)
+    p22 = e * (co + si * (s - c))
+    # Γ = A⁻¹ (Φ − I) B,  A⁻¹ = [[-c/a, -1/a], [1, 0]],  B = (0, bg)
+    g1 = (-c / a * p12 - (p22 - 1.0) / a) * bg
+    g2 = p12 * bg
+    return p11, p12, p21, p22, g1, g2
 
 
 @dataclass(frozen=True)

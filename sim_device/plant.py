@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from rig.plant import PendulumParams
+from rig.plant import PendulumParams, zoh_transition
 
 
 class LinearPlant:
@@ -29,27 +29,7 @@ class LinearPlant:
         cached = self._cache.get(dt)
         if cached is not None:
             return cached
-        a, c = self.a, self.c
-        s = 0.5 * c                      # A + sI = M with M² = (s² − a) I
-        delta = s * s - a
-        e = math.exp(-s * dt)
-        if delta < 0.0:
-            w = math.sqrt(-delta)
-            co, si = math.cos(w * dt), math.sin(w * dt) / w
-        elif delta > 0.0:
-            w = math.sqrt(delta)
-            co, si = math.cosh(w * dt), math.sinh(w * dt) / w
-        else:
-            co, si = 1.0, dt
-        # Φ = e^{-s dt} (co·I + si·M),  M = [[s, 1], [-a, s - c]]
-        p11 = e * (co + si * s)
-        p12 = e * si
-        p21 = e * (-si * a)
-        p22 = e * (co + si * (s - c))
-        # Γ = A⁻¹ (Φ − I) B,  A⁻¹ = [[-c/a, -1/a], [1, 0]],  B = (0, bg)
-        g1 = (-c / a * p12 - (p22 - 1.0) / a) * self.bg
-        g2 = p12 * self.bg
-        coefficients = (p11, p12, p21, p22, g1, g2)
+        coefficients = zoh_transition(self.a, self.c, self.bg, dt)
         if len(self._cache) < self.CACHE_SIZE:
             self._cache[dt] = coefficients
         return coefficients

@@ -168,3 +168,48 @@ def test_kalman_config_rejects_bad_noise() -> None:
         KalmanSensing(T, P, EncoderModel(COUNT), KalmanConfig(0.0, 1.0))
     with pytest.raises(ValueError, match="kalman_disturbance_rate_v"):
         KalmanSensing(T, P, EncoderModel(COUNT), KalmanConfig(0.1, -1.0))
+
+
+def test_kalman_design_solves_the_same_riccati_equation_as_scipy() -> None:
+    """The plain-float design (closed-form ZOH model, doubling Riccati solver) against scipy's
+    LAPACK one: the same filter to ~1e-9, not bit for bit (LAPACK's bits depend on the CPU)."""
+    import scipy.linalg
+    params, cfg, period = PendulumParams(), KalmanConfig(), 0.001
+    enc = EncoderModel(2 * math.pi / 4000)
+    kf = KalmanSensing(period, params, enc, cfg)
+    a, b = (np.array(m, dtype=float) for m in params.matrices())
+    m = np.zeros((3, 3))
+    m[:2, :2], m[:2, 2] = a, b
+    e = scipy.linalg.expm(m * period)
+    np.testing.assert_allclose(kf.phi[:2, :2], e[:2, :2], rtol=1e-10, atol=1e-15)
+    np.testing.assert_allclose(kf.gam[:2], e[:2, 2], rtol=1e-10)
+    gam = kf.gam
+    q = cfg.input_noise_v ** 2 * np.outer(gam, gam)
+    q[2, 2] += cfg.disturbance_rate_v ** 2 * period
+    q += 1e-18 * np.eye(3)
+    r = np.array([[enc.resolution ** 2 / 12.0]])
+    c = np.array([[1.0, 0.0, 0.0]])
+    p = scipy.linalg.solve_discrete_are(kf.phi.T, c.T, q, r)
+    gain = (p @ c.T / (c @ p @ c.T + r).item()).ravel()
+    np.testing.assert_allclose(kf.gain, gain, rtol=1e-9)
+
+
+def test_kalman_design_has_the_same_bits_whatever_blas_kernels_the_cpu_gets() -> None:
+    """A rerun must be bit-identical on any machine. The LAPACK design was not: forcing another
+    OpenBLAS kernel set (OPENBLAS_CORETYPE, as another CPU would pick) changed its gain bits."""
+    import os
+    import subprocess
+    import sys
+    code = ("import math; from rig.plant import PendulumParams; from rig.sensing.encoder import EncoderModel\n"
+            "from rig.sensing.schemes.kalman import KalmanSensing\n"
+            "kf = KalmanSensing(0.001, PendulumParams(), EncoderModel(2 * math.pi / 4000))\n"
+            "print([v.hex() for v in kf._l + kf._phi + kf._gam + kf._out])")
+    bits = set()
+    for core in (None, "Prescott", "Sandybridge", "Haswell"):
+        env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}
+        if core:
+            env["OPENBLAS_CORETYPE"] = core
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        bits.add(out.stdout)
+    assert len(bits) == 1, bits

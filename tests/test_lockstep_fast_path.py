@@ -10,7 +10,10 @@ from rig.drivers.inproc import InProcessWire
 
 DATA = Path(__file__).resolve().parent / "data"
 # kalman, 1 s lockstep at commit f99f4b4 with sim.yaml faults: seed 7, 2 % rx/tx drops, 2 % mixed
-# corruption (dlc, payload, unknown id) and an amplifier fault at 0.8 s that stops the run at tick 801
+# corruption (dlc, payload, unknown id) and an amplifier fault at 0.8 s that stops the run at tick 801.
+# Recorded again (stop 20) at f99f4b4 with only the kalman design replaced by today's plain-float
+# one: the first recording's LAPACK design had bits of its machine's OpenBLAS kernels, and reran
+# DIFFERENT on a CPU that picks other kernels (tests/test_estimators.py checks the design's bits)
 FAULTS = "old_session_f99f4b4_kalman_faults.mcap"
 
 

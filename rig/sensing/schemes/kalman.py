@@ -6,13 +6,16 @@ uniform quantisation variance Delta^2/12.  It estimates the angle *and* the velo
 loop uses its velocity instead of the dirty derivative.  A third state, an input-voltage
 disturbance modelled as a random walk, absorbs model error (friction, parameter error) without
 a bias.  It outputs its estimate ``lead`` of a period after the sample, like the FOH.  The
-design (scipy) runs at construction; per-tick work is plain floats.
+design runs at construction, in plain floats like the per-tick work (no LAPACK: its results
+differ between CPUs, and a rerun must give the same bits on any machine).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
+
+from rig.plant import zoh_transition
 
 from ..base import Scheme, SchemeInputs
 from ..encoder import EncoderModel, check_lead
@@ -44,15 +47,69 @@ class KalmanConfig:
             raise ValueError(f"kalman_disturbance_rate_v must be >= 0, got {self.disturbance_rate_v!r}")
 
 
-def _zoh_model(params: PendulumParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(Phi, Gamma) of eq. 8 under a held voltage for ``dt`` (exact, by the block exponential)."""
-    import numpy as np
-    import scipy.linalg
-    A, B = (np.array(m, dtype=float) for m in params.matrices())
-    M = np.zeros((3, 3))
-    M[:2, :2], M[:2, 2] = A, B
-    E = scipy.linalg.expm(M * dt)
-    return E[:2, :2], E[:2, 2]
+def _zoh_model(params: PendulumParams, dt: float) -> tuple[list[list[float]], list[float]]:
+    """(Phi, Gamma) of eq. 8 under a held voltage for ``dt``: the plant's closed form (exact)."""
+    p11, p12, p21, p22, g1, g2 = zoh_transition(params.stiffness, params.damping, params.gain, dt)
+    return [[p11, p12], [p21, p22]], [g1, g2]
+
+
+Matrix = list[list[float]]
+
+
+def _mul(a: Matrix, b: Matrix) -> Matrix:
+    return [[sum(a[i][k] * b[k][j] for k in range(len(b))) for j in range(len(b[0]))] for i in range(len(a))]
+
+
+def _t(a: Matrix) -> Matrix:
+    return [list(r) for r in zip(*a)]
+
+
+def _add(a: Matrix, b: Matrix) -> Matrix:
+    return [[x + y for x, y in zip(ra, rb)] for ra, rb in zip(a, b)]
+
+
+def _solve(a: Matrix, b: Matrix) -> Matrix:
+    """a⁻¹ b by Gauss-Jordan elimination with partial pivoting."""
+    n = len(a)
+    m = [list(ra) + list(rb) for ra, rb in zip(a, b)]
+    for col in range(n):
+        piv = max(range(col, n), key=lambda r: abs(m[r][col]))
+        if m[piv][col] == 0.0:
+            raise ValueError("kalman design: singular matrix in the Riccati iteration")
+        m[col], m[piv] = m[piv], m[col]
+        inv = 1.0 / m[col][col]
+        m[col] = [v * inv for v in m[col]]
+        for r in range(n):
+            if r != col and m[r][col] != 0.0:
+                f = m[r][col]
+                m[r] = [v - f * w for v, w in zip(m[r], m[col])]
+    return [row[n:] for row in m]
+
+
+def solve_dare(a: Matrix, g: Matrix, q: Matrix, iterations: int = 100) -> Matrix:
+    """X = aᵀ X (I + g X)⁻¹ a + q (with g = b r⁻¹ bᵀ: scipy's solve_discrete_are(a, b, q, r)), by
+    the structure-preserving doubling algorithm (Chu, Fan & Lin 2005; quadratic convergence).
+
+    Plain floats in a fixed order: the design, and so every tick of a kalman run, has the same
+    bits on every machine. scipy's LAPACK-based solver does not: its kernels differ between
+    CPUs, and a session recorded on one would not rerun identically on another."""
+    n = len(a)
+    eye = [[1.0 if i == j else 0.0 for j in range(n)] for i in range(n)]
+    ak, gk, hk = a, g, q
+    for _ in range(iterations):
+        w = _add(eye, _mul(gk, hk))
+        wa = _solve(w, ak)                                   # W⁻¹ A
+        wg = _solve(w, _mul(gk, _t(ak)))                     # W⁻¹ G Aᵀ
+        h_next = _add(hk, _mul(_t(ak), _mul(hk, wa)))        # H + Aᵀ H W⁻¹ A
+        gk = _add(gk, _mul(ak, wg))                          # G + A W⁻¹ G Aᵀ
+        ak = _mul(ak, wa)                                    # A W⁻¹ A
+        done = h_next == hk
+        hk = h_next
+        if done or max(abs(v) for row in ak for v in row) == 0.0:
+            break
+    else:
+        raise ValueError("kalman design: the Riccati iteration did not converge")
+    return [[0.5 * (hk[i][j] + hk[j][i]) for j in range(n)] for i in range(n)]
 
 
 class KalmanSensing:
@@ -67,39 +124,34 @@ class KalmanSensing:
 
     def __init__(self, period: float, params: PendulumParams, encoder: EncoderModel,
                  cfg: KalmanConfig = KalmanConfig(), lead: float = 0.5) -> None:
-        # the design on one BLAS thread: its 3x3 LAPACK calls woke OpenBLAS's worker threads, which
-        # then spun through the run beside the loop (on 2 cores, a 10 s lockstep kalman run took
-        # 180 ms of CPU instead of 95 ms); the same numbers either way (checked bit for bit)
-        from threadpoolctl import threadpool_limits
-        with threadpool_limits(limits=1, user_api="blas"):
-            self._design(period, params, encoder, cfg, lead)
+        self._design(period, params, encoder, cfg, lead)
 
     def _design(self, period: float, params: PendulumParams, encoder: EncoderModel, cfg: KalmanConfig,
                 lead: float) -> None:
-        import numpy as np                # lazy: listing the schemes must not pay numpy's or scipy's import
-        import scipy.linalg
+        import numpy as np                # lazy: listing the schemes must not pay numpy's import
 
         cfg.validate()
         self.period = float(period)
         self.encoder, self.cfg, self.lead = encoder, cfg, check_lead(lead)
-        phi2, gam2 = _zoh_model(params, self.period)
-        phi = np.zeros((3, 3))
-        phi[:2, :2], phi[:2, 2], phi[2, 2] = phi2, gam2, 1.0     # d acts like the input voltage
-        gam = np.array([gam2[0], gam2[1], 0.0])
-        c = np.array([[1.0, 0.0, 0.0]])
-        q = cfg.input_noise_v ** 2 * np.outer(gam, gam)
-        q[2, 2] += cfg.disturbance_rate_v ** 2 * self.period
-        q += 1e-18 * np.eye(3)                                  # keep the Riccati equation definite
-        r = np.array([[encoder.resolution ** 2 / 12.0]])         # uniform quantisation noise
-        p = scipy.linalg.solve_discrete_are(phi.T, c.T, q, r)   # prior covariance
-        self.gain = (p @ c.T / (c @ p @ c.T + r).item()).ravel()  # measurement update x += L*(y - theta)
-        self.phi, self.gam = phi, gam
+        ((f11, f12), (f21, f22)), (g1, g2) = _zoh_model(params, self.period)
+        phi = [[f11, f12, g1], [f21, f22, g2], [0.0, 0.0, 1.0]]   # d acts like the input voltage
+        gam = [g1, g2, 0.0]
+        sq = cfg.input_noise_v ** 2
+        q = [[sq * gi * gj for gj in gam] for gi in gam]
+        q[2][2] += cfg.disturbance_rate_v ** 2 * self.period
+        for i in range(3):
+            q[i][i] += 1e-18                                      # keep the Riccati equation definite
+        r = encoder.resolution ** 2 / 12.0                        # uniform quantisation noise
+        g = [[1.0 / r if i == j == 0 else 0.0 for j in range(3)] for i in range(3)]   # cᵀ r⁻¹ c, c = (1, 0, 0)
+        p = solve_dare(_t(phi), g, q)                             # prior covariance
+        den = p[0][0] + r
+        self._l = (p[0][0] / den, p[1][0] / den, p[2][0] / den)   # measurement update x += L*(y - theta)
+        self.gain = np.array(self._l)
+        self.phi, self.gam = np.array(phi), np.array(gam)
         ph, gh = _zoh_model(params, self.lead * self.period)     # to the output instant
-        self._out = (float(ph[0, 0]), float(ph[0, 1]), float(gh[0]), float(ph[1, 0]), float(ph[1, 1]),
-                     float(gh[1]))
-        self._phi = tuple(float(v) for v in phi.ravel())
-        self._gam = tuple(float(v) for v in gam)
-        self._l = tuple(float(v) for v in self.gain)
+        self._out = (ph[0][0], ph[0][1], gh[0], ph[1][0], ph[1][1], gh[1])
+        self._phi = tuple(v for row in phi for v in row)
+        self._gam = tuple(gam)
         self._c0 = encoder.centre_offset
         self.velocity = 0.0
         self.reset(0.0)

@@ -56,8 +56,18 @@ def _zoh_model(params: PendulumParams, dt: float) -> tuple[list[list[float]], li
 Matrix = list[list[float]]
 
 
+def _dot(row: list[float], col: list[float]) -> float:
+    # left to right, not sum(): Python 3.12's sum() of floats compensates its rounding, and the
+    # design must have the same bits on every Python as on every CPU
+    acc = 0.0
+    for x, y in zip(row, col):
+        acc += x * y
+    return acc
+
+
 def _mul(a: Matrix, b: Matrix) -> Matrix:
-    return [[sum(a[i][k] * b[k][j] for k in range(len(b))) for j in range(len(b[0]))] for i in range(len(a))]
+    cols = list(zip(*b))
+    return [[_dot(r, c) for c in cols] for r in a]
 
 
 def _t(a: Matrix) -> Matrix:

@@ -186,7 +186,9 @@ class SecondOrderLowPass:
         self.a: tuple[float, float, float] = (1.0, float(a[1]), float(a[2]))
         self._b0, self._b1, self._b2 = self.b
         self._a1, self._a2 = self.a[1], self.a[2]
-        self._dc_gain = sum(self.b) / sum(self.a)
+        # left to right, as sum() did up to Python 3.11 (3.12's compensated float sum would give
+        # other bits, and a rerun on another Python would differ)
+        self._dc_gain = (self.b[0] + self.b[1] + self.b[2]) / (self.a[0] + self.a[1] + self.a[2])
         self._s1 = 0.0
         self._s2 = 0.0
         self._primed = False

@@ -116,7 +116,7 @@ plan = json.loads(sys.argv[1])
 base = load_config()
 out = []
 with tempfile.TemporaryDirectory(prefix="rig-bench-lockstep-") as tmp:
-    # warm-up: each scheme's and bus's first construction imports (kalman: scipy.linalg) are start-up
+    # warm-up: each scheme's and bus's first construction imports (the scheme's module, numpy) are start-up
     for iface, scheme in sorted({(p[0], p[1]) for p in plan}):
         runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}, sensing={"scheme": scheme}),
                    None if iface == "embedded" else iface)

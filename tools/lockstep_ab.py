@@ -18,8 +18,8 @@ base = load_config()
 runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}))
 out = {}
 for s in json.loads(sys.argv[1]):
-    # a warm-up run of the scheme first: what its first construction imports (kalman: scipy.linalg,
-    # since the filter designs no longer import scipy) is start-up, not lockstep speed
+    # a warm-up run of the scheme first: what its first construction imports (its module, numpy
+    # for the filter and Kalman designs) is start-up, not lockstep speed
     runner.run(base.replace(loop={"clock": "sim", "duration": 0.05}, sensing={"scheme": s}))
     cfg = base.replace(loop={"clock": "sim", "duration": 10.0}, sensing={"scheme": s})
     c0 = time.process_time(); t0 = time.perf_counter(); r = runner.run(cfg)

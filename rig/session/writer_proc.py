@@ -373,15 +373,14 @@ def lower_priority() -> str:
         return "normal"
 
 
-def keep_off_loop_cpu(cpus: list[int]) -> bool:
+def keep_off_loop_cpu(cpus: list[int]) -> None:
     """Run on ``cpus`` (all but the loop's), before any thread starts: the live server's threads
     inherit it. On a CPU of its own the loop never has to preempt the writer to wake, nor share
     a cache with it. Best effort: a refusal (a container's cpuset) leaves the writer where it was."""
     try:
         os.sched_setaffinity(0, cpus)
-        return True
     except (AttributeError, OSError, ValueError):
-        return False
+        pass
 
 
 def main(argv: list[str]) -> int:

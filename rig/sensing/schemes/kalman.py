@@ -134,10 +134,6 @@ class KalmanSensing:
 
     def __init__(self, period: float, params: PendulumParams, encoder: EncoderModel,
                  cfg: KalmanConfig = KalmanConfig(), lead: float = 0.5) -> None:
-        self._design(period, params, encoder, cfg, lead)
-
-    def _design(self, period: float, params: PendulumParams, encoder: EncoderModel, cfg: KalmanConfig,
-                lead: float) -> None:
         import numpy as np                # lazy: listing the schemes must not pay numpy's import
 
         cfg.validate()

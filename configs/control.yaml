@@ -24,7 +24,14 @@ controller:
   max_feedback_voltage: 3.0   # V     }
 sensing:
   scheme: foh             # zoh | foh | zoh+filter | foh+filter | edge | kalman, or a plugin's (docs/extending.md)
-  # options: {NAME: {...}}  the own tunables of a scheme that declares them (none of the shipped ones)
+  # the own tunables of the schemes that declare them (edge, kalman, a plugin's: docs/extending.md);
+  # their old keys sensing.edge_window, kalman_input_noise_v, kalman_disturbance_rate_v still load
+  options:
+    edge:
+      window: 20.0           # least-squares fit over the crossings of the last 20 T (at least 3)
+    kalman:
+      input_noise_v: 0.1       # white input-voltage noise per sample (unmodelled torque)
+      disturbance_rate_v: 1.0  # drift of the input-disturbance state, V/sqrt(s)
   # 2nd-order low-pass of the +filter schemes. It sits inside the feedback loop: every 100 Hz
   # less costs phase margin at the ~17 Hz gain crossover (unfiltered 46 deg; 200 Hz: 40, 50 Hz: 18,
   # 25 Hz: unstable). 200 Hz keeps the cost under 10 deg (`rig study`, docs/paper.md).
@@ -42,9 +49,6 @@ sensing:
   # reference velocity. Same count noise, same loop, but no K2*(w/wc)*w*A = 1.45 V of lag feedthrough.
   velocity_source: error
   encoder_quantiser: floor  # the encoder's count convention (edge, kalman); sim.yaml must agree
-  edge_window: 20.0         # edge: least-squares fit over the crossings of the last 20 T (at least 3)
-  kalman_input_noise_v: 0.1       # kalman: white input-voltage noise per sample (unmodelled torque)
-  kalman_disturbance_rate_v: 1.0  # kalman: drift of the input-disturbance state, V/sqrt(s)
 trajectory:
   amplitude: 0.1          # rad  } eq. 7: 0.1 sin(4 pi t)
   frequency: 2.0          # Hz   }

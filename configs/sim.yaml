@@ -8,8 +8,9 @@ truth_output: true      # also send the unquantised angle (sim_truth frame) for 
 master_timeout_ms: null # null: amplifier_master_timeout_ms of can.yaml
 # Simulated physics differing from rig.yaml's plant (which the rig's model, feed-forward, gains and
 # the kalman observer use), for model-mismatch studies: a number replaces rig.yaml's value in the
-# simulator only; null keeps it (e.g. J: 0.005, or `--set sim.plant.J=0.005`).
-plant: {m: null, l: null, g: null, J: null, Ra: null, Kb: null, Ki: null, b: null}
+# simulator only; null keeps it (e.g. J: 0.005, or `--set sim.plant.J=0.005`). coulomb: Coulomb
+# friction torque, N m (0: none; the model has no friction term), integrated exactly (docs/identify.md).
+plant: {m: null, l: null, g: null, J: null, Ra: null, Kb: null, Ki: null, b: null, coulomb: 0.0}
 faults:                 # fault injection (sim_device/faults.py, docs/faults.md); all off by default
   seed: 0               # one seeded RNG: same seed, same faults (lockstep runs repeat exactly)
   drop_rx_rate: 0.0     # fraction of the rig's frames (rx_frames) the device never sees

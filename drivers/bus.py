@@ -25,7 +25,19 @@ EMBEDDED_HINT = "or `rig run` without --iface (the embedded simulated device, no
 
 
 class BusOpenError(RuntimeError):
-    """The bus could not be opened; the message is one line for the user."""
+    """The bus could not be opened; the message is one line for the user.
+
+    ``alternative``: the problem is that this machine has no usable CAN (no SocketCAN, no such
+    interface, no permission), so the line ends with what to do without one. That depends on
+    the command: ``hint`` is `rig run`'s (EMBEDDED_HINT) unless the command sets its own."""
+
+    def __init__(self, message: str, alternative: bool = False) -> None:
+        super().__init__(message)
+        self.alternative = alternative
+        self.hint = EMBEDDED_HINT
+
+    def __str__(self) -> str:
+        return f"{self.args[0]}, {self.hint}" if self.alternative and self.hint else str(self.args[0])
 
 
 @dataclass(frozen=True)
@@ -109,7 +121,10 @@ def open_bus(iface: IfaceSpec | str | None, can_filters: list[dict[str, Any]] | 
         bus = can.Bus(interface=spec.interface, channel=spec.channel, **options)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         hint = socketcan_open_hint(spec, exc) if spec.interface == "socketcan" else None
-        raise BusOpenError(hint or f"cannot open CAN bus {spec}: {exc}") from None
+        # no SocketCAN, no such interface, no permission: say what to do without CAN (a link down is
+        # fixed by bringing it up)
+        raise BusOpenError(hint or f"cannot open CAN bus {spec}: {exc}",
+                           alternative=hint is not None and _errno(exc) != errno.ENETDOWN) from None
     if spec.interface == "socketcan" and spec.channel and link_is_up(spec.channel) is False:
         bus.shutdown()
         raise BusOpenError(link_down_text(spec.channel))
@@ -137,17 +152,17 @@ def socketcan_open_hint(spec: IfaceSpec, exc: BaseException) -> str | None:
     code = _errno(exc)
     if code == errno.EAFNOSUPPORT:
         return (f"cannot open {ch}: this kernel has no SocketCAN (errno 97, address family AF_CAN not "
-                f"supported); on a Linux with CAN: `{VCAN_SETUP}`, {EMBEDDED_HINT}")
+                f"supported); on a Linux with CAN: `{VCAN_SETUP}`")
     if code in (errno.ENODEV, errno.ENXIO):
         fix = VCAN_SETUP.replace("vcan0", ch) if ch.startswith("vcan") else \
             f"check the adapter is plugged in and its driver loaded (`ip -br link` lists the interfaces)"
-        return f"no CAN interface {ch} in this kernel (ENODEV): `{fix}`, {EMBEDDED_HINT}"
+        return f"no CAN interface {ch} in this kernel (ENODEV): `{fix}`"
     if code == errno.ENETDOWN:
         return link_down_text(ch)
     if code in (errno.EPERM, errno.EACCES):
         return (f"permission denied opening CAN interface {ch} ({errno.errorcode[code]}): raw CAN sockets are "
                 f"blocked for this process (a container needs the host's network, e.g. `docker run --network host`, "
-                f"and no seccomp/SELinux rule against AF_CAN), {EMBEDDED_HINT}")
+                f"and no seccomp/SELinux rule against AF_CAN)")
     return None
 
 

@@ -186,11 +186,7 @@ class InProcessBus(can.BusABC):
         self.wire = wire
         self.receive_own_messages = receive_own_messages
         self.channel_info = f"in-process wire {wire.channel}"
-        self._queue: deque[can.Message] = deque()
-        #: the frames delivered and not yet taken, oldest first: ``recv`` pops from its left, and a
-        #: wrapper of this bus (rig's session tap) may too, sparing a call per frame (filters were
-        #: applied at delivery)
-        self.rx_queue = self._queue
+        self._queue: deque[can.Message] = deque()     # delivered, not yet received; see receive_queue()
         self._ready = threading.Condition(threading.Lock())
         self._waiting = False
         self._open = True
@@ -198,6 +194,13 @@ class InProcessBus(can.BusABC):
         super().__init__(channel=wire.channel, can_filters=can_filters, **kwargs)
         wire._ends.append(self)
         wire._routes_changed()
+
+    @property
+    def recv_never_waits(self) -> bool:
+        """True on a closed wire: nothing can arrive while a caller waits (every sender runs in the
+        threads that call recv), so ``recv(timeout)`` returns at once when nothing is queued. A
+        caller that must let time pass then sleeps instead of polling, which would spin."""
+        return self.wire.closed
 
     def set_filters(self, filters: Any = None) -> None:
         # applied at delivery, as kernel filters are; recv() then need not filter again
@@ -214,6 +217,17 @@ class InProcessBus(can.BusABC):
     def _wake(self) -> None:
         with self._ready:
             self._ready.notify()
+
+    def receive_queue(self) -> deque[can.Message]:
+        """This end's receive buffer, for a consumer that polls it every tick without a call per frame.
+
+        It holds the frames delivered (filters applied) and not yet received, oldest first; the
+        wire only ever appends to its right (atomically, from any thread). The contract: the
+        bus's one reader may take from its left, ``q.popleft() if q else None`` being exactly
+        ``recv(0.0)`` (an empty queue: nothing can arrive without a wait), and does nothing else
+        with it. A consumer that also waits calls ``recv(timeout)``, which takes from the same queue.
+        """
+        return self._queue
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         q = self._queue
@@ -271,3 +285,10 @@ class InProcessBus(can.BusABC):
                 self.wire._ends.remove(self)
                 self.wire._routes_changed()
         super().shutdown()
+
+
+def receive_queue_of(bus: can.BusABC) -> deque[can.Message] | None:
+    """``bus``'s receive buffer (:meth:`InProcessBus.receive_queue`) if it is an in-process wire's
+    end, else None: any other bus (SocketCAN, a wrapper such as rig's session tap) is read through
+    ``recv`` only."""
+    return bus.receive_queue() if isinstance(bus, InProcessBus) else None

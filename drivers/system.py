@@ -28,8 +28,9 @@ from typing import Any, Callable, Protocol
 import can
 import numpy as np
 
-from .bus import bus_error_text
-from .can_errors import decode_message
+from rig.drivers.bus import bus_error_text
+from rig.drivers.can_errors import decode_message
+from rig.drivers.inproc import receive_queue_of
 
 CAN_ERROR_EVENTS_PER_KIND = 20   # log this many error-frame events per kind, count the rest
 
@@ -99,7 +100,8 @@ class SystemTiming:
 
 
 class SystemObserver(Protocol):
-    """Where a system delivers what arrives asynchronously (the loop's recorder implements it)."""
+    """Where a system delivers what arrives asynchronously (the control loop implements it, storing
+    into its recorder's columns)."""
 
     def on_truth(self, tick: int, angle: float) -> None: ...
     def on_drive_status(self, status: DriveStatus) -> None: ...
@@ -289,7 +291,7 @@ class SyncedSystem(SystemInterface):
     A subclass sets, before the first frame: ``_enc_id`` (the encoder answer's COB-ID),
     ``_dispatch`` (COB-ID → (name for the malformed-frame count, data length, handler(data,
     timestamp))) and ``_truth_unpack`` (the truth frame's decoder, angle first); and implements
-    :meth:`_late_position` and ``poll``. It keeps ``status_seen`` and ``_status_tick`` current and
+    :meth:`_late_position`, and ``kernel_sync`` (a :class:`KernelSync` or None). It keeps ``status_seen`` and ``_status_tick`` current and
     sets ``_truth_tick`` to the tick whose encoder answer it took.
     """
 
@@ -298,6 +300,7 @@ class SyncedSystem(SystemInterface):
     _enc_id: int
     _dispatch: dict[int, tuple[str, int, Callable[[bytes, float], None]]]
     _truth_unpack: Callable[[bytes], tuple]
+    kernel_sync: KernelSync | None
 
     def __init__(self, bus: can.BusABC, timing: SystemTiming, observer: SystemObserver,
                  stats: FrameStats) -> None:
@@ -307,6 +310,52 @@ class SyncedSystem(SystemInterface):
         self._truth_tick = -1            # tick of the encoder answer the next sim_truth frame belongs to
         self._status_tick = -1           # tick of the SYNC the next drive status answers
         self.status_seen = -1            # tick of the last drive status received
+        # the in-process wire's receive buffer (what recv(0.0) pops, taken without a call); None: recv
+        self._rx_queue = receive_queue_of(bus)
+
+    def stop_sync_producer(self) -> list[str]:
+        """The first step of every profile's deactivate: stop the kernel's SYNC producer (if it runs)
+        before the drive is shut down, so a lost shutdown frame then trips the drive's consumer.
+        Returns the problems met (empty: stopped, or nothing to stop)."""
+        if self.kernel_sync is None:
+            return []
+        problem = self.kernel_sync.stop()
+        return [problem] if problem else []
+
+    def poll(self) -> None:
+        """Every frame already received, without waiting: each as :meth:`_leftover` would take it.
+
+        The drive status and truth frames of every tick go the direct way (:meth:`_handle_other`,
+        inline: this runs every tick); anything else (an encoder answer now late, odd frames)
+        through :meth:`_leftover`. Kernel SYNC: up to the next SYNC (:meth:`KernelSync.poll`)."""
+        if self.kernel_sync is not None:
+            self.kernel_sync.poll(self._leftover)
+            return
+        q, recv, dispatch = self._rx_queue, self.bus.recv, self._dispatch
+        while True:
+            if q:
+                msg = q.popleft()
+            elif q is None:
+                msg = recv(0.0)
+                if msg is None:
+                    return
+            else:
+                return                   # the wire's queue is empty: recv(0.0) would give None
+            entry = dispatch.get(msg.arbitration_id)
+            if entry is not None and not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame):
+                name, dlc, handler = entry
+                data = msg.data
+                if len(data) != dlc:
+                    self._malformed(name)
+                else:
+                    handler(data, msg.timestamp)
+            else:
+                self._leftover(msg)
+
+    def _stale(self) -> None:
+        """An encoder answer to an earlier SYNC: counted, and the truth frame after it belongs to no tick."""
+        self.stats.stale_samples += 1
+        self._truth_tick = -1
 
     def _late_position(self, msg: can.Message) -> bool:
         """An encoder answer outside a tick's wait: True if it is a well-formed one (counted
@@ -355,5 +404,4 @@ class SyncedSystem(SystemInterface):
         elif msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
             self._odd_frame(msg)
         elif self._late_position(msg):
-            self.stats.stale_samples += 1
-            self._truth_tick = -1
+            self._stale()

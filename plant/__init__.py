@@ -11,47 +11,40 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Annotated
 
-__all__ = ["PARAM_RANGES", "UNITS", "PendulumParams", "PlantOverride"]
+from pydantic import Field
+
+__all__ = ["PendulumParams", "PlantOverride"]
+
+# each parameter's unit, for figures and reports (the sweep plots' axes)
+UNITS = {"m": "kg", "l": "m", "g": "m/s^2", "J": "kg m^2", "Ra": "Ohm", "Kb": "V s/rad", "Ki": "N m/A",
+         "b": "N m s/rad", "coulomb": "N m"}
 
 # Physical ranges of a bench motor-pendulum (SI units): wide enough for any lab rig of this kind,
 # narrow enough that the model's arithmetic stays finite and a typo (a missing exponent, a value in
-# the wrong unit) is caught. name → (low, high, inclusive low).
-PARAM_RANGES: dict[str, tuple[float, float, bool]] = {
-    "m": (1e-4, 100.0, False),      # kg
-    "l": (1e-3, 10.0, False),       # m
-    "g": (0.1, 100.0, False),       # m/s^2 (Earth 9.81; any planet-like value)
-    "J": (1e-8, 10.0, False),       # kg m^2
-    "Ra": (1e-3, 1e4, False),       # Ohm
-    "Kb": (1e-5, 10.0, False),      # V s/rad
-    "Ki": (1e-5, 10.0, False),      # N m/A
-    "b": (0.0, 10.0, True),         # N m s/rad (0: frictionless bearing; back-emf still damps)
-}
-UNITS = {"m": "kg", "l": "m", "g": "m/s^2", "J": "kg m^2", "Ra": "Ohm", "Kb": "V s/rad", "Ki": "N m/A",
-         "b": "N m s/rad"}
+# the wrong unit) is caught.
+Mass = Annotated[float, Field(gt=1e-4, le=100.0)]          # kg
+Length = Annotated[float, Field(gt=1e-3, le=10.0)]         # m
+Gravity = Annotated[float, Field(gt=0.1, le=100.0)]        # m/s^2 (Earth 9.81; any planet-like value)
+Inertia = Annotated[float, Field(gt=1e-8, le=10.0)]        # kg m^2
+Resistance = Annotated[float, Field(gt=1e-3, le=1e4)]      # Ohm
+MotorConstant = Annotated[float, Field(gt=1e-5, le=10.0)]  # V s/rad (Kb) or N m/A (Ki)
+Friction = Annotated[float, Field(ge=0.0, le=10.0)]        # N m s/rad (0: frictionless; back-emf still damps)
 
 
 @dataclass(frozen=True)
 class PendulumParams:
     """Table 1 of the paper."""
 
-    m: float = 0.125
-    l: float = 0.33
-    g: float = 9.807
-    J: float = 0.0042
-    Ra: float = 3.4
-    Kb: float = 0.0592
-    Ki: float = 0.0592
-    b: float = 0.0045
-
-    def validate(self) -> None:
-        for name, (lo, hi, closed) in PARAM_RANGES.items():
-            v = getattr(self, name)
-            ok = (lo <= v if closed else lo < v) and v <= hi
-            if not ok:
-                bracket = "[" if closed else "("
-                raise ValueError(f"{name}: {v:g} {UNITS[name]} is outside the physical range "
-                                 f"{bracket}{lo:g}, {hi:g}]")
+    m: Mass = 0.125
+    l: Length = 0.33
+    g: Gravity = 9.807
+    J: Inertia = 0.0042
+    Ra: Resistance = 3.4
+    Kb: MotorConstant = 0.0592
+    Ki: MotorConstant = 0.0592
+    b: Friction = 0.0045
 
     @property
     def stiffness(self) -> float:
@@ -109,20 +102,20 @@ class PlantOverride:
     """sim.yaml's optional ``plant:`` section: fields that make the *simulated* physics differ
     from rig.yaml's plant (which the rig's model uses), for model-mismatch studies."""
 
-    m: float | None = None
-    l: float | None = None
-    g: float | None = None
-    J: float | None = None
-    Ra: float | None = None
-    Kb: float | None = None
-    Ki: float | None = None
-    b: float | None = None
+    m: Mass | None = None
+    l: Length | None = None
+    g: Gravity | None = None
+    J: Inertia | None = None
+    Ra: Resistance | None = None
+    Kb: MotorConstant | None = None
+    Ki: MotorConstant | None = None
+    b: Friction | None = None
+    # N m: Coulomb friction torque of the bearing and motor (the simulator's own: the model has none)
+    coulomb: Annotated[float, Field(ge=0.0, le=10.0)] = 0.0
 
     def changes(self) -> dict[str, float]:
-        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
-
-    def validate(self) -> None:
-        dataclasses.replace(PendulumParams(), **self.changes()).validate()
+        """The PendulumParams fields this section sets (coulomb is the simulator's own)."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None and k != "coulomb"}
 
     def apply(self, params: PendulumParams) -> PendulumParams:
         changes = self.changes()

@@ -10,6 +10,7 @@ import argparse  # noqa: E402
 import importlib  # noqa: E402
 import sys  # noqa: E402
 
+from rig.output import OutputRefused  # noqa: E402
 from rig.startup import describe, exit_status, install_startup_handlers  # noqa: E402
 
 # sub-command name → module under rig.commands with add_arguments(parser) and main(args) -> int
@@ -21,7 +22,16 @@ COMMANDS = {
     "report": "Table 4-style report (table, Fig. 8 DFT, time plots) from session files.",
     "experiment": "Run every sensing scheme in turn (logged), then write the report.",
     "sweep": "Run a sweep file's lockstep runs (grid, random, repeats) locally or on Ray → results.csv.",
+    "identify": "Identify the plant (a1, a2, b0, Coulomb friction) from an open-loop excitation → plant.yaml.",
     "init": "Copy the packaged default configs to a folder for editing (then --config DIR).",
+    "probe": "What is on the bus and whether rig can drive it (read-only: no NMT, no SDO write).",
+}
+
+
+# what to do without CAN, per command (a BusOpenError's hint; `rig run`'s is the driver's default)
+NO_CAN_HINTS = {
+    "experiment": "or `rig experiment` without --iface (the embedded simulated device, no CAN needed)",
+    "replay": "or without a bus: `rig replay SESSION.mcap --rerun` or `--sensing all` (offline, no CAN needed)",
 }
 
 
@@ -57,15 +67,24 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         if name == chosen:
             module = importlib.import_module(f"rig.commands.{name.replace('-', '_')}")
             module.add_arguments(p)
-            p.set_defaults(_main=module.main)
+            p.set_defaults(_main=module.main, _parser=p)
     return parser
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    """The parsed command line. An option the sub-command does not know is reported by the
+    sub-command's parser (its usage, `rig run: error: …`), not the top-level one's."""
+    args, extra = build_parser(argv).parse_known_args(argv)
+    if extra:
+        args._parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
 
 
 def _config_error() -> type[Exception]:
     """The config loader's error class, imported only when an exception is being matched
     (an ``except`` clause's expression is evaluated then): `rig --help` and `rig report`
     need neither the loader nor PyYAML."""
-    from rig.drivers.strict_config import ConfigError
+    from rig.config_io.strict_yaml import ConfigError
     return ConfigError
 
 
@@ -73,9 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     install_startup_handlers()
     try:
         argv = sys.argv[1:] if argv is None else list(argv)
-        args = build_parser(argv).parse_args(argv)
+        args = parse(argv)
         return int(args._main(args) or 0)
-    except UserError as exc:
+    except (UserError, OutputRefused) as exc:
         print(f"rig: error: {exc}", file=sys.stderr)
         return exc.code
     except KeyboardInterrupt as exc:
@@ -93,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         from rig.drivers.bus import BusOpenError   # here: python-can is not imported to reject a config
         if not isinstance(exc, BusOpenError):
             raise
+        exc.hint = NO_CAN_HINTS.get(_chosen(argv or []) or "", exc.hint)
         print(f"rig: {exc}", file=sys.stderr)
         return 1
 

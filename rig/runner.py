@@ -11,13 +11,13 @@ from rig.drivers.bus import BusOpenError, open_bus
 from rig.drivers.inproc import InProcessWire
 from rig.sim_device.runner import DeviceRunner, InlineDevice, device_filters
 
-from .config import RigConfig
+from rig.config.load import RigConfig
 from rig.drivers.profiles import load_profile
 
-from .hardware import rig_filters
-from .loop import ControlLoop, RunResult
-from .sink import SessionSink
-from .startup import deferred_signals
+from rig.control.hardware import rig_filters
+from rig.control.loop import ControlLoop, RunResult
+from rig.control.sink import SessionSink
+from rig.startup import deferred_signals
 
 EMBEDDED = "embedded"                 # simulated device inline on an in-process wire (default)
 EMBEDDED_THREAD = "embedded:virtual"  # simulated device in a thread on python-can's virtual bus
@@ -34,8 +34,9 @@ def needs_device_thread(cfg: RigConfig) -> bool:
 
 
 @contextmanager
-def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
+def rig_bus(cfg: RigConfig, iface: str | None, all_frames: bool = False) -> Iterator[can.BusABC]:
     """The rig's bus; with ``iface`` None or 'embedded', a simulated device on an in-process bus.
+    ``all_frames``: no receive filter (rig probe listens to every node), else the profile's.
 
     Inline on a closed in-process wire (the device answers inside the rig's send, so an empty
     queue is final: a lost frame costs no wall time, and a faulty lockstep run is as
@@ -44,6 +45,7 @@ def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
     device runs in its own thread on python-can's virtual bus.
     """
     kernel_sync = cfg.control.loop.sync_source == "kernel"
+    filters = None if all_frames else rig_filters(cfg)
     if kernel_sync and iface in (None, EMBEDDED, EMBEDDED_THREAD):
         raise BusOpenError(KERNEL_SYNC_NEEDS_SOCKETCAN)
     with ExitStack() as stack:
@@ -64,7 +66,7 @@ def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
 
         if iface in (None, EMBEDDED) and not needs_device_thread(cfg):
             wire = InProcessWire("rig-embedded", closed=True)
-            bus = opened(lambda: wire.bus(can_filters=rig_filters(cfg)))
+            bus = opened(lambda: wire.bus(can_filters=filters))
             InlineDevice(wire, cfg.hardware_config, cfg.plant, cfg.sim, cfg.control.loop.clock,
                          cfg.control.loop.period, profile=cfg.hardware)
         elif iface in (None, EMBEDDED, EMBEDDED_THREAD):
@@ -72,14 +74,14 @@ def rig_bus(cfg: RigConfig, iface: str | None) -> Iterator[can.BusABC]:
             sim_bus = opened(lambda: can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
                                              can_filters=device_filters(cfg.hardware_config, cfg.hardware)))
             bus = opened(lambda: can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
-                                         can_filters=rig_filters(cfg)))
+                                         can_filters=filters))
             runner = DeviceRunner(sim_bus, cfg.hardware_config, cfg.plant, cfg.sim, cfg.control.loop.clock,
                                   cfg.control.loop.period, profile=cfg.hardware)
             with deferred_signals():
                 device = runner.start()
                 stack.callback(device.stop)      # (exits first: the device stops before the buses shut)
         else:
-            bus = opened(lambda: open_bus(iface, can_filters=rig_filters(cfg),
+            bus = opened(lambda: open_bus(iface, can_filters=filters,
                                           bitrate=load_profile(cfg.hardware).bitrate(cfg.hardware_config)),
                          defer=False)
             if kernel_sync and type(bus).__name__ != "SocketcanBus":

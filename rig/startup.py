@@ -16,8 +16,11 @@ created and bound to a name (the session writer), so the handler can never fire 
 """
 from __future__ import annotations
 
+import _thread
 import os
 import signal
+import sys
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -60,6 +63,36 @@ def _raise(signum: int, frame: object) -> None:
 def install_startup_handlers() -> None:
     """From here on a signal unwinds the stack (finally blocks run); main() reports it."""
     _install(_raise)
+    if not getattr(sys.unraisablehook, "redelivers_signals", False):
+        sys.unraisablehook = _redelivering(sys.unraisablehook)
+
+
+def _redelivering(previous):
+    """An unraisablehook that re-delivers a signal whose exception was raised where Python cannot
+    raise (a weakref callback or ``__del__``, e.g. inside matplotlib while a figure is saved):
+    instead of "Exception ignored" and a lost Ctrl-C, the main thread gets the signal again once
+    the callback has returned (``_thread.interrupt_main`` from a short-lived thread, which waits a
+    moment so the handler does not run inside this hook; started without waiting for it, as
+    ``threading.Thread.start`` would). Anything else goes to ``previous``."""
+    def hook(unraisable) -> None:
+        exc = unraisable.exc_value
+        if not isinstance(exc, KeyboardInterrupt):
+            previous(unraisable)
+            return
+        signum = exc.signum if isinstance(exc, SignalInterrupt) else signal.SIGINT
+
+        def again() -> None:
+            time.sleep(REDELIVER_DELAY_S)
+            _thread.interrupt_main(signum)
+
+        _thread.start_new_thread(again, ())
+
+    hook.redelivers_signals = True
+    return hook
+
+
+# how long the re-delivery waits, so the hook and the C code that called it have returned
+REDELIVER_DELAY_S = 0.02
 
 
 def exit_status(exc: KeyboardInterrupt) -> int:

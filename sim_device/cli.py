@@ -15,11 +15,11 @@ from pathlib import Path  # noqa: E402
 from rig.configs import CONFIG_DIR  # noqa: E402
 from rig.drivers.bus import BusOpenError, open_bus, resolve_iface  # noqa: E402
 from rig.drivers.profiles import DEFAULT_PROFILE, available, load_profile  # noqa: E402
-from rig.drivers.protocol import emcy_text  # noqa: E402
-from rig.drivers.strict_config import ConfigError, read_yaml  # noqa: E402
+from rig.drivers.canopen_ids import emcy_text  # noqa: E402
+from rig.config_io.strict_yaml import ConfigError, read_yaml, revalidate  # noqa: E402
 from rig.startup import describe, exit_status, install_startup_handlers  # noqa: E402
 
-from .runner import DeviceRunner, device_filters, load_params, load_sim_config  # noqa: E402
+from rig.sim_device.runner import DeviceRunner, device_filters, load_params, load_sim_config  # noqa: E402
 
 # --flag → FaultConfig field; each overrides the faults: section of sim.yaml
 FAULT_FLAGS = {
@@ -31,6 +31,8 @@ FAULT_FLAGS = {
 
 DEFAULT_CONFIG_DIR = CONFIG_DIR
 DEFAULT_IFACE = "vcan0"
+# without CAN this process has no bus to serve the device on: rig can run the same device inside itself
+NO_CAN_HINT = "or, without CAN, no bus to serve on: `rig run` (no --iface) runs this simulated device inside rig"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,22 +71,19 @@ def build_parser() -> argparse.ArgumentParser:
 def apply_flags(cfg, args: argparse.Namespace):
     """sim.yaml's SimConfig with the command line's overrides, validated like the file."""
     changes = {field: getattr(args, flag) for flag, field in FAULT_FLAGS.items() if getattr(args, flag) is not None}
-    faults = dataclasses.replace(cfg.faults, **changes)
     try:
-        faults.validate()
-    except ValueError as exc:
-        field, _, problem = str(exc).partition(": ")
-        flag = next((fl for fl, fd in FAULT_FLAGS.items() if fd == field), field)
-        raise ConfigError("command line", "--" + flag.replace("_", "-"), problem) from None
+        faults = revalidate(cfg.faults, "command line", **changes)
+    except ConfigError as exc:
+        flag = next((fl for fl, fd in FAULT_FLAGS.items() if fd == exc.field), exc.field)
+        raise ConfigError("command line", "--" + flag.replace("_", "-"), exc.problem) from None
     cfg = dataclasses.replace(cfg, faults=faults)
     if args.nonlinear:
         cfg = dataclasses.replace(cfg, nonlinear=True)
     if args.master_timeout is not None:
-        cfg = dataclasses.replace(cfg, master_timeout_ms=args.master_timeout)
         try:
-            cfg.validate()
-        except ValueError as exc:
-            raise ConfigError("command line", "--master-timeout", str(exc).partition(": ")[2]) from None
+            cfg = revalidate(cfg, "command line", master_timeout_ms=args.master_timeout)
+        except ConfigError as exc:
+            raise ConfigError("command line", "--master-timeout", exc.problem) from None
     return cfg
 
 
@@ -133,6 +132,7 @@ def _main(argv: list[str] | None) -> int:
         print(f"sim-device: config error: {exc}", file=sys.stderr)
         return 2
     except BusOpenError as exc:
+        exc.hint = NO_CAN_HINT
         print(f"sim-device: {exc}", file=sys.stderr)
         return 1
     try:

@@ -11,20 +11,21 @@ from __future__ import annotations
 import math
 from math import floor as _floor
 from dataclasses import dataclass, field
-from typing import Callable, Literal
+from typing import Annotated, Callable, Literal
 
 import can
+from pydantic import Field
 
-from rig.drivers.protocol import (CW_ENABLE_OPERATION, CW_FAULT_RESET, EMCY_MASTER_LOST, EMCY_NO_ERROR,
-                              ENC_READY, NMT_PRE_OPERATIONAL, NMT_RESET_COMM, NMT_RESET_NODE, NMT_START,
-                              NMT_STOP, STATE_BOOTUP, STATE_OPERATIONAL, STATE_PRE_OPERATIONAL,
-                              STATE_STOPPED, SW_FAULT, SW_OPERATION_ENABLED, SW_READY, SW_VOLTAGE_LIMIT,
-                              CanLayout)
+from rig.drivers.canopen_ids import (EMCY_MASTER_LOST, EMCY_NO_ERROR, NMT_PRE_OPERATIONAL, NMT_RESET_COMM,
+                                     NMT_RESET_NODE, NMT_START, NMT_STOP, STATE_BOOTUP, STATE_OPERATIONAL,
+                                     STATE_PRE_OPERATIONAL, STATE_STOPPED)
+from rig.drivers.profiles.rig_nodes.protocol import (CW_ENABLE_OPERATION, CW_FAULT_RESET, ENC_READY, SW_FAULT,
+                                                     SW_OPERATION_ENABLED, SW_READY, SW_VOLTAGE_LIMIT, CanLayout)
 from rig.plant import PendulumParams, PlantOverride
 
-from .device_base import DeviceBase
-from .faults import FaultConfig, FaultInjector
-from .plant import LinearPlant, make_plant
+from rig.sim_device.device_base import DeviceBase
+from rig.sim_device.faults import FaultConfig, FaultInjector
+from rig.sim_device.plant import LinearPlant, make_plant
 
 ClockMode = Literal["sim", "real"]
 
@@ -35,23 +36,18 @@ class SimConfig:
 
     nonlinear: bool = False              # use sin θ instead of θ in the gravity term
     quantiser: Literal["floor", "round"] = "floor"
-    voltage_limit: float = 12.0          # amplifier output rail, V
-    initial_angle: float = 0.0           # rad
-    initial_velocity: float = 0.0        # rad/s
+    voltage_limit: Annotated[float, Field(gt=0, le=1000)] = 12.0   # amplifier output rail, V
+    initial_angle: Annotated[float, Field(ge=-math.pi, le=math.pi)] = 0.0   # rad from the hanging equilibrium
+    initial_velocity: Annotated[float, Field(ge=-100, le=100)] = 0.0        # rad/s
     truth_output: bool = True            # send the sim_truth frame (unquantised angle) after each sample
-    master_timeout_ms: float | None = None   # None: the layout's amplifier_master_timeout_ms
+    master_timeout_ms: Annotated[float, Field(gt=0, le=10_000)] | None = None   # None: the layout's amplifier_master_timeout_ms
     faults: FaultConfig = field(default_factory=FaultConfig)   # fault injection (sim_device/faults.py)
     plant: PlantOverride = field(default_factory=PlantOverride)  # physics differing from rig.yaml's model
 
-    def validate(self) -> None:
-        if not 0 < self.voltage_limit <= 1000:
-            raise ValueError("voltage_limit: must be in (0, 1000] V")
-        if not abs(self.initial_angle) <= math.pi:
-            raise ValueError("initial_angle: must be within ±pi rad of the hanging equilibrium")
-        if not abs(self.initial_velocity) <= 100:
-            raise ValueError("initial_velocity: must be within ±100 rad/s")
-        if self.master_timeout_ms is not None and not 0 < self.master_timeout_ms <= 10_000:
-            raise ValueError("master_timeout_ms: must be in (0, 10000] ms")
+    def __post_init__(self) -> None:
+        """The rule between fields (each field's own range is declared above)."""
+        if self.nonlinear and self.plant.coulomb > 0.0:
+            raise ValueError("plant.coulomb: friction is simulated on the linear plant only (nonlinear is true)")
 
 
 class NodeState:
@@ -109,9 +105,9 @@ class SimDevice(DeviceBase):
         self.events: list[tuple[float, str, dict]] = []   # rare: faults raised, master lost
         self.now = 0.0                    # device time of the event being handled
         params = cfg.plant.apply(params)     # sim.yaml's plant section: simulated physics only
-        self.plant = make_plant(params, cfg.nonlinear)
-        # the lockstep SYNC path steps a linear plant inline, through its transition cache
-        self._linear_cache = self.plant._cache if type(self.plant) is LinearPlant else None
+        self.plant = make_plant(params, cfg.nonlinear, cfg.plant.coulomb)
+        # the lockstep SYNC path steps a linear plant inline, through its table of transitions
+        self._linear_cache = self.plant.transitions if type(self.plant) is LinearPlant else None
         self.params = params
         self.theta, self.omega = cfg.initial_angle, cfg.initial_velocity
         self.t = 0.0                      # time of the plant state, s (device clock)
@@ -173,11 +169,6 @@ class SimDevice(DeviceBase):
             c["nmt"].cob_id: self._on_nmt,
             c["master_heartbeat"].cob_id: self._on_master_heartbeat,
         }
-
-    # -- ids this device listens to (for kernel filters) --
-    @property
-    def listen_ids(self) -> list[int]:
-        return list(self._handlers)
 
     # -- physics --
     def advance(self, now: float) -> None:
@@ -318,7 +309,7 @@ class SimDevice(DeviceBase):
             cache = self._linear_cache
             if cache is not None:                    # LinearPlant.step, inline: the same products and sums
                 co = cache.get(dt)
-                p11, p12, p21, p22, g1, g2 = co if co is not None else self.plant._transition(dt)
+                p11, p12, p21, p22, g1, g2 = co if co is not None else self.plant.coefficients(dt)
                 theta, omega, v = self.theta, self.omega, self.applied
                 self.theta, self.omega = (p11 * theta + p12 * omega + g1 * v,
                                           p21 * theta + p22 * omega + g2 * v)
@@ -442,7 +433,7 @@ class SimDevice(DeviceBase):
         self.amp_fault = code
         self._update_applied()
         self._emcy(code)
-        self._event("amp_fault", now, code=code, **detail)
+        self.record_event("amp_fault", now, code=code, **detail)
 
     def _emcy(self, code: int) -> None:
         self._emcy_codec.struct.pack_into(self._amp_emcy.data, 0, code, 0x01 if code else 0x00, b"\0" * 5)

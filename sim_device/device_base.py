@@ -18,6 +18,7 @@ class DeviceBase:
     # specialising the attribute loads of the per-frame path (measured: +7 % instructions per tick)
     faults: Any
     _handlers: dict[int, Callable[[can.Message, float], None]]
+    _round: bool
     __slots__ = ()       # a subclass may keep its attributes in slots (SimDevice does)
 
     def handle(self, msg: can.Message, now: float) -> None:
@@ -43,7 +44,8 @@ class DeviceBase:
         q = self.theta / self.rad_per_count
         return round(q) if self._round else math.floor(q)
 
-    def _event(self, kind: str, now: float, **data: object) -> None:
+    def record_event(self, kind: str, now: float, **data: object) -> None:
+        """A device event (a fault raised, the master lost): kept in ``events``, shown to ``on_event``."""
         self.events.append((now, kind, data))
         if self.on_event is not None:
             self.on_event(kind, now, data)

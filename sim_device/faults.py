@@ -13,11 +13,12 @@ import heapq
 import random
 from collections import Counter
 from dataclasses import dataclass
-from typing import Callable, Literal
+from typing import Annotated, Callable, Literal
 
 import can
+from pydantic import Field
 
-from rig.drivers.protocol import CanLayout
+from rig.drivers.profiles.rig_nodes.protocol import CanLayout
 
 # frames the simulated device sends, and those it receives (names in configs/can.yaml)
 DEVICE_TX_FRAMES = ("encoder_position", "sim_truth", "amplifier_status", "amplifier_emcy",
@@ -25,6 +26,10 @@ DEVICE_TX_FRAMES = ("encoder_position", "sim_truth", "amplifier_status", "amplif
 DEVICE_RX_FRAMES = ("sync", "amplifier_command", "nmt", "master_heartbeat")
 ENCODER_ANSWER = ("encoder_position", "sim_truth")      # what encoder latency delays
 CorruptKind = Literal["dlc", "payload", "id", "mixed"]
+TxFrame = Literal[DEVICE_TX_FRAMES]            # a frame the device sends
+RxFrame = Literal[DEVICE_RX_FRAMES]            # a frame the device receives
+Rate = Annotated[float, Field(ge=0, le=1)]     # a fraction of frames
+Delay = Annotated[float, Field(ge=0, le=1)]    # s
 _KINDS = ("dlc", "payload", "id")
 
 
@@ -32,38 +37,18 @@ _KINDS = ("dlc", "payload", "id")
 class FaultConfig:
     """The ``faults:`` section of configs/sim.yaml (all off by default)."""
 
-    seed: int = 0                          # RNG seed: same seed, same faults
-    drop_rx_rate: float = 0.0              # fraction of the rig's frames (rx_frames) the device never sees
-    drop_tx_rate: float = 0.0              # fraction of the device's frames (tx_frames) lost on the way out
-    rx_frames: tuple[str, ...] = ()        # frames drop_rx_rate applies to; empty: all the device receives
-    tx_frames: tuple[str, ...] = ()        # frames drop_tx_rate/corrupt_rate apply to; empty: all but sim_truth
-    encoder_latency_s: float = 0.0         # added delay of every encoder answer (position + truth), s
-    encoder_jitter_s: float = 0.0          # plus a uniform random 0..jitter, s
-    stall_after_s: float | None = None     # device time after which the device transmits nothing more
-    corrupt_rate: float = 0.0              # fraction of the device's frames (tx_frames) corrupted
+    seed: Annotated[int, Field(ge=0)] = 0  # RNG seed: same seed, same faults
+    drop_rx_rate: Rate = 0.0               # fraction of the rig's frames (rx_frames) the device never sees
+    drop_tx_rate: Rate = 0.0               # fraction of the device's frames (tx_frames) lost on the way out
+    rx_frames: tuple[RxFrame, ...] = ()    # frames drop_rx_rate applies to; empty: all the device receives
+    tx_frames: tuple[TxFrame, ...] = ()    # frames drop_tx_rate/corrupt_rate apply to; empty: all but sim_truth
+    encoder_latency_s: Delay = 0.0         # added delay of every encoder answer (position + truth), s
+    encoder_jitter_s: Delay = 0.0          # plus a uniform random 0..jitter, s
+    stall_after_s: Annotated[float, Field(ge=0)] | None = None   # device time after which it transmits nothing more
+    corrupt_rate: Rate = 0.0               # fraction of the device's frames (tx_frames) corrupted
     corrupt_kind: CorruptKind = "dlc"      # dlc: wrong length | payload: random bytes | id: unknown CAN id
-    amp_fault_at_s: float | None = None    # device time at which the amplifier faults (EMCY, output off)
-    amp_fault_code: int = 0x2310           # its CiA 301 error code (0x2310 over-current)
-
-    def validate(self) -> None:
-        for name in ("drop_rx_rate", "drop_tx_rate", "corrupt_rate"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name}: must be between 0 and 1")
-        for name in ("encoder_latency_s", "encoder_jitter_s"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name}: must be between 0 and 1 s")
-        if self.stall_after_s is not None and not self.stall_after_s >= 0:
-            raise ValueError("stall_after_s: must not be negative (null: never)")
-        if self.amp_fault_at_s is not None and not self.amp_fault_at_s >= 0:
-            raise ValueError("amp_fault_at_s: must not be negative (null: never)")
-        if not 0 < self.amp_fault_code <= 0xFFFF:
-            raise ValueError("amp_fault_code: must be a 16-bit error code other than 0")
-        if self.seed < 0:
-            raise ValueError("seed: must not be negative")
-        for name, allowed in (("tx_frames", DEVICE_TX_FRAMES), ("rx_frames", DEVICE_RX_FRAMES)):
-            for frame in getattr(self, name):
-                if frame not in allowed:
-                    raise ValueError(f"{name}: unknown frame {frame!r} (choose from {', '.join(allowed)})")
+    amp_fault_at_s: Annotated[float, Field(ge=0)] | None = None  # device time at which the amplifier faults (EMCY, output off)
+    amp_fault_code: Annotated[int, Field(ge=1, le=0xFFFF)] = 0x2310   # its CiA 301 error code (0x2310 over-current)
 
     @property
     def active(self) -> bool:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 from rig.plant import PendulumParams, zoh_transition
+from rig.sim_device.friction import FrictionPlant
 
 
 class LinearPlant:
@@ -18,32 +19,36 @@ class LinearPlant:
     def __init__(self, params: PendulumParams) -> None:
         self.params = params
         self.a, self.c, self.bg = params.stiffness, params.damping, params.gain
-        # dt → (Φ, Γ) coefficients. Lockstep steps are k·T − (k−1)·T: a dozen distinct floats
-        # near T, so a small table computes each transition once (a real-clock run's dts differ
-        # every time: the table stops growing at CACHE_SIZE and they are computed afresh)
-        self._cache: dict[float, tuple[float, ...]] = {}
+        #: dt → (p11, p12, p21, p22, g1, g2), the transitions computed so far. Lockstep steps are
+        #: k·T − (k−1)·T: a dozen distinct floats near T, so a small table computes each transition
+        #: once (a real-clock run's dts differ every time: the table stops growing at CACHE_SIZE and
+        #: they are computed afresh). Public for a caller that steps the plant inline, as ``step``
+        #: does (the simulator's lockstep SYNC path, sparing a call a tick): it looks ``dt`` up here
+        #: and calls :meth:`coefficients` on a miss. Only ``coefficients`` writes it.
+        self.transitions: dict[float, tuple[float, ...]] = {}
 
     CACHE_SIZE = 256
 
-    def _transition(self, dt: float) -> tuple[float, ...]:
-        cached = self._cache.get(dt)
+    def coefficients(self, dt: float) -> tuple[float, ...]:
+        """(p11, p12, p21, p22, g1, g2) of the exact transition over ``dt``, kept in ``transitions``."""
+        cached = self.transitions.get(dt)
         if cached is not None:
             return cached
         coefficients = zoh_transition(self.a, self.c, self.bg, dt)
-        if len(self._cache) < self.CACHE_SIZE:
-            self._cache[dt] = coefficients
+        if len(self.transitions) < self.CACHE_SIZE:
+            self.transitions[dt] = coefficients
         return coefficients
 
     def transition(self, dt: float) -> tuple[tuple[float, float, float, float], tuple[float, float]]:
         """The exact ZOH discretisation over ``dt``: Φ (row-major p11, p12, p21, p22) and Γ."""
-        p11, p12, p21, p22, g1, g2 = self._transition(dt)
+        p11, p12, p21, p22, g1, g2 = self.coefficients(dt)
         return (p11, p12, p21, p22), (g1, g2)
 
     def step(self, theta: float, omega: float, voltage: float, dt: float) -> tuple[float, float]:
         if dt <= 0.0:
             return theta, omega
-        coefficients = self._cache.get(dt)
-        p11, p12, p21, p22, g1, g2 = coefficients if coefficients is not None else self._transition(dt)
+        coefficients = self.transitions.get(dt)
+        p11, p12, p21, p22, g1, g2 = coefficients if coefficients is not None else self.coefficients(dt)
         return (p11 * theta + p12 * omega + g1 * voltage,
                 p21 * theta + p22 * omega + g2 * voltage)
 
@@ -75,5 +80,13 @@ class NonlinearPlant:
         return theta, omega
 
 
-def make_plant(params: PendulumParams, nonlinear: bool = False) -> LinearPlant | NonlinearPlant:
+def make_plant(params: PendulumParams, nonlinear: bool = False,
+               coulomb: float = 0.0) -> LinearPlant | NonlinearPlant | FrictionPlant:
+    """The simulated plant; ``coulomb`` (friction torque, N·m) > 0 gives the exact friction
+    integration, which is linear-only (RK4 would smear each reversal over a sub-step)."""
+    if coulomb > 0.0:
+        if nonlinear:
+            raise ValueError("sim.plant.coulomb: friction is simulated on the linear plant only "
+                             "(set sim.nonlinear: false)")
+        return FrictionPlant.from_params(params, coulomb)
     return NonlinearPlant(params) if nonlinear else LinearPlant(params)

@@ -9,13 +9,13 @@ from typing import Callable
 import can
 
 from rig.drivers.inproc import InProcessWire
-from rig.drivers.protocol import CanLayout
-from rig.drivers.rig_file import params_from
-from rig.drivers.strict_config import load_dataclass, read_yaml
+from rig.drivers.profiles.rig_nodes.protocol import CanLayout
+from rig.config_io.rig_file import params_from
+from rig.config_io.strict_yaml import load_dataclass, read_yaml
 from rig.plant import PendulumParams
 
-from .device import ClockMode, SimConfig
-from .profiles import DEFAULT_DEVICE_PROFILE, load_device_profile
+from rig.sim_device.device import ClockMode, SimConfig
+from rig.sim_device.profiles import DEFAULT_DEVICE_PROFILE, load_device_profile
 
 
 POLL_S = 0.001   # longest wait for a frame; the device's next timer (watchdog, delayed frame) may cut it

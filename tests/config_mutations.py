@@ -24,8 +24,12 @@ from typing import Any
 
 import yaml
 
-from rig.config import CONFIG_FILES, DEFAULT_CONFIG_DIR, RigConfig, load_config, stability_problem
-from rig.drivers.strict_config import ConfigError
+from rig.analysis.stability import stability_problem
+from rig.config.files import CONFIG_FILES
+from rig.config.load import RigConfig, load_config
+from rig.config.overrides import move_options
+from rig.config.schema import DEFAULT_CONFIG_DIR
+from rig.config_io.strict_yaml import ConfigError
 
 MAX_MESSAGE = 400    # characters: one line an operator reads, however large the bad value
 
@@ -303,6 +307,8 @@ def values_as_in_files(cfg: RigConfig) -> str | None:
              "can.yaml": resolved["can"], "sim.yaml": resolved["sim"]}
     for name in CONFIG_FILES:
         data = _load(cfg.files[name])
+        if name == "control.yaml":
+            move_options(data, name)        # sensing.options.edge.window is loaded as sensing.edge_window
         for key, value in data.items():
             if not _same(value, views[name].get(key)):
                 return f"{name}: {key}: file says {str(value)[:80]}, loaded {str(views[name].get(key))[:80]}"

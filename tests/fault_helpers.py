@@ -9,20 +9,21 @@ from typing import Any, Callable
 
 import can
 
-from rig.drivers.protocol import CW_SHUTDOWN, NMT_STOP
+from rig.drivers.canopen_ids import NMT_STOP
+from rig.drivers.profiles.rig_nodes.protocol import CW_SHUTDOWN
 from rig import runner
-from rig.config import RigConfig, load_config
-from rig.loop import ControlLoop, RunResult
+from rig.config.load import RigConfig, load_config
+from rig.control.loop import ControlLoop, RunResult
 from rig.runner import rig_filters
 from rig.sim_device.faults import FaultConfig
+from rig.config_io.strict_yaml import revalidate
 from rig.drivers.inproc import InProcessBus, InProcessWire
 from rig.sim_device.runner import DeviceRunner, InlineDevice, device_filters
 
 
 def with_faults(cfg: RigConfig, **faults: Any) -> RigConfig:
     """cfg with sim.yaml's faults section replaced (validated as the file would be)."""
-    fc = dataclasses.replace(FaultConfig(), **faults)
-    fc.validate()
+    fc = revalidate(FaultConfig(), "sim.yaml", "faults", **faults)
     return dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, faults=fc))
 
 

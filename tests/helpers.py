@@ -6,7 +6,8 @@ from pathlib import Path
 
 import yaml
 
-from rig.config import DEFAULT_CONFIG_DIR, RigConfig, load_config
+from rig.config.load import RigConfig, load_config
+from rig.config.schema import DEFAULT_CONFIG_DIR
 
 
 def config_dir_copy(tmp_path: Path, **edits: dict) -> Path:

@@ -76,7 +76,7 @@ def test_bad_input_is_refused_and_ill_conditioning_warned() -> None:
 
 def test_a_filtered_lockstep_run_does_not_import_scipy_signal() -> None:
     """The point of the copy: scipy.signal's ~0.8 s import is off the run path (fresh interpreter)."""
-    code = ("import sys\nfrom rig import runner\nfrom rig.config import load_config\n"
+    code = ("import sys\nfrom rig import runner\nfrom rig.config.load import load_config\n"
             "for s in ('zoh+filter', 'foh+filter', 'foh'):\n"
             "    r = runner.run(load_config().replace(loop={'clock': 'sim', 'duration': 2.2}, sensing={'scheme': s}))\n"
             "    assert r.counters.ticks == 2200, r.reason\n"

@@ -6,7 +6,7 @@ import pytest
 
 from rig.drivers.bus import BusOpenError, IfaceSpec, open_bus, parse_iface, resolve_iface
 from rig import runner
-from rig.loop import ControlLoop
+from rig.control.loop import ControlLoop
 from rig.sim_device.runner import DeviceRunner, device_filters
 from tests.helpers import lockstep_config
 

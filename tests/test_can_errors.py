@@ -6,8 +6,8 @@ import pytest
 
 from rig.drivers import can_errors as ce
 from rig import runner
-from rig.loop import EXIT_FAULT, EXIT_OK
-from rig.summary import format_summary
+from rig.control.loop import EXIT_FAULT, EXIT_OK
+from rig.analysis.summary import format_summary
 from tests.helpers import lockstep_config
 
 
@@ -100,7 +100,7 @@ class InjectingBus:
 
 
 def run_with(frames: list[can.Message], after: int = 100):
-    from rig.loop import ControlLoop
+    from rig.control.loop import ControlLoop
     cfg = lockstep_config(duration=0.5)
     with runner.rig_bus(cfg, None) as bus:
         result = ControlLoop(cfg, InjectingBus(bus, after, frames)).run()

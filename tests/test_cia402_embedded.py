@@ -12,17 +12,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.config import load_config
-from rig.drivers import cia402_state as sm
-from rig.drivers.canopen_setup import SdoLink, read
-from rig.drivers.cia406 import PositionScale
+from rig.config.load import load_config
+from rig.drivers.profiles.cia402 import state as sm
+from rig.drivers.profiles.cia402.canopen_setup import SdoLink, read
+from rig.drivers.profiles.cia402.cia406 import PositionScale
 from rig.drivers.inproc import InProcessWire
-from rig.drivers.profiles.cia402 import System
+from rig.drivers.profiles.cia402.profile import System
 from rig.drivers.system import FrameStats, SystemTiming
-from rig.loop import EXIT_FAULT, EXIT_OK
+from rig.control.loop import EXIT_FAULT, EXIT_OK
 from rig.runner import run
 from rig.sim_device.runner import InlineDevice
-from rig.summary import format_summary
+from rig.analysis.summary import format_summary
 from tests.helpers import config_dir_copy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,7 +59,7 @@ class _Obs:
 def _brought_up(cfg):
     """A cia402 System configured and activated on a closed in-process wire with the inline device."""
     wire = InProcessWire("cia402-test", closed=True)
-    from rig.hardware import rig_filters
+    from rig.control.hardware import rig_filters
     bus = wire.bus(can_filters=rig_filters(cfg))
     dev = InlineDevice(wire, cfg.hardware_config, cfg.plant, cfg.sim, "sim", cfg.control.loop.period,
                        profile="cia402").device

@@ -23,10 +23,10 @@ def test_rig_run_lockstep_prints_summary(capsys, tmp_path) -> None:
 @pytest.mark.parametrize("edit, expect", [
     ({"control": {"loop": {"perod": 0.001}}}, r"control\.yaml: loop\.perod: unknown key"),
     ({"control": {"loop": {"period": "fast"}}}, r"control\.yaml: loop\.period: expected a number"),
-    ({"control": {"controller": {"gains": [1.0]}}}, r"control\.yaml: controller\.gains: expected 2 items"),
-    ({"control": {"safety": {"voltage_limit": -1}}}, r"control\.yaml: safety\.voltage_limit: must be in \(0, 1000\] V"),
+    ({"control": {"controller": {"gains": [1.0]}}}, r"control\.yaml: controller\.gains: too few items \(item 1 missing\)"),
+    ({"control": {"safety": {"voltage_limit": -1}}}, r"control\.yaml: safety\.voltage_limit: must be > 0, got -1"),
     ({"control": {"sensing": {"scheme": "cubic"}}}, r"control\.yaml: sensing\.scheme: unknown sensing scheme"),
-    ({"rig": {"plant": {"J": 0}}}, r"rig\.yaml: plant\.J: 0 kg m\^2 is outside the physical range"),
+    ({"rig": {"plant": {"J": 0}}}, r"rig\.yaml: plant\.J: must be > 1e-08, got 0"),
     ({"sim": {"quantiser": "ceil"}}, r"sim\.yaml: quantiser: must be one of"),
 ])
 def test_bad_config_is_one_line_exit_2(tmp_path, capsys, edit, expect) -> None:
@@ -54,7 +54,7 @@ def test_yaml_cannot_run_code(tmp_path, capsys) -> None:
 
 def test_bad_duration_on_command_line(capsys) -> None:
     assert main(["run", "--clock", "sim", "--duration", "-1", "--quiet"]) == 2
-    assert "duration: must be positive" in capsys.readouterr().err
+    assert "loop.duration: must be > 0" in capsys.readouterr().err
 
 
 def test_gains_command_prints_lqr(capsys) -> None:
@@ -71,10 +71,26 @@ def test_status_line_states_the_error_base() -> None:
     import numpy as np
 
     from rig.commands.run import StatusLine
-    from rig.config import load_config
+    from rig.config.load import load_config
     cfg = load_config()
     loop = SimpleNamespace(k=500, period=0.001, n_ticks=10000, scheme="foh", last_error=0.0005,
                            records=SimpleNamespace(columns={"lateness": np.zeros(1000)}),
                            counters=SimpleNamespace(missed_deadlines=0, missed_samples=0))
     line = StatusLine(loop, cfg, stream=io.StringIO()).line()
     assert "e  +0.500 mrad ( +0.25 % of 2A = 0.2 rad)" in line, line
+
+
+def test_an_unknown_option_shows_the_sub_commands_usage(capsys) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["run", "--sensor", "foh"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: rig run ") and err.rstrip().endswith("rig run: error: unrecognized arguments: "
+                                                                        "--sensor foh")
+
+
+def test_every_folder_output_takes_dash_o() -> None:
+    from rig.cli import parse
+    for argv, want in ((["sweep", "s.yaml", "-o", "d"], "d"), (["study", "-o", "d"], "d"),
+                       (["report", "s.mcap", "-o", "d"], "d"), (["experiment", "table4", "-o", "d"], "d")):
+        assert str(parse(argv).out) == want, argv

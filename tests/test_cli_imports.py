@@ -94,7 +94,7 @@ def test_figures_import_leaves_matplotlibs_docstring_builder_in_place() -> None:
     """The report skips matplotlib's set() docstring generation while importing it: only then."""
     body = ("import matplotlib.artist as a\n"
             "before = a.kwdoc\n"
-            "from rig.plot_canvas import matplotlib_classes\n"
+            "from rig.analysis.plot_canvas import matplotlib_classes\n"
             "Figure, Canvas = matplotlib_classes()\n"
             "result = [a.kwdoc is before, 'linewidth' in a.kwdoc(__import__('matplotlib.lines').lines.Line2D)]\n")
     result, _, _ = probe(body)

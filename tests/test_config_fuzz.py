@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rig.cli import main
-from rig.config import load_config
+from rig.config.load import load_config
 from tests.config_mutations import CLASSES, base_texts, judge, mutate, write_mutant
 
 TEXTS = base_texts()

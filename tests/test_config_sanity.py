@@ -9,9 +9,10 @@ import time
 import pytest
 
 from rig.cli import main
-from rig.config import load_config, stability_problem
-from rig.drivers.protocol import IdUse, check_id_collisions, layout_id_uses, node_id_uses
-from rig.study.margins import closed_loop_poles, loop_margin
+from rig.analysis.stability import stability_problem
+from rig.config.load import load_config
+from rig.drivers.profiles.rig_nodes.protocol import IdUse, check_id_collisions, layout_id_uses, node_id_uses
+from rig.analysis.margins import closed_loop_poles, loop_margin
 from tests.helpers import config_dir_copy
 
 RUN = ["run", "--clock", "sim", "--duration", "0.2", "--quiet", "--no-log"]
@@ -122,10 +123,10 @@ def test_missing_gains_are_refused_not_zero(tmp_path, capsys) -> None:
 # ------------------------------------------------------------------ physics before the first SYNC
 
 @pytest.mark.parametrize("edit, expect", [
-    ({"rig": {"plant": {"J": 1e308}}}, r"rig\.yaml: plant\.J: 1e\+308 kg m\^2 is outside the physical range"),
-    ({"rig": {"plant": {"Ra": 1e308}}}, r"rig\.yaml: plant\.Ra: .* outside the physical range"),
-    ({"rig": {"plant": {"b": -0.1}}}, r"rig\.yaml: plant\.b: .* outside the physical range \[0"),
-    ({"rig": {"plant": {"Kb": 0}}}, r"rig\.yaml: plant\.Kb: 0 V s/rad is outside"),
+    ({"rig": {"plant": {"J": 1e308}}}, r"rig\.yaml: plant\.J: must be <= 10, got 1e\+308"),
+    ({"rig": {"plant": {"Ra": 1e308}}}, r"rig\.yaml: plant\.Ra: must be <= 10000, got 1e\+308"),
+    ({"rig": {"plant": {"b": -0.1}}}, r"rig\.yaml: plant\.b: must be >= 0, got -0\.1"),
+    ({"rig": {"plant": {"Kb": 0}}}, r"rig\.yaml: plant\.Kb: must be > 1e-05, got 0"),
     ({"rig": {"plant": {"l": 5e-324}}}, r"rig\.yaml: plant\.l:"),
     ({"rig": {"plant": {"g": 1e6}}}, r"rig\.yaml: plant\.g:"),
     ({"rig": {"plant": {"m": 0}}}, r"rig\.yaml: plant\.m:"),
@@ -133,14 +134,14 @@ def test_missing_gains_are_refused_not_zero(tmp_path, capsys) -> None:
     ({"can": {"frames": {"amplifier_command": {"fields": [
         {"name": "controlword", "type": "u16"}, {"name": "voltage", "type": "i16", "scale": 1000.0}]}}}},
      r"control\.yaml: safety\.voltage_limit: the amplifier command's resolution 1000 V/bit .* coarser than 0\.01"),
-    ({"control": {"trajectory": {"amplitude": 1e308}}}, r"control\.yaml: trajectory\.amplitude: must be in \(0, pi\]"),
+    ({"control": {"trajectory": {"amplitude": 1e308}}}, r"control\.yaml: trajectory\.amplitude: must be <= 3\.14159, got 1e\+308"),
     ({"control": {"trajectory": {"amplitude": 0.6}}}, r"trajectory\.amplitude: 0\.6 rad reaches safety\.angle_limit"),
     ({"control": {"loop": {"settle_time": 1e308}}}, r"control\.yaml: loop\.settle_time: must be in \[0"),
     ({"control": {"loop": {"settle_time": 10.0}}}, r"loop\.settle_time: 10 s must be shorter than loop\.duration"),
-    ({"control": {"sensing": {"filter_cutoff_hz": 1e-300}}}, r"sensing\.filter_cutoff_hz: must be at least 0\.01 Hz"),
-    ({"control": {"sensing": {"velocity_cutoff_hz": 1e-9}}}, r"sensing\.velocity_cutoff_hz: must be at least"),
+    ({"control": {"sensing": {"filter_cutoff_hz": 1e-300}}}, r"sensing\.filter_cutoff_hz: must be >= 0\.01, got 1e-300"),
+    ({"control": {"sensing": {"velocity_cutoff_hz": 1e-9}}}, r"sensing\.velocity_cutoff_hz: must be >= 0\.01"),
     ({"control": {"sensing": {"velocity_cutoff_hz": 500.0}}}, r"velocity_cutoff_hz: 500 Hz must be below the Nyquist"),
-    ({"sim": {"initial_angle": 1e7}}, r"sim\.yaml: initial_angle: must be within ±pi"),
+    ({"sim": {"initial_angle": 1e7}}, r"sim\.yaml: initial_angle: must be <= 3\.14159, got 10000000\.0"),
     ({"control": {"loop": {"cpu": 10 ** 30}}}, r"control\.yaml: line 1\d: integer 1000000000000000000000000000000 is out of range \(more than 64 bits\)"),
     ({"control": {"loop": {"cpu": 4096}}}, r"control\.yaml: loop\.cpu: 4096 is not a CPU of this machine"),
     ({"control": {"loop": {"duration": 1e12}}}, r"control\.yaml: loop\.duration: 1e\+12 s is 1e\+15 ticks"),
@@ -228,14 +229,14 @@ def test_pole_model_and_phase_margin_agree() -> None:
                                                {"name": "error_register", "type": "u8"},
                                                {"name": "vendor", "type": "bytes5"}]}}},
      r"frames\.amplifier_emcy\.fields\[0\]\.type: unknown field type 'bytes0'"),
-    ({"frames": {"encoder_heartbeat": {"fields": []}}}, r"frames\.encoder_heartbeat\.fields: a frame needs at least one field"),
+    ({"frames": {"encoder_heartbeat": {"fields": []}}}, r"frames\.encoder_heartbeat\.fields: needs at least 1 item\(s\), got 0"),
     ({"nodes": {"encoder": 0x20}}, r"nodes\.encoder: node id 0x20 is also amplifier's|nodes\.amplifier: node id 0x20"),
     ({"frames": {"sim_truth": {"cob_id": 0x5A0}}}, r"frame sim_truth and amplifier SDO response \(0x580\+node\) share CAN id 0x5A0"),
     ({"frames": {"sim_truth": {"cob_id": 0x610}}}, r"encoder SDO request \(0x600\+node\)"),
     ({"frames": {"encoder_heartbeat": {"cob_id": 0x711}}}, r"frame encoder_heartbeat has CAN id 0x711, but encoder heartbeat \(0x700\+node\) is 0x710"),
     ({"frames": {"sync": {"cob_id": 0x190}}}, r"share CAN id 0x190"),
-    ({"encoder_counts_per_rev": 10 ** 12}, r"encoder_counts_per_rev: must be 4\.\.16777216"),
-    ({"encoder_counts_per_rev": 0}, r"encoder_counts_per_rev: must be 4\."),
+    ({"encoder_counts_per_rev": 10 ** 12}, r"encoder_counts_per_rev: must be <= 16777216, got 1000000000000"),
+    ({"encoder_counts_per_rev": 0}, r"encoder_counts_per_rev: must be >= 4, got 0"),
 ])
 def test_bad_can_layout(tmp_path, capsys, edit, expect) -> None:
     err = refused(capsys, config_dir_copy(tmp_path, can=edit))

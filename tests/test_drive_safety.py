@@ -12,8 +12,9 @@ import can
 import pytest
 
 from rig.drivers.inproc import InProcessWire
-from rig.drivers.protocol import EMCY_MASTER_LOST, SW_OPERATION_ENABLED, SW_VOLTAGE_LIMIT
-from rig.loop import EXIT_FAULT, EXIT_OK
+from rig.drivers.canopen_ids import EMCY_MASTER_LOST
+from rig.drivers.profiles.rig_nodes.protocol import SW_OPERATION_ENABLED, SW_VOLTAGE_LIMIT
+from rig.control.loop import EXIT_FAULT, EXIT_OK
 from rig.sim_device.runner import InlineDevice
 from tests.fault_helpers import assert_stopped_safely, direct_bus, run_loop
 from tests.test_loop import lockstep_config
@@ -149,10 +150,10 @@ def test_embedded_real_clock_watchdog_trips_between_syncs_further_apart_than_its
 
 
 def test_the_loop_sees_no_frames_ids_or_nmt() -> None:
-    """rig/loop.py and the control law work through the hardware interface only."""
+    """rig/control/loop.py and the control law work through the hardware interface only."""
     banned = {"arbitration_id", "cob_id", "NMT_START", "NMT_STOP", "NMT_RESET_COMM", "heartbeat", "sync",
               "can.Message", "layout", "codecs", "unpack", "pack_into"}
-    for name in ("rig/loop.py", "rig/control_law.py", "rig/safety.py", "rig/recorder.py"):
+    for name in ("rig/control/loop.py", "rig/control/law.py", "rig/control/safety.py", "rig/control/recorder.py"):
         tree = ast.parse((ROOT / name).read_text(encoding="utf-8"))
         used = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)} | \
                {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}

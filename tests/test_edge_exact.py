@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 import rig.sensing.schemes.edge as edge_module
 from rig import runner
-from rig.config import load_config
+from rig.config.load import load_config
 from rig.sensing.encoder import EncoderModel, check_lead
 from rig.sensing.schemes.edge import EdgeTimingSensing
 

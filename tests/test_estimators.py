@@ -9,7 +9,7 @@ import pytest
 from rig.sensing.encoder import EncoderModel
 from rig.sensing.schemes.edge import EdgeTimingSensing
 from rig.sensing.schemes.kalman import KalmanConfig, KalmanSensing
-from rig.model import discretise, feedforward
+from rig.control.model import discretise, feedforward
 from rig.plant import PendulumParams
 
 T = 1e-3
@@ -164,9 +164,9 @@ def test_kalman_gain_is_a_stable_observer() -> None:
 
 
 def test_kalman_config_rejects_bad_noise() -> None:
-    with pytest.raises(ValueError, match="kalman_input_noise_v"):
+    with pytest.raises(ValueError, match=r"kalman\.input_noise_v"):
         KalmanSensing(T, P, EncoderModel(COUNT), KalmanConfig(0.0, 1.0))
-    with pytest.raises(ValueError, match="kalman_disturbance_rate_v"):
+    with pytest.raises(ValueError, match=r"kalman\.disturbance_rate_v"):
         KalmanSensing(T, P, EncoderModel(COUNT), KalmanConfig(0.1, -1.0))
 
 

@@ -4,9 +4,10 @@ from __future__ import annotations
 import can
 import pytest
 
-from rig.drivers.master import Master
-from rig.drivers.protocol import NMT_START, load_layout
-from rig.drivers.strict_config import ConfigError, load_dataclass
+from rig.drivers.profiles.rig_nodes.master import Master
+from rig.drivers.canopen_ids import NMT_START
+from rig.drivers.profiles.rig_nodes.protocol import load_layout
+from rig.config_io.strict_yaml import ConfigError, load_dataclass
 from rig.sim_device.device import SimConfig, SimDevice
 from rig.sim_device.faults import FaultConfig
 from rig.plant import PendulumParams
@@ -30,6 +31,13 @@ class Wire:
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.dev.handle(msg, self.now)
 
+    def sync(self) -> int:
+        """One SYNC with the master's next counter (1..overflow), the frame the rig_nodes profile sends."""
+        m = self.master
+        m.counter = m.counter % m.overflow + 1
+        self.send(can.Message(arbitration_id=LAYOUT.sync.cob_id, is_extended_id=False, data=[m.counter]))
+        return m.counter
+
     def ids(self) -> list[int]:
         ids = [m.arbitration_id for m in self.out]
         self.out.clear()
@@ -41,7 +49,7 @@ def answers(faults: FaultConfig, n: int = 400) -> list[list[int]]:
     wire.ids()
     out = []
     for _ in range(n):
-        wire.master.sync()
+        wire.sync()
         out.append(wire.ids())
     return out
 
@@ -66,10 +74,10 @@ def test_drop_tx_limited_to_named_frames() -> None:
 def test_stall_mutes_everything_but_still_obeys() -> None:
     wire = Wire(FaultConfig(stall_after_s=0.01))
     for _ in range(10):
-        wire.master.sync()
+        wire.sync()
     assert ENC in wire.ids()
     for _ in range(5):
-        wire.master.sync()
+        wire.sync()
     assert wire.ids() == []
     assert wire.dev.faults.muted["encoder_position"] == 5
     wire.master.nmt(0x02)                       # it still hears NMT stop
@@ -82,7 +90,7 @@ def test_lockstep_latency_releases_answers_whole_ticks_late_in_order() -> None:
     wire.ids()
     counters = []
     for _ in range(8):
-        c = wire.master.sync()
+        c = wire.sync()
         got = [m for m in wire.out if m.arbitration_id == ENC]
         counters.append((c, [LAYOUT.encoder_position.unpack(m.data)[1] for m in got]))
         wire.out.clear()
@@ -94,7 +102,7 @@ def test_real_clock_latency_is_a_timer_not_a_sleep() -> None:
     wire = Wire(FaultConfig(encoder_latency_s=0.0004), clock="real")
     wire.ids()
     wire.now = 0.010
-    wire.master.sync()
+    wire.sync()
     assert ENC not in wire.ids()                 # not yet: the status went out, the answer waits
     assert wire.dev.next_timer(0.010) == pytest.approx(0.0004)
     wire.dev.poll(0.0103)
@@ -109,7 +117,7 @@ def test_lost_sync_does_not_shift_lockstep_time() -> None:
     wire.ids()
     seen = 0
     for i in range(300):                         # > 240: across the counter's wrap-around
-        wire.master.sync()
+        wire.sync()
         if ENC in wire.ids():
             seen += 1
             assert wire.dev.t == pytest.approx(i * T, abs=1e-12)
@@ -120,7 +128,7 @@ def test_lost_sync_does_not_shift_lockstep_time() -> None:
 def test_corruption_kinds(kind: str) -> None:
     wire = Wire(FaultConfig(corrupt_rate=1.0, corrupt_kind=kind, tx_frames=("encoder_position",)))
     wire.ids()
-    wire.master.sync()
+    wire.sync()
     enc_len = LAYOUT.encoder_position.dlc
     frames = list(wire.out)
     if kind == "id":
@@ -134,11 +142,11 @@ def test_corruption_kinds(kind: str) -> None:
 
 def test_injected_amplifier_fault_latches_with_emcy() -> None:
     wire = Wire(FaultConfig(amp_fault_at_s=0.005, amp_fault_code=0x4210))
-    from rig.drivers.amplifier import AmplifierDriver
+    from rig.drivers.profiles.rig_nodes.amplifier import AmplifierDriver
     amp = AmplifierDriver(LAYOUT, wire)
     amp.enable(3.0)
     for _ in range(10):
-        wire.master.sync()
+        wire.sync()
     assert wire.dev.amp_fault == 0x4210 and wire.dev.applied == 0.0
     emcy = [m for m in wire.out if m.arbitration_id == LAYOUT.amplifier_emcy.cob_id]
     assert len(emcy) == 1 and amp.handle_emcy(emcy[0].data, 0.0) == 0x4210
@@ -151,7 +159,7 @@ def test_injected_amplifier_fault_latches_with_emcy() -> None:
     ({"corrupt_rate": -0.1}, "faults.corrupt_rate"),
     ({"encoder_latency_s": -1e-3}, "faults.encoder_latency_s"),
     ({"corrupt_kind": "bits"}, "faults.corrupt_kind"),
-    ({"tx_frames": ["encoder_posiiton"]}, "faults.tx_frames"),
+    ({"tx_frames": ["encoder_posiiton"]}, "faults.tx_frames[0]"),
     ({"amp_fault_code": 0}, "faults.amp_fault_code"),
     ({"stall_after": 1.0}, "faults.stall_after"),
     ({"drop_rx_rate": "often"}, "faults.drop_rx_rate"),

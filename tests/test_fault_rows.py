@@ -16,11 +16,12 @@ import can
 import numpy as np
 import pytest
 
-from rig.drivers.protocol import EMCY_MASTER_LOST, NMT_START, load_layout
+from rig.drivers.canopen_ids import EMCY_MASTER_LOST, NMT_START
+from rig.drivers.profiles.rig_nodes.protocol import load_layout
 from rig import runner
-from rig.config import load_config
-from rig.loop import EXIT_FAULT, EXIT_OK, ControlLoop
-from rig.summary import format_summary
+from rig.config.load import load_config
+from rig.control.loop import EXIT_FAULT, EXIT_OK, ControlLoop
+from rig.analysis.summary import format_summary
 from rig.sim_device.runner import DeviceRunner, device_filters
 from tests.fault_helpers import (FailingBus, InjectingBus, RecordingSink, StallingBus, assert_stopped_safely,
                                  direct_bus, kill_rig_and_watch, run_loop, with_faults)
@@ -120,14 +121,14 @@ def test_killed_rig_amplifier_drops_to_zero_and_sends_emcy() -> None:
     A 1 s watchdog rather than the default 20 ms: at load 18 on 2 cores the rig's thread was
     seen starved of the CPU for over 50 ms before the kill, and the watchdog then rightly cut the
     drive early (a precondition of this row failed, not the row). What the row proves does not
-    depend on the timeout's size; tools/measure_master_lost.py measures the default's figure."""
+    depend on the timeout's size; benchmarks/measure_master_lost.py measures the default's figure."""
     timeout = 1.0
     got = kill_rig_and_watch(timeout * 1e3)
     assert got.ticks_before_kill >= 100
     assert got.applied == 0.0 and got.t_zero is not None
     assert got.emcy_code == EMCY_MASTER_LOST, "no EMCY 0x8130 within 11 s of the kill"
     # never before the timeout after the last master frame, and the last one came before the kill;
-    # the upper bound is liveness only (the figure itself: tools/measure_master_lost.py)
+    # the upper bound is liveness only (the figure itself: benchmarks/measure_master_lost.py)
     assert got.t_last_master <= got.t_kill
     assert got.t_zero - got.t_last_master >= timeout
     assert got.kill_to_zero < timeout + 2.0
@@ -136,8 +137,8 @@ def test_killed_rig_amplifier_drops_to_zero_and_sends_emcy() -> None:
 @pytest.mark.parametrize("timeout_ms", [5.0, 50.0])
 def test_master_timeout_is_configurable(timeout_ms: float) -> None:
     """The watchdog's timeout from sim.yaml (master_timeout_ms), on explicit device times."""
-    from rig.drivers.amplifier import AmplifierDriver
-    from rig.drivers.master import Master
+    from rig.drivers.profiles.rig_nodes.amplifier import AmplifierDriver
+    from rig.drivers.profiles.rig_nodes.master import Master
     from rig.sim_device.device import SimConfig, SimDevice
     lay = load_layout()
     out: list[can.Message] = []
@@ -155,7 +156,7 @@ def test_master_timeout_is_configurable(timeout_ms: float) -> None:
     master.nmt(NMT_START)
     amp.enable(5.0)
     wire.now = 1.0
-    master.sync()                                  # the last master frame
+    master.bus.send(can.Message(arbitration_id=lay.sync.cob_id, is_extended_id=False, data=[1]))  # the last master frame
     assert dev.next_timer(1.0) == pytest.approx(min(timeout_ms, lay.spec.heartbeat_period_ms) / 1e3)
     dev.poll(1.0 + timeout_ms / 1e3 * 0.999)
     assert dev.applied == 5.0

@@ -10,7 +10,7 @@ from rig.session.report import (LOG_FLOOR_PERCENT, column_envelope, envelope, pa
                                 plot_time, session_figures)
 from rig.study import fig3
 from rig.study.figures import fig3_png, fig8_png
-from rig.spectrum import compare_spectra
+from rig.analysis.spectrum import compare_spectra
 from tests.test_session import record_session
 
 UNITS = ("(s)", "(Hz)", "(mrad)", "(rad)", "(%)", "%", "(1 = unity)")
@@ -29,13 +29,53 @@ def test_envelope_keeps_every_bin_extreme() -> None:
     t = np.arange(60000) * 1e-3
     y = np.sin(2 * np.pi * 2 * t) + (np.arange(60000) == 31234) * 5.0     # one spike
     te, ye = envelope(t, y, bins=1500)
-    assert len(ye) == 3000 and ye.max() == y.max() and ye.min() == y.min()
+    assert len(ye) == 2 * 1500 + 2 and ye.max() == y.max() and ye.min() == y.min()   # + the first and last samples
     assert np.all(np.diff(te) >= 0)
     short_t, short_y = envelope(t[:3000], y[:3000], bins=1500)
     assert short_y is not None and len(short_y) == 3000            # short runs drawn as they are
-    y[-3] = -7.0                                  # an extreme in the last, shorter run (60000 = 913 * 65 + 655)
+    y[-3] = -7.0                                  # an extreme near the end (60000 = 913 * 65 + 655: uneven runs)
     te, ye = envelope(t, y, bins=913)
-    assert len(ye) == 2 * 914 and ye.max() == y.max() and ye.min() == -7.0 and np.all(np.diff(te) >= 0)
+    assert len(ye) == 2 * 913 + 2 and ye.max() == y.max() and ye.min() == -7.0 and np.all(np.diff(te) >= 0)
+    # the whole run: from the first sample's time to the last's (no leftover ticks lumped together)
+    assert te[0] == t[0] and te[-1] == t[-1] and ye[-1] == y[-1]
+    runs = np.diff(np.r_[(np.arange(913) * 60000) // 913, 60000])
+    assert runs.min() >= 65 and runs.max() <= 66                   # equal runs, to a sample
+
+
+def test_time_plot_draws_e_up_to_the_last_tick(tmp_path) -> None:
+    """A 10 s session's e(t) ends at its last tick, 9.999 s (issue 23: it ended near 9.6 s)."""
+    path = tmp_path / "ten.mcap"
+    record_session(path, duration=10.0, scheme="foh")
+    f = session_figures(load_session(path))
+    fig = plot_time([f], tmp_path / "time.png")
+    e_axes = [ax for ax in fig.axes if ax.get_ylabel().startswith("e = ")]
+    assert len(e_axes) == 1
+    (line,) = e_axes[0].get_lines()
+    x = np.asarray(line.get_xdata())
+    assert x[-1] == pytest.approx(9.999, abs=1e-9) and x[0] == 0.0
+    assert len(x) < 10000 / 2                            # still an envelope, not every tick
+    # the promised right axis: % of 2A, the same scale as the left one in mrad
+    (right,) = e_axes[0].child_axes
+    assert right.get_ylabel() == "% of 2A"
+    amp = float(f.session.trajectory["amplitude"])
+    lo, hi = e_axes[0].get_ylim()
+    assert right.get_ylim() == pytest.approx((lo * 1e-3 / (2 * amp) * 100, hi * 1e-3 / (2 * amp) * 100))
+
+
+def test_fig3_curves_do_not_run_through_their_labels(tmp_path) -> None:
+    T = 1e-3
+    pts = fig3.measured_points(T, tuple(sorted(set(fig3.marker_freqs(T)) | {2.0})), 2.0)
+    fig = fig3_png(tmp_path / "fig3.png", T, pts, 2.0)
+    renderer = fig.canvas.get_renderer()
+    ax = fig.axes[2]
+    labels = [t for t in ax.texts if (t.get_gid() or "").startswith("label_")]
+    assert len(labels) == 2
+    for text in labels:
+        box = text.get_window_extent(renderer).expanded(1.05, 1.2)
+        for line in ax.get_lines():
+            xy = line.get_transform().transform(np.column_stack(line.get_data()).astype(float))
+            inside = (xy[:, 0] >= box.x0) & (xy[:, 0] <= box.x1) & (xy[:, 1] >= box.y0) & (xy[:, 1] <= box.y1)
+            assert not inside.any(), f"{line.get_label()!r} runs through {text.get_text()!r}"
 
 
 def test_column_envelope_keeps_each_columns_extremes_and_sparse_points() -> None:

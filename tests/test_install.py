@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from rig.cli import main
-from rig.config import load_config
+from rig.config.load import load_config
 from rig.configs import CONFIG_DIR
 from rig.session.experiment import config_dir, load_experiment
 

@@ -11,7 +11,7 @@ import asyncio
 import numpy as np
 import pytest
 
-from rig.records import TICK_FIELDS
+from rig.control.records import TICK_FIELDS
 from rig.session.live import STATE_BATCH, TOPIC_STATE, TOPIC_TIMING
 from rig.session.reader import load_session
 from rig.session.replay import rerun
@@ -73,7 +73,7 @@ def test_tuning_takes_effect_in_the_logged_ticks_and_refusals_get_an_error_statu
     whichever early tick k the inbox has them by; the ticks before k are the untuned run's, bit for
     bit, and from k on the feedback is off."""
     from rig import runner
-    from rig.config import load_config
+    from rig.config.load import load_config
     port = free_port()
     proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "3", "--out", "t.mcap", "--live-tune")
 
@@ -102,8 +102,8 @@ def test_tuning_takes_effect_in_the_logged_ticks_and_refusals_get_an_error_statu
         assert c.reply(rid)["parameters"] == [{"name": "controller.gains", "value": [940.51, 23.028],
                                                "type": "float64_array"}]
     errors = [s["message"] for s in c.statuses if s["level"] == 2]
-    assert any("gains: must not be negative" in m for m in errors), errors
-    assert any("closed loop unstable: pole at |z|" in m for m in errors), errors
+    assert any("controller.gains[0]: must be >= 0, got -1.0" in m for m in errors), errors
+    assert any("closed loop is unstable: pole at |z|" in m for m in errors), errors
     assert c.reply("off")["parameters"][0]["value"] is False
     # logged: the applied change with old and new value at its tick, the refusals too
     s = load_session(tmp_path / "t.mcap")
@@ -212,6 +212,8 @@ def test_ctrl_c_during_the_live_wait_stops_at_once_and_finishes_the_file(tmp_pat
             raise AssertionError(f"rig exited before serving: {proc.communicate()}")
         # printed before the wait, not at its end (a bound, not a timing: the wait is 120 s)
         assert time.monotonic() - t0 < 60.0, "the URL came only after the --live-wait"
+        # and the wait itself says so (a silent wait looks like a hang)
+        assert proc.stderr.readline().startswith("live: waiting up to 120 s for a client to subscribe")
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)   # far less than the 120 s wait
     except subprocess.TimeoutExpired:
@@ -219,7 +221,22 @@ def test_ctrl_c_during_the_live_wait_stops_at_once_and_finishes_the_file(tmp_pat
         raise AssertionError("SIGINT did not end --live-wait") from None
     assert proc.returncode == 130, err
     assert "Traceback" not in err
-    assert load_session(tmp_path / "w.mcap").n == 0          # a finished, readable file: no tick ran
+    # the run never reached its bus: it leaves no session file (nor a temporary one)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_live_wait_that_runs_out_says_so(tmp_path):
+    import subprocess
+    from live_client import RIG
+    port = free_port()
+    r = subprocess.run([*RIG, "run", "--clock", "sim", "--duration", "0.1", "--no-log", "--quiet", "--live",
+                        f"127.0.0.1:{port}", "--live-wait", "0.3"], capture_output=True, text=True, cwd=tmp_path,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.splitlines()
+    i = next(i for i, line in enumerate(lines) if line.startswith("live: waiting up to 0.3 s"))
+    assert lines[i + 1] == ("live: no client subscribed to /live/state within 0.3 s; starting the run "
+                            "without one")
 
 
 def test_bad_live_address_or_busy_port_is_one_line_exit_2(tmp_path):
@@ -244,7 +261,7 @@ def test_the_shipped_layout_plots_only_fields_the_live_server_sends():
     import re
     from pathlib import Path
 
-    from rig.config import load_config
+    from rig.config.load import load_config
     from rig.session.live import STATE_SCHEMA, TIMING_SCHEMA, TOPIC_LOG
     layout = json.loads((Path(__file__).parents[1] / "docs" / "foxglove" / "rig-layout.json").read_text())
     schemas = {TOPIC_STATE: STATE_SCHEMA, TOPIC_TIMING: TIMING_SCHEMA}

@@ -7,17 +7,16 @@ import numpy as np
 import pytest
 
 from rig import runner
-from rig.loop import EXIT_OK
+from rig.control.loop import EXIT_OK
 from rig.sensing import SCHEMES
-from rig.stats import error_stats, steady_state_slice
+from rig.analysis.stats import steady_state
 from tests.helpers import lockstep_config
 
 
 def pp_percent(result, cfg) -> float:
-    rec = result.records
-    window = steady_state_slice(rec["t"], cfg.control.loop.settle_time, cfg.control.trajectory.frequency,
-                                cfg.control.loop.period)
-    return error_stats(rec["error"], window, cfg.control.trajectory.amplitude).pp_percent
+    c = cfg.control
+    return steady_state(result.records, c.loop.settle_time, c.trajectory.frequency, c.loop.period,
+                        c.trajectory.amplitude).encoder.pp_percent
 
 
 @pytest.mark.parametrize("scheme", SCHEMES)
@@ -51,9 +50,7 @@ def test_foh_beats_zoh_in_lockstep() -> None:
     for scheme in ("zoh", "foh"):
         cfg = lockstep_config(duration=4.0, scheme=scheme)
         r = runner.run(cfg)
-        rec = r.records
-        w = steady_state_slice(rec["t"], 2.0, 2.0, 1e-3)
-        res[scheme] = error_stats(rec["theta_d"] - rec["theta_true"], w, 0.1).rms
+        res[scheme] = steady_state(r.records, 2.0, 2.0, 1e-3, 0.1).true.rms
     assert res["foh"] < res["zoh"]
 
 
@@ -63,7 +60,7 @@ def test_feedforward_alone_with_ideal_sensor_tracks_eq7() -> None:
     The 'ideal sensor' is the simulator's unquantised truth frame; the only error left is
     the amplifier's 1 mV command resolution and the 1 kHz hold of V_d (evaluated mid-hold).
     """
-    from rig.config import load_config
+    from rig.config.load import load_config
     cfg = load_config()
     w = 2 * math.pi * cfg.control.trajectory.frequency
     cfg = cfg.replace(loop={"clock": "sim", "duration": 2.0}, controller={"feedback": False})
@@ -89,8 +86,8 @@ def test_angle_limit_stops_and_disables() -> None:
 
 def test_realtime_run_reports_timing() -> None:
     """A short wall-clock run completes and fills the timing columns (not asserting speed)."""
-    from rig.config import load_config
-    from rig.summary import format_summary
+    from rig.config.load import load_config
+    from rig.analysis.summary import format_summary
     import dataclasses
     # feed-forward only and no encoder-loss stop: with feedback on, late ticks on a loaded machine
     # (load 16) swung the pendulum into the angle limit; the timing columns are this test's row

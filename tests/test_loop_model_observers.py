@@ -1,4 +1,4 @@
-"""The start-up stability check for the two schemes beyond the paper (rig/study/margins.py).
+"""The start-up stability check for the two schemes beyond the paper (rig/analysis/margins.py).
 
 kalman: the loop model is exact. Checked two ways: (1) the growth rate of the noise-free linear
 loop built from the very objects the rig runs (KalmanSensing, LinearPlant) equals the model's
@@ -16,11 +16,12 @@ import numpy as np
 import pytest
 
 from rig import runner
-from rig.config import load_config, stability_problem
-from rig.loop import EXIT_OK
+from rig.analysis.stability import stability_problem
+from rig.config.load import load_config
+from rig.control.loop import EXIT_OK
 from rig.sensing import make_sensing
 from rig.sim_device.plant import LinearPlant
-from rig.study.margins import closed_loop_poles
+from rig.analysis.margins import closed_loop_poles
 
 K1 = 940.51
 

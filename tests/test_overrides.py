@@ -9,8 +9,10 @@ import pytest
 import yaml
 
 from rig.cli import main
-from rig.config import DEFAULT_CONFIG_DIR, load_config
-from rig.overrides import CONFIG_FILES, ConfigFiles, OverrideError, parse_assignment, parse_assignments, resolve_path
+from rig.config.load import load_config
+from rig.config.schema import DEFAULT_CONFIG_DIR
+from rig.config.files import CONFIG_FILES, ConfigFiles
+from rig.config.overrides import OverrideError, parse_assignment, parse_assignments, resolve_path
 from rig.runner import run
 from rig.session.reader import load_session
 

@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from rig.drivers.protocol import REQUIRED_FRAMES, load_layout
-from rig.drivers.strict_config import ConfigError
+from rig.drivers.profiles.rig_nodes.protocol import REQUIRED_FRAMES, load_layout
+from rig.config_io.strict_yaml import ConfigError
 from tests.helpers import config_dir_copy
 
 LAYOUT = load_layout()
@@ -70,7 +70,7 @@ def test_decode_rejects_wrong_dlc_naming_the_frame() -> None:
 @pytest.mark.parametrize("edit, field, problem", [
     ({"bitrat": 5}, "bitrat", "unknown key"),
     ({"nodes": {"encoder": "sixteen"}}, "nodes.encoder", "expected an integer"),
-    ({"nodes": {"encoder": 200}}, "nodes.encoder", "node id must be 1..127"),
+    ({"nodes": {"encoder": 200}}, "nodes.encoder", "must be <= 127, got 200"),
     ({"frames": {"sync": {"cob_id": 0x190}}}, "frames", "share CAN id 0x190"),
     ({"frames": {"sync": {"fields": [{"name": "counter", "type": "u9"}]}}}, "frames.sync.fields[0].type",
      "unknown field type"),

@@ -1,7 +1,7 @@
-"""rig.realtime.RealtimeSetup: what a run gets from the OS, per clock."""
+"""rig.control.realtime.RealtimeSetup: what a run gets from the OS, per clock."""
 import gc
 
-from rig.realtime import RealtimeSetup
+from rig.control.realtime import RealtimeSetup
 
 
 def test_lockstep_takes_no_real_time_aids_and_leaves_the_collector_as_it_was() -> None:
@@ -26,7 +26,7 @@ def test_real_clock_freezes_the_collector_for_the_run_and_restores_it() -> None:
 def _slice_ns() -> int | None:
     import ctypes
     import platform
-    from rig.realtime import _SCHED_ATTR_CALLS, _SchedAttr, _libc
+    from rig.control.realtime import _SCHED_ATTR_CALLS, _SchedAttr, _libc
     calls = _SCHED_ATTR_CALLS.get(platform.machine())
     if calls is None:
         return None
@@ -61,7 +61,7 @@ def test_no_slice_asked_for_by_default_nor_in_lockstep() -> None:
 def _set_slice_ns(ns: int) -> bool:
     import ctypes
     import platform
-    from rig.realtime import _SCHED_ATTR_CALLS, _SchedAttr, _libc
+    from rig.control.realtime import _SCHED_ATTR_CALLS, _SchedAttr, _libc
     calls = _SCHED_ATTR_CALLS.get(platform.machine())
     if calls is None:
         return False
@@ -119,7 +119,7 @@ ERR:          0
 
 
 def test_device_interrupts_count_the_numbered_irq_lines_only() -> None:
-    from rig.realtime import device_interrupts
+    from rig.control.realtime import device_interrupts
     # the timer and IPI rows (LOC, CAL) come to every CPU; they are not what makes a CPU noisy
     assert device_interrupts(INTERRUPTS) == {0: 5055, 1: 10373, 2: 7}
     assert device_interrupts("") == {}
@@ -127,7 +127,7 @@ def test_device_interrupts_count_the_numbered_irq_lines_only() -> None:
 
 
 def test_the_quiet_cpu_is_the_allowed_one_with_fewest_device_interrupts() -> None:
-    from rig.realtime import device_interrupts, quiet_cpu
+    from rig.control.realtime import device_interrupts, quiet_cpu
     counts = device_interrupts(INTERRUPTS)
     assert quiet_cpu({0, 1, 2}, counts) == 2
     assert quiet_cpu({0, 1}, counts) == 0          # CPU 2 is not ours to take (cpuset)
@@ -137,8 +137,8 @@ def test_the_quiet_cpu_is_the_allowed_one_with_fewest_device_interrupts() -> Non
 
 def test_auto_pins_real_clock_runs_only() -> None:
     import os
-    from rig.config import load_config
-    from rig.realtime import loop_cpu
+    from rig.config.load import load_config
+    from rig.control.realtime import loop_cpu
     base = load_config()
     sim = base.replace(loop={"clock": "sim", "cpu": "auto"}).control.loop
     assert loop_cpu(sim) is None                   # lockstep: sweep workers would all pile onto one CPU
@@ -152,7 +152,7 @@ def test_auto_pins_real_clock_runs_only() -> None:
 def test_the_writer_process_runs_off_the_loops_cpu(tmp_path) -> None:
     import os
     import pytest
-    from rig.config import load_config
+    from rig.config.load import load_config
     from rig.session.writer import SessionWriter
     allowed = os.sched_getaffinity(0)
     if len(allowed) < 2:

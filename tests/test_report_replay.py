@@ -87,8 +87,9 @@ def test_report_table_matches_the_logged_arrays(sessions, tmp_path, capsys) -> N
 
 def test_report_of_the_same_sessions_reproduces_exactly(sessions, tmp_path) -> None:
     texts = []
-    for _ in range(2):        # the same output folder: the report quotes its own command line, -o included
-        assert main(["report", str(sessions["zoh"]), str(sessions["foh"]), "-o", str(tmp_path / "a")]) == 0
+    for _ in range(2):        # the same output folder (--force replaces the first): the report quotes its own
+        # command line, -o included
+        assert main(["report", str(sessions["zoh"]), str(sessions["foh"]), "-o", str(tmp_path / "a"), "--force"]) == 0
         texts.append((tmp_path / "a" / "report.md").read_bytes())
     assert texts[0] == texts[1]
     assert f"`rig report {sessions['zoh']} {sessions['foh']} -o {tmp_path / 'a'}`".encode() in texts[0]
@@ -182,3 +183,21 @@ def test_run_no_log_writes_nothing(tmp_path, monkeypatch, capsys) -> None:
     assert main(["run", "--clock", "sim", "--duration", "0.2", "--quiet", "--sensing", "zoh+filter"]) == 0
     files = list((tmp_path / "sessions").glob("*_zoh-filter.mcap"))
     assert len(files) == 1 and load_session(files[0]).n == 200
+
+
+def test_report_spectrum_is_the_one_sided_amplitude_of_the_logged_error(sessions) -> None:
+    """The report's Fig. 8 spectrum, against the DFT sums of the error read without rig's code:
+    each bin 2|X_k|/N, the Nyquist bin |X_{N/2}|/N (it has no mirror image)."""
+    from rig.session.report import encoder_spectrum, session_figures
+    path = sessions["foh"]
+    fig = session_figures(load_session(path))
+    spec = encoder_spectrum(fig)
+    e = independent_error(path)
+    n = np.arange(len(e))
+    d = e - e.mean()
+    nyquist = abs(np.sum(d * (-1.0) ** n)) / len(e)
+    k = fig.cycles                                           # the reference frequency's bin
+    at_ref = 2.0 * abs(np.sum(d * np.exp(-2j * math.pi * k * n / len(e)))) / len(e)
+    assert spec.freqs[-1] == pytest.approx(500.0) and spec.freqs[k] == pytest.approx(2.0)
+    assert spec.amplitude[-1] == pytest.approx(nyquist, rel=1e-9, abs=1e-15)
+    assert spec.amplitude[k] == pytest.approx(at_ref, rel=1e-9)

@@ -92,7 +92,7 @@ def test_a_scheme_from_another_package_runs_end_to_end(tmp_path: Path) -> None:
     # weight 1 is the ZOH to the last bit: the plugin's own code and its options really ran
     control = cfg / "control.yaml"
     text = control.read_text()
-    control.write_text(text.replace("sensing:\n", "sensing:\n  options: {mean2: {weight: 1.0}}\n", 1))
+    control.write_text(text.replace("  options:\n", "  options:\n    mean2: {weight: 1.0}\n", 1))
     one = _rig(env, tmp_path, *run, "--sensing", "mean2", "--out", str(tmp_path / "one.mcap"))
     assert one.returncode == 0, one.stderr
     assert "sensing mean2" in one.stdout and "completed" in one.stdout
@@ -100,7 +100,7 @@ def test_a_scheme_from_another_package_runs_end_to_end(tmp_path: Path) -> None:
     assert zoh.returncode == 0, zoh.stderr
     assert _pp(one.stdout) == _pp(zoh.stdout) and len(_pp(zoh.stdout)) == 2
 
-    control.write_text(text.replace("sensing:\n", "sensing:\n  options: {mean2: {weight: 0.5}}\n", 1))
+    control.write_text(text.replace("  options:\n", "  options:\n    mean2: {weight: 0.5}\n", 1))
     half = _rig(env, tmp_path, *run, "--sensing", "mean2", "--no-log")
     assert half.returncode == 0, half.stderr
     assert _pp(half.stdout) != _pp(zoh.stdout)
@@ -112,7 +112,7 @@ def test_a_scheme_from_another_package_runs_end_to_end(tmp_path: Path) -> None:
     assert "mean2" in offline.stdout and "kalman" in offline.stdout
 
     # its options are checked like any config field: one line naming the file and field, exit 2
-    control.write_text(text.replace("sensing:\n", "sensing:\n  options: {mean2: {weight: 2.0}}\n", 1))
+    control.write_text(text.replace("  options:\n", "  options:\n    mean2: {weight: 2.0}\n", 1))
     bad = _rig(env, tmp_path, *run, "--sensing", "mean2", "--no-log")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1, bad.stderr
     assert "control.yaml" in bad.stderr and "sensing.options" in bad.stderr and "weight" in bad.stderr

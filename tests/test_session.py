@@ -19,8 +19,8 @@ from mcap.stream_reader import breakup_chunk
 from mcap.data_stream import ReadDataStream
 
 from rig.commands.run import execute
-from rig.loop import EXIT_INTERRUPTED, EXIT_OK
-from rig.records import TICK_FIELDS
+from rig.control.loop import EXIT_INTERRUPTED, EXIT_OK
+from rig.control.records import TICK_FIELDS
 from rig.session import schema as S
 from rig.session.canio import McapReader, McapWriter
 from rig.session.reader import load_session
@@ -256,13 +256,14 @@ def test_can_logreader_and_logger_use_the_plugin(session, tmp_path) -> None:
 
 
 def test_plugin_writer_output_is_session_compatible(tmp_path) -> None:
-    from rig.session.reader import iter_frames
+    from rig.session.reader import Frames, read_frames
     log = tmp_path / "log.mcap"
     with McapWriter(str(log)) as w:
         w.on_message_received(can.Message(arbitration_id=0x80, data=b"\x05", is_extended_id=False, timestamp=5.0))
         w.on_message_received(can.Message(arbitration_id=0x1ABCDE, data=b"", is_extended_id=True, timestamp=6.0,
                                           is_rx=False))
-    frames = list(iter_frames(log))
+    _, frames = read_frames(log)
+    frames = frames.to_list() if isinstance(frames, Frames) else frames
     assert [(f.tx, f.arbitration_id, f.extended, f.data, f.timestamp) for f in frames] == \
         [(False, 0x80, False, b"\x05", 5.0), (True, 0x1ABCDE, True, b"", 6.0)]
     with pytest.raises(ValueError):
@@ -351,17 +352,29 @@ def _is_prefix_of_a_rerun(s) -> None:
 
 
 def _finished(path: Path) -> bool:
+    if not path.exists():
+        return False
     with open(path, "rb") as f:
         f.seek(-8, os.SEEK_END)
         return f.read(8) == b"\x89MCAP0\r\n"
 
 
+def _in_progress(out: Path) -> Path | None:
+    """The session file being written for ``out``: under rig.output's temporary name beside it
+    until the writer finishes and renames it."""
+    found = sorted(out.parent.glob(f".{out.name}.tmp-*"))
+    assert len(found) <= 1, found
+    return found[0] if found else None
+
+
 def _ticks_on_disk(out: Path) -> bool:
-    """The file already holds complete chunks with tick rows (read tear-tolerantly, as after a crash)."""
-    if not out.exists() or out.stat().st_size < 100_000:
+    """The file being written already holds complete chunks with tick rows (read tear-tolerantly,
+    as after a crash)."""
+    tmp = _in_progress(out)
+    if tmp is None or not tmp.exists() or tmp.stat().st_size < 100_000:
         return False
     try:
-        return load_session(out).n > 0
+        return load_session(tmp).n > 0
     except Exception:
         return False
 
@@ -397,6 +410,7 @@ def test_writer_process_finishes_the_file_of_a_killed_rig(tmp_path) -> None:
     finally:
         _kill_group(proc)
     assert _shm_names() == shm_before
+    assert _in_progress(out) is None                 # renamed by the writer process: no temporary file left
     s = load_session(out, frames=True)
     assert s.complete and s.tear is None and s.n > 0
     assert s.result["reason"].startswith("unknown: the rig process ended")
@@ -417,7 +431,9 @@ def test_session_of_a_killed_process_group_stays_readable(tmp_path) -> None:
         proc.wait(timeout=30)
     finally:
         _kill_group(proc)
-    s = load_session(out)
+    # nobody was left to rename it: the torn file stays under its temporary name, never under out
+    assert not out.exists()
+    s = load_session(_in_progress(out))
     assert not s.complete and s.tear and s.result is None and s.n > 0
     _is_prefix_of_a_rerun(s)
 
@@ -426,13 +442,14 @@ def test_ctrl_c_finishes_the_file(tmp_path) -> None:
     out = tmp_path / "interrupted.mcap"
     proc = _rig_subprocess(out, 600.0)
     try:
-        _wait_for(lambda: out.exists() and out.stat().st_size > 200_000)
+        _wait_for(lambda: (tmp := _in_progress(out)) is not None and tmp.exists() and tmp.stat().st_size > 200_000)
         os.killpg(proc.pid, signal.SIGINT)         # what a terminal's Ctrl-C does: the whole group
         stdout, _ = proc.communicate(timeout=60)
     finally:
         _kill_group(proc)
     assert proc.returncode == EXIT_INTERRUPTED
     assert b"interrupted (Ctrl-C)" in stdout and b"session: " in stdout
+    assert _in_progress(out) is None
     s = load_session(out)
     assert s.complete and s.tear is None
     assert s.result["reason"] == "interrupted (Ctrl-C)" and int(s.result["ticks"]) == s.n > 0
@@ -440,7 +457,7 @@ def test_ctrl_c_finishes_the_file(tmp_path) -> None:
 
 
 def test_frame_ring_wraps_in_order_and_counts_what_it_drops(tmp_path) -> None:
-    from rig.config import load_config
+    from rig.config.load import load_config
     cfg = load_config().replace(loop={"clock": "real", "duration": 0.1})    # real clock: a full ring drops
     w = SessionWriter(tmp_path / "ring.mcap", cfg, poll=3600.0, ring_frames=8)   # its process stays asleep
     # the writer process's reader, here over the same shared memory
@@ -486,7 +503,7 @@ def test_lockstep_waits_for_a_full_ring_and_loses_nothing(tmp_path) -> None:
 
 
 def test_event_ring_waits_in_lockstep_and_counts_drops_in_real_time(tmp_path) -> None:
-    from rig.config import load_config
+    from rig.config.load import load_config
     # lockstep: a 256-byte event ring holds two or three events; each further one waits for the writer
     cfg = load_config().replace(loop={"clock": "sim", "duration": 0.1})
     w = SessionWriter(tmp_path / "ev.mcap", cfg, poll=0.001, event_bytes=256)
@@ -534,7 +551,7 @@ def test_a_dead_writer_process_never_stalls_the_loop(tmp_path) -> None:
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux-only")
 def test_real_clock_writer_process_runs_at_idle_priority(tmp_path) -> None:
-    from rig.config import load_config
+    from rig.config.load import load_config
     for clock, policy in (("real", os.SCHED_IDLE), ("sim", os.SCHED_OTHER)):
         cfg = load_config().replace(loop={"clock": clock, "duration": 0.1})
         w = SessionWriter(tmp_path / f"{clock}.mcap", cfg)
@@ -591,11 +608,11 @@ def test_the_writers_tap_logs_what_tappedbus_and_frame_log(tmp_path) -> None:
 
 
 def test_session_rewrite_tool_reproduces_every_field(session, tmp_path) -> None:
-    # tools/session_rewrite.py (the load-independent size comparison of two writers) feeds a
+    # benchmarks/session_rewrite.py (the load-independent size comparison of two writers) feeds a
     # recorded session to the writer again: what it writes must be the same session
     path, cfg, result, frames = session
     out = tmp_path / "again.mcap"
-    tool = REPO / "tools" / "session_rewrite.py"
+    tool = REPO / "benchmarks" / "session_rewrite.py"
     done = subprocess.run([sys.executable, str(tool), str(path), str(out)], capture_output=True, text=True,
                           timeout=120)
     assert done.returncode == 0, done.stderr

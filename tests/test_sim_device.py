@@ -6,10 +6,11 @@ import math
 import can
 import pytest
 
-from rig.drivers.amplifier import AmplifierDriver
-from rig.drivers.encoder import EncoderDriver
-from rig.drivers.master import Master
-from rig.drivers.protocol import EMCY_MASTER_LOST, NMT_START, NMT_STOP, load_layout
+from rig.drivers.profiles.rig_nodes.amplifier import AmplifierDriver
+from rig.drivers.profiles.rig_nodes.encoder import EncoderDriver
+from rig.drivers.profiles.rig_nodes.master import Master
+from rig.drivers.canopen_ids import EMCY_MASTER_LOST, NMT_START, NMT_STOP
+from rig.drivers.profiles.rig_nodes.protocol import SW_OPERATION_ENABLED, SW_VOLTAGE_LIMIT, load_layout
 from rig.sim_device.device import SimConfig, SimDevice
 from rig.plant import PendulumParams
 from rig.sim_device.plant import LinearPlant
@@ -39,6 +40,20 @@ class Wire:
         return got
 
 
+def sync(master: Master) -> int:
+    """One SYNC with the master's next counter (1..overflow), the frame the rig_nodes profile sends."""
+    master.counter = master.counter % master.overflow + 1
+    master.bus.send(can.Message(arbitration_id=LAYOUT.sync.cob_id, is_extended_id=False, data=[master.counter]))
+    return master.counter
+
+
+def status(wire: Wire) -> tuple[bool, float, bool]:
+    """(operation enabled, applied voltage, limiting) of the amplifier's one status frame."""
+    (frame,) = wire.take("amplifier_status")
+    st = LAYOUT.amplifier_status.decode(frame.data)
+    return bool(st["statusword"] & SW_OPERATION_ENABLED), st["voltage"], bool(st["statusword"] & SW_VOLTAGE_LIMIT)
+
+
 def started(cfg: SimConfig = SimConfig(), clock: str = "sim"):
     wire = Wire(cfg, clock)
     master, amp, enc = Master(LAYOUT, wire), AmplifierDriver(LAYOUT, wire), EncoderDriver(LAYOUT)
@@ -48,13 +63,13 @@ def started(cfg: SimConfig = SimConfig(), clock: str = "sim"):
 
 def test_no_pdo_before_nmt_start() -> None:
     wire = Wire()
-    Master(LAYOUT, wire).sync()
+    sync(Master(LAYOUT, wire))
     assert wire.take("encoder_position") == [] and wire.take("amplifier_status") == []
 
 
 def test_sync_answered_with_counter_echo_and_quantised_angle() -> None:
     wire, master, amp, enc = started(SimConfig(initial_angle=0.01))
-    counter = master.sync()
+    counter = sync(master)
     (pos,) = wire.take("encoder_position")
     r = enc.handle_position(pos.data, 0.0)
     assert r.sync_counter == counter == 1
@@ -64,24 +79,24 @@ def test_sync_answered_with_counter_echo_and_quantised_angle() -> None:
 
 def test_round_quantiser() -> None:
     wire, master, amp, enc = started(SimConfig(initial_angle=6.6 * LAYOUT.rad_per_count, quantiser="round"))
-    master.sync()
+    sync(master)
     assert enc.handle_position(wire.take("encoder_position")[0].data, 0.0).counts == 7
 
 
 def test_amplifier_applies_clamps_and_disables() -> None:
     wire, master, amp, enc = started(SimConfig(voltage_limit=12.0))
     amp.enable(3.0)
-    master.sync()
-    st = amp.handle_status(wire.take("amplifier_status")[0].data, 0.0)
-    assert st.enabled and st.voltage == pytest.approx(3.0)
+    sync(master)
+    enabled, voltage, _ = status(wire)
+    assert enabled and voltage == pytest.approx(3.0)
     amp.send(20.0)
-    master.sync()
-    st = amp.handle_status(wire.take("amplifier_status")[0].data, 0.0)
-    assert st.voltage == pytest.approx(12.0) and st.limiting
+    sync(master)
+    _, voltage, limiting = status(wire)
+    assert voltage == pytest.approx(12.0) and limiting
     amp.disable()
-    master.sync()
-    st = amp.handle_status(wire.take("amplifier_status")[0].data, 0.0)
-    assert not st.enabled and st.voltage == 0.0
+    sync(master)
+    enabled, voltage, _ = status(wire)
+    assert not enabled and voltage == 0.0
 
 
 def test_lockstep_advances_exactly_one_period_per_sync() -> None:
@@ -91,7 +106,7 @@ def test_lockstep_advances_exactly_one_period_per_sync() -> None:
     x = (0.0, 0.0)
     truth = LAYOUT.sim_truth
     for k in range(50):
-        master.sync()
+        sync(master)
         (tr,) = wire.take("sim_truth")
         th, om = truth.unpack(tr.data)
         assert th == pytest.approx(x[0], abs=1e-6) and om == pytest.approx(x[1], abs=1e-5)
@@ -103,7 +118,7 @@ def test_nmt_stop_silences_pdos_and_cuts_voltage() -> None:
     wire, master, amp, enc = started()
     amp.enable(4.0)
     master.nmt(NMT_STOP)
-    master.sync()
+    sync(master)
     assert wire.take("encoder_position") == []
     assert wire.dev.applied == 0.0
 
@@ -111,7 +126,7 @@ def test_nmt_stop_silences_pdos_and_cuts_voltage() -> None:
 def test_master_watchdog_real_clock() -> None:
     wire, master, amp, enc = started(SimConfig(master_timeout_ms=20.0), clock="real")
     amp.enable(4.0)
-    master.sync()
+    sync(master)
     wire.dev.poll(0.019)
     assert wire.dev.applied == pytest.approx(4.0)
     wire.dev.poll(0.0211)
@@ -121,7 +136,7 @@ def test_master_watchdog_real_clock() -> None:
 
 
 def test_nmt_reset_is_answered_with_boot_up_and_stops_pdos() -> None:
-    from rig.drivers.protocol import NMT_RESET_COMM, STATE_BOOTUP
+    from rig.drivers.canopen_ids import NMT_RESET_COMM, STATE_BOOTUP
     wire, master, amp, enc = started()
     amp.enable(3.0)
     master.nmt(NMT_RESET_COMM, LAYOUT.nodes.encoder)          # the encoder alone
@@ -130,7 +145,7 @@ def test_nmt_reset_is_answered_with_boot_up_and_stops_pdos() -> None:
     master.nmt(NMT_RESET_COMM, 0)                              # everyone
     assert [m.data[0] for m in wire.take("encoder_heartbeat") + wire.take("amplifier_heartbeat")] == \
         [STATE_BOOTUP, STATE_BOOTUP]
-    master.sync()                                              # pre-operational: no PDOs, no voltage
+    sync(master)                                              # pre-operational: no PDOs, no voltage
     assert wire.take("encoder_position") == [] and wire.take("amplifier_status") == []
     assert wire.dev.applied == 0.0
 
@@ -139,7 +154,7 @@ def test_real_clock_frames_are_timed_at_their_bus_stamp_however_late_they_are_ha
     """A loaded machine may leave the device thread off the CPU for tens of ms: a frame handled
     late is still timed when it was on the bus (the watchdog counts from there), however late;
     only a stamp of another epoch (before the device started, or after now) falls back to now."""
-    from rig.config import load_config
+    from rig.config.load import load_config
     from rig.sim_device.runner import DeviceRunner, device_filters
     cfg = load_config()
     bus = can.Bus(interface="virtual", channel="frame-time-test", can_filters=device_filters(cfg.layout))

@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -82,8 +83,9 @@ def test_sim_device_signal_during_start_up(tmp_path, sig: int) -> None:
 
 
 def test_signal_after_the_session_opened_finishes_the_file(tmp_path, monkeypatch, capsys) -> None:
-    """A signal between opening the session file and the loop taking over: the file is finished
-    (a complete MCAP with its summary and footer), one line, 143."""
+    """A signal between opening the session writer and the loop taking over: one line, 143, and
+    the writer closed; the run never reached its bus, so it leaves no file (issue 23), nor a
+    temporary one."""
     from rig.cli import main
     from rig.commands import run as run_cmd
     from rig.session.reader import load_session
@@ -101,10 +103,7 @@ def test_signal_after_the_session_opened_finishes_the_file(tmp_path, monkeypatch
             signal.signal(s, h)
     err = capsys.readouterr().err
     assert code == 143 and err == "rig: stopped by SIGTERM\n", err
-    data = path.read_bytes()
-    assert data[:8] == b"\x89MCAP0\r\n" and data[-8:] == b"\x89MCAP0\r\n"    # header and footer magic
-    session = load_session(path)
-    assert session.config["control"]["sensing"]["scheme"] == "foh"
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 
 def test_deferred_signal_is_delivered_after_the_block() -> None:
@@ -149,7 +148,7 @@ def test_a_signal_while_the_simulated_device_is_built_still_shuts_every_bus(monk
     import can
 
     from rig import runner
-    from rig.config import load_config
+    from rig.config.load import load_config
 
     made: list[can.BusABC] = []
     real_init = can.BusABC.__init__
@@ -168,3 +167,31 @@ def test_a_signal_while_the_simulated_device_is_built_still_shuts_every_bus(monk
             raise AssertionError("the device was never made: no bus may be yielded")
     assert len(made) == (1 if where == "embedded" else 2)
     assert all(bus._is_shutdown for bus in made)
+
+
+def test_a_signal_raised_inside_a_weakref_callback_is_delivered_again() -> None:
+    """A Ctrl-C whose handler runs inside a weakref callback (matplotlib's, while a report saves a
+    figure) cannot raise there: Python prints "Exception ignored" and drops it. The start-up
+    handlers' unraisablehook delivers it again once the callback has returned, so the process is
+    interrupted with no traceback. (The callback calls the installed handler itself, which is
+    exactly what a signal landing there does.)"""
+    code = textwrap.dedent('''
+        import signal, sys, time, weakref
+        from rig.startup import install_startup_handlers
+        install_startup_handlers()
+        class A: pass
+        def callback(ref):
+            signal.getsignal(signal.SIGINT)(signal.SIGINT, None)
+        a = A(); r = weakref.ref(a, callback)
+        try:
+            del a
+            deadline = time.monotonic() + 30.0          # liveness only: it is interrupted long before
+            while time.monotonic() < deadline:
+                pass
+            sys.exit(3)
+        except KeyboardInterrupt as exc:
+            print(type(exc).__name__, exc.signum)
+            sys.exit(130)
+    ''')
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert (done.returncode, done.stdout.strip(), done.stderr) == (130, "SignalInterrupt 2", "")

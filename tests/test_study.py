@@ -4,16 +4,17 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 
 import numpy as np
 import pytest
 
 from rig.cli import main
 from rig.commands.study import Report, section_fig3
-from rig.config import load_config
+from rig.config.load import load_config
 from rig.study.closed_loop import StudySweep, design_gains, run_sweeps
 from rig.sweep.spec import SweepSpec
-from rig.study.margins import loop_margin
+from rig.analysis.margins import loop_margin
 from rig.study.sensing_only import SensingOnlySetup, sensing_only_row
 from rig.plant import PendulumParams
 from tests.helpers import config_dir_copy
@@ -152,6 +153,9 @@ def test_rig_study_end_to_end(tmp_path, capsys) -> None:
         assert (out / name).stat().st_size > 1000, name
     for heading in ("## Fig. 3", "## Table 2", "## Table 3", "## Fig. 8", "## Summary"):
         assert heading in text
+    md = (out / "study.md").read_text()
+    figures = re.findall(r"!\[[^]]*\]\(([^)]+)\)", md)        # embedded, not named as text
+    assert "fig3.png" in figures and "fig8.png" in figures and all((out / f).is_file() for f in figures)
     res = json.loads((out / "results.json").read_text())
     assert set(res["table3"]) == {"zoh", "foh", "zoh+filter", "foh+filter", "edge", "kalman"}
     assert all(r["exit_code"] == 0 and r["cycles"] == 1 for r in res["table3"].values())

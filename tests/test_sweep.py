@@ -13,8 +13,8 @@ import pytest
 import yaml
 
 from rig.cli import main
-from rig.config import DEFAULT_CONFIG_DIR
-from rig.overrides import ConfigFiles
+from rig.config.schema import DEFAULT_CONFIG_DIR
+from rig.config.files import ConfigFiles
 from rig.sweep.engines import LocalEngine, make_batches
 from rig.sweep.metrics import METRICS
 from rig.sweep.plan import plan, points, repeat_seed
@@ -268,11 +268,11 @@ def test_ray_address_nobody_answers_is_one_line(tmp_path, capsys) -> None:
     assert code == 1 and err.count("\n") == 1 and "--address 127.0.0.1:1: nothing answers there" in err
 
 
-def test_the_readme_sweep_example_is_a_valid_sweep_file() -> None:
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    block = readme.split("runs many lockstep runs from one file:", 1)[1].split("```yaml\n", 1)[1].split("```", 1)[0]
+def test_the_docs_sweep_example_is_a_valid_sweep_file() -> None:
+    page = (Path(__file__).resolve().parents[1] / "docs" / "sweeps.md").read_text()
+    block = page.split("runs many lockstep runs from one file:", 1)[1].split("```yaml\n", 1)[1].split("```", 1)[0]
     files = ConfigFiles.read(DEFAULT_CONFIG_DIR)
-    spec = parse_sweep(yaml.safe_load(block), "README.md", files.mappings)
+    spec = parse_sweep(yaml.safe_load(block), "docs/sweeps.md", files.mappings)
     runs = plan(spec, files)
     assert len(runs) == 2 * 2 * spec.random.n * spec.repeat and all(r.task is not None for r in runs)
 
@@ -286,6 +286,25 @@ def test_summary_plot_of_equal_values_per_scheme(tmp_path) -> None:
     assert sum([0.1] * 3) / 3 > 0.1
     plot_axis(tmp_path / "p.png", "sensing.scheme", rows, False, False)
     assert (tmp_path / "p.png").stat().st_size > 5000
+
+
+def test_summary_plot_axis_has_its_unit_and_the_legend_is_off_the_bands(tmp_path) -> None:
+    from rig.sweep.summary import axis_label, plot_axis
+    assert axis_label("sim.plant.J") == "sim.plant.J (kg m^2)" and axis_label("plant.Ra") == "plant.Ra (Ohm)"
+    assert axis_label("sensing.filter_cutoff_hz") == "sensing.filter_cutoff_hz (Hz)"
+    assert axis_label("sensing.scheme") == "sensing.scheme"          # no unit to give
+    rows = [{"values": {"sim.plant.J": j}, "scheme": s, "run_id": f"{s}{i}",
+             "metrics": {"exit_code": 0, "pp_encoder_pct": 1.0 + j * k, "pp_true_pct": 0.5 + j * k}}
+            for i, j in enumerate((0.004, 0.0042, 0.0045)) for k, s in enumerate(("zoh", "foh")) for _ in (0, 1)]
+    fig = plot_axis(tmp_path / "p.png", "sim.plant.J", rows, False, False)
+    assert all(ax.get_xlabel() == "sim.plant.J (kg m^2)" for ax in fig.axes)
+    renderer = fig.canvas.get_renderer()
+    (legend,) = fig.legends
+    box = legend.get_window_extent(renderer)
+    assert [t.get_text() for t in legend.get_texts()] == ["zoh", "foh"]
+    for ax in fig.axes:                                  # beside the plots, not on a line or band
+        assert not box.overlaps(ax.get_window_extent(renderer))
+    assert box.x1 <= fig.bbox.x1                          # and inside the PNG
 
 
 def test_a_point_the_model_calls_unstable_is_a_refused_row(tmp_path, capsys) -> None:

@@ -1,4 +1,4 @@
-"""Online tuning's rules (rig/tuning.py): the config's checks, stability, bumpless application."""
+"""Online tuning's rules (rig/control/tuning.py): the config's checks, stability, bumpless application."""
 from __future__ import annotations
 
 import math
@@ -9,12 +9,13 @@ from multiprocessing.connection import Connection
 import pytest
 
 from rig import runner
-from rig.config import load_config
+from rig.config.load import load_config
 from rig.sensing import FilteredSensing, VelocityConfig, VelocityEstimator, make_sensing
 from rig.session.live import parse_address
-from rig.tuning import (AMPLITUDE, FEEDBACK, FILTER_CUTOFF, FREQUENCY, GAINS, NEVER, VELOCITY_CUTOFF,
+from rig.control.tuning import (AMPLITUDE, FEEDBACK, FILTER_CUTOFF, FREQUENCY, GAINS, NEVER, VELOCITY_CUTOFF,
                         ParamChange, ScheduledChanges, TunableLaw, TuningError, TuningInbox, apply,
-                        check_change, current_values, loop_stability, retune_lowpass, retuned)
+                        check_change, current_values, retuned)
+from rig.analysis.stability import stability_problem
 
 
 @pytest.fixture(scope="module")
@@ -35,15 +36,15 @@ def test_accepted_changes_come_back_as_the_configs_types(cfg):
 
 
 @pytest.mark.parametrize("name, value, reason", [
-    (GAINS, [-1.0, 23.0], "controller.gains: must not be negative"),
+    (GAINS, [-1.0, 23.0], "controller.gains[0]: must be >= 0, got -1.0"),
     (GAINS, [1.0], "must be two numbers"),
     (GAINS, [math.inf, 1.0], "finite"),
     (FEEDBACK, 1, "must be true or false"),
-    (FILTER_CUTOFF, 0.0, "sensing.filter_cutoff_hz: must be at least 0.01 Hz"),
+    (FILTER_CUTOFF, 0.0, "sensing.filter_cutoff_hz: must be >= 0.01, got 0.0"),
     (FILTER_CUTOFF, 600.0, "below the Nyquist frequency 500 Hz"),
     (VELOCITY_CUTOFF, "40", "must be a number"),
-    (AMPLITUDE, 0.0, "trajectory.amplitude: must be in (0, pi] rad"),
-    (AMPLITUDE, 0.6, "below safety.angle_limit 0.5 rad"),
+    (AMPLITUDE, 0.0, "trajectory.amplitude: must be > 0, got 0.0"),
+    (AMPLITUDE, 0.6, "trajectory.amplitude: 0.6 rad reaches safety.angle_limit 0.5 rad"),
     (FREQUENCY, 500.0, "Nyquist"),
     ("loop.period", 0.002, "not a tunable parameter"),
 ])
@@ -53,17 +54,31 @@ def test_the_configs_rules_refuse_bad_values_with_the_field_named(cfg, name, val
 
 
 def test_changes_that_destabilise_the_loop_are_refused(cfg):
-    with pytest.raises(TuningError, match=r"closed loop unstable: pole at \|z\|"):
+    with pytest.raises(TuningError, match=r"closed loop is unstable: pole at \|z\|"):
         check(cfg, GAINS, [94051.0, 23.028])            # 100x the angle gain
-    with pytest.raises(TuningError, match="closed loop unstable"):
+    with pytest.raises(TuningError, match="closed loop is unstable"):
         check(cfg, FILTER_CUTOFF, 20.0)                  # docs: 25 Hz already unstable
-    assert loop_stability(cfg.control, cfg.plant, cfg.control.loop.period) is None
+    assert stability_problem(cfg) is None
 
 
-def test_schemes_without_a_linear_model_refuse_what_would_need_one():
+@pytest.mark.parametrize("scheme", ["kalman", "edge", "zoh"])
+def test_online_tuning_and_the_start_up_check_are_one_rule(scheme):
+    """kalman and edge have a loop model (observer; the ZOH loop): a change the start-up check
+    would run is accepted online, one it would refuse is refused with the same reason."""
+    base = load_config().replace(sensing={"scheme": scheme})
+    k1, k2 = base.control.controller.gains
+    for gains in ([k1, k2], [k1 * 0.8, k2 * 1.1], [k1, k2 * 40.0], [k1 * 100.0, k2]):
+        startup = stability_problem(base.replace(controller={"gains": gains}))
+        if startup is None:
+            assert check(base, GAINS, gains)[0].controller.gains == tuple(gains)
+        else:
+            with pytest.raises(TuningError, match=re.escape(startup[1].split(";")[0])):
+                check(base, GAINS, gains)
+    assert any(stability_problem(base.replace(controller={"gains": g})) for g in ([k1, k2 * 40.0], [k1 * 100.0, k2]))
+
+
+def test_schemes_refuse_what_they_do_not_have():
     kal = load_config().replace(sensing={"scheme": "kalman"})
-    with pytest.raises(TuningError, match="no linear loop model for sensing scheme kalman"):
-        check(kal, GAINS, [900.0, 20.0])
     with pytest.raises(TuningError, match="kalman estimates the velocity itself"):
         check(kal, VELOCITY_CUTOFF, 30.0)
     with pytest.raises(TuningError, match="has no low-pass"):
@@ -87,7 +102,7 @@ def test_lowpass_retune_is_bumpless_and_the_gains_switch_with_feedback(cfg):
     s.reset(0.05, 0.05)
     for _ in range(500):
         y = s.update(0.05, 0.05)
-    retune_lowpass(s.lowpass, 80.0)
+    s.lowpass.retune(80.0)
     assert s.lowpass.cutoff_hz == 80.0
     assert s.update(0.05, 0.05) == pytest.approx(y, abs=1e-12)   # at rest: no step from the retune
     law = TunableLaw((1.0, 2.0), True, cfg.control.trajectory)
@@ -117,7 +132,7 @@ def test_inboxes_hand_out_changes_at_tick_boundaries():
 def test_a_loop_retuned_to_its_own_values_runs_exactly_as_without():
     """Tuning on, changes that set what was already there: the same ticks, bit for bit."""
     import numpy as np
-    from rig.loop import ControlLoop
+    from rig.control.loop import ControlLoop
     c = load_config().replace(loop={"clock": "sim", "duration": 0.5}, sensing={"scheme": "zoh+filter"})
     plain = runner.run(c).records
     same = [(100, ParamChange(GAINS, tuple(c.control.controller.gains))), (200, ParamChange(FEEDBACK, True)),

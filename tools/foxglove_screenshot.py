@@ -20,7 +20,7 @@ subscribes), sets trajectory.amplitude 0.1 → 0.12 through the Parameters panel
 the page 25 s in, lets the run finish and prints rig's summary. The browser is pinned to the second
 CPU at nice 19 (see --browser-cpu) so its software rendering disturbs the 1 kHz loop less; rig runs
 on the other CPUs at nice -10 (with CAP_SYS_NICE). Until 2026-12-15 rig inherited the browser's CPU
-pin (the README's earlier picture was made that way; the current one with this fix).
+pin (docs/live.md's earlier picture was made that way; the current one with this fix).
 """
 from __future__ import annotations
 

@@ -3,6 +3,7 @@
 
     python tools/fuzz.py sessions --rounds 2000 --seed 1     # damaged session files
     python tools/fuzz.py configs --n 1000 --seed 11 --cli 100   # mutated config directories
+    python tools/fuzz.py writers --sequences 300 --seed 1         # command sequences vs the write rule
 
 Each subcommand lives in its own module (tools/fuzz_<name>.py) with ``add_arguments`` and
 ``main``; add one to SUBCOMMANDS to add a fuzzer.
@@ -18,7 +19,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 SUBCOMMANDS = {"sessions": ("fuzz_sessions", "damaged session files against report, replay and can.LogReader"),
-               "configs": ("fuzz_configs", "mutated copies of configs/ through load_config and `rig run`")}
+               "configs": ("fuzz_configs", "mutated copies of configs/ through load_config and `rig run`"),
+               "writers": ("fuzz_writers", "random command sequences against the write rule (rig.output), "
+                                           "with SIGINTs while files are written")}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--chunk-size", type=int, default=8 * 1024)
     p.add_argument("--timeout", type=float, default=10.0, help="s per round before it counts as a hang")
     p.add_argument("--show", type=int, default=5, help="mishandled cases to print")
+    p.add_argument("--report-records", type=int, default=0, metavar="N",
+                   help="instead: N variants, each one bit flipped in a record of each MCAP record type in turn "
+                        "(metadata and attachments included), every one through `rig report`")
     p.add_argument("--commands-every", type=int, default=10, metavar="N",
                    help="every N-th damaged file also goes through rig report / replay --sensing / --rerun / --to "
                         "(0: never)")
@@ -43,7 +46,7 @@ def _alarm(signum, frame):
 
 def record(path: Path, duration: float, chunk_size: int) -> None:
     from rig.commands.run import execute
-    from rig.config import load_config
+    from rig.config.load import load_config
     from rig.session.writer import SessionWriter
     cfg = load_config().replace(loop={"clock": "sim", "duration": duration}, sensing={"scheme": "foh"})
     w = SessionWriter(path, cfg, chunk_size=chunk_size)
@@ -53,9 +56,75 @@ def record(path: Path, duration: float, chunk_size: int) -> None:
         w.close()
 
 
+def report_one(path: Path, out: Path) -> str:
+    """`rig report` on one damaged file: 'named' (no traceback, exit 0/2, the file named as damaged or
+    torn in one line) or 'MISHANDLED: …'."""
+    import contextlib
+    import io
+    from rig.cli import main as rig
+    o, e = io.StringIO(), io.StringIO()
+    try:
+        with contextlib.redirect_stdout(o), contextlib.redirect_stderr(e):
+            code = rig(["report", str(path), "-o", str(out), "--force"])
+    except BaseException as exc:                # noqa: BLE001 - an escape is what this counts
+        return f"MISHANDLED: {type(exc).__name__}: {str(exc)[:100]}"
+    err = e.getvalue()
+    if "Traceback" in err + o.getvalue() or code not in (0, 2):
+        return f"MISHANDLED: exit {code}"
+    lines = [line for line in err.splitlines() if str(path) in line]
+    if len(lines) != 1 or not ("damaged" in lines[0] or "torn" in lines[0]):
+        return f"MISHANDLED: not named as damaged ({err.strip()[:160]!r})"
+    return "named"
+
+
+def report_records(args: argparse.Namespace) -> int:
+    """--report-records: record-targeted bit flips, each through `rig report`."""
+    from mcap.opcode import Opcode
+    from rig.session.damage import record_flip, records
+    rng = random.Random(args.seed)
+    with tempfile.TemporaryDirectory(prefix="rig-fuzz-report-") as d:
+        path = Path(d) / "s.mcap"
+        record(path, args.duration, args.chunk_size)
+        data = path.read_bytes()
+        kinds = sorted({op for op, _, _ in records(data)})
+        report_one(path, Path(d) / "warm-up")   # the first report imports matplotlib: not timed as a round
+        tried, named, shown = Counter(), Counter(), 0
+        t0 = time.perf_counter()
+        signal.signal(signal.SIGALRM, _alarm)
+        for i in range(args.report_records):
+            op = kinds[i % len(kinds)]
+            bad = Path(d) / "bad.mcap"
+            bad.write_bytes(record_flip(data, op, random.Random(rng.randrange(1 << 32))))
+            signal.setitimer(signal.ITIMER_REAL, args.timeout)
+            try:
+                verdict = report_one(bad, Path(d) / "report")
+            except _Hang:
+                verdict = f"MISHANDLED: hang (> {args.timeout:g} s)"
+            finally:
+                signal.setitimer(signal.ITIMER_REAL, 0)
+            name = Opcode(op).name.lower()
+            tried[name] += 1
+            if verdict == "named":
+                named[name] += 1
+            elif shown < args.show:
+                shown += 1
+                print(f"  {name}: {verdict}", file=sys.stderr)
+        wall = time.perf_counter() - t0
+    print(f"rig report on {args.report_records} record-flipped variants, seed {args.seed}, {args.duration:g} s "
+          f"lockstep session ({len(data)} bytes), {wall:.1f} s")
+    print("| record type | variants | named as damaged, no traceback |")
+    print("|---|--:|--:|")
+    for name in sorted(tried):
+        print(f"| {name} | {tried[name]} | {named[name]} |")
+    print(f"| **all** | **{sum(tried.values())}** | **{sum(named.values())}** |")
+    return 0 if sum(named.values()) == sum(tried.values()) else 1
+
+
 def main(args: argparse.Namespace) -> int:
     from rig.session.damage import DAMAGE, check, check_commands, layout
     from rig.session.reader import load_session
+    if args.report_records:
+        return report_records(args)
     with tempfile.TemporaryDirectory(prefix="rig-fuzz-sessions-") as d:
         path = Path(d) / "s.mcap"
         record(path, args.duration, args.chunk_size)

@@ -15,13 +15,13 @@ sys.path.insert(0, str(ROOT))
 
 import struct  # noqa: E402
 
-from rig.drivers.protocol import load_layout  # noqa: E402
+from rig.drivers.profiles.rig_nodes.protocol import load_layout  # noqa: E402
 
 HEADER = """# CAN protocol of the rig
 
 Generated from `configs/can.yaml` by `python tools/gen_protocol_doc.py` — edit the YAML, not
 this file. Both `drivers/` (the rig) and `sim_device/` (the simulated nodes) build their
-codecs from that same file (`drivers/protocol.py`), so this table is what goes on the wire.
+codecs from that same file (`drivers/profiles/rig_nodes/protocol.py`), so this table is what goes on the wire.
 
 Conventions: CANopen (CiA 301) — NMT 0x000, SYNC 0x080, EMCY 0x080 + node, TPDO1
 0x180 + node, RPDO1 0x200 + node, heartbeat 0x700 + node; 11-bit identifiers; every
@@ -43,7 +43,7 @@ angle sampled at the SYNC and the SYNC's counter; the simulated device then send
 SEMANTICS = """## What a device must do (profile `rig_nodes`)
 
 Everything below is what the simulated device (`sim_device/device.py`) does and what the rig
-(`drivers/profiles/rig_nodes.py`, `rig/safety.py`) relies on; a device written from this
+(`drivers/profiles/rig_nodes/profile.py`, `rig/control/safety.py`) relies on; a device written from this
 section alone must give the same lockstep numbers bit for bit.
 
 **Angle, sign, zero, quantiser.** `encoder_position.position` is the pendulum angle from the
@@ -268,8 +268,8 @@ def render_cia402() -> str:
     import canopen
 
     from rig.configs import CONFIG_DIR
-    from rig.drivers import cia402_state as sm
-    from rig.drivers.cia402_config import load_cia402
+    from rig.drivers.profiles.cia402 import state as sm
+    from rig.drivers.profiles.cia402.config import load_cia402
 
     cfg = load_cia402(Path(CONFIG_DIR) / "cia402.yaml")
     d, e = cfg.drive, cfg.encoder

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 # CANopen data types
-I8, I16, I32, U8, U16, U32 = 0x0002, 0x0003, 0x0004, 0x0005, 0x0006, 0x0007
+I8, I16, I32, U8, U16, U32, VISIBLE_STRING = 0x0002, 0x0003, 0x0004, 0x0005, 0x0006, 0x0007, 0x0009
 
 # (index, name, [(sub, name, type, access, default, pdo mappable)], object type: 7 var, 8 array, 9 record)
 Obj = tuple[int, str, list[tuple[int, str, int, str, str, bool]], int]
@@ -42,16 +42,29 @@ def _identity(product: int) -> Obj:
         (4, "Serial number", U32, "ro", "0x00000001", False)], 9
 
 
-def drive_objects() -> list[Obj]:
-    return [
-        _var(0x1000, "Device type", U32, "ro", "0x00020192"),
-        _var(0x1001, "Error register", U8, "ro", "0"),
-        _var(0x1005, "COB-ID SYNC", U32, "rw", "0x00000080"),
-        _var(0x1014, "COB-ID EMCY", U32, "ro", "$NODEID+0x80"),
+def _communication(device_type: str, product: int, name: str, consumes_heartbeat: bool) -> list[Obj]:
+    """The communication objects both devices have (0x1000-0x1018); the drive also watches the
+    master's heartbeat (0x1016). The name 0x1008 is longer than 4 bytes: it is read by segmented
+    SDO upload (rig probe)."""
+    consumer: list[Obj] = [
         (0x1016, "Consumer heartbeat time", [(0, "Number of entries", U8, "ro", "1", False),
                                              (1, "Consumer heartbeat time 1", U32, "rw", "0", False)], 8),
+    ] if consumes_heartbeat else []
+    return [
+        _var(0x1000, "Device type", U32, "ro", device_type),
+        _var(0x1001, "Error register", U8, "ro", "0"),
+        _var(0x1005, "COB-ID SYNC", U32, "rw", "0x00000080"),
+        _var(0x1008, "Manufacturer device name", VISIBLE_STRING, "const", name),
+        _var(0x1014, "COB-ID EMCY", U32, "ro", "$NODEID+0x80"),
+        *consumer,
         _var(0x1017, "Producer heartbeat time", U16, "rw", "0"),
-        _identity(0x402),
+        _identity(product),
+    ]
+
+
+def drive_objects() -> list[Obj]:
+    return [
+        *_communication("0x00020192", 0x402, "rig CiA 402 drive", consumes_heartbeat=True),
         _comm(0x1400, "RPDO1 communication parameter", "$NODEID+0x200", 255, False),
         _comm(0x1401, "RPDO2 communication parameter", "$NODEID+0x80000300", 255, False),
         _mapping(0x1600, "RPDO1 mapping parameter", ["0x60400010", "0x20100010"]),
@@ -72,6 +85,7 @@ def drive_objects() -> list[Obj]:
         _var(0x6072, "Max torque", U16, "rw", "3000"),
         _var(0x6076, "Motor rated torque (mNm)", U32, "rw", "100"),
         _var(0x6077, "Torque actual value", I16, "ro", "0", True),
+        _var(0x607E, "Polarity", U8, "rw", "0"),
         (0x60C2, "Interpolation time period", [(0, "Highest sub-index supported", U8, "ro", "2", False),
                                                (1, "Interpolation time period value", U8, "rw", "1", False),
                                                (2, "Interpolation time index", I8, "rw", "-3", False)], 9),
@@ -81,12 +95,9 @@ def drive_objects() -> list[Obj]:
 
 def encoder_objects() -> list[Obj]:
     return [
-        _var(0x1000, "Device type", U32, "ro", "0x00080196"),
-        _var(0x1001, "Error register", U8, "ro", "0"),
-        _var(0x1005, "COB-ID SYNC", U32, "rw", "0x00000080"),
-        _var(0x1014, "COB-ID EMCY", U32, "ro", "$NODEID+0x80"),
-        _var(0x1017, "Producer heartbeat time", U16, "rw", "0"),
-        _identity(0x406),
+        # CiA 406 additional information 0x0002: multi-turn absolute rotary encoder (0x6002 spans
+        # 4096 turns of 0x6001)
+        *_communication("0x00020196", 0x406, "rig CiA 406 encoder", consumes_heartbeat=False),
         _comm(0x1800, "TPDO1 communication parameter", "$NODEID+0x180", 1, True),
         _comm(0x1801, "TPDO2 communication parameter", "$NODEID+0x80000280", 1, True),
         # a fixed mapping, as many encoders have: writes are refused, the rig uses what it reads back

@@ -1,6 +1,7 @@
-"""Device profiles: one module per kind of hardware behind the loop (``--hardware NAME``).
+"""Device profiles: one package per kind of hardware behind the loop (``--hardware NAME``).
 
-A profile module ``rig.drivers.profiles.<name>`` defines
+A profile package ``rig.drivers.profiles.<name>`` holds its device helpers; its ``profile`` module
+defines
 
 * ``System``: a :class:`rig.drivers.system.SystemInterface` for one bus of its devices;
 * ``CONFIG_FILE``: the file in the config directory that describes its bus (ids, objects...);
@@ -9,7 +10,7 @@ A profile module ``rig.drivers.profiles.<name>`` defines
 * ``used_ids(config)``: every CAN id the profile puts on the bus → frame name (collision checks, logs);
 * ``counts_per_rev(config)``, ``bitrate(config)``: encoder resolution and bus bitrate.
 
-Profiles are found by module name, so a new one is one new module plus its config file.
+Profiles are found by package name, so a new one is one new package plus its config file.
 """
 from __future__ import annotations
 
@@ -23,11 +24,11 @@ _NAME = re.compile(r"^[a-z][a-z0-9_]{0,39}$")
 
 
 def available() -> list[str]:
-    return sorted(m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_"))
+    return sorted(m.name for m in pkgutil.iter_modules(__path__) if m.ispkg and not m.name.startswith("_"))
 
 
 def load_profile(name: str) -> ModuleType:
-    """The profile module ``name``; ValueError (one line, listing the choices) if there is none."""
+    """The ``profile`` module of profile ``name``; ValueError (one line, listing the choices) if there is none."""
     if not isinstance(name, str) or not _NAME.match(name) or name not in available():
         raise ValueError(f"unknown hardware profile {str(name)[:40]!r} (choose from {', '.join(available())})")
-    return importlib.import_module(f"{__name__}.{name}")
+    return importlib.import_module(f"{__name__}.{name}.profile")

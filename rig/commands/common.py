@@ -4,10 +4,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rig.drivers.strict_config import ConfigError
+from rig.config_io.strict_yaml import ConfigError
 
-from ..config import RigConfig, load_config, stability_problem
-from ..sensing import registry as sensing_registry
+from rig.analysis.stability import stability_problem
+from rig.config.load import RigConfig, load_config
+from rig.sensing import registry as sensing_registry
 
 
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,7 +31,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", dest="settings",
                    help="override any config field, e.g. sensing.filter_cutoff_hz=100, plant.J=0.005 (model "
                         "and simulator), sim.plant.J=0.005 (simulated physics only); repeatable; checked "
-                        "like the files (README: Overrides). --sensing/--clock/--duration apply after it")
+                        "like the files (docs/sweeps.md). --sensing/--clock/--duration apply after it")
     add_hardware_argument(p)
     add_stability_argument(p)
 
@@ -54,8 +55,8 @@ def add_live_arguments(p: argparse.ArgumentParser) -> None:
 
 def live_options(args: argparse.Namespace):
     """The LiveOptions the command line asks for, or None (no --live, no --live-tune)."""
-    from ..cli import UserError
-    from ..session.live import LiveOptions, parse_address
+    from rig.cli import UserError
+    from rig.session.live import LiveOptions, parse_address
     text = args.live
     if text is None and not args.live_tune:
         return None
@@ -70,8 +71,8 @@ def live_options(args: argparse.Namespace):
 
 def cli_settings(args: argparse.Namespace) -> dict[str, object]:
     """The ``--set`` overrides, dotted path → value (recorded in sessions as ``set``)."""
-    from ..cli import UserError
-    from ..overrides import OverrideError, parse_assignments
+    from rig.cli import UserError
+    from rig.config.overrides import OverrideError, parse_assignments
     try:
         return parse_assignments(getattr(args, "settings", None) or [])
     except OverrideError as exc:
@@ -88,7 +89,7 @@ def config_source(cfg: RigConfig) -> str:
 
 def add_stability_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allow-unstable", action="store_true",
-                   help="run even if the model of the sampled closed loop (rig.study.margins) has a pole "
+                   help="run even if the model of the sampled closed loop (rig.analysis.margins) has a pole "
                         "outside the unit circle (default: refuse, exit 2)")
 
 
@@ -118,8 +119,8 @@ def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
 
 
 def resolve_config(args: argparse.Namespace) -> RigConfig:
-    from ..cli import UserError
-    from ..overrides import OverrideError
+    from rig.cli import UserError
+    from rig.config.overrides import OverrideError
     try:
         cfg = load_config(args.config, overrides=cli_settings(args) or None)
     except OverrideError as exc:

@@ -3,18 +3,22 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
+import shutil
 import sys
 import time
 from pathlib import Path
 
-from ..config import load_config
-from ..loop import EXIT_INTERRUPTED, EXIT_OK
-from ..session.experiment import config_dir, load_experiment, session_path
-from ..stats import error_stats, steady_state_slice
-from ..startup import deferred_signals
-from .common import (add_hardware_argument, add_live_arguments, add_stability_argument, check_stable,
+from rig.config.load import load_config
+from rig.config_io.strict_yaml import revalidate
+from rig.output import OutputRefused, swap_in_folder, temp_folder
+from rig.control.loop import EXIT_INTERRUPTED, EXIT_OK
+from rig.session.experiment import config_dir, load_experiment, session_path
+from rig.analysis.stats import steady_state
+from rig.startup import deferred_signals
+from rig.commands.common import (add_hardware_argument, add_live_arguments, add_stability_argument, check_stable,
                      config_source, live_options)
-from .run import close_session, execute, open_session
+from rig.commands.run import close_session, execute, open_session
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -26,7 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clock", choices=("auto", "real", "sim"), default=None,
                    help="override the file's clock (auto: sim on the embedded device, real on a bus)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="override the file's duration")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="override the file's output directory")
+    p.add_argument("-o", "--out", type=Path, default=None, metavar="DIR", help="override the file's output directory")
+    p.add_argument("--force", action="store_true",
+                   help="replace an earlier experiment's output folder (swapped in only once every scheme ran)")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     add_hardware_argument(p)
     add_stability_argument(p)
@@ -43,20 +49,19 @@ def experiment_path(given: Path) -> Path:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..cli import UserError
-    from ..session.reader import load_session
-    from ..session.report import write_report
-    from .report import print_table
+    from rig.cli import UserError
+    from rig.session.reader import load_session
+    from rig.session.report import write_report
+    from rig.commands.report import print_table
     args.experiment = experiment_path(args.experiment)
     exp = load_experiment(args.experiment)
     changes = {k: v for k, v in (("clock", args.clock), ("duration", args.duration),
                                  ("output", str(args.out) if args.out else None), ("iface", args.iface))
                if v is not None}
     try:
-        exp = dataclasses.replace(exp, **changes)
-        exp.validate()
+        exp = revalidate(exp, "command line", **changes)
     except ValueError as exc:
-        raise UserError(f"command line: {exc}") from None
+        raise UserError(str(exc)) from None
     live = live_options(args)
     base = load_config(config_dir(exp, args.experiment))
     print(f"experiment {args.experiment}: {len(exp.schemes)} sessions of {exp.duration:g} s, "
@@ -72,22 +77,57 @@ def main(args: argparse.Namespace) -> int:
             raise UserError(f"command line: {exc}") from None
         check_stable(cfg, args)
         configs.append((scheme, overrides, cfg))
+    output = Path(exp.output)
+    flag = "--out" if args.out else f"{args.experiment}: output"
+    if output.exists() and not output.is_dir():
+        raise OutputRefused(f"{output}: is a file; {flag} needs a folder")
+    if output.is_dir() and any(output.iterdir()) and not args.force:
+        raise OutputRefused(f"{output}: holds an earlier output; {flag} replaces it only with --force "
+                            f"(the new one is swapped in only once every scheme ran)")
+    tmp: Path | None = None
+    try:
+        with deferred_signals():             # the new sessions and report, swapped in when complete
+            tmp = temp_folder(output)
+        paths, code, ran_all = _run_schemes(exp, configs, tmp, args, live)
+        # the report names the sessions where they will be, after the swap
+        sessions = [dataclasses.replace(load_session(p), path=output / p.relative_to(tmp)) for p in paths]
+        report = write_report(sessions, tmp) if sessions else None
+    except BaseException:
+        if tmp is not None:
+            with deferred_signals():
+                shutil.rmtree(tmp, ignore_errors=True)
+        print(f"experiment failed: {output} left as it was" if output.exists()
+              else "experiment failed: nothing written", file=sys.stderr)
+        raise
+    with deferred_signals():                 # the swap and its clean-up are not torn apart by a Ctrl-C
+        where = _place(tmp, output, ran_all, bool(sessions), f"{len(paths)} of {len(configs)} schemes")
+    if report is not None and where is not None:
+        print_table(where / report.name)
+        print(f"report: {where / report.name}")
+    if not ran_all and code == EXIT_OK:
+        code = 1
+    return code
+
+
+def _run_schemes(exp, configs: list, out: Path, args: argparse.Namespace, live) -> tuple[list[Path], int, bool]:
+    """Each scheme's session into ``out``/sessions, in turn; (sessions kept, exit code, every scheme ran)."""
     paths: list[Path] = []
     code = EXIT_OK
-    n = len(exp.schemes)
+    n = len(configs)
+    at = dataclasses.replace(exp, output=str(out))
     for i, (scheme, overrides, cfg) in enumerate(configs, start=1):
-        path = session_path(exp, i, scheme)
+        path = session_path(at, i, scheme)
         with deferred_signals():
             writer = open_session(cfg, path, exp.iface, overrides, live=live)
         try:
             result = execute(cfg, exp.iface, args.quiet, writer, label=f"[{i}/{n}] ")
         finally:
             line = close_session(writer)
-        paths.append(path)
+        if writer.kept:
+            paths.append(path)
         c = cfg.control
-        rec = result.records
-        w = steady_state_slice(rec["t"], c.loop.settle_time, c.trajectory.frequency, c.loop.period)
-        st = error_stats(rec["error"], w, c.trajectory.amplitude)
+        st = steady_state(result.records, c.loop.settle_time, c.trajectory.frequency, c.loop.period,
+                          c.trajectory.amplitude).encoder
         pp = f"peak-to-peak {st.pp_percent:.4f} %" if st else "no steady state"
         print(f"[{i}/{n}] {scheme}: {result.reason}, {pp}, missed deadlines {result.counters.missed_deadlines}, "
               f"lost {result.counters.missed_samples}", flush=True)
@@ -95,11 +135,32 @@ def main(args: argparse.Namespace) -> int:
         if result.exit_code != EXIT_OK:
             code = result.exit_code
         if result.exit_code == EXIT_INTERRUPTED:
-            print("experiment interrupted: reporting the sessions so far", file=sys.stderr)
-            break
+            print("experiment interrupted", file=sys.stderr)
+            return paths, code, False
         if exp.pause and i < n:
             time.sleep(exp.pause)
-    report = write_report([load_session(p) for p in paths], exp.output)
-    print_table(report)
-    print(f"report: {report}")
-    return code
+    return paths, code, code == EXIT_OK
+
+
+def _place(tmp: Path, output: Path, ran_all: bool, any_session: bool, what: str) -> Path | None:
+    """Where the finished temporary folder goes; returns the folder holding the report, or None.
+
+    Every scheme ran cleanly: swapped in for ``output`` (rig.output.swap_in_folder). Otherwise an
+    earlier ``output`` is left byte for byte as it was: what ran goes into ``output`` only if there
+    was none, else beside it (``OUTPUT.incomplete-TIME``); a run that logged nothing leaves nothing."""
+    if ran_all:
+        swap_in_folder(tmp, output)
+        return output
+    if not any_session:
+        shutil.rmtree(tmp)
+        print(f"experiment failed ({what} ran, none logged anything): "
+              + (f"{output} left as it was" if output.exists() else "nothing written"), file=sys.stderr)
+        return None
+    if not output.exists():
+        os.rename(tmp, output)
+        print(f"experiment incomplete ({what} ran): {output} holds what ran", file=sys.stderr)
+        return output
+    kept = output.with_name(f"{output.name}.incomplete-{time.strftime('%Y%m%dT%H%M%S')}")
+    os.rename(tmp, kept)
+    print(f"experiment incomplete ({what} ran): {output} left as it was; what ran is in {kept}", file=sys.stderr)
+    return kept

@@ -9,9 +9,9 @@ import argparse
 
 import numpy as np
 
-from ..config import load_config
-from ..model import closed_loop_poles, lqr_gains
-from .common import add_config_arguments
+from rig.config.load import load_config
+from rig.control.model import closed_loop_poles, lqr_gains
+from rig.commands.common import add_config_arguments
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -12,9 +12,10 @@ import time
 from pathlib import Path
 
 from rig.drivers.bus import open_bus
+from rig.output import check_file
 
-from ..sensing import registry as sensing_registry
-from ..session.reader import Frames, SessionError, load_session, read_frames
+from rig.sensing import registry as sensing_registry
+from rig.session.reader import Frames, SessionError, load_session, read_frames
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -35,14 +36,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", choices=("all", "tx", "rx"), default="all",
                    help="with --to: all frames, only those the rig sent, or only those it received")
     p.add_argument("--out", type=Path, default=None, metavar="PATH", help="with --rerun: keep the re-run's session file")
+    p.add_argument("--force", action="store_true",
+                   help="with --out: replace an existing file (never SESSION.mcap itself)")
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..cli import UserError
+    from rig.cli import UserError
     if args.speed < 0:
         raise UserError("--speed: must be 0 (no waiting) or positive")
     if not args.session.is_file():
         raise UserError(f"{args.session}: no such session file")
+    if args.out is not None:
+        if not args.rerun:
+            raise UserError("--out: only with --rerun (the re-run's session file)")
+        check_file(args.out, "--out", args.force, inputs=(args.session,))   # before the run, not after
     try:
         if args.to is not None:
             return _to_bus(args)
@@ -60,7 +67,7 @@ def _note(path: Path, state: str | None) -> None:
 
 
 def _to_bus(args: argparse.Namespace) -> int:
-    from ..session.replay import play
+    from rig.session.replay import play
     sc, frames = read_frames(args.session)        # before the bus: a file that is no session opens nothing
     _note(args.session, sc.state() if (sc.tear or sc.damage) else None)
     bus = open_bus(args.to)
@@ -90,10 +97,10 @@ def _to_bus(args: argparse.Namespace) -> int:
 
 
 def _rerun(args: argparse.Namespace) -> int:
-    from ..session.replay import rerun
+    from rig.session.replay import rerun
     session = load_session(args.session, frames=True)
     _note(args.session, session.tear)
-    _, cmp = rerun(session, args.out)
+    _, cmp = rerun(session, args.out, args.force)
     frames = ", ".join(f"{n} {d}" for d, n in cmp.frames.items())
     if not session.complete:
         verdict = "identical" if cmp.identical else "DIFFERENT"
@@ -113,7 +120,7 @@ def _rerun(args: argparse.Namespace) -> int:
 
 
 def _sensing(args: argparse.Namespace) -> int:
-    from ..session.replay import offline_sensing
+    from rig.session.replay import offline_sensing
     schemes = sensing_registry.names() if "all" in args.sensing else tuple(dict.fromkeys(args.sensing))
     session = load_session(args.session)
     _note(args.session, session.tear)

@@ -9,15 +9,15 @@ from pathlib import Path
 
 from typing import TYPE_CHECKING
 
-from ..config import RigConfig
-from ..startup import deferred_signals
-from .common import (add_live_arguments, add_run_arguments, cli_overrides, cli_settings, config_source,
+from rig.config.load import RigConfig
+from rig.startup import deferred_signals
+from rig.commands.common import (add_live_arguments, add_run_arguments, cli_overrides, cli_settings, config_source,
                      live_options, resolve_config)
 
 if TYPE_CHECKING:     # imported where used: a bad config is rejected without loading the loop
-    from ..loop import ControlLoop, RunResult
-    from ..session.live import LiveOptions
-    from ..session.writer import SessionWriter
+    from rig.control.loop import ControlLoop, RunResult
+    from rig.session.live import LiveOptions
+    from rig.session.writer import SessionWriter
 
 STATUS_PERIOD_S = 0.25
 
@@ -27,8 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="PATH",
                    help="session file (MCAP); default sessions/<UTC time>_<scheme>.mcap")
     p.add_argument("--force", action="store_true",
-                   help="with --out: overwrite an existing session file (rig experiment rewrites its own "
-                        "sessions/ on every run)")
+                   help="with --out: replace an existing session file (never the input of the command)")
     p.add_argument("--no-log", action="store_true", help="do not log the session")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     add_live_arguments(p)
@@ -112,22 +111,23 @@ class StopSignals:
 
 def rig_bus(cfg: RigConfig, iface: str | None):
     """rig.runner.rig_bus, imported when a run starts (python-can is not needed to reject a config)."""
-    from ..runner import rig_bus as open_rig_bus
+    from rig.runner import rig_bus as open_rig_bus
     return open_rig_bus(cfg, iface)
 
 
 def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "",
-            tuning=None) -> "RunResult":
+            tuning=None, law=None) -> "RunResult":
     """One run; a sink with attach()/set_result() (the session writer) gets the records and the result.
-    Online tuning: ``tuning`` (e.g. a replay's logged changes), else the session writer's inbox."""
-    from ..loop import ControlLoop
-    from ..realtime import RealtimeSetup, loop_cpu
+    Online tuning: ``tuning`` (e.g. a replay's logged changes), else the session writer's inbox.
+    ``law``: the loop's law instead of the configured ControlLaw (`rig identify`'s excitation)."""
+    from rig.control.loop import ControlLoop
+    from rig.control.realtime import RealtimeSetup, loop_cpu
     lc = cfg.control.loop
     wait_for_client = getattr(sink, "wait_for_client", None)
     if wait_for_client is not None:           # --live-wait, where Ctrl-C interrupts it (run set-up's handlers)
-        wait_for_client()
+        wait_for_live_client(sink)
     with rig_bus(cfg, iface) as bus:
-        loop = ControlLoop(cfg, bus, sink, tuning if tuning is not None else getattr(sink, "tuning", None))
+        loop = ControlLoop(cfg, bus, sink, tuning if tuning is not None else getattr(sink, "tuning", None), law=law)
         if hasattr(sink, "attach"):
             sink.attach(loop.records)
         # the session writer chose the loop's CPU when it kept its own process off it
@@ -148,26 +148,40 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     return result
 
 
+def wait_for_live_client(writer: "SessionWriter", stream=sys.stderr) -> bool:
+    """--live-wait: say that the run waits for a client, then whether one came or the wait ran out
+    (a silent wait looks like a hang)."""
+    wait = writer.live_wait
+    if wait > 0:
+        print(f"live: waiting up to {wait:g} s for a client to subscribe to /live/state (Ctrl-C stops)",
+              file=stream, flush=True)
+    came = writer.wait_for_client()
+    if wait > 0:
+        print("live: a client subscribed; starting the run" if came else
+              f"live: no client subscribed to /live/state within {wait:g} s; starting the run without one",
+              file=stream, flush=True)
+    return came
+
+
 def open_session(cfg: RigConfig, path: Path | None, iface: str | None, overrides: dict,
-                 force: bool = True, live: "LiveOptions | None" = None, log: bool = True,
+                 force: bool = False, live: "LiveOptions | None" = None, log: bool = True,
                  settings: dict | None = None) -> "SessionWriter":
     """The session writer, logging to ``path`` (default sessions/…) and/or serving ``live``; ``log``
     False: live only (the writer process still runs, but writes no file). Call it inside
     ``deferred_signals()`` and bind the result in the same statement, so that a signal cannot leave
-    an open writer nobody closes. ``force`` False: an existing file is refused (rig run --out);
-    rig experiment passes True (it decides itself which sessions to run again). ``settings``: the
+    an open writer nobody closes. ``force``: an existing file may be replaced (rig run --out
+    --force; rig.output's rule). ``settings``: the
     --set overrides (recorded as the session's ``set``)."""
-    from ..cli import UserError
-    from ..session.live import LiveError
-    from ..session.writer import SessionWriter, default_session_path
-    if log and path is not None and not force and path.exists():
-        raise UserError(f"{path}: exists; a session is never overwritten silently (--force overwrites it)")
+    from rig.cli import UserError
+    from rig.session.live import LiveError
+    from rig.session.writer import SessionWriter, default_session_path
     if log:
         path = path if path is not None else default_session_path(cfg.control.sensing.scheme)
     else:
         path = None
     try:
-        writer = SessionWriter(path, cfg, iface=iface, overrides=overrides, live=live, settings=settings)
+        writer = SessionWriter(path, cfg, iface=iface, overrides=overrides, live=live, settings=settings,
+                               force=force)
     except LiveError as exc:
         raise UserError(str(exc), code=2) from None
     except OSError as exc:
@@ -184,12 +198,14 @@ def close_session(writer: "SessionWriter") -> str:
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
     try:
-        writer.close()
+        writer.close(keep_empty=False)      # a run that never reached its bus leaves no file
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
     if writer.path is None:
         line = f"session: not logged (live only; writer {writer.cpu_s:.2f} s CPU, dropped {writer.dropped})"
+    elif not writer.kept and writer.error is None:
+        line = f"session: none written ({writer.path}: the run logged nothing, it never reached its bus)"
     else:
         size = writer.path.stat().st_size if writer.path.exists() else 0
         line = (f"session: {writer.path} — {size / 1e6:.2f} MB, {writer.ticks_written} ticks, "
@@ -208,7 +224,7 @@ def defaults_line(cfg: RigConfig) -> str:
 
 def main(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
-    from ..summary import format_summary
+    from rig.analysis.summary import format_summary
     live = live_options(args)
     writer = None
     try:

@@ -13,15 +13,16 @@ import math
 import time
 from pathlib import Path
 
-from ..config import RigConfig, load_config
-from ..sensing import registry as sensing_registry
-from ..spectrum import SpectrumComparison, compare_spectra
-from ..study import fig3, paper
-from ..overrides import flatten
-from ..study.closed_loop import RunOutcome, StudySweep, design_gains, run_sweeps
-from ..study.sensing_only import SensingOnlySetup, table2
-from ..sweep.spec import SweepSpec
-from .common import add_config_arguments
+from rig.config.load import RigConfig, load_config
+from rig.sensing import registry as sensing_registry
+from rig.analysis.spectrum import SpectrumComparison, compare_spectra
+from rig.study import fig3, paper
+from rig.config.overrides import flatten
+from rig.study.closed_loop import RunOutcome, StudySweep, design_gains, run_sweeps
+from rig.study.sensing_only import SensingOnlySetup, table2
+from rig.sweep.spec import SweepSpec
+from rig.commands.common import add_config_arguments
+from rig.output import OutputTarget, check_folder, make_folder, write_text
 
 FILTERED = ("zoh+filter", "foh+filter")     # the paper's filtered pair (its Fig. 7 and cutoff tables name them)
 FILTER_CUTOFFS = (25.0, 50.0, 100.0, 200.0, 400.0)
@@ -31,10 +32,15 @@ ANGLE_ERRORS = (0.0015, 0.003, 0.006, 0.012)       # Bryson max angle error, rad
 ENCODER_COUNTS = (4000, 8000, 16000, 40000, None)
 
 
+# what a study folder holds (rig.output's check: an earlier study is replaced only with --force)
+OUTPUTS = ("study.md", "results.json", "fig3.png", "fig8.png", "fig8_angle.png", "fig8_error.png")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_arguments(p)
-    p.add_argument("--out", type=Path, default=Path("study"), metavar="DIR",
+    p.add_argument("-o", "--out", type=Path, default=Path("study"), metavar="DIR",
                    help="where to write study.md, results.json and the PNGs (default: ./study)")
+    p.add_argument("--force", action="store_true", help="replace an earlier study in DIR")
     p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="parallel lockstep runs (default: the CPU count)")
     p.add_argument("--sweep-duration", type=float, default=4.0, metavar="S",
@@ -204,8 +210,8 @@ def _fig8_rows(cfg: RigConfig, outcomes: dict[str, RunOutcome]) -> dict[str, Spe
 
 
 def section_fig8(cfg: RigConfig, outcomes: dict[str, RunOutcome], alt: dict[str, RunOutcome], rep: Report,
-                 out_dir: Path) -> None:
-    from ..study.figures import fig8_png
+                 out_dir: Path, target: OutputTarget | None = None) -> None:
+    from rig.study.figures import fig8_png
     T, f = cfg.control.loop.period, cfg.control.trajectory.frequency
     comps, comps_alt = _fig8_rows(cfg, outcomes), _fig8_rows(cfg, alt)
     if not comps:
@@ -225,16 +231,18 @@ def section_fig8(cfg: RigConfig, outcomes: dict[str, RunOutcome], alt: dict[str,
     here = cfg.control.sensing.filter_input
     where = {"angle": "on the angle (the paper's Fig. 5 placement)", "error": "on the tracking error"}
     fig8_png(out_dir / "fig8.png", {s: comps[s] for s in ("foh", "kalman", "edge") if s in comps}, "zoh",
-             f"Fig. 8: DFT of the steady-state error vs true θ — this config:\nfilter and differentiator {where[here]}")
+             f"Fig. 8: DFT of the steady-state error vs true θ — this config:\nfilter and differentiator {where[here]}",
+             target=target)
     if comps_alt:
         fig8_png(out_dir / f"fig8_{other}.png", {s: comps_alt[s] for s in ("foh",) if s in comps_alt}, "zoh",
                  f"Fig. 8: DFT of the steady-state error vs true θ — the other placement:\n"
-                 f"filter and differentiator {where[other]}")
+                 f"filter and differentiator {where[other]}", target=target)
     rep.add(f"## Fig. 8 — DFT of the steady-state closed-loop error (vs true θ), {n} samples = "
             f"{n * T * f:.0f} whole cycles, mean removed, normalised to the ZOH maximum\n\n"
             + _table(["scheme", f"{f:g} Hz (% of ZOH max)", "suppression vs ZOH (%)",
                       f"{f:g} Hz ({other} placement)", f"suppression ({other} placement)", "paper (%)"], rows)
-            + f"\n\nWritten: {out_dir / 'fig8.png'}" + (f", {out_dir / f'fig8_{other}.png'}" if comps_alt else ""))
+            + "\n\n![Fig. 8: this config](fig8.png)" + (f"\n\n![Fig. 8: the {other} placement](fig8_{other}.png)"
+                                                        if comps_alt else ""))
     rep.data["fig8"] = {s: {"suppression": c.suppression, "percent_at_f": float(c.percent[k])} for s, c in comps.items()}
     rep.data["fig8_alt_placement"] = {s: {"suppression": c.suppression, "percent_at_f": float(c.percent[k])}
                                       for s, c in comps_alt.items()}
@@ -243,7 +251,7 @@ def section_fig8(cfg: RigConfig, outcomes: dict[str, RunOutcome], alt: dict[str,
 # ---------------------------------------------------------------- phase margins
 
 def section_margins(cfg: RigConfig, rep: Report) -> None:
-    from ..study.margins import loop_margin
+    from rig.analysis.margins import loop_margin
     c = cfg.control
     sc = c.sensing
 
@@ -253,7 +261,7 @@ def section_margins(cfg: RigConfig, rep: Report) -> None:
 
     rows = [[f"{vc:g}", pm("zoh", sc.filter_cutoff_hz, vc), pm("foh", sc.filter_cutoff_hz, vc),
              f"{_count_spike(cfg, vc):.1f}"] for vc in VELOCITY_CUTOFFS]
-    rep.add("## Loop phase margin (sampled linear model of the rig's loop, `rig.study.margins`)\n\n"
+    rep.add("## Loop phase margin (sampled linear model of the rig's loop, `rig.analysis.margins`)\n\n"
             f"K = [{c.controller.gains[0]:g}, {c.controller.gains[1]:g}]. Against the velocity cutoff (no filter), "
             "with the feedback spike a single count step causes through K2:\n\n"
             + _table(["velocity cutoff Hz", "ZOH", "FOH", "count-step spike V (FOH: ×1.5)"], rows))
@@ -310,7 +318,7 @@ def section_sweeps(cfg: RigConfig, res: dict[str, list[tuple[dict, RunOutcome]]]
             f"A single count step moves the estimate by b0·Δ ≈ (2ω_c/(2+ω_c T))·Δ; times K2 = {k2:g} V·s/rad that is "
             + ", ".join(f"{_count_spike(cfg, vc):.1f} V at {vc:g} Hz" for vc in VELOCITY_CUTOFFS) + ".\n\n"
             + _table(rows_hdr, rows))
-    from ..study.margins import loop_margin
+    from rig.analysis.margins import loop_margin
     rows = []
     sc = c.sensing
     for d in meta["designs"]:
@@ -350,22 +358,24 @@ def section_summary(cfg: RigConfig, t2: dict[str, tuple[float, float]], t3: dict
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..cli import UserError
-    from ..study.figures import fig3_png
+    from rig.cli import UserError
+    from rig.study.figures import fig3_png
     t_start = time.perf_counter()
     cfg = load_config(args.config)
     if args.sweep_duration <= cfg.control.loop.settle_time:
         raise UserError(f"--sweep-duration must exceed loop.settle_time ({cfg.control.loop.settle_time:g} s)")
     out_dir: Path = args.out
-    out_dir.mkdir(parents=True, exist_ok=True)
+    check_folder(out_dir, "--out", OUTPUTS, args.force)       # before the work, not after
+    target = OutputTarget("--out", args.force)
+    make_folder(out_dir)
     rep = Report()
     if cfg.control.sensing.encoder_quantiser != cfg.sim.quantiser:
         rep.add(f"note: control.yaml sensing.encoder_quantiser ({cfg.control.sensing.encoder_quantiser}) differs from "
                 f"sim.yaml quantiser ({cfg.sim.quantiser}): edge/kalman assume the wrong count convention")
 
     pts = section_fig3(cfg, rep)
-    fig3_png(out_dir / "fig3.png", cfg.control.loop.period, pts, cfg.control.trajectory.frequency)
-    rep.add(f"Written: {out_dir / 'fig3.png'}")
+    fig3_png(out_dir / "fig3.png", cfg.control.loop.period, pts, cfg.control.trajectory.frequency, target)
+    rep.add("![Fig. 3: ZOH and FOH hold response](fig3.png)")
     t2 = section_table2(cfg, rep)
     section_margins(cfg, rep)
 
@@ -383,15 +393,15 @@ def main(args: argparse.Namespace) -> int:
     t3 = {o.scheme: dataclasses.replace(o, label=o.scheme) for _, o in res["table3"]}
     alt = {o.scheme: dataclasses.replace(o, label=f"{o.scheme}/alt") for _, o in res["table3_alt"]}
     section_table3(cfg, t3, alt, rep)
-    section_fig8(cfg, t3, alt, rep, out_dir)
+    section_fig8(cfg, t3, alt, rep, out_dir, target)
     if sweep:
         section_sweeps(cfg, res, meta, args.sweep_duration, rep)
     section_summary(cfg, t2, t3, alt, rep)
     n_runs = sum(len(v) for v in res.values())
     rep.add(f"rig study: {n_runs} lockstep runs, {time.perf_counter() - t_start:.1f} s wall; "
             f"written {out_dir / 'study.md'}, {out_dir / 'results.json'}")
-    (out_dir / "study.md").write_text("# rig study\n\n" + "\n\n".join(rep.parts) + "\n", encoding="utf-8")
-    (out_dir / "results.json").write_text(json.dumps(rep.data, indent=1, default=_json_default), encoding="utf-8")
+    write_text(out_dir / "study.md", "# rig study\n\n" + "\n\n".join(rep.parts) + "\n", "--out", args.force)
+    write_text(out_dir / "results.json", json.dumps(rep.data, indent=1, default=_json_default), "--out", args.force)
     return 0 if all(o.exit_code == 0 for o in (*t3.values(), *alt.values())) else 1
 
 

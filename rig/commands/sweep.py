@@ -5,20 +5,26 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..config import DEFAULT_CONFIG_DIR
-from ..overrides import ConfigFiles
-from ..sweep.engines import EngineError, make_engine
-from ..sweep.execute import run_sweep
-from ..sweep.plan import plan
-from ..sweep.spec import SweepFileError, load_sweep
-from .common import add_config_arguments
+from rig.config.schema import DEFAULT_CONFIG_DIR
+from rig.config.files import ConfigFiles
+from rig.sweep.engines import EngineError, make_engine
+from rig.sweep.execute import run_sweep
+from rig.sweep.plan import plan
+from rig.sweep.spec import SweepFileError, load_sweep
+from rig.commands.common import add_config_arguments
+from rig.output import check_folder
+from rig.sweep.store import RUNS_LOG
+
+OUTPUTS = (RUNS_LOG, "results.csv", "results.parquet", "timings.csv", "summary.md", "sessions")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", type=Path, metavar="FILE", help="sweep file (YAML: duration, fixed, grid, random, "
-                                                            "repeat, log; README: Sweeps)")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                                                            "repeat, log; docs/sweeps.md)")
+    p.add_argument("-o", "--out", type=Path, required=True, metavar="DIR",
                    help="output directory; rerunning over it skips the runs it already has")
+    p.add_argument("--force", action="store_true",
+                   help="write into DIR though it holds sweep outputs without this sweep's runs.jsonl")
     add_config_arguments(p)
     p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="worker processes (local) or CPUs of a local Ray (default: one per core)")
@@ -30,9 +36,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..cli import UserError
+    from rig.cli import UserError
     if args.jobs is not None and args.jobs < 1:
         raise UserError("--jobs must be at least 1")
+    # rig.output's rule: a folder with a sweep's journal (runs.jsonl) is that sweep, resumed (its
+    # results are rewritten from the journal); any other earlier output there needs --force
+    check_folder(args.out, "--out", OUTPUTS, args.force or (args.out / RUNS_LOG).is_file(), (args.file,))
     files = ConfigFiles.read(args.config if args.config is not None else DEFAULT_CONFIG_DIR)
     try:
         spec = load_sweep(args.file, files.mappings)

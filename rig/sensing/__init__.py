@@ -19,10 +19,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from .base import Placement, Scheme, SchemeInputs, Sensing, SensingConfig, StateSensing
-from .blocks import (FilteredSensing, FirstOrderHold, SecondOrderLowPass, VelocityConfig, VelocityEstimator,
+from rig.sensing.base import Placement, Scheme, SchemeInputs, Sensing, SensingConfig, StateSensing
+from rig.sensing.blocks import (FilteredSensing, FirstOrderHold, SecondOrderLowPass, VelocityConfig, VelocityEstimator,
                      ZeroOrderHold, derivative_coefficients, lowpass2_coefficients)
-from .registry import make_sensing
+from rig.sensing.registry import make_sensing
 
 __all__ = [
     "SCHEMES",
@@ -49,12 +49,12 @@ __all__ = [
 
 def __getattr__(name: str) -> Any:
     """The registry's lists, and the numpy-using frequency response, on first use only."""
-    from . import registry
+    from rig.sensing import registry
     if name == "SCHEMES":
         return registry.names()
     if name == "PAPER_SCHEMES":
         return registry.paper_names()
     if name in ("hold_frequency_response", "hold_frequency_response_analytic"):
-        from . import frequency
+        from rig.sensing import frequency
         return getattr(frequency, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -7,7 +7,7 @@ this module and the scheme modules, never their numerics.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable, Literal, Protocol, Sequence, runtime_checkable
+from typing import TYPE_CHECKING, Any, Callable, Literal, NamedTuple, Protocol, Sequence, runtime_checkable
 
 if TYPE_CHECKING:
     from rig.plant import PendulumParams
@@ -25,7 +25,7 @@ class SensingConfig:
     ``filter_cutoff_hz = 200``: the filter sits inside the feedback loop, so its phase lag at
     the loop's ~17 Hz gain crossover comes straight off the phase margin: 200 Hz costs 6 deg
     of the unfiltered 46 deg (100 Hz: 14, 50 Hz: 28; 25 Hz makes the loop unstable - see
-    rig/study/margins.py).  It still rolls off at -40 dB/decade above 200 Hz (a zero at
+    rig/analysis/margins.py).  It still rolls off at -40 dB/decade above 200 Hz (a zero at
     Nyquist), rounding the 0.09 deg count steps and the FOH's extrapolated jumps over ~1 ms.
     ``filter_damping = 0.7071``: Butterworth, maximally flat pass band, no overshoot peak.
     ``foh_lead = 0.5``: the command computed this tick is applied over the next hold
@@ -80,6 +80,18 @@ class StateSensing(Sensing, Protocol):
         ...
 
 
+class ObserverModel(NamedTuple):
+    """The coefficients of a linear observer scheme (``Scheme.observer``), as it uses them: state
+    x = (θ̂, ω̂, d̂) before a sample; update x⁺ = x + gain·(θ - θ̂); output (angle and velocity at the
+    lead instant) ``output`` = (p11, p12, g1, p21, p22, g2) on (θ̂⁺, ω̂⁺, last command + d̂⁺);
+    propagation x' = phi·x⁺ + gam·V (``phi`` row-major 3×3)."""
+
+    gain: tuple[float, float, float]
+    output: tuple[float, float, float, float, float, float]
+    phi: tuple[float, ...]
+    gam: tuple[float, float, float]
+
+
 @dataclass(frozen=True)
 class SchemeInputs:
     """What a scheme's factory is given: the loop period, the ``sensing`` tunables, what the rig
@@ -104,8 +116,13 @@ class Scheme:
     the scheme list (``--sensing all``, the study tables); the paper's four come first.
     ``options``: a dataclass of the scheme's own tunables, loaded strictly from control.yaml's
     ``sensing.options`` mapping (defaults when absent), or None.  ``loop_stage``: its part
-    S(z) = num/den of the linear sampled loop model (rig/study/margins.py) from the period,
-    tunables and its options, or None when the scheme is not linear time-invariant (then no stability model).
+    S(z) = num/den of the linear sampled loop model (rig/analysis/margins.py) from the period,
+    tunables and its options, or None when the scheme is not linear time-invariant.  How the
+    stability model (rig/analysis/margins.py) treats a scheme without a stage: ``observer``, its
+    built Sensing object is a linear observer whose :class:`ObserverModel` (``loop_model()``) the
+    margin model turns into the loop's controller (kalman); ``checked_as``, the name of the scheme
+    whose loop stands for this one's (edge: zoh, its estimate lies in the sample's count cell).
+    Neither: no stability model (the loop cannot be checked).
     """
 
     name: str
@@ -116,6 +133,8 @@ class Scheme:
     paper: bool = False
     options: type | None = None
     loop_stage: Callable[[float, SensingConfig, Any], tuple[Polynomial, Polynomial]] | None = None
+    observer: bool = False
+    checked_as: str | None = None
     summary: str = ""
 
     def uses(self, field: str) -> bool:

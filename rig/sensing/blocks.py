@@ -1,7 +1,7 @@
 """Building blocks of the sensing schemes, on plain Python floats (no per-tick numpy allocation),
 so they can sit inside a hard-real-time loop: the holds, the second-order low-pass, a hold
 followed by the low-pass, the velocity estimator, and the closed-form coefficient designs
-that the loop model (rig/study/margins.py) uses too.
+that the loop model (rig/analysis/margins.py) uses too.
 
 The paper (sections 2-3, Fig. 3, Fig. 6-7, Table 2) compares four ways of turning the
 quantised encoder sample ``theta_A/D`` into the angle used by the control law:
@@ -32,10 +32,10 @@ from dataclasses import dataclass
 
 from typing import TYPE_CHECKING
 
-from .base import Placement
+from rig.sensing.base import Placement
 
 if TYPE_CHECKING:
-    from .base import SensingConfig
+    from rig.sensing.base import SensingConfig
 
 __all__ = [
     "ZeroOrderHold",
@@ -176,7 +176,7 @@ class SecondOrderLowPass:
         # scipy's design (its arithmetic, rig.sensing.bilinear), as every session so far was run with:
         # the closed form above agrees to ~1e-16, but replay --rerun must reproduce it bit for bit
         import numpy as np                # lazy: a config check must not pay numpy's import
-        from .bilinear import bilinear
+        from rig.sensing.bilinear import bilinear
         fs = 1.0 / self.period
         wa = 2.0 * fs * math.tan(math.pi * self.cutoff_hz * self.period)
         b, a = bilinear([wa * wa], [1.0, 2.0 * damping * wa, wa * wa], fs=fs)
@@ -200,6 +200,17 @@ class SecondOrderLowPass:
         self._s2 = self._b2 * u - self._a2 * y
         self._s1 = self._b1 * u - self._a1 * y + self._s2
         self._primed = True
+
+    def retune(self, cutoff_hz: float) -> None:
+        """New cutoff (online tuning), bumpless: the state is re-primed at the level it stands for
+        (for transposed direct form II with unit DC gain, s1 = (1 − b0)·y in steady state)."""
+        level = self._s1 / (1.0 - self._b0)
+        new = SecondOrderLowPass(self.period, cutoff_hz, self.damping)
+        self.cutoff_hz, self.b, self.a = new.cutoff_hz, new.b, new.a
+        self._b0, self._b1, self._b2, self._a1, self._a2, self._dc_gain = \
+            new._b0, new._b1, new._b2, new._a1, new._a2, new._dc_gain
+        if self._primed:
+            self.reset(level)
 
     def update(self, value: float) -> float:
         u = float(value)
@@ -277,7 +288,7 @@ class VelocityEstimator:
         self._on_error = cfg.source == "error"
         # v[k] = -a1 v[k-1] + b0 x[k] + b1 x[k-1], with b1 = -b0 (pure derivative numerator)
         import numpy as np
-        from .bilinear import bilinear    # lazy, and scipy's arithmetic for bit-identical reruns (see above)
+        from rig.sensing.bilinear import bilinear    # lazy, and scipy's arithmetic for bit-identical reruns (see above)
         fs = 1.0 / self.period
         wa = 2.0 * fs * math.tan(math.pi * self.cutoff_hz * self.period)
         b, a = bilinear([wa, 0.0], [1.0, wa], fs=fs)
@@ -301,6 +312,12 @@ class VelocityEstimator:
             self._x_prev = float(angle)
             self._v = float(velocity)
         self._primed = True
+
+    def retune(self, cutoff_hz: float) -> None:
+        """New cutoff (online tuning); the state (previous input and output) carries over, so the
+        estimate is continuous."""
+        new = VelocityEstimator(self.period, VelocityConfig(cutoff_hz=cutoff_hz, source=self.source))
+        self.cutoff_hz, self.b, self.a, self._b0, self._a1 = new.cutoff_hz, new.b, new.a, new._b0, new._a1
 
     def update(self, angle: float, ref_angle: float = 0.0, ref_velocity: float = 0.0) -> float:
         """Velocity estimate; the reference (angle, velocity) is used only with source error."""

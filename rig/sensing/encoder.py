@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .base import Quantiser
+from rig.sensing.base import Quantiser
 
 __all__ = ["EncoderModel", "check_lead"]
 

@@ -7,7 +7,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from .blocks import FirstOrderHold, ZeroOrderHold, check_period
+from rig.sensing.blocks import FirstOrderHold, ZeroOrderHold, check_period
 
 __all__ = ["hold_frequency_response", "hold_frequency_response_analytic"]
 

@@ -21,8 +21,8 @@ import re
 from importlib.metadata import entry_points
 from typing import Any, Iterable
 
-from . import schemes as _builtin
-from .base import Scheme, SchemeInputs, Sensing, SensingConfig
+from rig.sensing import schemes as _builtin
+from rig.sensing.base import Scheme, SchemeInputs, Sensing, SensingConfig
 
 ENTRY_POINT_GROUP = "rig.sensing"
 _NAME = re.compile(r"^[a-z][a-z0-9_+\-]{0,39}$")
@@ -90,7 +90,7 @@ def paper_names() -> tuple[str, ...]:
 
 
 def linear_names() -> tuple[str, ...]:
-    """The schemes that contribute a stage to the linear loop model (rig/study/margins.py)."""
+    """The schemes that contribute a stage to the linear loop model (rig/analysis/margins.py)."""
     return tuple(n for n, s in _registry().items() if s.loop_stage is not None)
 
 
@@ -116,13 +116,20 @@ def check_options(by_scheme: dict[str, Any] | None) -> None:
 
 
 def _load(spec: Scheme, data: Any) -> Any:
-    from rig.drivers.strict_config import ConfigError, load_dataclass
+    from rig.config_io.strict_yaml import ConfigError, load_dataclass
     if data is not None and not isinstance(data, dict):
         raise ValueError(f"options.{spec.name}: expected a mapping of {spec.name}'s options")
     try:
-        return load_dataclass(spec.options, dict(data or {}), "", f"options.{spec.name}")
+        options = load_dataclass(spec.options, dict(data or {}), "", f"options.{spec.name}")
     except ConfigError as exc:
         raise ValueError(f"{exc.field}: {exc.problem}") from None
+    check = getattr(options, "validate", None)       # a plugin written before declared constraints
+    if callable(check):
+        try:
+            check()
+        except ValueError as exc:
+            raise ValueError(f"options.{spec.name}.{exc}") from None
+    return options
 
 
 def load_options(scheme: Scheme, by_scheme: dict[str, Any] | None) -> Any:
@@ -145,7 +152,7 @@ def make_sensing(scheme: str, period: float, cfg: SensingConfig = SensingConfig(
     ``options``: the scheme's options object, or a mapping (scheme name → options) to load it
     from (None: its defaults).
     """
-    from .blocks import check_cutoff, check_period
+    from rig.sensing.blocks import check_cutoff, check_period
     spec = get(scheme)
     period = check_period(period)
     check_cutoff(cfg.filter_cutoff_hz, period, "filter_cutoff_hz")

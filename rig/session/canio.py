@@ -19,7 +19,7 @@ import can
 import numpy as np
 from can.io.generic import MessageReader, MessageWriter
 
-from . import schema as S
+from rig.session import schema as S
 
 StringPathLike = Union[str, "Path"]
 
@@ -30,7 +30,7 @@ class McapWriter(MessageWriter):
 
     def __init__(self, file: StringPathLike | IO[bytes], append: bool = False, flush_interval: float = 1.0,
                  **kwargs: Any) -> None:
-        from .writer_proc import FrameLog, open_session_mcap
+        from rig.session.writer_proc import FrameLog, open_session_mcap
         if append:
             raise ValueError("MCAP logs cannot be appended to; write a new file")
         if isinstance(file, (str, Path)):
@@ -97,8 +97,8 @@ class McapReader(MessageReader):
     """
 
     def __init__(self, file: StringPathLike | IO[bytes], **kwargs: Any) -> None:
-        from .mcapfile import Scan
-        from .reader import SessionError, read_frames
+        from rig.session.mcapfile import Scan
+        from rig.session.reader import SessionError, read_frames
         name = file if isinstance(file, (str, Path)) else getattr(file, "name", "<stream>")
         try:
             if isinstance(file, (str, Path)):

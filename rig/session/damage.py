@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from .mcapfile import scan
+from rig.session.mcapfile import scan
 
 
 @dataclass(frozen=True)
@@ -88,6 +88,27 @@ def _chunk_length(data: bytes, lay: Layout, rng: random.Random) -> bytes:
     return bytes(b)
 
 
+def records(data: bytes) -> list[tuple[int, int, int]]:
+    """The file's top-level MCAP records as (opcode, offset, length with the 9-byte head), in order."""
+    out, pos = [], 8
+    while pos + 9 <= len(data) - 8:
+        op, n = struct.unpack_from("<BQ", data, pos)
+        if pos + 9 + n > len(data):
+            break
+        out.append((op, pos, 9 + n))
+        pos += 9 + n
+    return out
+
+
+def record_flip(data: bytes, opcode: int, rng: random.Random) -> bytes:
+    """One bit flipped in a random record of type ``opcode`` (head or body) of the file."""
+    chosen = rng.choice([r for r in records(data) if r[0] == opcode])
+    b = bytearray(data)
+    i = chosen[1] + rng.randrange(chosen[2])
+    b[i] ^= 1 << rng.randrange(8)
+    return bytes(b)
+
+
 DAMAGE: dict[str, Callable[[bytes, Layout, random.Random], bytes]] = {
     "bit flip": _flip, "chunk opcode": _flip_opcode, "truncated": _truncate, "chunk removed": _drop_chunk,
     "chunk duplicated": _duplicate_chunk, "chunks swapped": _swap_chunks, "bytes zeroed": _zero_range,
@@ -103,8 +124,8 @@ def _prefix_equal(got: dict[str, np.ndarray], full: dict[str, np.ndarray]) -> bo
 def check(path: Path, original) -> str:
     """``'handled: …'`` or ``'MISHANDLED: …'`` for one damaged file against the original Session
     (loaded with frames=True). Runs the readers behind report, replay and can.LogReader."""
-    from .canio import McapReader
-    from .reader import SessionError, load_session
+    from rig.session.canio import McapReader
+    from rig.session.reader import SessionError, load_session
     notes = []
     try:
         s = load_session(path, frames=True)
@@ -158,13 +179,13 @@ def check_commands(path: Path, out_dir: Path) -> str:
     import contextlib
     import io
     from rig.cli import main
-    from .reader import SessionError, load_session
+    from rig.session.reader import SessionError, load_session
     try:
         complete = load_session(path).complete
     except SessionError:
         complete = None                         # not a session: every command must refuse it
     for cmd in COMMANDS:
-        args = [cmd[0], str(path), *cmd[1:]] + (["-o", str(out_dir)] if cmd[0] == "report" else [])
+        args = [cmd[0], str(path), *cmd[1:]] + (["-o", str(out_dir), "--force"] if cmd[0] == "report" else [])
         out, err = io.StringIO(), io.StringIO()
         try:
             with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

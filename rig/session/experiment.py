@@ -7,37 +7,32 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from rig.drivers.strict_config import load_dataclass, read_yaml
+from pydantic import Field
 
-from ..sensing import registry as sensing_registry
+from rig.config_io.strict_yaml import load_dataclass, read_yaml
+
+from rig.sensing import registry as sensing_registry
 
 
 @dataclass(frozen=True)
 class ExperimentConfig:
-    schemes: tuple[str, ...] = field(default_factory=sensing_registry.names)   # run in this order
-    duration: float = 10.0                        # s of control per session
+    schemes: Annotated[tuple[str, ...], Field(min_length=1)] = field(default_factory=sensing_registry.names)  # run in this order
+    duration: Annotated[float, Field(gt=0)] = 10.0   # s of control per session
     clock: Literal["auto", "real", "sim"] = "auto"  # auto: sim on the embedded device, real on a bus
     config: str | None = None                     # rig config directory (None: the packaged defaults)
-    output: str = "reports/table4"                # sessions/ and report.md go here
+    output: Annotated[str, Field(min_length=1)] = "reports/table4"   # sessions/ and report.md go here
     iface: str | None = None                      # None: the embedded simulated device
-    pause: float = 0.0                            # s between sessions (a real pendulum comes to rest)
+    pause: Annotated[float, Field(ge=0)] = 0.0    # s between sessions (a real pendulum comes to rest)
 
-    def validate(self) -> None:
-        if not self.schemes:
-            raise ValueError("schemes: must list at least one scheme")
+    def __post_init__(self) -> None:
+        """Every scheme must be registered."""
         for s in self.schemes:
             try:
                 sensing_registry.get(s)
             except ValueError as exc:
                 raise ValueError(f"schemes: {exc}") from None
-        if not self.duration > 0:
-            raise ValueError("duration: must be positive")
-        if not self.pause >= 0:
-            raise ValueError("pause: must not be negative")
-        if not self.output:
-            raise ValueError("output: must name a directory")
 
 
     def resolved_clock(self) -> str:

@@ -17,8 +17,8 @@ Channels (JSON + jsonschema, like the session file):
   frame's name from can.yaml); encoded only while a client subscribes.
 * ``/events`` the session's events; ``/live/log`` the same as foxglove.Log for the Log panel.
 
-Tuning: the ``parameters`` capability offers rig.tuning.PARAMETERS. A set request is checked
-here (rig.tuning.check_change); an accepted one goes down a pipe to the rig process, whose
+Tuning: the ``parameters`` capability offers rig.control.tuning.PARAMETERS. A set request is checked
+here (rig.control.tuning.check_change); an accepted one goes down a pipe to the rig process, whose
 loop applies it at the next tick boundary and logs a ``tune`` event; a refused one is also
 sent (the loop logs ``tune_refused``), the client gets the unchanged value back and a status
 message at level error with the reason (setParameters has no error reply).
@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from ..records import TICK_FIELDS
-from . import schema as S
+from rig.control.records import TICK_FIELDS
+from rig.session import schema as S
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
 STATE_BATCH = 40              # ticks per /live/state message: 25 messages/s at 1 kHz
@@ -92,7 +92,7 @@ STATE_SCHEMA = _array_schema(
      "final": {"type": "boolean", "description": "the run's last message (it may carry no ticks)"},
      "voltage_limit": {"type": "number", "description": "safety.voltage_limit, V (the clamp)"},
      **{name: dict(_NUMS) for name in TICK_FIELDS}},
-    "Consecutive ticks of /loop/state (rig/records.py TICK_FIELDS), one array per field; null = no value.")
+    "Consecutive ticks of /loop/state (rig/control/records.py TICK_FIELDS), one array per field; null = no value.")
 _STATS = {"type": "object", "properties": {q: {"type": "number", "description": "null: no tick in the window"}
                                              for q in ("p50", "p99", "max")}}
 TIMING_SCHEMA = _array_schema(
@@ -134,7 +134,7 @@ def encode_frame(ts: float, cob: int, name: str | None, flags: int, dlc: int, da
 
 
 def encode_event(t: float, kind: str, data: dict[str, Any]) -> bytes:
-    return json.dumps({"t": S._plain(float(t)), "kind": kind, "data": S._plain(data)}, separators=(",", ":"),
+    return json.dumps({"t": S.json_safe(float(t)), "kind": kind, "data": S.json_safe(data)}, separators=(",", ":"),
                       ensure_ascii=False).encode()
 
 
@@ -225,9 +225,10 @@ class LiveServer:
         self._lock = threading.Lock()
         if opts.tune:
             t = setup["live"]["tuning"]
-            from rig.drivers.protocol import CanLayout
+            from rig.drivers.profiles.rig_nodes.protocol import CanLayout
             self._control, self._plant = t["control"], t["plant"]
             self._layout = CanLayout(spec=t["layout_spec"], source="can.yaml")
+            self._resolution = t["resolution"]          # the profile's encoder, as the start-up check used
         caps = [Capability.Parameters] if opts.tune else []
         self.server = foxglove.start_server(
             name=f"rig {setup['live'].get('scheme', '')}".strip(), host=opts.host, port=opts.port,
@@ -241,7 +242,6 @@ class LiveServer:
         self._window = {n: deque(maxlen=HEALTH_WINDOW) for n in ("cpu", "lateness", "latency")}
         self._overrun_ticks: deque[int] = deque()
         self.overruns = 0
-        self.state_messages = 0
         self.error: str | None = None
 
     def subscriber(self, step: int) -> None:
@@ -261,7 +261,7 @@ class LiveServer:
         return Parameter(name, value=float(value), type=ParameterType.Float64)
 
     def parameters(self, names: list[str] | None = None) -> list:
-        from rig.tuning import current_values
+        from rig.control.tuning import current_values
         if self._tune_conn is None:
             return []
         with self._lock:
@@ -270,7 +270,7 @@ class LiveServer:
 
     def set_parameters(self, parameters: list) -> list:
         from foxglove import StatusLevel
-        from rig.tuning import ParamChange, TuningError, check_change, current_values
+        from rig.control.tuning import ParamChange, TuningError, check_change, current_values
         if self._tune_conn is None:
             return []
         out = []
@@ -278,7 +278,8 @@ class LiveServer:
             for p in parameters:
                 value = p.get_value()
                 try:
-                    self._control, value = check_change(self._control, self._plant, self._layout, p.name, value)
+                    self._control, value = check_change(self._control, self._plant, self._layout, p.name, value,
+                                                                      resolution=self._resolution)
                     change = ParamChange(p.name, value)
                 except TuningError as exc:
                     change = ParamChange(p.name, value if _plainable(value) else repr(value), ok=False,
@@ -331,7 +332,7 @@ class LiveServer:
             if kind == "overrun":
                 self.overruns += 1
                 self._overrun_ticks.append(int(data.get("tick", 0)))
-            text = f"t={t:.3f} s {kind} " + json.dumps(S._plain(data), separators=(",", ":"), ensure_ascii=False)
+            text = f"t={t:.3f} s {kind} " + json.dumps(S.json_safe(data), separators=(",", ":"), ensure_ascii=False)
             self.ch_log.log(json.dumps({"timestamp": {"sec": log // 10**9, "nsec": log % 10**9},
                                         "level": _LOG_LEVELS.get(kind, LOG_INFO), "message": text,
                                         "name": "rig", "file": "", "line": 0}).encode(), log_time=log)
@@ -372,7 +373,6 @@ class LiveServer:
                             for name, v in part.items())
             self.ch_state.log(f'{{"k0":{k0},"n":{n},"final":{_BOOL[final]},"voltage_limit":{self.voltage_limit!r},'
                               f'{body}}}'.encode(), log_time=log)
-        self.state_messages += 1
         if n:
             self._health(k0, n, part, log)
 
@@ -395,7 +395,7 @@ class LiveServer:
                "hist_lateness": _hist(arrays["lateness"], DELAY_EDGES_US),
                "hist_latency": _hist(arrays["latency"], DELAY_EDGES_US),
                "hist_cpu": _hist(arrays["cpu"], CPU_EDGES_US)}
-        self.ch_timing.log(json.dumps(S._plain(msg), separators=(",", ":")).encode(), log_time=log)
+        self.ch_timing.log(json.dumps(S.json_safe(msg), separators=(",", ":")).encode(), log_time=log)
 
     def close(self) -> None:
         """Send the final batch, give subscribed clients up to LINGER_S to take what is queued for
@@ -427,11 +427,12 @@ def live_setup(opts: LiveOptions, cfg: Any) -> tuple[dict[str, Any], Any, tuple[
         return entry, None, ()
     from multiprocessing.connection import Connection as _Conn
 
-    from rig.tuning import TuningInbox
+    from rig.control.tuning import TuningInbox
     ours, theirs = socket.socketpair()
     fd = theirs.detach()
     entry["tune_fd"] = fd
-    entry["tuning"] = {"control": cfg.control, "plant": cfg.plant, "layout_spec": cfg.layout.spec}
+    entry["tuning"] = {"control": cfg.control, "plant": cfg.plant, "layout_spec": cfg.layout.spec,
+                       "resolution": cfg.rad_per_count}
     return entry, TuningInbox(_Conn(ours.detach())), (fd,)
 
 
@@ -467,5 +468,5 @@ class NoFile:
     def tick_rows(self, first: int, raw: dict[str, bytes]) -> None:
         pass
 
-    def finish(self, result: dict[str, str]) -> None:
+    def finish(self, result: dict[str, str], keep_empty: bool = True) -> None:
         pass

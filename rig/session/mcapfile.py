@@ -39,7 +39,7 @@ GROUP_LEVELS = {"ticks": 9}     # float64 state: level 9 is ~10 % smaller, ~0.1 
 # parameters, which for these ~0.3 MB chunks are worse. Frames: a short search (15-18 % smaller
 # than level 3, within 3 % of level 19 at a fifth of its CPU); ticks: zstd's level-15
 # parameters for inputs up to 256 KiB. On a recorded 60 s real-time foh session
-# (tools/session_rewrite.py) 9.58 -> 7.45 MB with 2 s chunks; ~3.5 s more writer CPU per 60 s.
+# (benchmarks/session_rewrite.py) 9.58 -> 7.45 MB with 2 s chunks; ~3.5 s more writer CPU per 60 s.
 REALTIME_GROUP_LEVELS: dict[str, int | dict[str, int]] = {
     "frames": {"strategy": zstandard.STRATEGY_BTOPT, "window_log": 20, "hash_log": 17, "chain_log": 17,
                "search_log": 3, "min_match": 4, "target_length": 32},
@@ -283,6 +283,9 @@ class Scan:
     not_mcap: str | None = None     # set when the file is not MCAP at all
     data_crc_checked: bool = False
     skipped_chunks: int = 0
+    # the data-section CRC fails but no record is found damaged: the damage is in a record without a
+    # CRC of its own (schema, channel, metadata); a reader that can check those may trust the chunks
+    unplaced_crc_damage: bool = False
 
     def topic(self, channel_id: int) -> str:
         ch = self.channels.get(channel_id)
@@ -465,6 +468,9 @@ def scan(source: str | IO[bytes] | bytes, wanted: Callable[[Channel | None], boo
                 res.metadata[m.name] = dict(m.metadata)
             elif op == Opcode.ATTACHMENT:
                 a = Attachment.read(_stream(body))
+                (crc,) = struct.unpack_from("<I", body, len(body) - 4)
+                if crc and zlib.crc32(body[:-4]) != crc:       # MCAP: the CRC of the fields before it
+                    raise ValueError(f"attachment {a.name!r}: CRC mismatch")
                 if a.name in res.attachments:
                     raise ValueError(f"attachment {a.name!r} twice")
                 res.attachments[a.name] = a
@@ -510,12 +516,13 @@ def scan(source: str | IO[bytes] | bytes, wanted: Callable[[Channel | None], boo
         else:
             res.fail(8, f"data section CRC mismatch: {why}, outside the chunks (schemas, channels, metadata or "
                         f"attachments damaged): nothing is used")
+            res.unplaced_crc_damage = True
     return res
 
 
 def _grouped(res: Scan) -> bool:
     """A format-2 rig file: each chunk holds one group of channels (frames, ticks or events)."""
-    from . import schema as S
+    from rig.session import schema as S
     return any(m.get("format") == S.FORMAT and m.get("format_version") == "2" for m in res.metadata.values())
 
 

@@ -16,13 +16,13 @@ import math
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..records import TICK_FIELDS
-from . import schema as S
-from .mcapfile import Block, Scan, fixed_stride, scan
+from rig.control.records import TICK_FIELDS
+from rig.session import schema as S
+from rig.session.mcapfile import Block, Scan, fixed_stride, scan
 
 
 class SessionError(Exception):
@@ -275,7 +275,25 @@ def _scan(path: Path, topics: set[str] | None) -> Scan:
         raise SessionError(f"{path}: cannot open ({exc.strerror or exc})") from None
     if sc.not_mcap:
         raise SessionError(f"{path}: not a rig session file ({sc.not_mcap})")
+    _place_unplaced_damage(sc)
     return sc
+
+
+def _place_unplaced_damage(sc: Scan) -> None:
+    """A data-section CRC mismatch that no record's own check placed: if every schema and channel
+    is exactly rig's (format 2), the damage is in a metadata or header record, and the chunks (each checked
+    by its own CRC) are intact: their data is used, the file still reported damaged."""
+    if not sc.unplaced_crc_damage or len(sc.damage) != 1 or not sc.channels:
+        return
+    for ch in sc.channels.values():
+        name = S.TOPIC_SCHEMAS.get(ch.topic)
+        schema = sc.schemas.get(ch.schema_id)
+        if (name is None or schema is None or schema.name != name or ch.message_encoding != S.MESSAGE_ENCODING
+                or schema.encoding != S.SCHEMA_ENCODING or bytes(schema.data) != S.SCHEMAS[name].encode()):
+            return
+    sc.damage[0] = (sc.damage[0].split(", outside the chunks")[0] + ": a metadata or header record is damaged "
+                    "(the schemas, channels, attachments and every chunk check out, so the messages are used)")
+    sc.good_bytes = sc.file_size
 
 
 def _decode(path: Path, sc: Scan, topics: set[str]) -> _Channels:
@@ -438,6 +456,15 @@ def frame_names(meta: dict[str, str]) -> dict[int, str]:
         return {}
 
 
+def _said_damaged(exc: SessionError, sc: Scan, path: Path) -> SessionError:
+    """A refusal of a file found torn or damaged says so first: what looks foreign in it (a
+    schema, a channel, the session record) may be the damage itself."""
+    text = str(exc)
+    if not (sc.damage or sc.tear) or "damaged" in text or "torn" in text:
+        return exc
+    return SessionError(f"{path}: {sc.state()}; so: {text.removeprefix(f'{path}: ')}")
+
+
 def load_session(path: Path | str, frames: bool = False, ticks: bool = True, events: bool = True) -> Session:
     """The session in ``path``; ``frames``: also its frames (list of Frame; ``frame_table`` as columns)."""
     path = Path(path)
@@ -449,16 +476,19 @@ def load_session(path: Path | str, frames: bool = False, ticks: bool = True, eve
     if frames:
         topics.update(S.FRAME_TOPICS)
     sc = _scan(path, topics)
-    meta, version = _meta(sc, path)
     try:
-        config = json.loads(sc.metadata[S.META_CONFIG]["resolved"])
-    except (KeyError, ValueError):
-        if sc.tear or sc.damage:
-            raise SessionError(f"{path}: {sc.state()}, before its config record") from None
-        raise SessionError(f"{path}: not a rig session file (no resolved config record)") from None
-    _check_config(path, config)
-    for t in S.TOPIC_SCHEMAS:
-        _rig_topic(sc, path, t, version)
+        meta, version = _meta(sc, path)
+        try:
+            config = json.loads(sc.metadata[S.META_CONFIG]["resolved"])
+        except (KeyError, ValueError):
+            if sc.tear or sc.damage:
+                raise SessionError(f"{path}: {sc.state()}, before its config record") from None
+            raise SessionError(f"{path}: not a rig session file (no resolved config record)") from None
+        _check_config(path, config)
+        for t in S.TOPIC_SCHEMAS:
+            _rig_topic(sc, path, t, version)
+    except SessionError as exc:
+        raise _said_damaged(exc, sc, path) from None
     try:
         chans = _decode(path, sc, topics)
         by_topic: dict[str, list[_Part]] = {}
@@ -514,12 +544,3 @@ def read_frames(path: Path | str, need_session: bool = False) -> tuple[Scan, Fra
         return sc, _frames_v1(chans, sc)
     except (ValueError, KeyError, TypeError, struct.error) as exc:
         raise SessionError(f"{path}: frames unreadable ({type(exc).__name__}: {str(exc)[:80]})") from None
-
-
-def iter_frames(path: Path | str, scan_result: Scan | None = None) -> Iterator[Frame]:
-    """The frames of a session (or of a rig CAN log) in file order. ``scan_result`` gets the
-    scan's findings (tear, damage) copied in."""
-    sc, fr = read_frames(path)
-    if scan_result is not None:
-        scan_result.__dict__.update(sc.__dict__)
-    yield from (fr.to_list() if isinstance(fr, Frames) else fr)

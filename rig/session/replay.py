@@ -23,14 +23,17 @@ import numpy as np
 
 from rig.plant import PendulumParams
 
-from ..control_law import hold_prediction
-from ..config import CONFIG_FILES, RigConfig, SensingSection, load_config
-from ..records import TICK_FIELDS
-from ..sensing import SensingConfig, StateSensing, make_sensing, registry as sensing_registry
-from ..stats import error_stats, steady_state_slice
-from ..tuning import ScheduledChanges, logged_changes
-from . import schema as S
-from .reader import Frame, Session, SessionError, load_session
+from rig.control.law import hold_prediction
+from rig.config.files import CONFIG_FILES
+from rig.config.load import RigConfig, load_config
+from rig.config.schema import SensingSection
+from rig.control.records import TICK_FIELDS
+from rig.sensing import SensingConfig, StateSensing, make_sensing, registry as sensing_registry
+from rig.analysis.stats import steady_state
+from rig.control.tuning import ScheduledChanges, logged_changes
+from rig.session import schema as S
+from rig.session.reader import Frame, Session, SessionError, load_session
+from rig.startup import deferred_signals
 
 # columns measured on the wall clock: a re-run cannot (and need not) reproduce them
 WALL_CLOCK_COLUMNS = ("latency", "cpu")
@@ -70,19 +73,23 @@ def play(frames: Iterable[Frame], bus: can.BusABC, speed: float = 1.0, timeline:
     return n
 
 
-def session_config(session: Session) -> tuple[RigConfig, dict, dict]:
+def session_config(session: Session, directory: Path) -> tuple[RigConfig, dict, dict]:
     """The RigConfig a session ran with, rebuilt from its config attachments and overrides:
-    (config, command-line flag overrides by section, ``--set`` overrides by dotted path)."""
-    with tempfile.TemporaryDirectory(prefix="rig-session-config-") as d:
-        for name in CONFIG_FILES:
-            if f"configs/{name}" not in session.attachments:
-                raise SessionError(f"{session.path}: no configs/{name} attachment")
-        for key, data in session.attachments.items():      # the four, and a profile's own file
-            name = key.removeprefix("configs/")
-            if key.startswith("configs/") and name and "/" not in name and not name.startswith("."):
-                (Path(d) / name).write_bytes(data)
-        settings = json.loads(session.meta.get("set", "{}"))
-        cfg = load_config(d, overrides=settings or None)
+    (config, command-line flag overrides by section, ``--set`` overrides by dotted path). The
+    attachments are written to ``directory``, which must outlive the run of the config: a
+    profile's files (cia402.yaml's EDS files) are read from it when the run starts."""
+    d = Path(directory)
+    for name in CONFIG_FILES:
+        if f"configs/{name}" not in session.attachments:
+            raise SessionError(f"{session.path}: no configs/{name} attachment")
+    for key, data in session.attachments.items():      # the four, a profile's own file, its EDS files
+        name = key.removeprefix("configs/")
+        parts = name.split("/")
+        if key.startswith("configs/") and name and all(p and not p.startswith(".") for p in parts):
+            (d / name).parent.mkdir(parents=True, exist_ok=True)
+            (d / name).write_bytes(data)
+    settings = json.loads(session.meta.get("set", "{}"))
+    cfg = load_config(d, overrides=settings or None)
     overrides = json.loads(session.meta.get("overrides", "{}"))
     cfg = cfg.replace(**overrides) if overrides else cfg
     if not _reproduces(session.config, json.loads(S.to_json(cfg.resolved()))):
@@ -140,10 +147,12 @@ def compare_sessions(a: Session, b: Session) -> Comparison:
     return Comparison(ticks=n, columns=columns, frames=counted, differences=diffs)
 
 
-def rerun(session: Session, out: Path | None = None) -> tuple[Session, Comparison]:
-    """Run a lockstep session's config again on the embedded simulator; compare with the original."""
-    from ..commands.run import execute          # the same run path as `rig run`
-    from .writer import SessionWriter
+def rerun(session: Session, out: Path | None = None, force: bool = False) -> tuple[Session, Comparison]:
+    """Run a lockstep session's config again on the embedded simulator; compare with the original.
+    ``out``: keep the re-run's file there (rig.output's rule: ``force`` replaces an existing file,
+    never the session itself)."""
+    from rig.commands.run import execute          # the same run path as `rig run`
+    from rig.session.writer import SessionWriter
     if session.n == 0:
         raise SessionError(f"{session.path}: no tick rows to compare a re-run with ({session.state})")
     if session.clock != "sim" or session.meta.get("iface") != "embedded":
@@ -151,15 +160,16 @@ def rerun(session: Session, out: Path | None = None) -> tuple[Session, Compariso
                            f"deterministic (this one: clock {session.clock}, iface {session.meta.get('iface')})")
     if session.frames is None:
         session = load_session(session.path, frames=True)
-    try:
-        cfg, overrides, settings = session_config(session)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise SessionError(f"{session.path}: its config does not load ({type(exc).__name__}: {str(exc)[:80]})") \
-            from None
     with tempfile.TemporaryDirectory(prefix="rig-rerun-") as d:
+        try:
+            cfg, overrides, settings = session_config(session, Path(d) / "configs")
+        except (KeyError, TypeError, ValueError) as exc:
+            raise SessionError(f"{session.path}: its config does not load ({type(exc).__name__}: "
+                               f"{str(exc)[:80]})") from None
         path = out if out is not None else Path(d) / "rerun.mcap"
-        writer = SessionWriter(path, cfg, iface=None, overrides=overrides, settings=settings,
-                               argv=["rig", "replay", "--rerun"])
+        with deferred_signals():      # bound in the same statement: a Ctrl-C cannot leave it unclosed
+            writer = SessionWriter(path, cfg, iface=None, overrides=overrides, settings=settings,
+                                   argv=["rig", "replay", "--rerun"], force=force, inputs=(session.path,))
         changes = logged_changes(session.events)       # online tuning: the same changes at the same ticks
         try:
             execute(cfg, None, quiet=True, sink=writer, tuning=ScheduledChanges(changes) if changes else None)
@@ -173,7 +183,7 @@ def rerun(session: Session, out: Path | None = None) -> tuple[Session, Compariso
 
 def loop_input(theta_raw: np.ndarray) -> np.ndarray:
     """The angle the loop fed its sensing stage: a missing sample (NaN) is replaced by the loop's
-    own rule (:func:`rig.control_law.hold_prediction`)."""
+    own rule (:func:`rig.control.law.hold_prediction`)."""
     out = np.empty_like(theta_raw)
     prev = last = math.nan
     for k, x in enumerate(theta_raw.tolist()):
@@ -187,7 +197,7 @@ def loop_input(theta_raw: np.ndarray) -> np.ndarray:
 def run_scheme(scheme: str, raw: np.ndarray, period: float, sensing_cfg: SensingConfig,
                reference: np.ndarray, command: np.ndarray, resolution: float,
                plant: PendulumParams, options: Any = None) -> np.ndarray:
-    """Feed the scheme exactly what rig/loop.py fed it: the sample, the reference at the instant
+    """Feed the scheme exactly what rig/control/loop.py fed it: the sample, the reference at the instant
     the loop used it and, for a model-based scheme, the command sent after each update."""
     s = make_sensing(scheme, period, sensing_cfg, resolution=resolution, plant=plant, options=options)
     observer = s if isinstance(s, StateSensing) else None
@@ -237,8 +247,7 @@ def offline_sensing(session: Session, schemes: Iterable[str] | None = None) -> O
     offset = 0.5 * T if ctl["controller"]["feedforward_at"] == "mid" else 0.0
     tk = session.ticks["t"]
     raw = loop_input(session.ticks["theta_raw"])
-    window = steady_state_slice(tk, float(ctl["loop"]["settle_time"]), freq, T)
-    cycles = round((window.stop - window.start) * T * freq)
+    ss = steady_state(session.ticks, float(ctl["loop"]["settle_time"]), freq, T, amp)
     truth = session.ticks["theta_true"]
     frac = offset / T
     true_at = truth.copy()
@@ -251,12 +260,11 @@ def offline_sensing(session: Session, schemes: Iterable[str] | None = None) -> O
         options = sc.get("options")               # keyed by scheme: each takes its own
         sensed = run_scheme(scheme, raw, T, sensing_cfg, ref_at, session.ticks["v_a"], resolution, plant,
                             options)
-        st = error_stats(sensed - true_at, window, amp)
-        sr = error_stats(sensed - ref_at, window, amp)
+        st, sr = ss.stats(sensed - true_at), ss.stats(sensed - ref_at)
         same = None
         if scheme == session.scheme:
             logged = session.ticks["sensed"]
             same = bool(np.array_equal(sensed, logged, equal_nan=True))
         rows.append(SensingRow(scheme, st.pp_percent if st else None, st.rms if st else None,
                                sr.pp_percent if sr else None, sr.rms if sr else None, same))
-    return OfflineSensing(session, window, cycles, offset, int(np.isnan(session.ticks["theta_raw"]).sum()), rows)
+    return OfflineSensing(session, ss.window, ss.cycles, offset, int(np.isnan(session.ticks["theta_raw"]).sum()), rows)

@@ -1,24 +1,25 @@
 """Table 4-style experiment reports computed from session files only.
 
 Each session's figures come from its own logged tick rows and resolved config through
-rig/stats.py (the same steady-state window and peak-to-peak measure as `rig run`'s
+rig/analysis/stats.py (the same steady-state window and peak-to-peak measure as `rig run`'s
 summary), so a report of an old session reproduces exactly. Writes report.md with a
 Table 4-style table beside the paper's Table 3/4 values, a Fig. 8-style DFT of the
 steady-state error (ZOH vs FOH, normalised to the ZOH maximum) and time plots.
 """
 from __future__ import annotations
 
-import json
 import math
 import shlex
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..stats import ErrorStats, error_stats, overrun, steady_state_slice
-from .reader import Session
+from rig.analysis.spectrum import ErrorSpectrum, error_spectrum
+from rig.analysis.stats import ErrorStats, overrun, steady_state
+from rig.output import OutputTarget, check_folder, make_folder, write_file, write_text
+from rig.session.conditions import bring_up_stop, conditions, damage_line, is_damaged, meta_json
+from rig.session.reader import Session
 
 # The paper's closed-loop peak-to-peak tracking errors, % (Table 3: simulation; Table 4: experiment)
 PAPER_TABLE3 = {"zoh": 2.0286, "foh": 1.5693, "zoh+filter": 1.0755, "foh+filter": 0.9303}
@@ -46,32 +47,24 @@ def session_figures(s: Session, name: str | None = None) -> SessionFigures:
     t = s.ticks["t"]
     if len(t) and not np.isfinite(t).all():     # older files: a fault's last row had no time
         t = np.where(np.isfinite(t), t, s.ticks["k"] * T)
-    window = steady_state_slice(t, float(loop["settle_time"]), freq, T)
-    cycles = round((window.stop - window.start) * T * freq)
-    enc = error_stats(s.ticks["error"], window, amp)
-    true = error_stats(s.ticks["theta_d"] - s.ticks["theta_true"], window, amp)
-    # the loop's own missed-deadline rule (rig.stats.overrun), real clock only
+    ss = steady_state(s.ticks, float(loop["settle_time"]), freq, T, amp, t=t)
+    # the loop's own missed-deadline rule (rig.analysis.stats.overrun), real clock only
     if s.clock == "real":
         missed = int(np.sum(overrun(s.ticks["lateness"], s.ticks["latency"], T) > 0.0))
     else:
         missed = 0
-    return SessionFigures(s, window, cycles, enc, true, missed, int(np.sum(s.ticks["missed"])),
+    return SessionFigures(s, ss.window, ss.cycles, ss.encoder, ss.true, missed, int(np.sum(s.ticks["missed"])),
                           s.name if name is None else name)
 
 
-def error_spectrum(fig: SessionFigures) -> tuple[np.ndarray, np.ndarray, int]:
-    """One-sided amplitude spectrum (rad) of the steady-state encoder error, its mean removed.
+def encoder_spectrum(fig: SessionFigures) -> ErrorSpectrum:
+    """rig.analysis.spectrum's spectrum (rad) of the steady-state encoder error, lost frames left out.
 
-    The window is a whole number of reference cycles, so the reference frequency falls on a
-    bin (index = cycles) and does not leak. The mean is the floor quantiser's constant
-    half-count offset, not a tracking dynamic; it would otherwise be the largest "component".
+    The window is a whole number of reference cycles, so the reference frequency falls on the
+    bin of index ``fig.cycles`` and does not leak.
     """
     e = fig.session.ticks["error"][fig.window]
-    e = e[np.isfinite(e)]
-    n = len(e)
-    amp = np.abs(np.fft.rfft(e - e.mean())) * 2.0 / n
-    freqs = np.fft.rfftfreq(n, fig.session.period)
-    return freqs, amp, fig.cycles
+    return error_spectrum(e[np.isfinite(e)], fig.session.period)
 
 
 def _fmt(x: float | None, spec: str) -> str:
@@ -135,9 +128,8 @@ def pair_sessions(figs: list[SessionFigures]) -> tuple[list[Pair], list[tuple[Se
 
 def suppression(zoh: SessionFigures, foh: SessionFigures) -> tuple[float, float, float]:
     """Reference-frequency error amplitude of each (rad) and FOH's suppression of it, %."""
-    _, az, kz = error_spectrum(zoh)
-    _, af, kf = error_spectrum(foh)
-    a0, a1 = float(az[kz]), float(af[kf])
+    a0 = float(encoder_spectrum(zoh).amplitude[zoh.cycles])
+    a1 = float(encoder_spectrum(foh).amplitude[foh.cycles])
     return a0, a1, (1.0 - a1 / a0) * 100.0
 
 
@@ -152,7 +144,7 @@ PNG_COMPRESS_LEVEL = 3       # zlib level: the same pixels; PIL's default 6 take
 
 
 def _figure(width: float, height: float):
-    from ..plot_canvas import new_figure
+    from rig.analysis.plot_canvas import new_figure
     return new_figure(width, height, DPI)
 
 
@@ -177,33 +169,27 @@ def _few_ticks(ax, nbins: int = 4) -> None:
     ax.yaxis.set_major_locator(MaxNLocator(nbins))
 
 
-def _save(fig, path: Path) -> None:
+def _save(fig, path: Path, target: OutputTarget | None = None) -> None:
     # no version stamp: a re-run gives the same bytes
-    fig.savefig(path, metadata={"Software": None}, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
+    t = target or OutputTarget("-o")
+    with write_file(path, t.flag, t.force, t.inputs) as f:
+        fig.savefig(f, format="png", metadata={"Software": None}, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
 
 
 def envelope(t: np.ndarray, y: np.ndarray, bins: int) -> tuple[np.ndarray, np.ndarray]:
-    """(t, y) reduced to the min and max of each of ``bins`` equal runs, in time order: with at
-    least one run per pixel column, what the full line shows anyway (every run's extremes are
-    exact, so no peak is lost), at a fraction of the drawing cost. Short series stay as they are."""
+    """(t, y) reduced to the min and max of each of ``bins`` runs of (almost) equal length, in time
+    order, between the first and the last sample as they are: with at least one run per pixel
+    column, what the full line shows anyway (every run's extremes are exact, so no peak is lost),
+    at a fraction of the drawing cost, and over the whole run. Short series stay as they are."""
     n = len(y)
-    per = n // bins
-    if per < 4:
+    if bins < 1 or n < 4 * bins:
         return t, y
-    m = per * bins
-    yb = y[:m].reshape(bins, per)
-    tb = t[:m].reshape(bins, per)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)       # an all-NaN bin (lost samples) stays a gap
-        lo, hi = np.nanmin(yb, axis=1), np.nanmax(yb, axis=1)
-    tt = np.repeat(tb[:, per // 2], 2)
-    yy = np.column_stack((lo, hi)).ravel()
-    rest_t, rest_y = t[m:], y[m:]
-    if len(rest_y) >= 4:                 # the last, shorter run: its extremes too, not its every sample
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            rest_t, rest_y = np.repeat(rest_t[len(rest_t) // 2], 2), np.array((np.nanmin(rest_y), np.nanmax(rest_y)))
-    return np.concatenate((tt, rest_t)), np.concatenate((yy, rest_y))
+    starts = (np.arange(bins, dtype=np.int64) * n) // bins          # every run 4 samples or more
+    lo, hi = np.fmin.reduceat(y, starts), np.fmax.reduceat(y, starts)   # an all-NaN run stays a gap
+    mid = t[starts + np.diff(np.r_[starts, n]) // 2]
+    tt = np.concatenate((t[:1], np.repeat(mid, 2), t[-1:]))
+    yy = np.concatenate((y[:1], np.column_stack((lo, hi)).ravel(), y[-1:]))
+    return tt, yy
 
 
 def column_envelope(x: np.ndarray, y: np.ndarray, column: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -232,14 +218,14 @@ def _log_columns(x: np.ndarray, lo: float, hi: float, columns: int) -> np.ndarra
     return np.floor((np.log10(x) - math.log10(lo)) / (math.log10(hi) - math.log10(lo)) * columns).astype(np.int64)
 
 
-def plot_dft(pairs: list[Pair], path: Path):
+def plot_dft(pairs: list[Pair], path: Path, target: OutputTarget | None = None):
     """One row per pair: the band up to 10 f (linear) and the full band (log-log); returns the figure."""
     fig = _figure(10.5, 3.3 * len(pairs) + 0.25)
     _rows_layout(fig, len(pairs), 3.3, top_in=0.55, right_in=1.75)
     for row, pair in enumerate(pairs):
         zoh, foh = pair.ref, pair.other
-        fz, az, kz = error_spectrum(zoh)
-        _, af, _ = error_spectrum(foh)
+        sz = encoder_spectrum(zoh)
+        fz, az, af = sz.freqs, sz.amplitude, encoder_spectrum(foh).amplitude
         norm = az[1:].max()
         freq = float(zoh.session.trajectory["frequency"])
         a0, a1, sup = suppression(zoh, foh)
@@ -277,7 +263,7 @@ def plot_dft(pairs: list[Pair], path: Path):
                 ax.set_xlabel("frequency (Hz)")
             ax.set_ylabel(f"|E(f)|, % of max |E| of {zoh.session.scheme.upper()}", fontsize=8)
             ax.grid(True, which="major", alpha=0.3)
-    _save(fig, path)
+    _save(fig, path, target)
     return fig
 
 
@@ -288,7 +274,7 @@ def _peak_zoom(t: np.ndarray, theta_d: np.ndarray, tail: slice, half_width: int)
     return slice(max(tail.start, k - half_width), min(tail.stop, k + half_width + 1))
 
 
-def plot_time(figs: list[SessionFigures], path: Path):
+def plot_time(figs: list[SessionFigures], path: Path, target: OutputTarget | None = None):
     """One row per session: the last two cycles, a zoom at a peak, e(t) over the run; returns the figure."""
     n = len(figs)
     row_in = 2.6
@@ -359,11 +345,14 @@ def plot_time(figs: list[SessionFigures], path: Path):
                 ax.set_ylim(lo - pad, hi + pad)
         rad_per_count = 2 * math.pi / float(s.config["can"]["encoder_counts_per_rev"])
         ax.set_ylabel("e = θ_d − θ enc. (mrad)", fontsize=8)
+        per_mrad = 100.0 / (2 * amp * 1e3)            # % of 2A per mrad: the right axis
+        right = ax.secondary_yaxis("right", functions=(lambda m, k=per_mrad: m * k, lambda p, k=per_mrad: p / k))
+        right.set_ylabel("% of 2A", fontsize=8)
         ax.set_xlabel(f"t (s); grey: steady state; 1 mrad = {100.0 / (2 * amp * 1e3):.3g} % of 2A (A = {amp:g} rad); "
                       f"1 count = {rad_per_count * 1e3:.3f} mrad", fontsize=8)
         ax.grid(True, alpha=0.3)
         _few_ticks(ax, 5)
-    _save(fig, path)
+    _save(fig, path, target)
     return fig
 
 
@@ -387,8 +376,14 @@ def _table(figs: list[SessionFigures]) -> list[str]:
              "|---|---|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
     for f in figs:
         s = f.session
+        stopped = bring_up_stop(s)
+        if stopped:
+            lines.append(f"| {f.name} | {s.scheme} | {s.clock} | {s.meta.get('iface', '?')} | {s.n} | "
+                         f"{stopped} |" + " |" * 7)
+            continue
+        mark = " (damaged)" if is_damaged(s) else "" if s.complete else " (torn)"
         lines.append(
-            f"| {f.name}{'' if s.complete else ' (damaged)' if s.damaged else ' (torn)'} | {s.scheme} | {s.clock} | {s.meta.get('iface', '?')} "
+            f"| {f.name}{mark} | {s.scheme} | {s.clock} | {s.meta.get('iface', '?')} "
             f"| {s.n} | {f.cycles} | {_fmt(f.encoder.pp_percent if f.encoder else None, '.4f')} "
             f"| {_fmt(f.true.pp_percent if f.true else None, '.4f')} "
             f"| {_fmt(f.encoder.rms if f.encoder else None, '.3e')} | {f.missed_deadlines} | {f.lost_frames} "
@@ -400,7 +395,7 @@ def _session_notes(figs: list[SessionFigures]) -> list[str]:
     lines = []
     for f in figs:
         s = f.session
-        sw = json.loads(s.meta.get("software", "{}"))
+        sw = meta_json(s, "software")
         t = s.ticks["t"]
         win = (f"t = {t[f.window.start]:.3f}–{t[f.window.stop - 1] + s.period:.3f} s"
                if f.window.stop > f.window.start else "none")
@@ -414,8 +409,14 @@ def _session_notes(figs: list[SessionFigures]) -> list[str]:
                   f"started {s.meta.get('start_time', '?')} on {s.meta.get('host', '?')}, "
                   f"rig {sw.get('rig', '?')} {sw.get('git_commit', '')}".rstrip(),
                   f"  - config: `{s.meta.get('config_dir', '?')}`",
+                  f"  - conditions: {conditions(s)}",
                   f"  - file {state}; run: {reason}; steady state {win} ({f.cycles} cycles)",
                   f"  - loop counters: {counters or 'none logged'}"]
+        stopped, damage = bring_up_stop(s), damage_line(s)
+        if stopped:
+            lines.append(f"  - {stopped} (no tick ran: no figures; its events are the record)")
+        if damage:
+            lines.append(f"  - {damage.removeprefix(f'{s.path}: ')}")
         if s.result and "dropped" in s.result:
             lines.append(f"  - log: {s.result.get('frames')} frames, {s.result.get('ticks')} ticks, "
                          f"dropped {s.result.get('dropped')}, max writer backlog {s.result.get('max_backlog')}")
@@ -425,11 +426,11 @@ def _session_notes(figs: list[SessionFigures]) -> list[str]:
     return lines
 
 
-def _dft_section(figs: list[SessionFigures], out: Path) -> list[str]:
+def _dft_section(figs: list[SessionFigures], out: Path, target: "OutputTarget | None" = None) -> list[str]:
     pairs, unmatched = pair_sessions(figs)
     md = ["## DFT of the steady-state error (Fig. 8-style)", ""]
     if pairs:
-        plot_dft(pairs, out / DFT_FIGURE)
+        plot_dft(pairs, out / DFT_FIGURE, target)
         md += [f"![DFT of the steady-state error]({DFT_FIGURE})", "",
                "Sessions are paired only with the same clock, device and duration (so the spectra share their "
                "bins):", ""]
@@ -452,16 +453,26 @@ def _dft_section(figs: list[SessionFigures], out: Path) -> list[str]:
     return md
 
 
-def write_report(sessions: list[Session], out_dir: Path | str) -> Path:
-    """report.md and its figures in ``out_dir``; returns the report's path."""
+REPORT_FILE = "report.md"
+OUTPUTS = (REPORT_FILE, DFT_FIGURE, TIME_FIGURE)      # what a report folder holds (rig.output's check)
+
+
+def write_report(sessions: list[Session], out_dir: Path | str, force: bool = False, flag: str = "-o") -> Path:
+    """report.md and its figures in ``out_dir``; returns the report's path. rig.output's rule: a
+    folder holding an earlier report is refused unless ``force`` (OutputRefused, naming ``flag``);
+    the sessions themselves are never replaced."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    figs = [session_figures(s, name) for s, name in zip(sessions, session_labels(sessions))]
+    inputs = tuple(s.path for s in sessions)
+    check_folder(out, flag, OUTPUTS, force, inputs)
+    make_folder(out)
+    target = OutputTarget(flag, force, inputs)
+    every = [session_figures(s, name) for s, name in zip(sessions, session_labels(sessions))]
+    figs = [f for f in every if bring_up_stop(f.session) is None]   # bring-up stops: listed, not drawn
     command = " ".join(["rig", "report"] + [shlex.quote(str(s.path)) for s in sessions] + ["-o", shlex.quote(str(out))])
     md = ["# Closed-loop tracking report", "",
           f"{len(figs)} session(s), computed from the logged data only (`{command}`).", "",
           "## Closed-loop peak-to-peak tracking error (Table 4-style)", ""]
-    md += _table(figs)
+    md += _table(every)
     amp = {float(s.trajectory["amplitude"]) for s in sessions}
     md += ["", "Peak-to-peak error = (max e − min e) over the steady-state window, in % of the reference's "
            f"peak-to-peak 2A ({', '.join(f'{2 * a:g}' for a in sorted(amp))} rad); the window is the last whole "
@@ -470,14 +481,20 @@ def write_report(sessions: list[Session], out_dir: Path | str) -> Path:
            "encoder error. Missed deadlines (real clock only): ticks whose command went out after the next "
            "tick's start; lost frames: ticks without an encoder sample. The paper's columns are its Table 3 "
            "(simulation) and Table 4 (experiment) for comparison, not inputs.", ""]
-    md += _dft_section(figs, out)
-    plot_time(figs, out / TIME_FIGURE)
-    md += ["## Time plots", "", f"![θ_d vs θ and e(t)]({TIME_FIGURE})", "",
+    md += _dft_section(figs, out, target)
+    md += ["## Time plots", ""]
+    if figs:
+        plot_time(figs, out / TIME_FIGURE, target)
+        md += [f"![θ_d vs θ and e(t)]({TIME_FIGURE})", ""]
+    else:
+        md += ["No session ran its loop: no time plots.", ""]
+    md += [
+
            "Per session: θ_d, θ encoder and θ true over the last two reference cycles (mrad); the green band "
            "zoomed, at the last peak, where the encoder's count steps and the true angle separate; and "
            "e = θ_d − θ_encoder over the whole run in mrad (right axis: % of 2A), scaled to the steady-state "
            "window (grey).", "", "## Sessions", ""]
-    md += _session_notes(figs)
-    path = out / "report.md"
-    path.write_text("\n".join(md) + "\n", encoding="utf-8")
+    md += _session_notes(every)
+    path = out / REPORT_FILE
+    write_text(path, "\n".join(md) + "\n", flag, force, inputs)
     return path

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ..records import TICK_FIELDS
+from rig.control.records import TICK_FIELDS
 
 FORMAT = "rig-session"
 FORMAT_VERSION = "2"
@@ -41,6 +41,9 @@ META_SESSION = "session"     # scheme, clock, host, versions, start time, overri
 META_CONFIG = "config"       # the fully resolved configuration (JSON)
 META_RESULT = "result"       # written at the end: reason, exit code, counters, writer statistics
 META_CAN_LOG = "can_log"     # a python-can Logger's file (rig.session.canio.McapWriter)
+# the result record's "stage": where a run stopped, when not in its control loop
+RESULT_STAGE = "stage"
+STAGE_BRING_UP = "bring-up"   # the bus opened, but the devices were never brought up (no tick ran)
 
 # A frame as the hot path stores it (SessionWriter's ring buffer, then the pipe to the writer
 # process): rig wall time, bus timestamp, id, flags (bit 0 extended, 1 remote, 2 error, 3 FD,
@@ -99,7 +102,7 @@ def quantise_timing(x: np.ndarray) -> np.ndarray:
 
 
 def _tick_msg() -> str:
-    lines = ["# The control loop's state at one tick (rig/records.py TICK_FIELDS); NaN = no value.",
+    lines = ["# The control loop's state at one tick (rig/control/records.py TICK_FIELDS); NaN = no value.",
              "uint32 k  # tick index"]
     ints = [n for n, d in TICK_FIELDS.items() if d != "f8"]
     floats = [n for n, d in TICK_FIELDS.items() if d == "f8"]
@@ -237,7 +240,7 @@ def _cdr_string(out: bytearray, text: str) -> None:
 def encode_event(t: float, kind: str, data: dict[str, Any]) -> bytes:
     body = bytearray(struct.pack("<d", float(t)))
     _cdr_string(body, kind)
-    _cdr_string(body, json.dumps(_plain(data), separators=(",", ":"), allow_nan=False))
+    _cdr_string(body, json.dumps(json_safe(data), separators=(",", ":"), allow_nan=False))
     return CDR_HEADER + bytes(body)
 
 
@@ -281,21 +284,21 @@ def decode_json_event(payload: bytes) -> dict[str, Any]:
     return d
 
 
-def _plain(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     """JSON-safe copy of event data: NaN/inf → null, unknown objects → str."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, (bool, int, str)) or value is None:
         return value
     if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+        return [json_safe(v) for v in value]
     if hasattr(value, "item"):          # numpy scalars
-        return _plain(value.item())
+        return json_safe(value.item())
     return str(value)
 
 
 def to_json(value: Any) -> str:
     """Metadata values are strings: structured ones are stored as JSON text."""
-    return json.dumps(_plain(value), separators=(",", ":"), allow_nan=False, sort_keys=True)
+    return json.dumps(json_safe(value), separators=(",", ":"), allow_nan=False, sort_keys=True)

@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..records import TICK_FIELDS
-from . import schema as S
+from rig.control.records import TICK_FIELDS
+from rig.session import schema as S
 
 # the counters (int64 each): who writes them
 FRAME_HEAD = 0      # rig: frames stored so far

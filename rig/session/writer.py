@@ -32,7 +32,7 @@ Log times: in ``real`` clock mode the wall clock (frames: when the rig sent/rece
 ticks: their SYNC); in lockstep (``sim``) the simulated timeline start + k·T (a SYNC
 and its answers share their tick's time), so Foxglove shows a lockstep session at
 its true 1 kHz pace. Each frame also keeps its bus timestamp: for a sent frame the instant
-before it was sent (rig/sink.py TappedBus), so no answer is stamped before its request.
+before it was sent (rig/control/sink.py TappedBus), so no answer is stamped before its request.
 """
 from __future__ import annotations
 
@@ -51,16 +51,20 @@ from typing import TYPE_CHECKING, Any, Callable
 import can
 import numpy as np
 
-from ..config import CONFIG_FILES, RigConfig
-from ..realtime import loop_cpu
-from ..records import TickRecords
-from . import schema as S
-from . import shm
-from .live import LiveError, LiveOptions, live_setup
-from .mcapfile import CHUNK_SIZE, library_id
+from rig.config.files import CONFIG_FILES
+from rig.config.load import RigConfig
+from rig.control.realtime import loop_cpu
+from rig.drivers.profiles import load_profile
+from rig.control.records import TickRecords
+from rig.drivers.inproc import receive_queue_of
+from rig.output import check_file
+from rig.session import schema as S
+from rig.session import shm
+from rig.session.live import LiveError, LiveOptions, live_setup
+from rig.session.mcapfile import CHUNK_SIZE, library_id
 
 if TYPE_CHECKING:
-    from ..loop import RunResult
+    from rig.control.loop import RunResult
 
 TICK_LAG = shm.TICK_LAG    # rows this many ticks behind the loop are final (their status/truth frames are in)
 RING_FRAMES = 1 << 18      # frames the ring holds (24 MB: ~50 s of real-clock traffic if the idle-priority
@@ -137,17 +141,27 @@ class FrameRing:
         self.room = room                 # SessionWriter._room: full ring → wait (lockstep) or drop
 
     def frame(self, msg: can.Message, tx: bool) -> None:
+        """Store one frame's record (schema.FRAME_RECORD): the only place a record is made.
+
+        Log time: the rig's wall clock in real clock; lockstep logs the frame's bus timestamp
+        (k·T, no clock read), the wall clock for a sent frame that has none. The bus timestamp
+        is the frame's; a sent frame without one gets the log time. A full ring: ``room``
+        waits (lockstep) or the frame is dropped (counted)."""
         h = self.head
         if h - self.tail >= self.cap and not self.room(self.fits):
             self.drop()
             return
         ts = msg.timestamp
-        # the rig's wall clock is the log time in real clock only; lockstep logs k·T (no clock read)
-        now = time.time() if self.real or not (ts or not tx) else ts
+        now = _now() if self.real or not (ts or not tx) else ts
         data = msg.data
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd or msg.bitrate_switch \
+                or msg.error_state_indicator:
+            flags = _flags(msg, tx)
+        else:
+            flags = S.F_TX if tx else 0          # a plain data frame: _flags without its call
         pack = self.pack
         pack(self.ring, (h & self.mask) * self.size, now, ts if ts or not tx else now,
-             msg.arbitration_id, _flags(msg, tx), msg.dlc, len(data), self.ticks, data)
+             msg.arbitration_id, flags, msg.dlc, len(data), self.ticks, data)
         self.head = h + 1
         self.ctr[shm.FRAME_HEAD] = h + 1        # after the record: the writer reads the head first
 
@@ -161,18 +175,16 @@ class FrameRing:
 
 
 class WriterTap:
-    """The loop's bus with a :class:`SessionWriter` logging every frame: TappedBus's send/recv with
-    FrameRing.frame's store inline (the same record, stamps and order), one Python call per frame
-    instead of three (logging five frames a tick, that was most of its cost)."""
+    """The loop's bus with a :class:`SessionWriter` logging every frame through
+    :meth:`FrameRing.frame` (TappedBus's send/recv, two Python calls per frame instead of three)."""
 
     def __init__(self, bus: can.BusABC, frames: FrameRing) -> None:
-        self.bus, self._r = bus, frames
-        self._bus_send, self._bus_recv = bus.send, bus.recv
-        # the in-process wire's queue of delivered frames: what is queued is taken without a call
-        self._queue = getattr(bus, "rx_queue", None)
-        self._on_wire = self._queue is not None
-        if self._queue is None:
-            self._queue = ()                    # never true: every frame comes through bus.recv
+        self.bus = bus
+        self._bus_send, self._bus_recv, self._store = bus.send, bus.recv, frames.frame
+        # the in-process wire's receive buffer: what is queued is taken without a call (None: recv)
+        queue = receive_queue_of(bus)
+        self._on_wire = queue is not None
+        self._queue = () if queue is None else queue     # () is never true: every frame comes via recv
         self.channel_info = getattr(bus, "channel_info", "")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -181,23 +193,8 @@ class WriterTap:
         msg.timestamp = _now()
         send = self._bus_send             # (callables the instance holds are called through locals:
         send(msg, timeout)                # CPython 3.11 does not specialise such a call)
-        r = self._r
-        h = r.head
-        if h - r.tail >= r.cap and not r.room(r.fits):
-            r.drop()
-            return
-        ts = msg.timestamp
-        data = msg.data
-        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd or msg.bitrate_switch \
-                or msg.error_state_indicator:
-            flags = _flags(msg, True)
-        else:
-            flags = S.F_TX
-        pack = r.pack
-        pack(r.ring, (h & r.mask) * r.size, _now() if r.real else ts, ts or _now(), msg.arbitration_id,
-             flags, msg.dlc, len(data), r.ticks, data)
-        r.head = h + 1
-        r.ctr[0] = h + 1                        # shm.FRAME_HEAD, after the record
+        store = self._store
+        store(msg, True)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         q = self._queue
@@ -210,23 +207,8 @@ class WriterTap:
             msg = recv(timeout)
             if msg is None:
                 return None
-        r = self._r
-        h = r.head
-        if h - r.tail >= r.cap and not r.room(r.fits):
-            r.drop()
-            return msg
-        ts = msg.timestamp
-        data = msg.data
-        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd or msg.bitrate_switch \
-                or msg.error_state_indicator:
-            flags = _flags(msg, False)
-        else:
-            flags = 0
-        pack = r.pack
-        pack(r.ring, (h & r.mask) * r.size, _now() if r.real else ts, ts, msg.arbitration_id, flags,
-             msg.dlc, len(data), r.ticks, data)
-        r.head = h + 1
-        r.ctr[0] = h + 1                        # shm.FRAME_HEAD, after the record
+        store = self._store
+        store(msg, False)
         return msg
 
     def send_periodic(self, msgs, period: float, *args, **kwargs):
@@ -253,9 +235,32 @@ def software_version() -> dict[str, str]:
     return out
 
 
+def stopped_in_bring_up(result: "RunResult") -> bool:
+    """The run opened its bus but stopped before its first tick: the loop logs "start" only once
+    bring-up (configure, activate) has succeeded."""
+    return result.counters.ticks == 0 and not any(kind == "start" for _, kind, _ in result.events)
+
+
 def default_session_path(scheme: str, directory: Path | str = "sessions") -> Path:
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
     return Path(directory) / f"{stamp}_{scheme.replace('+', '-')}.mcap"
+
+
+def config_attachments(cfg: RigConfig) -> dict[str, tuple[str, bytes]]:
+    """The config files a session carries, so that `rig replay --rerun` can rebuild the run: the
+    four rig configs, the profile's own file (cia402.yaml), and the files that file names inside
+    the config directory (its EDS/DCF files, under their relative paths)."""
+    out = {f"configs/{n}": ("application/yaml", cfg.files[n].encode("utf-8")) for n in CONFIG_FILES if n in cfg.files}
+    out.update({f"configs/{n}": ("application/yaml", text.encode("utf-8"))
+                for n, text in cfg.files.items() if n not in CONFIG_FILES})
+    referenced = getattr(load_profile(cfg.hardware), "referenced_files", None)
+    if referenced is not None:
+        base = cfg.config_dir.resolve()
+        for path in referenced(cfg.hardware_config):
+            path = Path(path).resolve()
+            if path.is_relative_to(base) and path.is_file():
+                out[f"configs/{path.relative_to(base).as_posix()}"] = ("text/plain", path.read_bytes())
+    return out
 
 
 class SessionWriter:
@@ -271,13 +276,17 @@ class SessionWriter:
                  argv: list[str] | None = None,
                  flush_interval: float | None = None, poll: float = 0.05, ring_frames: int = RING_FRAMES,
                  chunk_size: int = CHUNK_SIZE, live: LiveOptions | None = None,
-                 event_bytes: int = shm.EVENT_BYTES) -> None:
+                 event_bytes: int = shm.EVENT_BYTES, force: bool = False, flag: str = "--out",
+                 inputs: tuple[Path | str, ...] = ()) -> None:
         if ring_frames < 1 or ring_frames & (ring_frames - 1):
             raise ValueError("ring_frames must be a power of two")
         self.path = Path(path) if path is not None else None
         if self.path is not None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            open(self.path, "wb").close()         # fail here, in the caller, if it cannot be written
+            # rig.output's rule, checked here (OutputRefused: one line naming ``flag``); the writer
+            # process writes a temporary file beside it and renames it when finished
+            check_file(self.path, flag, force, inputs)
+        #: False after close() if the session logged nothing (the run never reached its bus): no file
+        self.kept = self.path is not None
         c = cfg.control
         if flush_interval is None:      # lockstep: bigger chunks compress better; a re-run recovers a crash
             flush_interval = FLUSH_REAL_S if c.loop.clock == "real" else FLUSH_SIM_S
@@ -303,8 +312,8 @@ class SessionWriter:
                  "names": {codec.cob_id: name for name, codec in cfg.layout.codecs.items()},
                  "sync_id": cfg.layout.sync.cob_id, "metadata": metadata,
                  "idle_priority": c.loop.clock == "real",   # real time: the writer runs only on idle CPU
-                 "attachments": {f"configs/{n}": ("application/yaml", cfg.files[n].encode("utf-8"))
-                                 for n in CONFIG_FILES if n in cfg.files}}
+                 "publish": {"flag": flag, "force": force},
+                 "attachments": config_attachments(cfg)}
         #: the CPU the loop will be pinned to (None: not pinned); the writer process and its live
         #: server then run on the other CPUs, off the loop's
         self.loop_cpu = loop_cpu(c.loop)
@@ -386,6 +395,11 @@ class SessionWriter:
         return self._frames.dropped
 
     # -- set-up and end, off the hot path --
+    @property
+    def live_wait(self) -> float:
+        """The --live-wait still to come (s; 0 once waited, or without it)."""
+        return self._live_wait
+
     def wait_for_client(self) -> bool:
         """With ``live.wait``: block until a client subscribes to /live/state (True) or the wait is
         over (False). Not part of the construction, so that the caller waits where a signal may
@@ -403,7 +417,7 @@ class SessionWriter:
         return kind == "subscribed" and bool(subscribed)
 
     def tick_columns(self, capacity: int) -> dict[str, np.ndarray]:
-        """The loop's per-tick columns, in the memory the writer process reads (rig/recorder.py)."""
+        """The loop's per-tick columns, in the memory the writer process reads (rig/control/recorder.py)."""
         if capacity != self._layout.capacity:
             raise ValueError(f"the loop has {capacity} ticks but the session writer was set up for "
                              f"{self._layout.capacity} (loop.duration / loop.period of its config)")
@@ -420,16 +434,20 @@ class SessionWriter:
         c = result.counters
         self._result = {"reason": result.reason, "exit_code": str(result.exit_code), "ticks": str(c.ticks),
                         "wall_time": repr(result.wall_time), "counters": S.to_json(vars(c))}
+        if stopped_in_bring_up(result):
+            self._result[S.RESULT_STAGE] = S.STAGE_BRING_UP
 
-    def close(self) -> None:
-        """Drain, write the result, finish the MCAP file. Safe to call twice."""
+    def close(self, keep_empty: bool = True) -> None:
+        """Drain, write the result, finish the MCAP file. Safe to call twice. ``keep_empty`` False:
+        a session that logged nothing (no frame, event or tick: its run never reached the bus) leaves
+        no file (``kept`` False after)."""
         if self._closed:
             return
         self._closed = True
         self._ctr[shm.ROWS_FINAL] = self._records.n if self._records is not None else 0
         conn = self._conn
         try:
-            conn.send(("close", self._result, {}))
+            conn.send(("close", self._result, {}, keep_empty))
             kind, stats = conn.recv()
             while kind != "done":               # ("subscribed", ...) sent as the rig stopped waiting
                 kind, stats = conn.recv()
@@ -439,6 +457,9 @@ class SessionWriter:
             self.max_backlog = int(stats["max_backlog"])
             self.cpu_s = float(stats["writer_cpu_s"])
             self.error = stats["writer_error"] or None
+            self.kept = stats.get("kept", "1") == "1"
+            if "path" in stats:                 # the name was taken while it ran: the session is beside it
+                self.path = Path(stats["path"])
         except (OSError, EOFError, ValueError) as exc:   # the writer process died: the run was not logged
             self.error = f"session writer process lost: {exc!r}"
             self._writer_gone()                 # the hot path now only counts what it drops
@@ -456,7 +477,7 @@ class SessionWriter:
 
     # -- the hot path: stores into the shared memory, nothing else --
     def tap(self, bus: can.BusABC) -> "WriterTap":
-        """The loop's bus with this writer logging every frame (rig.sink.tapped uses it)."""
+        """The loop's bus with this writer logging every frame (rig.control.sink.tapped uses it)."""
         return WriterTap(bus, self._frames)
 
     def frame(self, msg: can.Message, tx: bool) -> None:

@@ -24,11 +24,12 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from ..records import TICK_FIELDS
-from . import live as L
-from . import schema as S
-from . import shm
-from .mcapfile import McapFile, group_levels
+from rig.control.records import TICK_FIELDS
+from rig.session import live as L
+from rig.session import schema as S
+from rig.session import shm
+from rig.output import OutputRefused, create_temp, publish, publish_beside
+from rig.session.mcapfile import McapFile, group_levels
 
 FEED_FRAMES = 4096         # frames / tick rows per batch to the file and the live view
 ORPHANED = "unknown: the rig process ended without closing the session (killed?)"
@@ -107,7 +108,11 @@ class SessionFile:
     """One session's MCAP file: metadata up front, then frames/events/ticks as they come."""
 
     def __init__(self, path: str, setup: dict[str, Any]) -> None:
-        self.file = open(path, "wb")
+        # written under a temporary name beside ``path`` and renamed by finish() (rig.output's rule)
+        self.path = path
+        self.publish = setup.get("publish", {"flag": "--out", "force": False})
+        self.made_dir = not os.path.isdir(os.path.dirname(path) or ".")   # removed again if nothing is kept
+        self.file, self.tmp = create_temp(path)
         self.real = setup["clock"] == "real"
         self.mcap, self.ch = open_session_mcap(self.file, setup["chunk_size"], self.real)
         self.start_ns, self.period_ns = setup["start_ns"], setup["period_ns"]
@@ -174,7 +179,29 @@ class SessionFile:
     def flush(self) -> None:
         self.mcap.flush()
 
-    def finish(self, result: dict[str, str]) -> None:
+    def discard(self) -> None:
+        """Remove the temporary file (and the folder made for it): the run leaves no session."""
+        try:
+            self.file.close()
+        except OSError:
+            pass
+        self.tmp.unlink(missing_ok=True)
+        if self.made_dir:
+            try:
+                os.rmdir(self.tmp.parent)
+            except OSError:
+                pass                        # something else is in it now
+
+    @property
+    def logged_nothing(self) -> bool:
+        """No frame, event or tick: the run never reached its bus (nothing happened to record)."""
+        return self.frames == 0 and self.events == 0 and self.ticks == 0
+
+    def finish(self, result: dict[str, str], keep_empty: bool = True) -> bool:
+        """Finish the file and give it its name; unless ``keep_empty``, a session that logged nothing
+        is deleted instead (returns False then). If the name was taken meanwhile (without --force),
+        the session gets a free name beside it (``path`` says which). The temporary file stays only
+        if finishing it failed: it is what is left of the run, torn but readable to its last chunk."""
         # the file is closed however this ends: the process leaves by os._exit (no interpreter
         # teardown), which would otherwise drop what a failed finish left in the file's buffer
         try:
@@ -189,6 +216,14 @@ class SessionFile:
                 pass                        # the first error is the one reported
             raise
         self.file.close()
+        if self.logged_nothing and not keep_empty:
+            self.discard()
+            return False
+        try:
+            publish(self.tmp, self.path, self.publish["flag"], self.publish["force"])
+        except OutputRefused:
+            self.path = str(publish_beside(self.tmp, self.path))
+        return True
 
 
 class SharedFeed:
@@ -272,12 +307,16 @@ def _await_subscriber(conn: Connection, live: "L.LiveServer", wait: float) -> No
         if conn.poll(0) or time.monotonic() >= deadline:
             break
     if not conn.poll(0):
-        conn.send(("subscribed", live.subscribed.is_set()))
+        try:
+            conn.send(("subscribed", live.subscribed.is_set()))
+        except OSError:
+            pass                    # the rig is gone: the main loop sees EOF and finishes
 
 
 def child_main(conn: Connection, path: str | None, setup: dict[str, Any]) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    out: SessionFile | L.NoFile | None = None
     try:
         mem = setup["shm"]
         feed = SharedFeed.from_fds(shm.Layout(mem["ring_frames"], mem["capacity"], mem["event_bytes"]),
@@ -285,9 +324,17 @@ def child_main(conn: Connection, path: str | None, setup: dict[str, Any]) -> Non
         out = SessionFile(path, setup) if path is not None else L.NoFile()   # None: live only
         live = L.start(setup)                                                  # None without --live
     except BaseException as exc:     # cannot create/write the file: tell the parent, which raises
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        if isinstance(out, SessionFile):
+            out.discard()            # e.g. the live port is taken: no run, no file
+        try:
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        except OSError:
+            pass                    # the rig is gone too: nothing to tell
         return
-    conn.send(("ready", {"pid": os.getpid(), "live_port": live.port if live else None}))
+    try:
+        conn.send(("ready", {"pid": os.getpid(), "live_port": live.port if live else None}))
+    except OSError:
+        pass        # the rig is gone already (Ctrl-C in its start-up): the loop below sees EOF and finishes
     if live is not None and setup["live"]["options"].get("wait", 0.0) > 0:
         _await_subscriber(conn, live, setup["live"]["options"]["wait"])
     cpu0 = time.process_time()               # the work, not the start-up imports
@@ -295,6 +342,7 @@ def child_main(conn: Connection, path: str | None, setup: dict[str, Any]) -> Non
     last_flush = time.monotonic()
     result: dict[str, str] = {"reason": ORPHANED}
     parent_stats: dict[str, str] = {}
+    keep_empty = False                       # the rig died: a session that logged nothing is not kept
     error = ""
 
     def write(mode: str) -> bool:
@@ -321,7 +369,7 @@ def child_main(conn: Connection, path: str | None, setup: dict[str, Any]) -> Non
                 except (EOFError, OSError):
                     break                        # the parent died: finish with what it stored
                 if msg[0] == "close":
-                    _, res, parent_stats = msg
+                    _, res, parent_stats, keep_empty = msg
                     result = res or {"reason": "unknown (no result recorded)"}
                     mode = "close"
                     break
@@ -336,10 +384,14 @@ def child_main(conn: Connection, path: str | None, setup: dict[str, Any]) -> Non
     stats = {"frames": str(out.frames), "ticks": str(out.ticks), "events": str(out.events),
              "writer_cpu_s": f"{time.process_time() - cpu0:.3f}", "writer_error": error, **parent_stats,
              **feed.counts()}
+    kept = path is not None
     try:
-        out.finish({**result, **stats})
+        kept = out.finish({**result, **stats}, keep_empty) is not False and path is not None
     except BaseException as exc:
         error = error or f"{type(exc).__name__}: {exc}"
+    stats["kept"] = "1" if kept else "0"
+    if path is not None and getattr(out, "path", path) != path:
+        stats["path"] = out.path                # its name was taken while it ran: kept beside it
     if live is not None:                     # after the file is safe: the live view may linger
         try:
             live.close()

@@ -14,15 +14,16 @@ from typing import Any
 
 import numpy as np
 
-from ..config import DEFAULT_CONFIG_DIR, RigConfig
-from ..loop import RunResult
-from ..model import closed_loop_poles, lqr_gains
-from ..overrides import ConfigFiles
-from ..stats import error_stats, steady_state_slice
-from ..sweep.engines import Job, LocalEngine
-from ..sweep.execute import run_tasks
-from ..sweep.plan import Task, plan
-from ..sweep.spec import SweepSpec
+from rig.config.load import RigConfig
+from rig.config.schema import DEFAULT_CONFIG_DIR
+from rig.control.loop import RunResult
+from rig.control.model import closed_loop_poles, lqr_gains
+from rig.config.files import ConfigFiles
+from rig.analysis.stats import steady_state
+from rig.sweep.engines import Job, LocalEngine
+from rig.sweep.execute import run_tasks
+from rig.sweep.plan import Task, plan
+from rig.sweep.spec import SweepSpec
 
 
 @dataclass(frozen=True)
@@ -55,12 +56,10 @@ def outcome(cfg: RigConfig, result: RunResult, task: Task) -> RunOutcome:
     c = cfg.control
     rec = result.records
     T = c.loop.period
-    window = steady_state_slice(rec["t"], c.loop.settle_time, c.trajectory.frequency, T)
-    amp = c.trajectory.amplitude
+    ss = steady_state(rec, c.loop.settle_time, c.trajectory.frequency, T, c.trajectory.amplitude)
+    window, st, se = ss.window, ss.true, ss.encoder
     nan = float("nan")
     e_true = (rec["theta_d"] - rec["theta_true"])[window]
-    st = error_stats(rec["theta_d"] - rec["theta_true"], window, amp)
-    se = error_stats(rec["error"], window, amp)
     v_a, v_d = rec["v_a"][window], rec["v_d"][window]
     lim = c.safety.voltage_limit
     n = window.stop - window.start
@@ -70,7 +69,7 @@ def outcome(cfg: RigConfig, result: RunResult, task: Task) -> RunOutcome:
         rms_true=st.rms if st else nan,
         clamped_steady=int(np.count_nonzero(np.abs(v_a) >= lim)) if n else 0,
         peak_feedback_v=float(np.max(np.abs(v_a - v_d))) if n else nan,
-        cycles=round(n * T * c.trajectory.frequency), wall_s=result.wall_time,
+        cycles=ss.cycles, wall_s=result.wall_time,
         error_true=e_true.copy() if task.tag and np.all(np.isfinite(e_true)) else None)
 
 

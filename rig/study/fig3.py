@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..sensing import hold_frequency_response, hold_frequency_response_analytic
+from rig.sensing import hold_frequency_response, hold_frequency_response_analytic
 
 HOLDS = ("zoh", "foh")
 

@@ -8,18 +8,27 @@ from pathlib import Path
 
 import numpy as np
 
-from ..spectrum import SpectrumComparison
-from . import fig3 as fig3_mod
+from rig.analysis.spectrum import SpectrumComparison
+from rig.output import OutputTarget, write_file
+from rig.study import fig3 as fig3_mod
 
 DPI = 100
 
 
+def _save(fig, path: Path, target: OutputTarget | None) -> None:
+    """A PNG by rig.output's rule (temporary file, renamed when complete; --force as the target says)."""
+    t = target or OutputTarget("--out")
+    with write_file(path, t.flag, t.force, t.inputs) as f:
+        fig.savefig(f, format="png")
+
+
 def _figure(width: float, height: float):
-    from ..plot_canvas import new_figure
+    from rig.analysis.plot_canvas import new_figure
     return new_figure(width, height, DPI)
 
 
-def fig3_png(path: Path, period: float, points: list[fig3_mod.HoldPoint], f_ref: float = 2.0):
+def fig3_png(path: Path, period: float, points: list[fig3_mod.HoldPoint], f_ref: float = 2.0,
+             target: OutputTarget | None = None):
     """Magnitude, phase and |phase| of ZOH and FOH against frequency (log axis from 0.5 Hz to
     Nyquist, so the reference frequency is visible), the measured points and the value at f_ref."""
     f, resp = fig3_mod.curves(period)
@@ -40,9 +49,12 @@ def fig3_png(path: Path, period: float, points: list[fig3_mod.HoldPoint], f_ref:
         if at is not None:          # the reference point: a ring and its measured value
             for a, y in ((ax[0], at.magnitude), (ax[1], at.phase), (ax[2], abs(at.phase))):
                 a.plot([f_ref], [y], "o", ms=11, mfc="none", mec=color, mew=1.5)
-            ax[2].annotate(f"{label.split()[0]} at {f_ref:g} Hz: |H| = {at.magnitude:.6f}, phase = {at.phase:.3g} rad",
-                           (f_ref, abs(at.phase)), xytext=(12, -4 if kind == "zoh" else 6), textcoords="offset points",
-                           fontsize=8, color=color)
+            # the values in the panel's top-left corner, above both curves (they rise with frequency
+            # from their smallest value at the left edge), so no curve runs through its own label
+            row = 0 if kind == "zoh" else 1
+            ax[2].text(0.02, 0.96 - 0.09 * row, f"{label.split()[0]} at {f_ref:g} Hz (ring): |H| = {at.magnitude:.6f}, "
+                       f"phase = {at.phase:.3g} rad", transform=ax[2].transAxes, ha="left", va="top", fontsize=8,
+                       color=color, gid=f"label_{kind}")
     ny = 0.5 / period
     for a in ax:
         a.set_xscale("log")
@@ -59,12 +71,13 @@ def fig3_png(path: Path, period: float, points: list[fig3_mod.HoldPoint], f_ref:
     fig.suptitle(f"Fig. 3: ZOH and FOH hold response, T = {period * 1e3:g} ms (Nyquist {ny:g} Hz)\n"
                  "lines: closed form; dots: measured on rig.sensing's holds; rings: the reference frequency",
                  fontsize=10)
-    fig.savefig(path)
+    ax[2].set_ylim(top=ax[2].get_ylim()[1] * 300)   # head room on the log axis for the two labels
+    _save(fig, path, target)
     return fig
 
 
 def fig8_png(path: Path, comparisons: dict[str, SpectrumComparison], reference: str, title: str,
-             f_max: float = 20.0):
+             f_max: float = 20.0, target: OutputTarget | None = None):
     """Error spectra normalised to the reference scheme's largest component (percent)."""
     fig = _figure(8.5, 4.2)
     fig.subplots_adjust(left=0.09, right=0.72, top=0.86, bottom=0.12)
@@ -83,5 +96,5 @@ def fig8_png(path: Path, comparisons: dict[str, SpectrumComparison], reference: 
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False,
               title=f"{first.f_hz:g} Hz component\nvs {reference.upper()}", title_fontsize=8)
-    fig.savefig(path)
+    _save(fig, path, target)
     return fig

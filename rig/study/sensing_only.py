@@ -29,10 +29,10 @@ from scipy import signal
 
 from rig.plant import PendulumParams
 
-from ..config import RigConfig
-from ..model import feedforward
-from ..sensing import FilteredSensing, SensingConfig, make_sensing
-from ..stats import steady_state_slice
+from rig.config.load import RigConfig
+from rig.control.model import feedforward
+from rig.sensing import FilteredSensing, SensingConfig, make_sensing
+from rig.analysis.stats import pp_percent, steady_state_slice
 
 OVERSAMPLE = 20          # grid points per period for the continuous reading
 RECORD_CYCLES = 4        # reference cycles evaluated after the settle time
@@ -79,10 +79,6 @@ def _quantise(s: SensingOnlySetup, theta: np.ndarray) -> np.ndarray:
         return theta.copy()
     q = theta / s.resolution
     return (np.round(q) if s.quantiser == "round" else np.floor(q)) * s.resolution
-
-
-def _pp(e: np.ndarray, amplitude: float) -> float:
-    return float((e.max() - e.min()) / (2.0 * amplitude) * 100.0)
 
 
 def _analogue_lowpass(u_start: np.ndarray, u_end: np.ndarray, h: float, cutoff_hz: float,
@@ -148,7 +144,7 @@ def sensing_only_row(scheme: str, s: SensingOnlySetup) -> SensingOnlyRow:
     y, recon, ref, filtered = _run_scheme(scheme, s, n)
     t_ticks = np.arange(n) * T
     window = steady_state_slice(t_ticks, s.settle_time, s.frequency, T)
-    discrete = _pp((ref - y)[window], s.amplitude)
+    discrete = pp_percent((ref - y)[window], s.amplitude)
 
     # continuous: fine grid [kT, (k+1)T] per period, both ends (left limit at (k+1)T)
     h = T / OVERSAMPLE
@@ -162,7 +158,7 @@ def sensing_only_row(scheme: str, s: SensingOnlySetup) -> SensingOnlyRow:
         f = _analogue_lowpass(start, end, h, s.sensing.filter_cutoff_hz, s.sensing.filter_damping)
         f = f.reshape(n, OVERSAMPLE)
         err = f if on_error else theta[:, :-1] - f
-    continuous = _pp(err[window].ravel(), s.amplitude)
+    continuous = pp_percent(err[window].ravel(), s.amplitude)
     return SensingOnlyRow(scheme, discrete, continuous)
 
 

@@ -16,9 +16,9 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-from ..overrides import ConfigFiles
-from .plan import Task
-from .worker import Evaluate, OnCrash, run_batch
+from rig.config.files import ConfigFiles
+from rig.sweep.plan import Task
+from rig.sweep.worker import Evaluate, OnCrash, run_batch
 
 MAX_BATCH = 25            # runs per batch at most (progress granularity, load balance at the end)
 BATCHES_PER_WORKER = 4    # at least this many batches per worker when there are enough runs

@@ -7,14 +7,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
-from ..overrides import ConfigFiles
-from .engines import Batch, Job, LocalEngine
-from .metrics import CRASHED_EXIT, METRICS, crashed_metrics, refused_metrics, run_metrics
-from .plan import PlannedRun, Task
-from .progress import Progress
-from .spec import SweepSpec
-from .store import RunStore, columns, write_csv, write_parquet
-from .summary import write_summary
+from rig.config.files import ConfigFiles
+from rig.sweep.engines import Batch, Job, LocalEngine
+from rig.sweep.metrics import CRASHED_EXIT, METRICS, crashed_metrics, refused_metrics, run_metrics
+from rig.sweep.plan import PlannedRun, Task
+from rig.sweep.progress import Progress
+from rig.sweep.spec import SweepSpec
+from rig.sweep.store import RunStore, columns, write_csv, write_parquet
+from rig.sweep.summary import write_summary
 
 
 def run_tasks(tasks: Sequence[Task], job: Job, engine: Any = None,

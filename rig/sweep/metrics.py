@@ -1,12 +1,12 @@
-"""What results.csv records of one run, from its tick records through rig.stats (the same
+"""What results.csv records of one run, from its tick records through rig.analysis.stats (the same
 steady-state window and error figures as `rig run`'s summary and `rig report`)."""
 from __future__ import annotations
 
 from typing import Any
 
-from ..config import RigConfig
-from ..loop import RunResult
-from ..stats import error_stats, steady_state_slice
+from rig.config.load import RigConfig
+from rig.control.loop import RunResult
+from rig.analysis.stats import steady_state
 
 # results.csv's metric columns, after run_id and the swept values
 METRICS = ("pp_encoder_pct", "pp_true_pct", "rms_encoder_rad", "rms_true_rad", "clamped_ticks", "lost_frames",
@@ -18,16 +18,13 @@ CRASHED_EXIT = 3     # a run that raised: a bug, recorded instead of losing the 
 def run_metrics(cfg: RigConfig, result: RunResult, task: Any = None) -> dict[str, Any]:
     """A row's metric columns (plain data: it goes to results.csv and the resume store)."""
     c = cfg.control
-    rec = result.records
-    window = steady_state_slice(rec["t"], c.loop.settle_time, c.trajectory.frequency, c.loop.period)
-    amp = c.trajectory.amplitude
-    enc = error_stats(rec["error"], window, amp)
-    true = error_stats(rec["theta_d"] - rec["theta_true"], window, amp)
-    n = window.stop - window.start
+    ss = steady_state(result.records, c.loop.settle_time, c.trajectory.frequency, c.loop.period,
+                      c.trajectory.amplitude)
+    enc, true = ss.encoder, ss.true
     return {"pp_encoder_pct": enc.pp_percent if enc else None, "pp_true_pct": true.pp_percent if true else None,
             "rms_encoder_rad": enc.rms if enc else None, "rms_true_rad": true.rms if true else None,
             "clamped_ticks": result.counters.voltage_clamped, "lost_frames": result.counters.missed_samples,
-            "cycles": round(n * c.loop.period * c.trajectory.frequency), "exit_code": result.exit_code,
+            "cycles": ss.cycles, "exit_code": result.exit_code,
             "reason": result.reason}
 
 

@@ -13,11 +13,13 @@ from typing import Any
 
 import numpy as np
 
-from rig.drivers.strict_config import ConfigError
+from rig.config_io.strict_yaml import ConfigError
 
-from ..config import RigConfig, load_config, stability_problem
-from ..overrides import ConfigFiles, OverrideError
-from .spec import SEED_PATH, SweepFileError, SweepSpec
+from rig.analysis.stability import stability_problem
+from rig.config.load import RigConfig, load_config
+from rig.config.files import ConfigFiles
+from rig.config.overrides import OverrideError
+from rig.sweep.spec import SEED_PATH, SweepFileError, SweepSpec
 
 KEY_VERSION = 1     # bump when what a finished run stores changes (resume then re-runs everything)
 

@@ -2,7 +2,7 @@
 
 ```yaml
 duration: 10            # s of lockstep per run (default: control.yaml loop.duration)
-fixed:                  # values for every run, any dotted config path (rig.overrides)
+fixed:                  # values for every run, any dotted config path (rig.config.overrides)
   sensing.velocity_cutoff_hz: 40
 grid:                   # cartesian product, first axis slowest
   sensing.scheme: [zoh, foh]
@@ -24,7 +24,7 @@ from typing import Any, Mapping
 
 import yaml
 
-from ..overrides import OverrideError, check_value, exponent_floats, resolve_path
+from rig.config.overrides import OverrideError, check_value, exponent_floats, resolve_path
 
 SEED_PATH = "sim.faults.seed"
 TOP_KEYS = ("duration", "fixed", "grid", "random", "repeat", "log")

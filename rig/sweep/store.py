@@ -14,7 +14,8 @@ import math
 from pathlib import Path
 from typing import Any, Iterable
 
-from .metrics import METRICS
+from rig.output import write_file, write_text
+from rig.sweep.metrics import METRICS
 
 RUNS_LOG = "runs.jsonl"
 
@@ -65,7 +66,8 @@ def write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> None:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
     w.writerows([cell(v) for v in row] for row in rows)
-    path.write_text(buf.getvalue(), encoding="utf-8")
+    # rewritten from the journal on every run over the folder (rig sweep checked the folder first)
+    write_text(path, buf.getvalue(), "--out", force=True)
 
 
 def write_parquet(path: Path, header: list[str], rows: list[list[Any]]) -> str:
@@ -82,5 +84,6 @@ def write_parquet(path: Path, header: list[str], rows: list[list[Any]]) -> str:
             cols[name] = pa.array(values)
         except (pa.ArrowInvalid, pa.ArrowTypeError):        # mixed types in one column: as text
             cols[name] = pa.array([cell(v) for v in values])
-    pq.write_table(pa.table(cols), path)
+    with write_file(path, "--out", force=True) as f:
+        pq.write_table(pa.table(cols), f)
     return f"written {path.name}"

@@ -6,7 +6,8 @@ import re
 from pathlib import Path
 from typing import Any
 
-from .spec import SweepSpec
+from rig.output import write_file, write_text
+from rig.sweep.spec import SweepSpec
 
 PLOTTED = (("pp_encoder_pct", "pp error vs encoder θ (%)"), ("pp_true_pct", "pp error vs true θ (%)"))
 SCHEME = "sensing.scheme"
@@ -45,17 +46,37 @@ def axis_table(axis: str, rows: list[dict[str, Any]], metric: str) -> tuple[list
     return xs, schemes, stats
 
 
+# units of the config paths a sweep varies, by the path's last name (rig.plant's parameters) or its suffix
+_SUFFIX_UNITS = (("_hz", "Hz"), ("_ms", "ms"), ("_us", "µs"), ("_s", "s"), ("_rate", "per frame"))
+_NAME_UNITS = {"gains": "V/rad, V·s/rad", "amplitude": "rad", "frequency": "Hz", "duration": "s", "period": "s",
+               "settle_time": "s", "max_angle_error": "rad", "max_velocity_error": "rad/s",
+               "max_feedback_voltage": "V", "voltage_limit": "V", "initial_angle": "rad",
+               "initial_velocity": "rad/s", "foh_lead": "ticks"}
+
+
+def axis_label(axis: str) -> str:
+    """The swept path with its unit, e.g. ``sim.plant.J (kg m^2)``; a path with no unit (a scheme,
+    a switch, a ratio) stays as it is."""
+    from rig.plant import UNITS
+    name = axis.rsplit(".", 1)[-1]
+    unit = UNITS.get(name) if axis.split(".")[-2:-1] == ["plant"] else None
+    unit = unit or _NAME_UNITS.get(name) or next((u for suffix, u in _SUFFIX_UNITS if name.endswith(suffix)), None)
+    return f"{axis} ({unit})" if unit else axis
+
+
 def _key(x: Any) -> Any:
     return tuple(x) if isinstance(x, list) else x
 
 
-def plot_axis(path: Path, axis: str, rows: list[dict[str, Any]], random_axis: bool, log_x: bool) -> None:
-    from ..plot_canvas import new_figure
+def plot_axis(path: Path, axis: str, rows: list[dict[str, Any]], random_axis: bool, log_x: bool):
+    """The PNG of each metric against ``axis``; returns the figure."""
+    from rig.analysis.plot_canvas import new_figure
     width, height = 5.2 * len(PLOTTED), 3.8
     fig = new_figure(width, height, 110)
     # fixed margins in inches: a constrained layout measures every text and costs as much as the drawing
-    fig.subplots_adjust(left=0.75 / width, right=1 - 0.2 / width, bottom=0.85 / height, top=1 - 0.4 / height,
-                        wspace=0.75 / (width / len(PLOTTED) - 0.95))
+    # the legend right of the plots, never on a line or band
+    fig.subplots_adjust(left=0.75 / width, right=1 - 1.45 / width, bottom=0.85 / height, top=1 - 0.4 / height,
+                        wspace=0.75 / ((width - 0.75 - 1.45 - 0.75 * (len(PLOTTED) - 1)) / len(PLOTTED)))
     axes = fig.subplots(1, len(PLOTTED))
     for ax, (metric, label) in zip(axes, PLOTTED):
         xs, schemes, stats = axis_table(axis, rows, metric)
@@ -82,16 +103,23 @@ def plot_axis(path: Path, axis: str, rows: list[dict[str, Any]], random_axis: bo
             ax.set_xticks(range(len(xs)), [_fmt(x) for x in xs], rotation=30 if len(xs) > 4 else 0)
         if log_x and numeric:
             ax.set_xscale("log")
-        ax.set_xlabel(axis)
+        ax.set_xlabel(axis_label(axis))
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(title="scheme", fontsize=8)
-        else:                           # nothing to plot: say so rather than leave a blank frame
+        if not ax.get_legend_handles_labels()[0]:   # nothing to plot: say so rather than leave a blank frame
             ax.text(0.5, 0.5, "no completed run with a value", ha="center", va="center", transform=ax.transAxes)
+    handles: dict[str, Any] = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    if handles:
+        fig.legend(list(handles.values()), list(handles), title="scheme", fontsize=8, frameon=False,
+                   loc="center right")
     what = "each point a random sample" if random_axis else "band: min–max"
     fig.suptitle(f"{axis}: mean over the other axes and repeats ({what}), completed runs only", fontsize=9)
-    fig.savefig(path)
+    with write_file(path, "--out", force=True) as f:      # rig sweep checked the folder first
+        fig.savefig(f, format="png")
+    return fig
 
 
 def write_summary(out_dir: Path, spec: SweepSpec, source: str, rows: list[dict[str, Any]], info: dict[str, Any]) -> Path:
@@ -104,7 +132,7 @@ def write_summary(out_dir: Path, spec: SweepSpec, source: str, rows: list[dict[s
              f"resumed from {info['out']}/runs.jsonl. Engine {info['engine']}, {info['jobs']} workers, "
              f"{info['wall_s']:.1f} s wall (per-run times: timings.csv).", "",
              "Metric: peak-to-peak tracking error in % of the reference's peak-to-peak over the steady-state "
-             "window (the last whole reference cycles after loop.settle_time, `rig.stats`), against the encoder "
+             "window (the last whole reference cycles after loop.settle_time, `rig.analysis.stats`), against the encoder "
              "reading and against the simulator's true angle. Plots and tables: mean over the other axes and "
              "repeats, completed runs only (band: min–max).", ""]
     random_axes = set(spec.random.ranges)
@@ -136,5 +164,5 @@ def write_summary(out_dir: Path, spec: SweepSpec, source: str, rows: list[dict[s
                 lines.append(f"- … and {len(group) - 50} more (results.csv)")
             lines.append("")
     path = out_dir / "summary.md"
-    path.write_text("\n".join(lines), encoding="utf-8")
+    write_text(path, "\n".join(lines), "--out", force=True)
     return path

@@ -6,11 +6,11 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from ..config import RigConfig, load_config
-from ..loop import ControlLoop, RunResult
-from ..overrides import ConfigFiles
-from ..runner import rig_bus, run
-from .plan import Task
+from rig.config.load import RigConfig, load_config
+from rig.control.loop import ControlLoop, RunResult
+from rig.config.files import ConfigFiles
+from rig.runner import rig_bus, run
+from rig.sweep.plan import Task
 
 Evaluate = Callable[[RigConfig, RunResult, Task], Any]
 OnCrash = Callable[[Task, BaseException], Any]
@@ -50,8 +50,10 @@ def _one(files: ConfigFiles, task: Task, evaluate: Evaluate, log_dir: str | None
 
 def logged_run(cfg: RigConfig, path: Path, task: Task) -> RunResult:
     """A run with its MCAP session (the sweep's overrides recorded as the session's ``set``)."""
-    from ..session.writer import SessionWriter
-    writer = SessionWriter(path, cfg, settings=task.overrides, argv=["rig", "sweep", task.run_id])
+    from rig.session.writer import SessionWriter
+    # force: the sweep's own sessions/ folder (rig sweep checked it); a resumed run replaces what an
+    # interrupted attempt at the same run left
+    writer = SessionWriter(path, cfg, settings=task.overrides, argv=["rig", "sweep", task.run_id], force=True)
     try:
         with rig_bus(cfg, None) as bus:
             loop = ControlLoop(cfg, bus, writer)

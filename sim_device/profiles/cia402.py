@@ -4,7 +4,7 @@ Same physics as the default profile (rig.sim_device.plant, same quantiser, same 
 clock: each SYNC is one period, counted by the SYNC counter). What differs is how the nodes
 speak: an object dictionary per node from its EDS with an SDO server (od_server), PDOs as
 the master mapped them (TPDOs on SYNC by transmission type, RPDOs applied on reception
-(255) or at the next SYNC (1..240)), the CiA 402 state machine of rig.drivers.cia402_state,
+(255) or at the next SYNC (1..240)), the CiA 402 state machine of rig.drivers.profiles.cia402.state,
 modes via 0x6060/0x6061, a heartbeat producer from 0x1017 and a consumer from 0x1016 with
 the abort connection option 0x6007, all timed on the device clock (simulated time in
 lockstep). In cyclic synchronous torque (10) the drive regulates current, so the back-EMF
@@ -19,25 +19,26 @@ from typing import Callable
 
 import can
 
-from rig.drivers import cia402_state as sm
+from rig.drivers.profiles.cia402 import state as sm
 from rig.drivers.bus import id_filters
-from rig.drivers.canopen_setup import eds_pdo_cob_ids
-from rig.drivers.cia402_config import Cia402Config
-from rig.drivers.cia406 import CODE_SEQUENCE_CCW, PositionScale
+from rig.drivers.canopen_ids import (EMCY_MASTER_LOST, NMT_ID, NMT_PRE_OPERATIONAL, NMT_RESET_COMM, NMT_RESET_NODE,
+                                     NMT_START, NMT_STOP, STATE_BOOTUP, STATE_OPERATIONAL, STATE_PRE_OPERATIONAL,
+                                     STATE_STOPPED, emcy_id, heartbeat_id, sdo_rx_id)
+from rig.drivers.profiles.cia402.canopen_setup import eds_pdo_cob_ids
+from rig.drivers.profiles.cia402.config import Cia402Config
+from rig.drivers.profiles.cia402.cia406 import CODE_SEQUENCE_CCW, PositionScale
 
-from ..device import ClockMode, SimConfig
-from ..device_base import DeviceBase
-from ..od_server import (ABORT_NOT_MAPPABLE, ABORT_PDO_LENGTH, ABORT_RANGE, ABORT_STATE, ObjectDictionary,
-                         SdoServer)
+from rig.sim_device.device import ClockMode, SimConfig
+from rig.sim_device.device_base import DeviceBase
+from rig.sim_device.od_server import (ABORT_NOT_MAPPABLE, ABORT_PDO_LENGTH, ABORT_RANGE, ABORT_STATE, Entry,
+                                     ObjectDictionary, SdoServer)
+from rig.config_io.strict_yaml import ConfigError
 from rig.plant import PendulumParams
 
-from ..plant import make_plant
+from rig.sim_device.plant import make_plant
 
 __all__ = ["Device", "device_filters"]
 
-NMT_START, NMT_STOP, NMT_PREOP, NMT_RESET_NODE, NMT_RESET_COMM = 0x01, 0x02, 0x80, 0x81, 0x82
-BOOTUP, STOPPED, OPERATIONAL, PREOP = 0x00, 0x04, 0x05, 0x7F
-EMCY_HEARTBEAT = 0x8130
 VOLTAGE_MODE, TORQUE_MODE = -1, 10   # the modes the simulated drive has (-1: its manufacturer voltage mode)
 PDO_INVALID = 0x80000000
 TRUTH = struct.Struct("<ff")
@@ -50,7 +51,7 @@ def _sat(x: float, lo: int, hi: int) -> int:
 
 
 def device_filters(cfg: Cia402Config) -> list[dict]:
-    ids = [0x000, cfg.sync_cob_id, 0x600 + cfg.drive.node, 0x600 + cfg.encoder.node, 0x700 + cfg.master_node]
+    ids = [NMT_ID, cfg.sync_cob_id, sdo_rx_id(cfg.drive.node), sdo_rx_id(cfg.encoder.node), heartbeat_id(cfg.master_node)]
     return id_filters(sorted(set(ids + eds_pdo_cob_ids(cfg)["rpdo"])))
 
 
@@ -71,13 +72,13 @@ class _Node:
     def __init__(self, name: str, node_id: int, eds, send: Callable[[can.Message], None], device: "Device") -> None:
         self.name, self.node_id, self._send_msg = name, node_id, send
         self.od = ObjectDictionary(eds, node_id)
-        self.state = PREOP
+        self.state = STATE_PRE_OPERATIONAL
         self.sdo = SdoServer(self.od, node_id, self.send, check=device.check, written=device.written,
                              live=device.live)
         self.tpdos: list[_Pdo] = []
         self.rpdos: list[_Pdo] = []
         self.next_hb = math.inf
-        self._hb = can.Message(arbitration_id=0x700 + node_id, is_extended_id=False, data=bytearray(1))
+        self._hb = can.Message(arbitration_id=heartbeat_id(node_id), is_extended_id=False, data=bytearray(1))
         self.rebuild()
 
     def send(self, cob: int, data: bytes) -> None:
@@ -104,10 +105,12 @@ class _Node:
             cob = od.get(comm + n, 1)
             p.cob, p.valid = cob & 0x7FF, not cob & PDO_INVALID
             p.trans = od.get(comm + n, 2) if od.has(comm + n, 2) else 255
+            if not od.has(mapping + n, 0):
+                raise ConfigError(od.source, f"{self.name} (node 0x{self.node_id:02X}) 0x{comm + n:04X}",
+                                  f"a PDO communication parameter without its mapping 0x{mapping + n:04X}")
             codes = "<"
             for sub in range(1, od.get(mapping + n, 0) + 1):
-                entry = od.get(mapping + n, sub)
-                e = od.entries[(entry >> 16, (entry >> 8) & 0xFF)]
+                e = self._mapped(mapping + n, sub)
                 p.entries.append(e)
                 codes += e.struct.format[1:]
                 p.has_position |= e.index == 0x6004
@@ -115,6 +118,25 @@ class _Node:
             p.msg = can.Message(arbitration_id=p.cob, is_extended_id=False, data=bytearray(p.struct.size))
             out.append(p)
         return out
+
+
+    def _mapped(self, mapping: int, sub: int) -> Entry:
+        """The object entry ``sub`` of mapping object ``mapping`` names; ConfigError (one line naming
+        the EDS, the mapping and the object) if the simulator cannot play it: absent, or of a type
+        it does not compute with (REAL32/64, 64-bit, strings)."""
+        od = self.od
+        where = f"{self.name} (node 0x{self.node_id:02X}) 0x{mapping:04X}:{sub:02X}"
+        if not od.has(mapping, sub):
+            raise ConfigError(od.source, where, "the mapping's entry count exceeds its sub-indices")
+        entry = od.get(mapping, sub)
+        index, osub = entry >> 16, (entry >> 8) & 0xFF
+        e = od.entries.get((index, osub))
+        if e is None:
+            raise ConfigError(od.source, where, f"maps 0x{index:04X}:{osub:02X}, which the EDS does not declare")
+        if e.struct is None:
+            raise ConfigError(od.source, where, f"maps 0x{index:04X}:{osub:02X} ({e.name}), of a type the "
+                              "simulated device cannot play in a PDO (it plays 8/16/32-bit integers)")
+        return e
 
 
 class Device(DeviceBase):
@@ -126,12 +148,13 @@ class Device(DeviceBase):
         self.hw, self.cfg, self.clock, self.period, self._send = hw, cfg, clock, period, send
         self.on_event = on_event
         self.events: list[tuple[float, str, dict]] = []
+        params = cfg.plant.apply(params)     # sim.yaml's plant section: simulated physics only
         self.params = params
         self.behaviour = hw.simulated.behaviour
-        self.plant = make_plant(params, cfg.nonlinear)
+        self.plant = make_plant(params, cfg.nonlinear, cfg.plant.coulomb)
         # a current-regulated (torque) drive: the back-EMF term is gone from eq. 8; the plant is driven
         # by the torque as V-equivalent u = τ·Ra/Ki (so θ̈ = … + τ/J)
-        self.torque_plant = make_plant(dataclasses.replace(params, Kb=0.0), cfg.nonlinear)
+        self.torque_plant = make_plant(dataclasses.replace(params, Kb=0.0), cfg.nonlinear, cfg.plant.coulomb)
         self.theta, self.omega = cfg.initial_angle, cfg.initial_velocity
         self.t = 0.0
         self.now = 0.0
@@ -169,14 +192,14 @@ class Device(DeviceBase):
 
     def _rebuild_dispatch(self) -> None:
         d: dict[int, Callable[[can.Message, float], None]] = {
-            0x000: self._on_nmt, self.hw.sync_cob_id: self._on_sync,
-            0x600 + self.drive.node_id: lambda m, t: self._on_sdo(self.drive, m, t),
-            0x600 + self.encoder.node_id: lambda m, t: self._on_sdo(self.encoder, m, t),
+            NMT_ID: self._on_nmt, self.hw.sync_cob_id: self._on_sync,
+            sdo_rx_id(self.drive.node_id): lambda m, t: self._on_sdo(self.drive, m, t),
+            sdo_rx_id(self.encoder.node_id): lambda m, t: self._on_sdo(self.encoder, m, t),
         }
         consumer = self.drive.od.get(0x1016, 1) if self.drive.od.has(0x1016, 1) else 0
         self.consumer_timeout = (consumer & 0xFFFF) / 1000.0      # 0x1016 sub 1: T in ms
         if consumer & 0xFFFF:
-            d[0x700 + ((consumer >> 16) & 0x7F)] = self._on_master_heartbeat
+            d[heartbeat_id((consumer >> 16) & 0x7F)] = self._on_master_heartbeat
         for node in self.nodes:
             for p in node.rpdos:
                 if p.valid:
@@ -196,10 +219,30 @@ class Device(DeviceBase):
         """Cached views of objects the per-SYNC path reads (after a write or a reset)."""
         od = self.encoder.od
         self._torque_mode = self.drive.od.has(0x6061) and self.drive.od.get(0x6061) == TORQUE_MODE
-        self._scale = PositionScale(od.get(0x6002), od.get(0x6003), bool(od.get(0x6000) & CODE_SEQUENCE_CCW))
+        operating = od.get(0x6000) if od.has(0x6000) else 0
+        self._scale = PositionScale(self._wraps_at(operating), od.get(0x6003) if od.has(0x6003) else 0,
+                                    bool(operating & CODE_SEQUENCE_CCW))
+
+    def _wraps_at(self, operating: int) -> int:
+        """Where this encoder's position wraps: 0x6002, or, for an EDS without it, what an encoder of
+        its type (0x1000 bits 16-31, CiA 406) does — single-turn absolute (1): its resolution, 0x6001
+        with scaling on (0x6000 bit 2) else 0x6501; multi-turn (2, 3): 0x6501 × 0x6502; anything
+        else, or a multi-turn one without those objects, the 32 bits of 0x6004."""
+        od = self.encoder.od
+        if od.has(0x6002):
+            return od.get(0x6002)
+        kind = od.get(0x1000) >> 16 if od.has(0x1000) else 0
+        scaled = od.get(0x6001) if od.has(0x6001) and operating & 0x4 else 0
+        resolution = od.get(0x6501) if od.has(0x6501) else 0
+        turns = od.get(0x6502) if od.has(0x6502) else 0
+        if kind == 1 and (scaled or resolution or od.has(0x6001)):
+            return scaled or resolution or od.get(0x6001)
+        if kind in (2, 3) and resolution and turns:
+            return resolution * turns
+        return 1 << 32
 
     def _driving(self) -> bool:
-        return self.state402 == sm.OPERATION_ENABLED and self.drive.state == OPERATIONAL and \
+        return self.state402 == sm.OPERATION_ENABLED and self.drive.state == STATE_OPERATIONAL and \
             self.behaviour != "silent"
 
     def _update_applied(self) -> None:
@@ -325,10 +368,10 @@ class Device(DeviceBase):
     def boot(self, now: float) -> None:
         self.t = self.now = now
         for node in self.nodes:
-            node.heartbeat(BOOTUP)
+            node.heartbeat(STATE_BOOTUP)
 
     def _on_sdo(self, node: _Node, msg: can.Message, now: float) -> None:
-        if node.state == STOPPED:
+        if node.state == STATE_STOPPED:
             return                          # CiA 301: no SDO in stopped
         if self.clock == "real":
             self.advance(now)
@@ -347,13 +390,13 @@ class Device(DeviceBase):
             if target not in (0, node.node_id):
                 continue
             if command == NMT_START:
-                node.state = OPERATIONAL
+                node.state = STATE_OPERATIONAL
             elif command == NMT_STOP:
-                node.state = STOPPED
+                node.state = STATE_STOPPED
                 if node is self.drive:
                     self._abort_connection("NMT stop")
-            elif command == NMT_PREOP:
-                node.state = PREOP
+            elif command == NMT_PRE_OPERATIONAL:
+                node.state = STATE_PRE_OPERATIONAL
             elif command in (NMT_RESET_NODE, NMT_RESET_COMM):
                 self._reset(node, command == NMT_RESET_NODE)
         self._rebuild_dispatch()
@@ -366,12 +409,12 @@ class Device(DeviceBase):
                 e.value = e.default
         node.rebuild()
         self._refresh()
-        node.state = PREOP
+        node.state = STATE_PRE_OPERATIONAL
         node.next_hb = math.inf
         if node is self.drive:
             self.state402, self._last_cw, self.last_master_hb = sm.SWITCH_ON_DISABLED, 0, None
             self.voltage_cmd, self.torque_raw = 0.0, 0
-        node.heartbeat(BOOTUP)
+        node.heartbeat(STATE_BOOTUP)
 
     def _on_master_heartbeat(self, msg: can.Message, now: float) -> None:
         if len(msg.data) != 1:
@@ -380,7 +423,7 @@ class Device(DeviceBase):
         self.last_master_hb = now if self.clock == "real" else self.now
 
     def _on_rpdo(self, node: _Node, p: _Pdo, msg: can.Message, now: float) -> None:
-        if node.state != OPERATIONAL or len(msg.data) < p.struct.size:
+        if node.state != STATE_OPERATIONAL or len(msg.data) < p.struct.size:
             return
         if p.trans <= 240:
             p.pending = bytes(msg.data)     # synchronous: applied at the next SYNC
@@ -417,7 +460,7 @@ class Device(DeviceBase):
                     self._apply_rpdo(node, p, data)
         self._check_consumer(now)
         for node in self.nodes:
-            if node.state != OPERATIONAL:
+            if node.state != STATE_OPERATIONAL:
                 continue
             for p in node.tpdos:
                 if not p.valid or not 1 <= p.trans <= 240:
@@ -445,7 +488,7 @@ class Device(DeviceBase):
             after = now - self.last_master_hb
             self.last_master_hb = None
             self.master_lost_at = now
-            self._emcy(EMCY_HEARTBEAT)
+            self._emcy(EMCY_MASTER_LOST)
             self._abort_connection("heartbeat consumer", after_master_s=after)
 
     def _abort_connection(self, why: str, **detail: object) -> None:
@@ -459,11 +502,12 @@ class Device(DeviceBase):
         if self.state402 == sm.QUICK_STOP:
             self.applied = 0.0
         if why == "heartbeat consumer":       # the event the sim-device CLI prints: EMCY sent, 0 V
-            self._event("amp_fault", self.now, code=EMCY_HEARTBEAT, reason=why, option=option, **detail)
+            self.record_event("amp_fault", self.now, code=EMCY_MASTER_LOST, reason=why, option=option, **detail)
 
     def _emcy(self, code: int) -> None:
-        self.drive.od.set(0x1001, 0, 0x11 if code else 0)
-        self.drive.send(0x80 + self.drive.node_id, EMCY.pack(code, 0x11 if code else 0, bytes(5)))
+        if self.drive.od.has(0x1001):
+            self.drive.od.set(0x1001, 0, 0x11 if code else 0)
+        self.drive.send(emcy_id(self.drive.node_id), EMCY.pack(code, 0x11 if code else 0, bytes(5)))
 
     def poll(self, now: float) -> None:
         if self.clock == "real":

@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 from rig.drivers.bus import id_filters
-from rig.drivers.protocol import CanLayout
+from rig.drivers.profiles.rig_nodes.protocol import CanLayout
 
-from ..device import SimDevice as Device
+from rig.sim_device.device import SimDevice as Device
 
 __all__ = ["Device", "device_filters"]
 

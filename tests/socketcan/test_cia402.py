@@ -23,10 +23,10 @@ import canopen
 import pytest
 
 from rig import runner
-from rig.config import load_config
-from rig.drivers import cia402_state as sm
+from rig.config.load import load_config
+from rig.drivers.profiles.cia402 import state as sm
 from rig.drivers.bus import open_bus
-from rig.summary import format_summary
+from rig.analysis.summary import format_summary
 from tests.helpers import config_dir_copy
 from tests.socketcan.test_two_process import (KILL_LOOP, KILL_SAFETY, ForkedRig, _summary_lines,  # noqa: F401
                                                assert_kernel_sync_as_monitored, forked_device, wait_started)
@@ -315,4 +315,23 @@ def test_kernel_sync_paces_the_loop_from_the_broadcast_manager(tmp_path, device)
                                               if len(msg.data) == 1])
     finally:
         mon.shutdown()
+    assert dev.stop() == 0, dev.output
+
+
+def test_rig_probe_against_sim_device_is_ready_and_a_missing_node_is_exit_1(device, tmp_path) -> None:
+    """`rig probe` as its own process against `sim-device --hardware cia402` on vcan0 (issue 24)."""
+    cfg = _config(tmp_path / "a")
+    dev = device("real", cfg)
+    probe = [sys.executable, "-m", "rig.cli", "probe", "--iface", IFACE, "--hardware", "cia402", "--nodes", "16-32"]
+    done = subprocess.run([*probe, "--config", str(cfg)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=RUN_TIMEOUT)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout.splitlines()[-1] == f"ready for `rig run --hardware cia402 --iface {IFACE}`"
+    assert "CiA 406 encoder (multi-turn absolute rotary)" in done.stdout and "rig CiA 402 drive" in done.stdout
+    moved = _config(tmp_path / "b", drive={"node": 0x21})
+    done = subprocess.run([*probe, "--config", str(moved)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=RUN_TIMEOUT)
+    blockers = [ln for ln in done.stdout.splitlines() if ln.startswith("blocker:")]
+    assert done.returncode == 1 and len(blockers) == 1 and "drive (node 0x21)" in blockers[0], done.stdout
+    assert dev.proc.poll() is None
     assert dev.stop() == 0, dev.output

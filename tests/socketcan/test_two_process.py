@@ -30,14 +30,15 @@ import can
 import yaml
 import pytest
 
-from rig.drivers.amplifier import AmplifierDriver
+from rig.drivers.profiles.rig_nodes.amplifier import AmplifierDriver
 from rig.drivers.bus import open_bus
-from rig.drivers.encoder import EncoderDriver
-from rig.drivers.master import Master
-from rig.drivers.protocol import EMCY_MASTER_LOST, NMT_START, SW_FAULT, SW_OPERATION_ENABLED
+from rig.drivers.profiles.rig_nodes.encoder import EncoderDriver
+from rig.drivers.profiles.rig_nodes.master import Master
+from rig.drivers.canopen_ids import EMCY_MASTER_LOST, NMT_START
+from rig.drivers.profiles.rig_nodes.protocol import SW_FAULT, SW_OPERATION_ENABLED
 from rig import runner
-from rig.config import load_config
-from rig.summary import format_summary
+from rig.config.load import load_config
+from rig.analysis.summary import format_summary
 from rig.sim_device.runner import DeviceRunner, device_filters
 from tests.helpers import config_dir_copy
 
@@ -158,9 +159,9 @@ def _rig_child(argv: list[str], out: str, err: str) -> None:
 # session and real-time set-up): imported in the test process before it forks a rig, so the child
 # starts with nothing to import -- a load-independent start (in the loaded emulated guest these
 # imports took minutes and made the first-frame waits race the start-up).
-PREIMPORT = ("rig.cli", "rig.commands.run", "rig.commands.common", "rig.startup", "rig.realtime", "rig.session",
-             "rig.session.live", "rig.study.margins", "rig.drivers.profiles.rig_nodes",
-             "rig.drivers.profiles.cia402", "rig.drivers.canopen_setup", "scipy.signal", "scipy.linalg",
+PREIMPORT = ("rig.cli", "rig.commands.run", "rig.commands.common", "rig.startup", "rig.control.realtime", "rig.session",
+             "rig.session.live", "rig.analysis.margins", "rig.drivers.profiles.rig_nodes.profile",
+             "rig.drivers.profiles.cia402.profile", "rig.drivers.profiles.cia402.canopen_setup", "scipy.signal", "scipy.linalg",
              "can.interfaces.socketcan")
 
 
@@ -250,7 +251,7 @@ def _device_child(argv: list[str], out_fd: int) -> None:
 # What `sim-device` imports: done in the test process before it forks a device (rig.sim_device.cli
 # itself only in the child, see _device_child).
 DEVICE_PREIMPORT = ("rig.sim_device.runner", "rig.sim_device.profiles.rig_nodes", "rig.sim_device.profiles.cia402",
-                    "rig.drivers.profiles.rig_nodes", "rig.drivers.profiles.cia402", "can.interfaces.socketcan")
+                    "rig.drivers.profiles.rig_nodes.profile", "rig.drivers.profiles.cia402.profile", "can.interfaces.socketcan")
 
 
 class ForkedSimDevice:
@@ -305,6 +306,12 @@ def _ids(cfg, *names: str) -> list[dict]:
     return [{"can_id": cfg.layout.codecs[n].cob_id, "can_mask": 0x7FF, "extended": False} for n in names]
 
 
+def _sync(lay, bus: can.BusABC, counter: int) -> int:
+    """A SYNC carrying ``counter``, as a master sends it; returns the counter."""
+    bus.send(can.Message(arbitration_id=lay.sync.cob_id, is_extended_id=False, data=[counter]))
+    return counter
+
+
 def _recv(bus: can.BusABC, timeout: float = RECV_TIMEOUT) -> can.Message:
     msg = bus.recv(timeout)
     assert msg is not None, f"nothing received within {timeout} s"
@@ -337,18 +344,18 @@ def test_encoder_amplifier_round_trip_over_vcan_with_kernel_filters() -> None:
         master, amp, enc = Master(lay, rig_bus), AmplifierDriver(lay, rig_bus), EncoderDriver(lay)
         master.nmt(NMT_START, 0)
         amp.enable(2.5)
-        counter = master.sync()
+        counter = _sync(lay, rig_bus, 1)
         got = {}
         while len(got) < 3:
             m = _recv(rig_bus)
             got.setdefault(m.arbitration_id, m)
         r = enc.handle_position(got[lay.encoder_position.cob_id].data, 0.0)
         assert r.sync_counter == counter and r.valid and r.counts == 0
-        st = amp.handle_status(got[lay.amplifier_status.cob_id].data, 0.0)
-        assert st.enabled and st.voltage == pytest.approx(2.5)
+        st = lay.amplifier_status.decode(got[lay.amplifier_status.cob_id].data)
+        assert st["statusword"] & SW_OPERATION_ENABLED and st["voltage"] == pytest.approx(2.5)
         assert lay.sim_truth.cob_id in got
         # the next SYNC sees the plant moved one period under 2.5 V
-        counter = master.sync()
+        counter = _sync(lay, rig_bus, 2)
         m = _recv(rig_bus)
         assert m.arbitration_id == lay.encoder_position.cob_id
         theta_true = None
@@ -409,7 +416,7 @@ def _realtime_config(tmp_path: Path, master_timeout_ms: float, safety: dict | No
     runs use T = 10 ms and the feed-forward path alone (a command that does not depend on when
     samples arrive: the run's outcome cannot depend on the host's load), tolerate lost samples,
     and give the amplifier's master watchdog a timeout the slow guest can keep. What they check is
-    the cross-process real-time machinery; the 1 kHz closed loop runs on a native kernel (README).
+    the cross-process real-time machinery; the 1 kHz closed loop runs on a native kernel (docs/testing.md).
     """
     loop = {"period": RT_PERIOD, "encoder_timeout": 0.8 * RT_PERIOD, "startup_timeout": 60.0,
             "max_missed_in_row": 50, **(loop_edits or {})}
@@ -467,7 +474,6 @@ def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, forked_device)
                      "--quiet", "--no-log"], tmp_path)
     try:
         # wait until the amplifier reports it drives a non-zero voltage
-        status = AmplifierDriver(lay, mon)
         last_sync = None
         first = True
         while True:
@@ -482,8 +488,8 @@ def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, forked_device)
                 pytest.fail(f"the amplifier sent EMCY 0x{lay.amplifier_emcy.unpack(m.data)[0]:04X} before the kill; "
                             f"rig alive: {rig.proc.is_alive()}; rig: {rig.stdout}{rig.stderr}; device: {dev.output}")
             elif m.arbitration_id == lay.amplifier_status.cob_id:
-                s = status.handle_status(m.data, m.timestamp)
-                if s.enabled and abs(s.voltage) > 0.01:
+                s = lay.amplifier_status.decode(m.data)
+                if s["statusword"] & SW_OPERATION_ENABLED and abs(s["voltage"]) > 0.01:
                     break
         rig.proc.kill()                          # SIGKILL: no clean stop, no disable, no NMT stop
         rig.proc.join(RECV_TIMEOUT)
@@ -499,14 +505,14 @@ def test_sigkill_of_the_rig_drops_the_amplifier_to_zero(tmp_path, forked_device)
         assert last_sync is not None
         assert m.timestamp - last_sync >= timeout_ms / 1000    # kernel receive timestamps
         # ask the amplifier itself: a SYNC from the test, as a master would send
-        Master(lay, mon).sync()
+        _sync(lay, mon, 1)
         while True:
             m = _recv(mon)
             if m.arbitration_id == lay.amplifier_status.cob_id:
                 break
-        s = status.handle_status(m.data, m.timestamp)
-        assert s.statusword & SW_FAULT and not s.statusword & SW_OPERATION_ENABLED
-        assert s.voltage == 0.0
+        s = lay.amplifier_status.decode(m.data)
+        assert s["statusword"] & SW_FAULT and not s["statusword"] & SW_OPERATION_ENABLED
+        assert s["voltage"] == 0.0
     finally:
         if rig.proc.is_alive():
             rig.proc.kill()

@@ -14,12 +14,26 @@ import math
 from array import array
 from bisect import bisect_left as _bisect_left
 from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Annotated
 
-from ..base import Scheme, SchemeInputs
-from ..blocks import check_period
-from ..encoder import EncoderModel, check_lead
+from pydantic import Field
 
-__all__ = ["EdgeTimingSensing", "SCHEMES"]
+from rig.sensing.base import Scheme, SchemeInputs
+from rig.sensing.blocks import check_period
+from rig.sensing.encoder import EncoderModel, check_lead
+
+__all__ = ["EdgeOptions", "EdgeTimingSensing", "SCHEMES"]
+
+Window = Annotated[float, Field(ge=0, le=1000)]        # periods
+
+
+@dataclass(frozen=True)
+class EdgeOptions:
+    """The ``edge`` scheme's options (control.yaml ``sensing.options.edge``): ``window``, how far
+    back (periods) the fit takes count crossings."""
+
+    window: Window = 20.0
 
 _HISTORY = 64                 # crossings kept
 _BUFFER = 4 * _HISTORY        # crossing buffers cut back to the newest _HISTORY past this length
@@ -277,6 +291,6 @@ def _build(x: SchemeInputs) -> EdgeTimingSensing:
                              cfg.foh_lead, cfg.edge_window)
 
 
-SCHEMES = (Scheme("edge", _build, order=50, needs=("resolution",),
+SCHEMES = (Scheme("edge", _build, order=50, needs=("resolution",), checked_as="zoh", options=EdgeOptions,
                   fields=("foh_lead", "edge_window", "encoder_quantiser", "velocity_cutoff_hz", "velocity_source"),
                   summary="count-transition timing: a parabola through the recent count crossings"),)

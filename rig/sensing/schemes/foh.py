@@ -1,8 +1,8 @@
 """``foh``: the causal first-order hold, x[k] + (x[k] - x[k-1]) lead (Fig. 6). One of the paper's four."""
 from __future__ import annotations
 
-from ..base import Scheme, SchemeInputs, SensingConfig
-from ..blocks import FirstOrderHold
+from rig.sensing.base import Scheme, SchemeInputs, SensingConfig
+from rig.sensing.blocks import FirstOrderHold
 
 
 def _build(x: SchemeInputs) -> FirstOrderHold:

@@ -1,9 +1,9 @@
 """``foh+filter``: the FOH through the second-order low-pass (Fig. 7). One of the paper's four."""
 from __future__ import annotations
 
-from ..base import Scheme, SchemeInputs, SensingConfig
-from ..blocks import FilteredSensing, FirstOrderHold, lowpass_stage, make_lowpass
-from . import foh
+from rig.sensing.base import Scheme, SchemeInputs, SensingConfig
+from rig.sensing.blocks import FilteredSensing, FirstOrderHold, lowpass_stage, make_lowpass
+from rig.sensing.schemes import foh
 
 
 def _build(x: SchemeInputs) -> FilteredSensing:

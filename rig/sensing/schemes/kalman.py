@@ -11,14 +11,17 @@ differ between CPUs, and a rerun must give the same bits on any machine).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
+
+from pydantic import Field
+
+from rig.config_io.strict_yaml import revalidate
 
 from rig.plant import zoh_transition
 
-from ..base import Scheme, SchemeInputs
-from ..encoder import EncoderModel, check_lead
+from rig.sensing.base import ObserverModel, Scheme, SchemeInputs
+from rig.sensing.encoder import EncoderModel, check_lead
 
 if TYPE_CHECKING:
     import numpy as np
@@ -28,23 +31,21 @@ if TYPE_CHECKING:
 __all__ = ["KalmanConfig", "KalmanSensing", "SCHEMES"]
 
 
+InputNoise = Annotated[float, Field(gt=0, le=1000)]        # V
+DisturbanceRate = Annotated[float, Field(ge=0, le=1000)]   # V/sqrt(s)
+
+
 @dataclass(frozen=True)
 class KalmanConfig:
-    """Noise model of the ``kalman`` scheme.
+    """Noise model of the ``kalman`` scheme: its options (control.yaml ``sensing.options.kalman``).
 
     ``input_noise_v``: white voltage noise per sample standing for unmodelled torque (cogging,
     friction ripple, amplifier error).  ``disturbance_rate_v``: how fast (V per sqrt(s)) the
     slowly varying input disturbance (Coulomb friction, parameter error times V_d) may drift.
     """
 
-    input_noise_v: float = 0.1
-    disturbance_rate_v: float = 1.0
-
-    def validate(self) -> None:
-        if not (self.input_noise_v > 0.0 and math.isfinite(self.input_noise_v)):
-            raise ValueError(f"kalman_input_noise_v must be > 0, got {self.input_noise_v!r}")
-        if not (self.disturbance_rate_v >= 0.0 and math.isfinite(self.disturbance_rate_v)):
-            raise ValueError(f"kalman_disturbance_rate_v must be >= 0, got {self.disturbance_rate_v!r}")
+    input_noise_v: InputNoise = 0.1
+    disturbance_rate_v: DisturbanceRate = 1.0
 
 
 def _zoh_model(params: PendulumParams, dt: float) -> tuple[list[list[float]], list[float]]:
@@ -136,7 +137,7 @@ class KalmanSensing:
                  cfg: KalmanConfig = KalmanConfig(), lead: float = 0.5) -> None:
         import numpy as np                # lazy: listing the schemes must not pay numpy's import
 
-        cfg.validate()
+        cfg = revalidate(cfg, "sensing", "kalman")
         self.period = float(period)
         self.encoder, self.cfg, self.lead = encoder, cfg, check_lead(lead)
         ((f11, f12), (f21, f22)), (g1, g2) = _zoh_model(params, self.period)
@@ -162,6 +163,10 @@ class KalmanSensing:
         self.velocity = 0.0
         self.reset(0.0)
         self._primed = False
+
+    def loop_model(self) -> ObserverModel:
+        """The coefficients this observer runs on, for the loop's stability model (rig.analysis.margins)."""
+        return ObserverModel(gain=self._l, output=self._out, phi=self._phi, gam=self._gam)
 
     def reset(self, angle: float, reference: float = 0.0, velocity: float = 0.0) -> None:
         self._th, self._om, self._d = float(angle) + self._c0, float(velocity), 0.0
@@ -203,6 +208,6 @@ def _build(x: SchemeInputs) -> KalmanSensing:
                          KalmanConfig(cfg.kalman_input_noise_v, cfg.kalman_disturbance_rate_v), cfg.foh_lead)
 
 
-SCHEMES = (Scheme("kalman", _build, order=60, needs=("resolution", "plant"),
+SCHEMES = (Scheme("kalman", _build, order=60, needs=("resolution", "plant"), observer=True, options=KalmanConfig,
                   fields=("foh_lead", "encoder_quantiser", "kalman_input_noise_v", "kalman_disturbance_rate_v"),
                   summary="steady-state Kalman filter on eq. 8, driven by the command; estimates the velocity"),)

@@ -1,8 +1,8 @@
 """``zoh``: the latest sample, held over the period (eq. 5; lag ~ T/2). One of the paper's four."""
 from __future__ import annotations
 
-from ..base import Scheme, SchemeInputs, SensingConfig
-from ..blocks import ZeroOrderHold
+from rig.sensing.base import Scheme, SchemeInputs, SensingConfig
+from rig.sensing.blocks import ZeroOrderHold
 
 
 def _build(x: SchemeInputs) -> ZeroOrderHold:

@@ -1,9 +1,9 @@
 """``zoh+filter``: the ZOH through the second-order low-pass (Fig. 7). One of the paper's four."""
 from __future__ import annotations
 
-from ..base import Scheme, SchemeInputs, SensingConfig
-from ..blocks import FilteredSensing, ZeroOrderHold, lowpass_stage, make_lowpass
-from . import zoh
+from rig.sensing.base import Scheme, SchemeInputs, SensingConfig
+from rig.sensing.blocks import FilteredSensing, ZeroOrderHold, lowpass_stage, make_lowpass
+from rig.sensing.schemes import zoh
 
 
 def _build(x: SchemeInputs) -> FilteredSensing:

@@ -1,0 +1,172 @@
+"""The declared types of control.yaml: what each field may hold, as dataclasses.
+
+``configs/control.yaml`` holds the loop, controller, sensing, trajectory and safety
+sections; ``configs/rig.yaml`` the plant (Table 1, rig.plant); ``configs/can.yaml`` the CAN layout
+(rig.drivers.profiles.rig_nodes.protocol); ``configs/sim.yaml`` the simulated device
+(rig.sim_device). Each field's range is declared beside it (``Annotated[float, Field(...)]``,
+checked by pydantic at load); ``__post_init__`` holds the rules between fields of one section.
+rig.config.load reads the files and checks the rules between files.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+from pydantic import Field
+
+from rig.configs import CONFIG_DIR
+from rig.control.model import Trajectory
+from rig.sensing import SensingConfig, VelocityConfig, registry as sensing_registry
+from rig.sensing.schemes.edge import Window
+from rig.sensing.schemes.kalman import DisturbanceRate, InputNoise
+
+DEFAULT_CONFIG_DIR = CONFIG_DIR
+
+# Bounds that keep a run finite and its arrays allocatable: every tick's record is preallocated
+# (14 columns, 105 B/tick), so a duration is bounded in ticks, not seconds.
+MAX_TICKS = 3_600_000            # 1 h at 1 kHz: 380 MB of tick records
+MAX_WAIT_S = 600.0               # longest start-up / lockstep wait a run may be told to sit through
+MIN_CUTOFF_HZ = 0.01             # below this the Tustin designs lose every digit (tan(pi f T) ~ 0)
+# The amplifier command's resolution (can.yaml scale, V/bit) must be finer than this fraction of
+# safety.voltage_limit, else feedback rounds to nothing (1 mV/bit is 1e-4 of 10 V).
+MAX_COMMAND_STEP_FRACTION = 0.01
+SLICE_MIN_US, SLICE_MAX_US = 100.0, 100_000.0   # the custom EEVDF slices Linux accepts (0.1 ms .. 100 ms)
+
+# sensing.options.<scheme>.<name> -> the old sensing.* key it moved from (both are read)
+MOVED = {("kalman", "input_noise_v"): "kalman_input_noise_v",
+         ("kalman", "disturbance_rate_v"): "kalman_disturbance_rate_v",
+         ("edge", "window"): "edge_window"}
+
+Gain = Annotated[float, Field(ge=0, le=1e6)]              # V/rad or V·s/rad: more is no gain a 12 V amplifier uses
+BrysonMax = Annotated[float, Field(ge=1e-9, le=1e3)]      # Bryson weights 1/max² stay finite
+Cutoff = Annotated[float, Field(ge=MIN_CUTOFF_HZ)]        # Hz
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    period: Annotated[float, Field(ge=1e-5, le=0.1)] = 0.001      # s, the 1 kHz tick
+    duration: Annotated[float, Field(gt=0)] = 10.0                 # s of control
+    clock: Literal["real", "sim"] = "real"
+    encoder_timeout: Annotated[float, Field(gt=0)] = 0.0006  # s to wait after SYNC for the encoder's answer (real clock)
+    lockstep_timeout: Annotated[float, Field(gt=0, le=MAX_WAIT_S)] = 2.0  # s of wall time to wait for an answer in lockstep
+    startup_timeout: Annotated[float, Field(gt=0, le=MAX_WAIT_S)] = 2.0   # s to wait for the nodes' boot-up after NMT reset
+    max_missed_in_row: Annotated[int, Field(ge=1)] = 10  # consecutive ticks without an encoder sample before a safe stop
+    settle_time: Annotated[float, Field(ge=0)] = 2.0     # s skipped before the steady-state window
+    spin_us: Annotated[float, Field(ge=0)] = 200.0       # final part of each wait spent spinning instead of sleeping
+    overrun_budget: Annotated[int, Field(ge=0)] | None = None  # overruns (command after the next tick's start) tolerated; None: no limit
+    realtime_priority: Annotated[int, Field(ge=0, le=99)] = 0  # SCHED_FIFO priority for the run (0: normal scheduling)
+    # the loop thread's EEVDF time slice (Linux >= 6.12, unprivileged): 0 (the kernel's) or the range Linux accepts
+    slice_us: Annotated[float, Field(ge=0, le=SLICE_MAX_US)] = 100.0
+    # pin the loop to this CPU; auto: the one with the fewest device IRQs, real clock only, the
+    # session writer kept off it (rig/control/realtime.py: loop_cpu); None: let the OS choose
+    cpu: int | Literal["auto"] | None = None
+    # python: the loop sends each SYNC on its own schedule | kernel: SocketCAN's broadcast manager
+    # sends them (a 240-frame sequence, one per period) and the loop paces itself on their reception
+    sync_source: Literal["python", "kernel"] = "python"
+
+    def __post_init__(self) -> None:
+        """The rules between fields (each field's own range is declared above)."""
+        if not self.duration / self.period <= MAX_TICKS:
+            raise ValueError(f"duration: {self.duration:g} s is {self.duration / self.period:.3g} ticks of "
+                             f"loop.period; at most {MAX_TICKS} (tick records are preallocated, 105 B each)")
+        if not self.encoder_timeout < self.period:
+            raise ValueError("encoder_timeout: must be shorter than period")
+        if not self.settle_time <= MAX_TICKS * self.period:
+            raise ValueError(f"settle_time: must be in [0, {MAX_TICKS * self.period:g}] s")
+        if not self.spin_us <= self.period * 1e6:
+            raise ValueError("spin_us: must be between 0 and the period")
+        if 0 < self.slice_us < SLICE_MIN_US:
+            raise ValueError(f"slice_us: must be 0 (the kernel's slice) or {SLICE_MIN_US:g}..{SLICE_MAX_US:g} µs "
+                             "(the range Linux accepts)")
+        if isinstance(self.cpu, int):
+            ncpu = os.cpu_count() or 1
+            if not 0 <= self.cpu < ncpu:
+                raise ValueError(f"cpu: {self.cpu} is not a CPU of this machine (0..{ncpu - 1}, auto or null)")
+        if self.sync_source == "kernel" and self.clock == "sim":
+            raise ValueError("sync_source: kernel SYNC is timed by the kernel's clock; lockstep (clock sim) "
+                             "needs the loop's own SYNC (sync_source: python)")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    gains: tuple[Gain, Gain]                  # K = (V/rad, V·s/rad) for u = −K·e; required (`rig gains`)
+    feedforward: bool = True
+    feedback: bool = True
+    feedforward_at: Literal["sample", "mid"] = "mid"   # evaluate V_d at the tick or mid-hold
+    # LQR weights used by `rig gains` (Bryson's rule: 1/max²)
+    max_angle_error: BrysonMax = 0.003
+    max_velocity_error: BrysonMax = 0.3
+    max_feedback_voltage: BrysonMax = 3.0
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    voltage_limit: Annotated[float, Field(gt=0, le=1000)] = 10.0      # V, the rig never commands more
+    angle_limit: Annotated[float, Field(gt=0, le=math.pi)] = 0.5      # rad, abort and disable past it
+    applied_tolerance: Annotated[float, Field(gt=0, le=5)] = 0.05     # V: the drive's reported applied value may differ this much
+    applied_mismatch_ticks: Annotated[int, Field(ge=1, le=10_000)] = 10  # ticks in a row beyond the tolerance before a safe stop
+    drive_silent_ticks: Annotated[int, Field(ge=1, le=10_000)] = 20   # ticks without a drive status before a safe stop
+
+
+@dataclass(frozen=True)
+class SensingSection:
+    scheme: str = "foh"
+    filter_cutoff_hz: Cutoff = 200.0
+    filter_damping: Annotated[float, Field(ge=0.05, le=10)] = 0.7071
+    foh_lead: Annotated[float, Field(ge=0, le=1)] = 0.5
+    velocity_cutoff_hz: Cutoff = 40.0
+    filter_input: Literal["angle", "error"] = "error"
+    velocity_source: Literal["angle", "error"] = "error"
+    encoder_quantiser: Literal["floor", "round"] = "floor"
+    # options.edge.window and options.kalman.* (MOVED), held under their old names: a file may
+    # write either (rig.config.overrides.move_options), old configs and sessions read the same
+    edge_window: Window = 20.0
+    kalman_input_noise_v: InputNoise = 0.1
+    kalman_disturbance_rate_v: DisturbanceRate = 1.0
+    # scheme name -> that scheme's own tunables (a scheme that declares an options dataclass,
+    # rig.sensing.base.Scheme); one file may hold the options of several schemes
+    options: dict[str, dict[str, Any]] | None = None
+
+    def __post_init__(self) -> None:
+        """The scheme must be registered, and each scheme's options must be its own."""
+        try:
+            sensing_registry.get(self.scheme)
+        except ValueError as exc:
+            raise ValueError(f"scheme: {exc}") from None
+        sensing_registry.check_options(self.options)
+        for (scheme, name), old in MOVED.items():
+            if name in ((self.options or {}).get(scheme) or {}):
+                raise ValueError(f"options.{scheme}.{name}: a loaded section holds it as {old} "
+                                 f"(rig.config.overrides.move_options)")
+
+    def scheme_options(self) -> Any:
+        """The scheme's options object (None for a scheme without options), moved options
+        included wherever the file set them."""
+        spec = sensing_registry.get(self.scheme)
+        options = sensing_registry.load_options(spec, self.options)
+        moved = {name: getattr(self, old) for (scheme, name), old in MOVED.items() if scheme == spec.name}
+        return dataclasses.replace(options, **moved) if moved else options
+
+    def sensing_config(self) -> SensingConfig:
+        return SensingConfig(filter_cutoff_hz=self.filter_cutoff_hz, filter_damping=self.filter_damping,
+                             foh_lead=self.foh_lead, filter_input=self.filter_input,
+                             encoder_quantiser=self.encoder_quantiser, edge_window=self.edge_window,
+                             kalman_input_noise_v=self.kalman_input_noise_v,
+                             kalman_disturbance_rate_v=self.kalman_disturbance_rate_v)
+
+    def velocity_config(self) -> VelocityConfig:
+        return VelocityConfig(cutoff_hz=self.velocity_cutoff_hz, source=self.velocity_source)
+
+
+@dataclass(frozen=True)
+class ControlFile:
+    """Every section is required: a missing ``controller:`` must not become K = (0, 0)."""
+
+    loop: LoopConfig
+    controller: ControllerConfig
+    sensing: SensingSection
+    trajectory: Trajectory
+    safety: SafetyConfig

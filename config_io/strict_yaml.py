@@ -50,15 +50,15 @@ def short(value: Any) -> str:
 
 
 class ConfigError(ValueError):
-    """A bad config value; ``str()`` is one line naming the file and the field."""
+    """A bad config value; ``str()`` is one line naming the file and the field (either may be
+    empty: a section loaded apart from its file says only the field)."""
 
     def __init__(self, source: str, field: str, problem: str) -> None:
         problem = " ".join(str(problem).split())          # one line, always
         if len(problem) > 300:
             problem = problem[:297] + "..."
         self.source, self.field, self.problem = source, field, problem
-        where = f"{source}: {field}" if field else source
-        super().__init__(f"{where}: {problem}")
+        super().__init__(": ".join(p for p in (source, field, problem) if p))
 
 
 class _YamlLimit(Exception):
@@ -244,13 +244,17 @@ def read_yaml(path: Path | str) -> dict[str, Any]:
 # at full speed); their fields' constraints are declared as ``Annotated[float, Field(ge=...)]``.
 STRICT = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
 
-# pydantic error type -> what the value should have been (the rest say it themselves)
-_EXPECTED = {"int_type": "an integer", "int_from_float": "an integer", "float_type": "a number",
-             "bool_type": "true or false", "string_type": "a string", "dict_type": "a mapping",
-             "dataclass_type": "a mapping", "dataclass_exact_type": "a mapping", "list_type": "a list",
-             "tuple_type": "a list", "none_required": "null", }
-_BOUNDS = {"greater_than": "> {gt}", "greater_than_equal": ">= {ge}", "less_than": "< {lt}",
-           "less_than_equal": "<= {le}"}
+# pydantic error type -> our words ({name}: the error's context); other types keep pydantic's message
+_UNKNOWN = ("extra_forbidden", "unexpected_keyword_argument")
+_WORDS = {**dict.fromkeys(_UNKNOWN, "unknown key (not a field of this section)"), "missing": "missing required key",
+          **dict.fromkeys(("int_type", "int_from_float"), "expected an integer"), "float_type": "expected a number",
+          "bool_type": "expected true or false", "string_type": "expected a string", "finite_number": "must be a finite number",
+          **dict.fromkeys(("dict_type", "dataclass_type", "dataclass_exact_type"), "expected a mapping"),
+          **dict.fromkeys(("list_type", "tuple_type"), "expected a list"), "literal_error": "expected {expected}",
+          "greater_than": "must be > {gt}", "greater_than_equal": "must be >= {ge}", "less_than": "must be < {lt}",
+          "less_than_equal": "must be <= {le}", "too_short": "needs at least {min_length} item(s), got {actual_length}",
+          "too_long": "takes at most {max_length} item(s), got {actual_length}"}
+_BARE = (*_UNKNOWN, "missing", "too_short", "too_long", "value_error")     # no ", got VALUE" after these
 
 
 @functools.lru_cache(maxsize=None)
@@ -278,76 +282,33 @@ def _plain(value: Any, source: str, field: str) -> None:
         raise ConfigError(source, field, f"expected a number, string, true/false or null, got {short(value)}")
 
 
-def _problem(err: dict[str, Any]) -> str:
-    """One pydantic error as our wording: what was expected, and what was there."""
-    kind, ctx, got = err["type"], err.get("ctx") or {}, short(err.get("input"))
-    if kind == "value_error":                        # a validator's own message
-        return str(ctx.get("error", err["msg"]))
-    if kind == "literal_error":
-        return f"must be one of {ctx.get('expected', '').replace(' or ', ', ')}, got {got}"
-    if kind in _BOUNDS:
-        return f"must be {_BOUNDS[kind].format(**{k: f'{v:g}' if isinstance(v, float) else v for k, v in ctx.items()})}, got {got}"
-    if kind == "missing":
-        return "missing required key"
-    if kind == "finite_number":
-        return f"must be a finite number, got {got}"
-    if kind == "too_short":
-        return f"needs at least {ctx.get('min_length')} item(s), got {ctx.get('actual_length')}"
-    if kind == "too_long":
-        return f"takes at most {ctx.get('max_length')} item(s), got {ctx.get('actual_length')}"
-    if kind in _EXPECTED:
-        return f"expected {_EXPECTED[kind]}, got {got}"
-    return f"{err['msg']}, got {got}"
+def _tag(part: Any) -> bool:
+    """Whether a part of a pydantic error location names a union member (``int``, ``literal['auto']``)."""
+    return isinstance(part, str) and (part in ("int", "float", "str", "bool") or not part.isidentifier())
 
 
-_TYPE_TAGS = frozenset(("int", "float", "str", "bool", "none", "list", "tuple", "dict"))
+def _config_error(exc: ValidationError, source: str, prefix: str) -> ConfigError:
+    """The first problem of ``exc`` (an unknown key before all, the shallowest: a misspelt section
+    explains the errors below it) as a one-line ConfigError naming the file and the field.
 
-
-def _is_tag(part: Any) -> bool:
-    """Whether a pydantic error location part names a union member (``int``, ``literal['auto']``), not a field."""
-    if isinstance(part, tuple):
-        part = part[0] if part else 0
-    return isinstance(part, str) and (part in _TYPE_TAGS or not part.isidentifier())
-
-
-def _field(loc: tuple[Any, ...], prefix: str) -> str:
-    """``("frames", "sync", "fields", 0, "type")`` -> ``frames.sync.fields[0].type``."""
-    out = prefix
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out
-
-
-def _config_error(exc: ValidationError, cls: type, source: str, prefix: str) -> ConfigError:
-    """The first problem of ``exc`` as a one-line ConfigError naming the file and the field.
-
-    The alternatives of a union (``int | 'auto' | None``) fail together: one "expected A or B"."""
-    errors = exc.errors(include_url=False)
-    for e in errors:
-        e["loc"] = tuple(e["loc"])[1:]           # below the holder's "value"
-    # an unknown key first (the shallowest): a misspelt section explains the errors below it
-    unknown = [e for e in errors if e["type"] in ("extra_forbidden", "unexpected_keyword_argument")]
-    first = min(unknown, key=lambda e: len(e["loc"])) if unknown else errors[0]
-    loc = first["loc"]
-    union = [e for e in errors if e["loc"][:-1] == loc[:-1] and _is_tag(e["loc"][-1])] if _is_tag(loc[-1:] or 0) else []
-    if len(union) > 1:
-        loc = loc[:-1]
-        wanted = []
-        for e in union:
-            what = _EXPECTED.get(e["type"]) or (e.get("ctx") or {}).get("expected") or e["msg"]
-            wanted.append(what)
-        return ConfigError(source, _field(loc, prefix), f"expected {' or '.join(wanted)}, got "
-                                                        f"{short(first.get('input'))}")
-    if first["type"] in ("extra_forbidden", "unexpected_keyword_argument"):
-        return ConfigError(source, _field(loc, prefix), "unknown key (not a field of this section)")
-    if first["type"] == "missing" and loc and isinstance(loc[-1], int):      # a tuple of fixed length
-        return ConfigError(source, _field(loc[:-1], prefix), f"too few items (item {loc[-1]} missing)")
-    problem = _problem(first)
-    if first["type"] == "value_error":       # a validator may name the field: "field: problem"
-        sub, sep, rest = problem.partition(": ")
-        if sep and sub.replace(".", "").replace("_", "").isalnum():
-            return ConfigError(source, _field((*loc, sub), prefix), rest)
-    return ConfigError(source, _field(loc, prefix), problem)
+    The members of a union (``int | 'auto'``) fail together, at one field: "expected A or B"."""
+    errors = [(tuple(p for p in e["loc"][1:] if not _tag(p)), e)        # below the holder's "value"
+              for e in exc.errors(include_url=False)]
+    loc, first = min(errors, key=lambda le: (0, len(le[0])) if le[1]["type"] in _UNKNOWN else (1, 0))
+    words = []
+    for e in (e for at, e in errors if at == loc):
+        ctx = {k: f"{v:g}" if isinstance(v, float) else v for k, v in (e.get("ctx") or {}).items()}
+        words.append(_WORDS[e["type"]].format(**ctx) if e["type"] in _WORDS else str(ctx.get("error", e["msg"])))
+    problem = " or ".join(words).replace(" or expected ", " or ")
+    if first["type"] not in _BARE:
+        problem += f", got {short(first.get('input'))}"
+    sub, sep, rest = problem.partition(": ")     # a validator's message may name the field: "field: problem"
+    if first["type"] == "value_error" and sep and sub.replace(".", "").replace("_", "").isalnum():
+        loc, problem = (*loc, sub), rest
+    if first["type"] == "missing" and loc and isinstance(loc[-1], int):       # a tuple of fixed length
+        loc, problem = loc[:-1], f"too few items (item {loc[-1]} missing)"
+    field = prefix + "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in loc)
+    return ConfigError(source, field.removeprefix("."), problem)
 
 
 def load_dataclass(cls: type[T], data: dict[str, Any], source: str, prefix: str = "") -> T:
@@ -360,7 +321,7 @@ def load_dataclass(cls: type[T], data: dict[str, Any], source: str, prefix: str 
     try:
         return _adapter(cls).validate_json(json.dumps({"value": data})).value
     except ValidationError as exc:
-        raise _config_error(exc, cls, source, prefix) from None
+        raise _config_error(exc, source, prefix) from None
 
 
 def revalidate(obj: T, source: str, prefix: str = "", **changes: Any) -> T:

@@ -32,9 +32,9 @@ from tests.helpers import config_dir_copy
     ({"sim": {"master_timeout_ms": 0}}, r"sim\.yaml: master_timeout_ms: must be > 0, got 0"),
     ({"sim": {"faults": {"drop_tx_rate": 1.5}}}, r"sim\.yaml: faults\.drop_tx_rate: must be <= 1, got 1\.5"),
     ({"sim": {"faults": {"drop_tx": 0.1}}}, r"sim\.yaml: faults\.drop_tx: unknown key"),
-    ({"sim": {"faults": {"corrupt_kind": "bits"}}}, r"sim\.yaml: faults\.corrupt_kind: must be one of"),
+    ({"sim": {"faults": {"corrupt_kind": "bits"}}}, r"sim\.yaml: faults\.corrupt_kind: expected 'dlc', 'payload', 'id' or 'mixed', got 'bits'"),
     ({"sim": {"faults": {"encoder_jitter_s": "lots"}}}, r"sim\.yaml: faults\.encoder_jitter_s: expected a number"),
-    ({"sim": {"faults": {"tx_frames": ["sync"]}}}, r"sim\.yaml: faults\.tx_frames\[0\]: must be one of 'encoder_position', .*, got 'sync'"),
+    ({"sim": {"faults": {"tx_frames": ["sync"]}}}, r"sim\.yaml: faults\.tx_frames\[0\]: expected 'encoder_position', .* or '.*', got 'sync'"),
     ({"can": {"amplifier_master_timeout_ms": 0}}, r"can\.yaml: amplifier_master_timeout_ms: must be >= 1, got 0"),
 ])
 def test_out_of_range_config_is_one_line_exit_2_nothing_started(tmp_path, capsys, edit, expect) -> None:

@@ -27,7 +27,7 @@ def test_rig_run_lockstep_prints_summary(capsys, tmp_path) -> None:
     ({"control": {"safety": {"voltage_limit": -1}}}, r"control\.yaml: safety\.voltage_limit: must be > 0, got -1"),
     ({"control": {"sensing": {"scheme": "cubic"}}}, r"control\.yaml: sensing\.scheme: unknown sensing scheme"),
     ({"rig": {"plant": {"J": 0}}}, r"rig\.yaml: plant\.J: must be > 1e-08, got 0"),
-    ({"sim": {"quantiser": "ceil"}}, r"sim\.yaml: quantiser: must be one of"),
+    ({"sim": {"quantiser": "ceil"}}, r"sim\.yaml: quantiser: expected 'floor' or 'round', got 'ceil'"),
 ])
 def test_bad_config_is_one_line_exit_2(tmp_path, capsys, edit, expect) -> None:
     d = config_dir_copy(tmp_path, **edit)

@@ -330,21 +330,6 @@ def revalidate(obj: T, source: str, prefix: str = "", **changes: Any) -> T:
     return load_dataclass(type(obj), {**dataclasses.asdict(obj), **changes}, source, prefix)
 
 
-def only_section(data: dict[str, Any], section: str, source: str, others: tuple[str, ...] = ()) -> dict[str, Any]:
-    """The mapping under ``section``; any top-level key but it and ``others`` (read by someone
-    else) is an unknown key."""
-    for key in data:
-        if key != section and key not in others:
-            name = key[:MAX_QUOTE] if isinstance(key, str) else short(key)
-            raise ConfigError(source, name, f"unknown key (expected one of: {', '.join((*others, section))})")
-    if section not in data:
-        raise ConfigError(source, section, "missing required section")
-    value = data[section]
-    if not isinstance(value, dict):
-        raise ConfigError(source, section, f"expected a mapping, got {short(value)}")
-    return value
-
-
 def defaulted_fields(obj: Any, data: dict[str, Any], prefix: str = "") -> list[str]:
     """The fields of the loaded config ``obj`` (recursively) that ``data`` does not set: they took
     their defaults. A run names them, so every value it used is either in a file or named as a default."""

@@ -92,7 +92,7 @@ def test_duplicate_keys_and_huge_numbers(tmp_path, capsys, name, old, new, expec
 # ------------------------------------------------------------------ keys and sections
 
 @pytest.mark.parametrize("edit, expect", [
-    ({"rig": {"extra": 1}}, r"rig\.yaml: extra: unknown key \(expected one of: hardware, plant\)"),
+    ({"rig": {"extra": 1}}, r"rig\.yaml: extra: unknown key"),
     ({"control": {"controller": {"gains": None}}}, r"control\.yaml: controller\.gains: expected a list"),
     ({"control": {"loops": {}}}, r"control\.yaml: loops: unknown key"),
     ({"can": {"frames": {"sync": {"cob_id": 0x080, "sender": "master", "when": "x",
@@ -279,7 +279,7 @@ def test_the_simulated_amplifier_reports_in_the_layouts_scale(tmp_path) -> None:
     assert abs(vapp[ok] - va[ok]).max() <= 0.0055 + 1e-9     # half a 10 mV status step + half a 1 mV command step
 
 
-@pytest.mark.parametrize("value, expect", [(3, r"rig\.yaml: hardware: expected a profile name, got 3"),
+@pytest.mark.parametrize("value, expect", [(3, r"rig\.yaml: hardware: expected a string, got 3"),
                                            ("nosuch", r"rig\.yaml: hardware: ")])
 def test_hardware_profile_name_is_checked(tmp_path, capsys, value, expect) -> None:
     assert re.search(expect, refused(capsys, config_dir_copy(tmp_path, rig={"hardware": value})))

@@ -164,7 +164,7 @@ def test_experiment_config_is_strict(tmp_path, capsys) -> None:
     exp.write_text("schemes: [zoh, cubic]\n")
     assert main(["experiment", str(exp)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "bad.yaml: schemes: unknown sensing scheme 'cubic'" in err
+    assert err.count("\n") == 1 and "bad.yaml: schemes[1]: unknown sensing scheme 'cubic'" in err
     exp.write_text("scheme: [zoh]\n")
     assert main(["experiment", str(exp)]) == 2
     assert "bad.yaml: scheme: unknown key" in capsys.readouterr().err

@@ -30,6 +30,7 @@ SPEC = {
     "drivers/cia402_config.py": ("load_motor",),
     "drivers/profiles/cia402/config.py": ("load_motor",),
     "rig/sensing/registry.py": ("_load",),
+    "rig/config/schema.py": ("SchemeName",),
 }
 SKIP = (".venv", "tests", "tools", "benchmarks", "build")
 

@@ -15,7 +15,7 @@ import os
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
-from pydantic import Field
+from pydantic import AfterValidator, Field
 
 from rig.configs import CONFIG_DIR
 from rig.control.model import Trajectory
@@ -43,6 +43,8 @@ MOVED = {("kalman", "input_noise_v"): "kalman_input_noise_v",
 Gain = Annotated[float, Field(ge=0, le=1e6)]              # V/rad or V·s/rad: more is no gain a 12 V amplifier uses
 BrysonMax = Annotated[float, Field(ge=1e-9, le=1e3)]      # Bryson weights 1/max² stay finite
 Cutoff = Annotated[float, Field(ge=MIN_CUTOFF_HZ)]        # Hz
+# a registered scheme's name (the registry's ValueError lists the choices)
+SchemeName = Annotated[str, AfterValidator(lambda name: sensing_registry.get(name).name)]
 
 
 @dataclass(frozen=True)
@@ -113,7 +115,7 @@ class SafetyConfig:
 
 @dataclass(frozen=True)
 class SensingSection:
-    scheme: str = "foh"
+    scheme: SchemeName = "foh"
     filter_cutoff_hz: Cutoff = 200.0
     filter_damping: Annotated[float, Field(ge=0.05, le=10)] = 0.7071
     foh_lead: Annotated[float, Field(ge=0, le=1)] = 0.5
@@ -131,11 +133,7 @@ class SensingSection:
     options: dict[str, dict[str, Any]] | None = None
 
     def __post_init__(self) -> None:
-        """The scheme must be registered, and each scheme's options must be its own."""
-        try:
-            sensing_registry.get(self.scheme)
-        except ValueError as exc:
-            raise ValueError(f"scheme: {exc}") from None
+        """Each scheme's options must be its own."""
         sensing_registry.check_options(self.options)
         for (scheme, name), old in MOVED.items():
             if name in ((self.options or {}).get(scheme) or {}):

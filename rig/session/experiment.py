@@ -13,27 +13,19 @@ from pydantic import Field
 
 from rig.config_io.strict_yaml import load_dataclass, read_yaml
 
+from rig.config.schema import SchemeName
 from rig.sensing import registry as sensing_registry
 
 
 @dataclass(frozen=True)
 class ExperimentConfig:
-    schemes: Annotated[tuple[str, ...], Field(min_length=1)] = field(default_factory=sensing_registry.names)  # run in this order
+    schemes: Annotated[tuple[SchemeName, ...], Field(min_length=1)] = field(default_factory=sensing_registry.names)  # run in this order
     duration: Annotated[float, Field(gt=0)] = 10.0   # s of control per session
     clock: Literal["auto", "real", "sim"] = "auto"  # auto: sim on the embedded device, real on a bus
     config: str | None = None                     # rig config directory (None: the packaged defaults)
     output: Annotated[str, Field(min_length=1)] = "reports/table4"   # sessions/ and report.md go here
     iface: str | None = None                      # None: the embedded simulated device
     pause: Annotated[float, Field(ge=0)] = 0.0    # s between sessions (a real pendulum comes to rest)
-
-    def __post_init__(self) -> None:
-        """Every scheme must be registered."""
-        for s in self.schemes:
-            try:
-                sensing_registry.get(s)
-            except ValueError as exc:
-                raise ValueError(f"schemes: {exc}") from None
-
 
     def resolved_clock(self) -> str:
         if self.clock != "auto":

@@ -228,7 +228,7 @@ def test_pole_model_and_phase_margin_agree() -> None:
     ({"frames": {"amplifier_emcy": {"fields": [{"name": "error_code", "type": "bytes0"},
                                                {"name": "error_register", "type": "u8"},
                                                {"name": "vendor", "type": "bytes5"}]}}},
-     r"frames\.amplifier_emcy\.fields\[0\]\.type: unknown field type 'bytes0'"),
+     r"frames\.amplifier_emcy\.fields\[0\]\.type: expected 'u8', .* or 'bytes8', got 'bytes0'"),
     ({"frames": {"encoder_heartbeat": {"fields": []}}}, r"frames\.encoder_heartbeat\.fields: needs at least 1 item\(s\), got 0"),
     ({"nodes": {"encoder": 0x20}}, r"nodes\.encoder: node id 0x20 is also amplifier's|nodes\.amplifier: node id 0x20"),
     ({"frames": {"sim_truth": {"cob_id": 0x5A0}}}, r"frame sim_truth and amplifier SDO response \(0x580\+node\) share CAN id 0x5A0"),

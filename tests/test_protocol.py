@@ -73,7 +73,7 @@ def test_decode_rejects_wrong_dlc_naming_the_frame() -> None:
     ({"nodes": {"encoder": 200}}, "nodes.encoder", "must be <= 127, got 200"),
     ({"frames": {"sync": {"cob_id": 0x190}}}, "frames", "share CAN id 0x190"),
     ({"frames": {"sync": {"fields": [{"name": "counter", "type": "u9"}]}}}, "frames.sync.fields[0].type",
-     "unknown field type"),
+     "expected 'u8', 'i8'"),
 ])
 def test_bad_layout_is_one_line_naming_file_and_field(tmp_path, edit, field, problem) -> None:
     d = config_dir_copy(tmp_path, can=edit)

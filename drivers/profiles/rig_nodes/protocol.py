@@ -61,18 +61,11 @@ ENC_READY, ENC_FAULT, ENC_INVALID = 1 << 0, 1 << 1, 1 << 2
 @dataclass(frozen=True)
 class FieldSpec:
     name: str
-    type: str
+    type: Literal["u8", "i8", "u16", "i16", "u32", "i32", "f32",          # _STRUCT_CODES, or raw bytes
+                  "bytes1", "bytes2", "bytes3", "bytes4", "bytes5", "bytes6", "bytes7", "bytes8"]
     scale: Annotated[float, Field(gt=0, le=1e6)] = 1.0
     unit: str = ""
     doc: str = ""
-
-    def __post_init__(self) -> None:
-        """A struct type or bytes1..bytes8 (a rule no type annotation says)."""
-        n = self.type[5:]
-        if self.type not in _STRUCT_CODES and not (self.type.startswith("bytes") and n.isdigit()
-                                                   and n.isascii() and 1 <= int(n) <= 8):
-            raise ValueError(f"type: unknown field type {self.type[:40]!r} "
-                             f"(use {', '.join(_STRUCT_CODES)} or bytes1..bytes8)")
 
     @property
     def struct_code(self) -> str:
@@ -127,10 +120,8 @@ class LayoutSpec:
         missing = [n for n in REQUIRED_FRAMES if n not in self.frames]
         if missing:
             raise ValueError(f"frames: missing frame(s) {', '.join(missing)}")
-        problem = check_frame_fields(self.frames)
-        if problem:
-            raise ValueError(f"frames: {problem}")
-        problem = check_id_collisions(layout_id_uses(self.nodes.as_dict(), self.frames))
+        problem = check_frame_fields(self.frames) or check_id_collisions(layout_id_uses(self.nodes.as_dict(),
+                                                                                       self.frames))
         if problem:
             raise ValueError(f"frames: {problem}")
         pos = self.frames["encoder_position"].fields[0]

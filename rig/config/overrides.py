@@ -23,10 +23,10 @@ import dataclasses
 import functools
 import re
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
+from types import UnionType
+from typing import Any, Iterable, Mapping, Union, get_args, get_origin, get_type_hints
 
 import yaml
-from pydantic import TypeAdapter
 
 from rig.config.files import ConfigFiles, plain_copy
 from rig.config.schema import MOVED, ControlFile
@@ -54,35 +54,18 @@ class Target:
 
 _OLD_PATHS = {f"sensing.options.{scheme}.{name}": f"sensing.{old}" for (scheme, name), old in MOVED.items()}
 
-# first path part -> (file, the type of what it names, whether the first part is a key in the file)
+# first path part -> (file, the declared type of what it names, whether the first part is a key in the file)
 _SECTIONS: dict[str, tuple[str, Any, bool]] = {
-    **{f.name: ("control.yaml", ControlFile, True) for f in dataclasses.fields(ControlFile)},
+    **{name: ("control.yaml", tp, True) for name, tp in get_type_hints(ControlFile).items()},
     "plant": ("rig.yaml", PendulumParams, True), "hardware": ("rig.yaml", str, True),
     "sim": ("sim.yaml", SimConfig, False), "can": ("can.yaml", LayoutSpec, False)}
+_hints = functools.lru_cache(maxsize=None)(get_type_hints)     # a dataclass's fields' types, Annotated stripped
 
 
-@functools.lru_cache(maxsize=None)
-def _schema(tp: Any) -> dict[str, Any]:
-    """pydantic's JSON schema of a config type: the fields it declares, by name."""
-    return TypeAdapter(tp).json_schema()
-
-
-def _deref(node: dict[str, Any], defs: dict[str, Any]) -> dict[str, Any]:
-    """A schema node with ``$ref`` followed and ``X | None`` as X (a null-able section is a section)."""
-    while True:
-        if "$ref" in node:
-            node = defs[node["$ref"].rsplit("/", 1)[-1]]
-            continue
-        alts = [n for n in node.get("anyOf", ()) if n.get("type") != "null"]
-        if "anyOf" in node and len(alts) == 1:
-            node = alts[0]
-            continue
-        return node
-
-
-def _section(node: dict[str, Any]) -> bool:
-    """A node of named fields, or a free-form mapping (``dict[str, X]``)."""
-    return "properties" in node or node.get("type") == "object"
+def _unwrap(tp: Any) -> Any:
+    """``X | None`` as X: a null-able section is a section."""
+    args = [a for a in get_args(tp) if a is not type(None)]
+    return args[0] if get_origin(tp) in (Union, UnionType) and len(args) == 1 else tp
 
 
 def resolve_path(path: str, mappings: Mapping[str, Mapping[str, Any]] | None = None) -> Target:
@@ -93,43 +76,33 @@ def resolve_path(path: str, mappings: Mapping[str, Mapping[str, Any]] | None = N
     the key must exist in the file's ``mappings``.
     """
     parts = _OLD_PATHS.get(path, path).split(".")       # a moved option: where the section holds it
-    if not path or any(not p for p in parts):
+    if not all(parts):
         raise OverrideError(path, "expected a dotted config path such as sensing.filter_cutoff_hz")
-    head = parts[0]
-    if head not in _SECTIONS:
-        raise OverrideError(path, f"unknown config section {head!r} (choose from {', '.join(_SECTIONS)})")
-    file, tp, head_is_key = _SECTIONS[head]
-    keys = tuple(parts if head_is_key else parts[1:])
-    schema = _schema(tp)
-    defs = schema.get("$defs", {})
-    node = {"properties": {head: schema}} if head_is_key and tp is not ControlFile else schema
-    if not keys:
-        raise OverrideError(path, f"name a field of {file} (e.g. {head}.{next(iter(schema['properties']))})")
-    walked = "" if head_is_key else head
-    raw: Any = mappings.get(file) if mappings is not None else None
-    for key in keys:
-        node = _deref(node, defs)
-        here = f"{walked}.{key}" if walked else key
-        if "properties" in node:
-            if key not in node["properties"]:
-                raise OverrideError(path, f"unknown field {key!r} of {walked or file} "
-                                          f"(expected one of: {', '.join(node['properties'])})")
-            node = node["properties"][key]
-        elif _section(node):
+    if parts[0] not in _SECTIONS:
+        raise OverrideError(path, f"unknown config section {parts[0]!r} (choose from {', '.join(_SECTIONS)})")
+    file, tp, head_is_key = _SECTIONS[parts[0]]
+    raw: Any = (mappings or {}).get(file)
+    raw = raw.get(parts[0]) if head_is_key and isinstance(raw, Mapping) else raw
+    for i, key in enumerate(parts[1:], 1):
+        walked, tp = ".".join(parts[:i]), _unwrap(tp)
+        if dataclasses.is_dataclass(tp):
+            fields = [f.name for f in dataclasses.fields(tp)]
+            if key not in fields:
+                raise OverrideError(path, f"unknown field {key!r} of {walked} (expected one of: {', '.join(fields)})")
+            tp = _hints(tp)[key]
+        elif get_origin(tp) is dict:
             if not isinstance(raw, Mapping) or key not in raw:
                 have = ", ".join(map(str, raw)) if isinstance(raw, Mapping) else "none"
                 raise OverrideError(path, f"{walked} has no entry {key!r} in {file} (has: {have})")
-            node = node.get("additionalProperties")
-            node = node if isinstance(node, dict) else {"type": "object"}
+            tp = get_args(tp)[1]
         else:
             raise OverrideError(path, f"{walked} is a value, not a section")
         raw = raw.get(key) if isinstance(raw, Mapping) else None
-        walked = here
-    leaf = _deref(node, defs)
-    if _section(leaf):
-        example = next(iter(leaf.get("properties", ())), "…")
+    leaf = _unwrap(tp)
+    if dataclasses.is_dataclass(leaf) or get_origin(leaf) is dict:
+        example = dataclasses.fields(leaf)[0].name if dataclasses.is_dataclass(leaf) else "…"
         raise OverrideError(path, f"is a section; set one of its fields (e.g. {path}.{example})")
-    return Target(file, keys)
+    return Target(file, tuple(parts if head_is_key else parts[1:]))
 
 
 def parse_value(text: str, path: str = "") -> Any:

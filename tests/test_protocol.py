@@ -93,3 +93,14 @@ def test_protocol_doc_is_generated_from_the_layout() -> None:
     r = subprocess.run([sys.executable, str(root / "tools" / "gen_protocol_doc.py"), "--check"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+def test_every_declared_field_type_packs_as_its_size() -> None:
+    """FieldSpec.type is declared as a Literal; each member must map to a struct code of its width."""
+    import struct
+    from typing import get_args, get_type_hints
+
+    from rig.drivers.profiles.rig_nodes.protocol import FieldSpec
+    sizes = {t: struct.calcsize("<" + FieldSpec("f", t).struct_code) for t in get_args(get_type_hints(FieldSpec)["type"])}
+    assert sizes == {"u8": 1, "i8": 1, "u16": 2, "i16": 2, "u32": 4, "i32": 4, "f32": 4,
+                     **{f"bytes{n}": n for n in range(1, 9)}}

@@ -94,11 +94,9 @@ class Nodes:
     def __post_init__(self) -> None:
         """Each node has its own id."""
         seen: dict[int, str] = {}
-        for name in ("master", "encoder", "amplifier"):
-            node = getattr(self, name)
-            if node in seen:
+        for name, node in self.as_dict().items():
+            if seen.setdefault(node, name) != name:
                 raise ValueError(f"{name}: node id 0x{node:02X} is also {seen[node]}'s")
-            seen[node] = name
 
     def as_dict(self) -> dict[str, int]:
         return {"master": self.master, "encoder": self.encoder, "amplifier": self.amplifier}

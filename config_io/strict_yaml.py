@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import re
 import reprlib
 from pathlib import Path
 from typing import Any, TypeVar
@@ -255,6 +256,7 @@ _WORDS = {**dict.fromkeys(_UNKNOWN, "unknown key (not a field of this section)")
           "less_than_equal": "must be <= {le}", "too_short": "needs at least {min_length} item(s), got {actual_length}",
           "too_long": "takes at most {max_length} item(s), got {actual_length}"}
 _BARE = (*_UNKNOWN, "missing", "too_short", "too_long", "value_error")     # no ", got VALUE" after these
+_TAG = re.compile(r"int|float|str|bool|none|constrained-\w+|(literal|function-\w+|list|tuple|dict)\[.*\]")
 
 
 @functools.lru_cache(maxsize=None)
@@ -283,8 +285,9 @@ def _plain(value: Any, source: str, field: str) -> None:
 
 
 def _tag(part: Any) -> bool:
-    """Whether a part of a pydantic error location names a union member (``int``, ``literal['auto']``)."""
-    return isinstance(part, str) and (part in ("int", "float", "str", "bool") or not part.isidentifier())
+    """Whether a part of a pydantic error location names a union member (``int``, ``literal['auto']``,
+    ``constrained-float``), not a field or a mapping's key."""
+    return isinstance(part, str) and _TAG.fullmatch(part) is not None
 
 
 def _config_error(exc: ValidationError, source: str, prefix: str) -> ConfigError:

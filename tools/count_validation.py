@@ -23,7 +23,7 @@ SPEC = {
     "config_io/strict_yaml.py": ("_hints", "_type_name", "_convert", "load_dataclass", "load_file",
                                  "defaulted_fields", "only_section", "_adapter", "_plain", "_problem",
                                  "_is_tag", "_field", "_config_error", "revalidate", "_EXPECTED", "_BOUNDS",
-                                 "_TYPE_TAGS", "STRICT", "_UNKNOWN", "_WORDS", "_BARE", "_tag"),
+                                 "_TYPE_TAGS", "STRICT", "_UNKNOWN", "_WORDS", "_BARE", "_tag", "_TAG"),
     "rig/overrides.py": ("_schemas", "_hints", "_unwrap", "resolve_path", "_Section", "_first_field", "Target"),
     "rig/config/overrides.py": ("_schemas", "_hints", "_unwrap", "resolve_path", "_Section", "_first_field",
                                 "Target", "_SECTIONS", "_schema", "_deref", "_section"),

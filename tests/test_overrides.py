@@ -1,6 +1,7 @@
 """--set / dotted-path overrides: which file a path lands in, checked like the files, recorded in sessions."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 
@@ -109,3 +110,28 @@ def test_set_is_recorded_in_the_session_and_rerun_reproduces_it(tmp_path, capsys
     capsys.readouterr()
     assert main(["replay", str(path), "--rerun"]) == 0
     assert "identical" in capsys.readouterr().out
+
+
+def _declared_leaves(obj: object, prefix: str) -> list[tuple[str, object]]:
+    out = []
+    for f in dataclasses.fields(obj):
+        value, path = getattr(obj, f.name), f"{prefix}.{f.name}" if prefix else f.name
+        out += _declared_leaves(value, path) if dataclasses.is_dataclass(value) else [(path, value)]
+    return out
+
+
+def test_every_declared_field_resolves_and_loads_back_with_its_own_value() -> None:
+    """The path walker (declared types) and the loader agree: every field the dataclasses declare,
+    set in or left out of a file, is a path, and setting all of them to their values changes nothing."""
+    cfg = load_config()
+    leaves = [*_declared_leaves(cfg.control, ""), *_declared_leaves(cfg.plant, "plant"),
+              *_declared_leaves(cfg.sim, "sim"), *_declared_leaves(cfg.layout.spec, "can")]
+    sections = {p for p, v in leaves if isinstance(v, dict) or p == "sensing.options"}
+    assert sections == {"sensing.options", "can.frames"}            # free-form mappings: no leaf of their own
+    for path in sections:
+        with pytest.raises(OverrideError, match="is a section"):
+            resolve_path(path)
+    overrides = {p: list(v) if isinstance(v, tuple) else v for p, v in leaves if p not in sections}
+    assert len(overrides) > 60 and {"loop.overrun_budget", "sim.plant.J", "can.nodes.encoder"} <= set(overrides)
+    assert all(resolve_path(p).file for p in overrides)
+    assert load_config(overrides=overrides).resolved() == cfg.resolved()

@@ -118,10 +118,12 @@ def check_options(by_scheme: dict[str, Any] | None) -> None:
 def _load(spec: Scheme, data: Any) -> Any:
     from rig.config_io.strict_yaml import load_dataclass      # a ConfigError is a ValueError "options.NAME.field: problem"
     options = load_dataclass(spec.options, {} if data is None else data, "", f"options.{spec.name}")
-    try:
-        getattr(options, "validate", lambda: None)()      # a plugin written before declared constraints
-    except ValueError as exc:
-        raise ValueError(f"options.{spec.name}.{exc}") from None
+    check = getattr(options, "validate", None)       # a plugin written before declared constraints
+    if callable(check):
+        try:
+            check()
+        except ValueError as exc:
+            raise ValueError(f"options.{spec.name}.{exc}") from None
     return options
 
 

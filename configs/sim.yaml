@@ -6,6 +6,8 @@ initial_angle: 0.0      # rad, hanging at rest
 initial_velocity: 0.0   # rad/s
 truth_output: true      # also send the unquantised angle (sim_truth frame) for true-error figures
 master_timeout_ms: null # null: amplifier_master_timeout_ms of can.yaml
+master_heartbeat_clock: sim  # cia402 drive's consumer 0x1016: sim (device clock) | wall (wall time, as real devices)
+sync_delay_s: 0.0       # cia402 device: wall s spent on each SYNC (a slow host: lockstep slower than real time)
 # Simulated physics differing from rig.yaml's plant (which the rig's model, feed-forward, gains and
 # the kalman observer use), for model-mismatch studies: a number replaces rig.yaml's value in the
 # simulator only; null keeps it (e.g. J: 0.005, or `--set sim.plant.J=0.005`). coulomb: Coulomb

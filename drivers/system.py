@@ -97,6 +97,10 @@ class SystemTiming:
     startup_timeout: float        # s for boot-up and enable at bring-up
     kernel_sync: bool = False     # SYNC sent by the kernel (SocketCAN BCM); read() waits for its reception
     n_ticks: int = 0              # ticks in the run (preallocation)
+    # an external bus (any --iface but the embedded simulated device): its devices count wall time,
+    # so the master heartbeat goes out on wall time from the bus's own sender (WallHeartbeat), even
+    # in lockstep; on the embedded device it is timed in ticks, so seeded fault runs repeat
+    wall_heartbeat: bool = False
 
 
 class SystemObserver(Protocol):
@@ -201,6 +205,38 @@ class SystemInterface(ABC):
             self.observer.on_event("can_error", kinds=list(ev.kinds), text=ev.text, severity=ev.severity)
         if ev.severity == "fatal":
             self.raise_fault(f"CAN controller error: {ev.text}")
+
+
+class WallHeartbeat:
+    """The master heartbeat sent by the bus itself every ``period`` s of wall time: python-can's
+    ``send_periodic``, which is the kernel's broadcast manager on SocketCAN and python-can's own
+    thread elsewhere. Neither a long ``recv`` in the loop's thread nor a lockstep run slower than
+    real time can then delay it past a real device's heartbeat consumer (CiA 301 0x1016 counts
+    wall time on every real device)."""
+
+    def __init__(self, bus: can.BusABC, cob_id: int, period: float) -> None:
+        self.bus, self.period = bus, period
+        self.frame = can.Message(arbitration_id=cob_id, is_extended_id=False, data=bytearray(1))
+        self.task: can.broadcastmanager.CyclicSendTaskABC | None = None
+
+    def start(self, state: int) -> None:
+        """Send ``state`` now and every period from here on (until :meth:`stop`)."""
+        if self.task is not None:
+            return
+        self.frame.data[0] = state
+        self.task = self.bus.send_periodic(self.frame, self.period, store_task=True)
+
+    def stop(self) -> str | None:
+        """Stop the periodic heartbeat (a stop sequence's stopped heartbeat follows it); the
+        one-line failure, or None."""
+        task, self.task = self.task, None
+        if task is None:
+            return None
+        try:
+            task.stop()
+        except (can.CanError, OSError) as exc:
+            return f"periodic master heartbeat not stopped ({bus_error_text(exc)})"
+        return None
 
 
 class KernelSync:

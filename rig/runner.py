@@ -27,6 +27,12 @@ KERNEL_SYNC_NEEDS_SOCKETCAN = ("loop.sync_source: kernel needs a SocketCAN inter
                                "broadcast manager sends the SYNC; embedded and other buses use sync_source: python")
 
 
+def is_external(iface: str | None) -> bool:
+    """Whether ``iface`` is a bus of other devices (sim-device or real nodes), not the embedded
+    simulated device: there the master heartbeat goes out on wall time (SystemTiming.wall_heartbeat)."""
+    return iface not in (None, EMBEDDED, EMBEDDED_THREAD)
+
+
 def needs_device_thread(cfg: RigConfig) -> bool:
     """Real clock with encoder latency/jitter injected: the delayed answers need the device's timer."""
     f = cfg.sim.faults
@@ -91,7 +97,7 @@ def rig_bus(cfg: RigConfig, iface: str | None, all_frames: bool = False) -> Iter
 
 def run(cfg: RigConfig, iface: str | None = None, sink: SessionSink | None = None) -> RunResult:
     with rig_bus(cfg, iface) as bus:
-        return ControlLoop(cfg, bus, sink).run()
+        return ControlLoop(cfg, bus, sink, external_bus=is_external(iface)).run()
 
 
-__all__ = ["run", "rig_bus", "BusOpenError", "EMBEDDED", "EMBEDDED_THREAD"]
+__all__ = ["run", "rig_bus", "is_external", "BusOpenError", "EMBEDDED", "EMBEDDED_THREAD"]

@@ -21,6 +21,7 @@ from rig.drivers.canopen_ids import (EMCY_MASTER_LOST, EMCY_NO_ERROR, NMT_PRE_OP
                                      STATE_PRE_OPERATIONAL, STATE_STOPPED)
 from rig.drivers.profiles.rig_nodes.protocol import (CW_ENABLE_OPERATION, CW_FAULT_RESET, ENC_READY, SW_FAULT,
                                                      SW_OPERATION_ENABLED, SW_READY, SW_VOLTAGE_LIMIT, CanLayout)
+from rig.config_io.strict_yaml import ConfigError
 from rig.plant import PendulumParams, PlantOverride
 
 from rig.sim_device.device_base import DeviceBase
@@ -41,6 +42,12 @@ class SimConfig:
     initial_velocity: Annotated[float, Field(ge=-100, le=100)] = 0.0        # rad/s
     truth_output: bool = True            # send the sim_truth frame (unquantised angle) after each sample
     master_timeout_ms: Annotated[float, Field(gt=0, le=10_000)] | None = None   # None: the layout's amplifier_master_timeout_ms
+    # the cia402 drive's heartbeat consumer (0x1016): sim counts the device clock (simulated time in
+    # lockstep), wall counts wall time in any clock, as every real device does
+    master_heartbeat_clock: Literal["sim", "wall"] = "sim"
+    # the cia402 device: wall seconds it spends on each SYNC, as a slow host would (a lockstep run
+    # then goes slower than real time)
+    sync_delay_s: Annotated[float, Field(ge=0, le=1.0)] = 0.0
     faults: FaultConfig = field(default_factory=FaultConfig)   # fault injection (sim_device/faults.py)
     plant: PlantOverride = field(default_factory=PlantOverride)  # physics differing from rig.yaml's model
 
@@ -98,6 +105,10 @@ class SimDevice(DeviceBase):
                  period: float, send: Callable[[can.Message], None],
                  on_event: Callable[[str, float, dict], None] | None = None) -> None:
         self.layout, self.cfg, self.clock, self.period = layout, cfg, clock, period
+        for name, default in (("master_heartbeat_clock", "sim"), ("sync_delay_s", 0.0)):
+            if getattr(cfg, name) != default:
+                raise ConfigError("sim.yaml", name, "played by the cia402 simulated device only "
+                                  "(--hardware cia402); rig_nodes' amplifier has its master watchdog")
         self.faults = FaultInjector(cfg.faults, layout, send) if cfg.faults.active else None
         self._send = self.faults.send if self.faults is not None else send
         self._amp_fault_at = cfg.faults.amp_fault_at_s

@@ -115,6 +115,11 @@ def rig_bus(cfg: RigConfig, iface: str | None):
     return open_rig_bus(cfg, iface)
 
 
+def is_external(iface: str | None) -> bool:
+    from rig.runner import is_external as external
+    return external(iface)
+
+
 def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "",
             tuning=None, law=None) -> "RunResult":
     """One run; a sink with attach()/set_result() (the session writer) gets the records and the result.
@@ -127,7 +132,8 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     if wait_for_client is not None:           # --live-wait, where Ctrl-C interrupts it (run set-up's handlers)
         wait_for_live_client(sink)
     with rig_bus(cfg, iface) as bus:
-        loop = ControlLoop(cfg, bus, sink, tuning if tuning is not None else getattr(sink, "tuning", None), law=law)
+        loop = ControlLoop(cfg, bus, sink, tuning if tuning is not None else getattr(sink, "tuning", None), law=law,
+                           external_bus=is_external(iface))
         if hasattr(sink, "attach"):
             sink.attach(loop.records)
         # the session writer chose the loop's CPU when it kept its own process off it

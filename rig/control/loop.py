@@ -81,7 +81,9 @@ class ControlLoop:
     """Orchestration of one run: lifecycle, pacing, read → update → write, the stop."""
 
     def __init__(self, cfg: RigConfig, bus: can.BusABC, sink: SessionSink | None = None,
-                 tuning: object | None = None, law: ControlLaw | None = None) -> None:
+                 tuning: object | None = None, law: ControlLaw | None = None, external_bus: bool = False) -> None:
+        """``external_bus``: ``bus`` is not the embedded simulated device's (rig.runner.is_external):
+        its devices count wall time, so the profile sends the master heartbeat on wall time."""
         self.cfg = cfg
         self.tuning = tuning             # rig.control.tuning.TuningInbox / ScheduledChanges, or None: no online tuning
         c = cfg.control
@@ -103,7 +105,8 @@ class ControlLoop:
         timing = SystemTiming(period=self.period, lockstep=lockstep,
                               answer_timeout=c.loop.lockstep_timeout if lockstep else c.loop.encoder_timeout,
                               startup_timeout=c.loop.startup_timeout,
-                              kernel_sync=c.loop.sync_source == "kernel", n_ticks=self.n_ticks)
+                              kernel_sync=c.loop.sync_source == "kernel", n_ticks=self.n_ticks,
+                              wall_heartbeat=external_bus)
         observer = _Observer(self.recorder)
         self.system: SystemInterface = make_system(cfg, bus, timing, observer, self.counters)
         self.safety = SafetyChecks(cfg, self.counters, self.recorder.v_a, self.system.command_unit,

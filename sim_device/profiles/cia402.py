@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import struct
+import time
 from typing import Callable
 
 import can
@@ -168,8 +169,10 @@ class Device(DeviceBase):
         self._t_first = 0.0
         self.state402 = sm.SWITCH_ON_DISABLED
         self._last_cw = 0
-        self.last_master_hb: float | None = None
+        self.last_master_hb: float | None = None     # device time (wall: perf_counter) of the last one
         self.master_lost_at: float | None = None
+        self._hb_wall = cfg.master_heartbeat_clock == "wall"   # the consumer counts wall time
+        self._sync_delay = cfg.sync_delay_s
         self._round = cfg.quantiser == "round"
         self.rad_per_count = 2.0 * math.pi / hw.encoder.counts_per_rev
         self.unknown_frames = 0
@@ -419,8 +422,9 @@ class Device(DeviceBase):
     def _on_master_heartbeat(self, msg: can.Message, now: float) -> None:
         if len(msg.data) != 1:
             return
-        # lockstep: simulated time is the time of the last SYNC; real clock: the frame's time
-        self.last_master_hb = now if self.clock == "real" else self.now
+        # lockstep: simulated time is the time of the last SYNC; real clock: the frame's time;
+        # a wall-time consumer (sim.yaml master_heartbeat_clock: wall): when it was handled
+        self.last_master_hb = time.perf_counter() if self._hb_wall else now if self.clock == "real" else self.now
 
     def _on_rpdo(self, node: _Node, p: _Pdo, msg: can.Message, now: float) -> None:
         if node.state != STATE_OPERATIONAL or len(msg.data) < p.struct.size:
@@ -442,6 +446,8 @@ class Device(DeviceBase):
     def _on_sync(self, msg: can.Message, now: float) -> None:
         if len(msg.data) > 1:
             return
+        if self._sync_delay:
+            time.sleep(self._sync_delay)    # sim.yaml sync_delay_s: a slow host
         if self.clock == "sim":
             if self._last_counter is None:
                 self._t_first = self.t
@@ -484,8 +490,11 @@ class Device(DeviceBase):
     # -- timers --
     def _check_consumer(self, now: float) -> None:
         T = self.consumer_timeout
-        if T > 0 and self.last_master_hb is not None and now > self.last_master_hb + T:
-            after = now - self.last_master_hb
+        if not (T > 0 and self.last_master_hb is not None):
+            return
+        t = time.perf_counter() if self._hb_wall else now
+        if t > self.last_master_hb + T:
+            after = t - self.last_master_hb
             self.last_master_hb = None
             self.master_lost_at = now
             self._emcy(EMCY_MASTER_LOST)
@@ -512,6 +521,8 @@ class Device(DeviceBase):
     def poll(self, now: float) -> None:
         if self.clock == "real":
             self.now = now
+            self._check_consumer(now)
+        elif self._hb_wall:
             self._check_consumer(now)
         for node in self.nodes:
             if now >= node.next_hb:

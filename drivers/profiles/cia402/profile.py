@@ -46,7 +46,8 @@ from rig.drivers.profiles.cia402.canopen_setup import MappedPdo, eds_pdo_cob_ids
 from rig.drivers.canopen_ids import (EMCY_BASE, EMCY_NO_ERROR, HEARTBEAT_BASE, NMT_ID, NMT_RESET_COMM, NMT_START,
                                      NMT_STOP, STATE_BOOTUP, STATE_NAMES, STATE_OPERATIONAL, STATE_STOPPED,
                                      emcy_id, emcy_text, heartbeat_id, sdo_rx_id, sdo_tx_id)
-from rig.drivers.system import FrameStats, HardwareFault, KernelSync, Sample, SyncedSystem, SystemObserver, SystemTiming
+from rig.drivers.system import (FrameStats, HardwareFault, KernelSync, Sample, SyncedSystem, SystemObserver, SystemTiming,
+                                WallHeartbeat)
 
 CONFIG_FILE = "cia402.yaml"
 DRIVE_TYPE, ENCODER_TYPE = 0x0192, 0x0196
@@ -95,6 +96,13 @@ def used_ids(cfg: Cia402Config) -> dict[int, str]:
     return ids
 
 
+def master_heartbeat_text(wall: bool, lockstep: bool) -> str:
+    """How the master heartbeat was timed (the session's hardware record)."""
+    if wall:
+        return "wall time, sent by the bus (send_periodic)" + (", and on simulated ticks" if lockstep else "")
+    return "simulated ticks" if lockstep else "wall time"
+
+
 def _one_line(exc: Exception) -> str:
     return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
@@ -116,6 +124,12 @@ class System(SyncedSystem):
         self._counter = 0
         self._hb_every = max(1, round(cfg.master_heartbeat_ms / 1000.0 / timing.period))
         self._hb_next_wall = math.inf
+        # an external bus: the bus sends the heartbeat on wall time, from activate() to deactivate();
+        # in lockstep read() still sends one every master_heartbeat_ms of ticks too, for a device
+        # that counts simulated time (sim-device --clock sim), which a run faster than real time
+        # would otherwise starve (a consumer only ever restarts on a heartbeat: extra ones are harmless)
+        self.wall_hb = WallHeartbeat(bus, heartbeat_id(cfg.master_node), cfg.master_heartbeat_ms / 1000.0) \
+            if timing.wall_heartbeat else None
         self.node_state = {cfg.drive.node: None, cfg.encoder.node: None}   # the master's NMT view
         self.bootups: set[int] = set()
         self.link: SdoLink | None = None
@@ -337,10 +351,23 @@ class System(SyncedSystem):
                                             lambda data, ts, node=node: self._on_heartbeat(node, data))
         self._truth_unpack = struct.Struct("<ff").unpack
 
-    def activate(self) -> None:
-        """NMT start, then the CiA 402 walk over SDO: shutdown → switch on → enable operation."""
+    def _start_heartbeat(self) -> None:
+        """The master heartbeat from activate() on. External bus: the bus's periodic sender. Embedded
+        device, real clock: due on wall time, sent from the waits. Embedded device, lockstep: one
+        now, to arm the drive's consumer, and the next ones in read() on simulated ticks; its
+        consumer counts simulated time, which stands still until the first SYNC, so sending more
+        during the walk would only make the frames of reruns differ by how long the SDO waits took."""
+        if self.wall_hb is not None:
+            self.wall_hb.start(STATE_OPERATIONAL)
+            return
         self._hb_next_wall = 0.0
         self._heartbeat_due()
+        if self.timing.lockstep:
+            self._hb_next_wall = math.inf
+
+    def activate(self) -> None:
+        """NMT start, then the CiA 402 walk over SDO: shutdown → switch on → enable operation."""
+        self._start_heartbeat()
         self.bus.send(can.Message(arbitration_id=NMT_ID, is_extended_id=False, data=bytes((NMT_START, 0))))
         self.node_state = {n: STATE_OPERATIONAL for n in self.node_state}
         dn, timeout = self.drive_node, self.timing.startup_timeout
@@ -393,6 +420,9 @@ class System(SyncedSystem):
     def deactivate(self) -> tuple[bool, str]:
         """RPDO shutdown at 0 command (and a SYNC, so a synchronous RPDO takes effect), NMT stop."""
         failed = self.stop_sync_producer()
+        if self.wall_hb is not None:
+            problem = self.wall_hb.stop()
+            failed += [problem] if problem else []
         if hasattr(self, "_rpdo"):
             self._cw = sm.CONTROLWORD[sm.SHUTDOWN]
             for what, send in (("shutdown RPDO", lambda: self.write(0.0)),
@@ -444,6 +474,7 @@ class System(SyncedSystem):
                 self.bus.send(self._hb)
         else:
             self._heartbeat_due()                   # wall time: a late tick must not stretch the heartbeat
+                                                    # (an external bus: never due, the bus sends it)
         clock, recv, enc_id, size = time.perf_counter, self.bus.recv, self._enc_id, self._enc_size
         deadline = (clock() if ks is None else s.sync_clock) + timing.answer_timeout
         while True:
@@ -492,6 +523,7 @@ class System(SyncedSystem):
     def describe(self) -> dict[str, Any]:
         return {"profile": self.name, "config": self.cfg.source, "operation": self.cfg.drive.operation,
                 "rpdo_transmission": self.cfg.drive.rpdo_transmission,
+                "master_heartbeat": master_heartbeat_text(self.wall_hb is not None, self.timing.lockstep),
                 "sync_source": "kernel" if self.kernel_sync is not None else "python", **self.found}
 
     # -- frames --

@@ -4,6 +4,7 @@ from __future__ import annotations
 import can
 
 from rig.drivers.profiles.rig_nodes.protocol import CanLayout
+from rig.drivers.system import WallHeartbeat
 
 
 class Master:
@@ -20,6 +21,8 @@ class Master:
         self._hb = can.Message(arbitration_id=layout.master_heartbeat.cob_id, is_extended_id=False,
                                data=bytearray(1))
         self._nmt_id = layout.nmt.cob_id
+        #: on an external bus, the heartbeat the bus sends itself on wall time (the profile starts it)
+        self.wall = WallHeartbeat(bus, layout.master_heartbeat.cob_id, layout.spec.heartbeat_period_ms / 1000.0)
 
     def heartbeat(self, state: int) -> None:
         self._hb.data[0] = state

@@ -78,6 +78,11 @@ class System(SyncedSystem):
         self._st_unpack, self._st_scales = st.unpack, st.scales
         self._truth_unpack = layout.sim_truth.unpack
         self._hb_every = max(1, round(layout.spec.heartbeat_period_ms / 1000.0 / timing.period))
+        if timing.wall_heartbeat and not timing.lockstep:
+            # an external bus on the real clock: the bus sends it on wall time (activate), read() never
+            # does (k % _hb_every is 0 only at k = 0). In lockstep read() sends it on simulated ticks
+            # as well, for a device that counts simulated time (extra heartbeats are harmless)
+            self._hb_every = 1 << 62
         # kernel SYNC (loop.sync_source: kernel): the shared producer/pacing of drivers/system.py
         self.kernel_sync = KernelSync(bus, layout.sync.cob_id, layout.spec.sync_counter_overflow, timing) \
             if timing.kernel_sync else None
@@ -136,6 +141,8 @@ class System(SyncedSystem):
     def activate(self) -> None:
         # the drive's state is judged from its first status (SYNC 0): this layout reports on SYNC only
         self.master.heartbeat(STATE_OPERATIONAL)
+        if self.timing.wall_heartbeat:
+            self.master.wall.start(STATE_OPERATIONAL)
         self.master.nmt(NMT_START, 0)
         self.amp.enable(0.0)
         if self.kernel_sync is not None:
@@ -144,6 +151,8 @@ class System(SyncedSystem):
     def deactivate(self) -> tuple[bool, str]:
         """Amplifier off, NMT stop, stopped heartbeat; each step tried even if one before failed."""
         failed = self.stop_sync_producer()
+        problem = self.master.wall.stop()
+        failed += [problem] if problem else []
         for attempt in range(DISABLE_ATTEMPTS):
             try:
                 self.amp.disable()

@@ -137,8 +137,12 @@ def _main(argv: list[str] | None) -> int:
         return 1
     try:
         t0: list[float] = [0.0]
-        runner = DeviceRunner(bus, layout, params, cfg, args.clock, args.period, on_event=event_printer(t0),
-                              profile=name)
+        try:
+            runner = DeviceRunner(bus, layout, params, cfg, args.clock, args.period, on_event=event_printer(t0),
+                                  profile=name)
+        except ConfigError as exc:             # what the device cannot play (an EDS's mapping, a setting)
+            print(f"sim-device: config error: {exc}", file=sys.stderr)
+            return 2
         t0[0] = runner.t0
 
         def stop(signum: int, frame: object) -> None:

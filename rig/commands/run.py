@@ -36,7 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 class StatusLine:
     """Prints the loop's progress from its own thread, so the 1 kHz path does no terminal I/O."""
 
-    def __init__(self, loop: "ControlLoop", cfg: RigConfig, stream=sys.stderr, label: str = "") -> None:
+    def __init__(self, loop: "ControlLoop", cfg: RigConfig, stream=None, label: str = "") -> None:
+        # sys.stderr when the run starts, not when this module was imported (it may have been replaced)
+        stream = sys.stderr if stream is None else stream
         self.loop, self.cfg, self.stream, self.label = loop, cfg, stream, label
         self.tty = stream.isatty()
         self._stop = threading.Event()

@@ -26,10 +26,14 @@ drive:
   torque:
     mode: 10
     interpolation_period_ms: 0   # 0x60C2 (value, index -3 = ms); 0: loop.period
+  identity: {vendor: null, product: null}   # 0x1018 sub 1/2 the drive must have (null: not checked)
+  # safety_opt_out: {reason: "..."}   # run a drive whose EDS lacks 0x1016/0x6007 (a reason is required)
 encoder:
   node: 0x10
   eds: eds/encoder.eds
   heartbeat_ms: 100
   counts_per_rev: 4000      # checked against 0x6001
+  zero: rest                # theta = 0: rest (the count with the pendulum still at bring-up) | preset (0x6003)
+  identity: {vendor: null, product: null}   # 0x1018 sub 1/2 the encoder must have (null: not checked)
 simulated:                  # the simulated drive only (tests of the rig's checks)
   behaviour: normal         # normal | refuse_enable | silent

@@ -133,3 +133,17 @@ def test_the_wall_time_settings_are_refused_by_the_rig_nodes_device(capsys, tmp_
     code = main(["run", "--clock", "sim", "--no-log", "--duration", "0.1", "--config", str(d)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "master_heartbeat_clock" in err[0] and "cia402" in err[0], err
+
+
+def test_a_cia402_session_from_before_encoder_zero_reruns_identically(capsys, tmp_path) -> None:
+    """tests/data/old_session_b49fe78_cia402.mcap: `rig run --hardware cia402 --clock sim --duration 1`
+    at b49fe78, whose cia402.yaml has no encoder.zero: it zeroed at 0x6003, and reruns so (the rest
+    watch's SYNCs and reads would change its frames)."""
+    import shutil
+    from pathlib import Path
+    path = tmp_path / "old.mcap"
+    shutil.copy(Path(__file__).resolve().parent / "data" / "old_session_b49fe78_cia402.mcap", path)
+    code = main(["replay", str(path), "--rerun"])
+    out = capsys.readouterr()
+    assert code == 0, out.out + out.err
+    assert f"rerun of {path}: identical — 1000 ticks" in out.out, out.out

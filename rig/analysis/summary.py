@@ -59,6 +59,8 @@ def format_summary(result: RunResult, cfg: RigConfig) -> str:
     lines += tuning_lines(result.events)
     for text in (result.hardware or {}).get("defaults", ()):
         lines.append(f"bring-up default (by the standard): {text}")
+    for text in (result.hardware or {}).get("bring_up", ()):
+        lines.append(f"bring-up: {text}")
     if result.shutdown:
         lines.append(f"shutdown: {result.shutdown}")
     return "\n".join(lines)

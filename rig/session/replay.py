@@ -10,6 +10,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import tempfile
@@ -27,6 +28,7 @@ from rig.control.law import hold_prediction
 from rig.config.files import CONFIG_FILES
 from rig.config.load import RigConfig, load_config
 from rig.config.schema import SensingSection
+from rig.drivers.profiles import load_profile
 from rig.control.records import TICK_FIELDS
 from rig.sensing import SensingConfig, StateSensing, make_sensing, registry as sensing_registry
 from rig.analysis.stats import steady_state
@@ -92,6 +94,9 @@ def session_config(session: Session, directory: Path) -> tuple[RigConfig, dict, 
     cfg = load_config(d, overrides=settings or None)
     overrides = json.loads(session.meta.get("overrides", "{}"))
     cfg = cfg.replace(**overrides) if overrides else cfg
+    as_recorded = getattr(load_profile(cfg.hardware), "as_recorded", None)
+    if as_recorded is not None:        # what a key added since means for a file written without it
+        cfg = dataclasses.replace(cfg, hardware_config=as_recorded(cfg.hardware_config))
     if not _reproduces(session.config, json.loads(S.to_json(cfg.resolved()))):
         raise SessionError(f"{session.path}: its config attachments and overrides do not reproduce the "
                            f"logged resolved config")

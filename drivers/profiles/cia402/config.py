@@ -71,6 +71,37 @@ class TorqueMode:
     interpolation_period_ms: int = 1     # 0x60C2 (sub 1 value, sub 2 index −3: ms); 0 = loop.period
 
 
+U32 = Annotated[int, Field(ge=0, le=0xFFFFFFFF)]
+
+
+@dataclass(frozen=True)
+class Identity:
+    """The identity (0x1018) a node must have: vendor-ID (sub 1) and product code (sub 2) as the
+    vendor's EDS states them; None: not checked. A mismatch is a refusal at bring-up and a blocker
+    in rig probe, so a config written for one bench never drives another."""
+
+    vendor: U32 | None = None
+    product: U32 | None = None
+
+    @property
+    def pinned(self) -> bool:
+        return self.vendor is not None or self.product is not None
+
+
+@dataclass(frozen=True)
+class SafetyOptOut:
+    """Running a drive whose EDS lacks 0x1016 (its heartbeat consumer of the master) or 0x6007 (its
+    reaction to a lost master), on which rig's safety rests: only with a stated reason, printed in the
+    bring-up summary and recorded in the session."""
+
+    reason: str
+
+    def __post_init__(self) -> None:
+        """An empty reason is no reason."""
+        if not self.reason.strip():
+            raise ValueError("reason: state why the drive may run without 0x1016/0x6007 (an empty reason is refused)")
+
+
 @dataclass(frozen=True)
 class DriveConfig:
     node: NodeId = 0x20
@@ -83,6 +114,8 @@ class DriveConfig:
     fault_reset: bool = True                   # reset a drive found in fault at bring-up (rising edge bit 7)
     voltage: VoltageMode = field(default_factory=VoltageMode)
     torque: TorqueMode = field(default_factory=TorqueMode)
+    identity: Identity = field(default_factory=Identity)       # 0x1018 pinned (optional)
+    safety_opt_out: SafetyOptOut | None = None                  # run without 0x1016/0x6007, with a reason
 
 
 @dataclass(frozen=True)
@@ -91,6 +124,11 @@ class EncoderConfig:
     eds: str = "eds/encoder.eds"
     heartbeat_ms: int = 100
     counts_per_rev: Annotated[int, Field(gt=0)] = 4000     # must match 0x6001 on the device
+    # θ = 0: rest, the count with the pendulum still at bring-up (the hanging equilibrium the model
+    # assumes); preset, the encoder's 0x6003 (writing 0x6003 sets the current position to it, so
+    # reading it says nothing of where the pendulum hangs)
+    zero: Literal["rest", "preset"] = "rest"
+    identity: Identity = field(default_factory=Identity)       # 0x1018 pinned (optional)
 
 
 @dataclass(frozen=True)

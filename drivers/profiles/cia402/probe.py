@@ -77,6 +77,7 @@ def probe(scanner: Scanner, listener: Listener, rows: dict[int, NodeRow], cfg: C
                                    f"{WANT[role]} device: set cia402.yaml {role}.node to the node-ID of the {role}")
             answering[role] = False
     values: dict[tuple[str, int], int] = {}
+    identity: dict[tuple[str, int], int] = {}
     for need in needs(cfg):
         od = ods.get(need.role)
         if od is None:
@@ -95,6 +96,8 @@ def probe(scanner: Scanner, listener: Listener, rows: dict[int, NodeRow], cfg: C
         report.objects.append(row)
         if row.reading.ok and isinstance(row.reading.value, int):
             values[(need.role, need.index)] = row.reading.value
+            if need.index == 0x1018:
+                identity[(need.role, need.sub)] = row.reading.value
         where = f"{need.role} (node 0x{node:02X}) {need.label}"
         if need.required and var is None:
             report.blockers.append(f"{where} is not in {cfg.eds_path(eds)}: the bring-up needs it ({need.why}); "
@@ -103,6 +106,20 @@ def probe(scanner: Scanner, listener: Listener, rows: dict[int, NodeRow], cfg: C
                 row.reading.error != "write-only: not read":
             report.blockers.append(f"{where}: the device does not answer it ({row.reading.error}) although the EDS "
                                    f"declares it: the bring-up needs it ({need.why})")
+    for role in ("drive", "encoder"):
+        ident = cfg.drive.identity if role == "drive" else cfg.encoder.identity
+        node, _ = node_of(cfg, role)
+        for sub, key in ((1, "vendor"), (2, "product")):
+            want, found = getattr(ident, key), identity.get((role, sub))
+            if want is not None and found is not None and found != want:
+                report.blockers.append(f"{role} (node 0x{node:02X}) identity 0x1018:{sub:02X} {key}: expected "
+                                       f"0x{want:08X} (cia402.yaml {role}.identity.{key}), found 0x{found:08X}: "
+                                       f"not the device this config was written for; check the node-ID or the pin")
+    if cfg.drive.safety_opt_out is not None:
+        report.notes.append(f"drive.safety_opt_out (reason: {cfg.drive.safety_opt_out.reason}): an absent "
+                            f"0x1016/0x6007 is accepted")
+    report.notes.append("encoder zero: " + ("rest (θ = 0 is the count with the pendulum still at bring-up)"
+                                            if cfg.encoder.zero == "rest" else "preset (θ = 0 at 0x6003)"))
     cpr = values.get(("encoder", 0x6001))
     if cpr is not None and cpr != cfg.encoder.counts_per_rev:
         report.blockers.append(f"encoder (node 0x{cfg.encoder.node:02X}) 0x6001 = {cpr} measuring units per revolution: "

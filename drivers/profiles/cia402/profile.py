@@ -26,6 +26,7 @@ the V-equivalent τ·Ra/Ki + Kb·ω̂ for the applied-vs-command check.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 import time
@@ -35,6 +36,7 @@ from typing import Any
 import can
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
+from rig.config_io.strict_yaml import read_yaml
 from rig.drivers.profiles.cia402 import state as sm
 from rig.drivers.bus import bus_error_text, id_filters
 from rig.drivers.profiles.cia402.config import Cia402Config, load_cia402
@@ -52,6 +54,9 @@ from rig.drivers.system import (FrameStats, HardwareFault, KernelSync, Sample, S
 CONFIG_FILE = "cia402.yaml"
 DRIVE_TYPE, ENCODER_TYPE = 0x0192, 0x0196
 WALK_POLL_S = 0.002
+REST_S = 0.5          # encoder.zero: rest — the count must not change for this long (s)
+REST_SYNCS = 10       # lockstep: SYNCs (periods of simulated time) between two reads of 0x6004
+REST_POLL_S = 0.01    # real clock: s between two reads of 0x6004
 
 
 def load_config(path: Path | str) -> Cia402Config:
@@ -69,6 +74,16 @@ def rig_filters(cfg: Cia402Config, kernel_sync: bool = False) -> list[dict]:
         ids |= {sdo_tx_id(node), heartbeat_id(node), emcy_id(node)}
     ids.add(cfg.sim_truth_cob_id)
     return id_filters(sorted(ids | set(_eds_pdo_ids(cfg)["tpdo"])))
+
+
+def as_recorded(cfg: Cia402Config) -> Cia402Config:
+    """``cfg`` as a session recorded with it ran (rig replay --rerun): a cia402.yaml written before
+    encoder.zero existed zeroed the angle at 0x6003, so without the key it is preset there, where a
+    config of today defaults to rest."""
+    encoder = read_yaml(cfg.source).get("encoder") or {}
+    if isinstance(encoder, dict) and "zero" not in encoder:
+        return dataclasses.replace(cfg, encoder=dataclasses.replace(cfg.encoder, zero="preset"))
+    return cfg
 
 
 def referenced_files(cfg: Cia402Config) -> list[Path]:
@@ -178,6 +193,76 @@ class System(SyncedSystem):
                 raise HardwareFault(f"bring-up: {need.role} (node 0x{node.id:02X}) {need.label} is not in {eds}: "
                                     f"the bring-up needs it ({need.why})")
 
+    def _check_identity(self) -> None:
+        """cia402.yaml's pinned identity (drive/encoder.identity): 0x1018 vendor-ID and product code
+        as found on the device, else a refusal naming node, expected and found."""
+        for node, role, ident in ((self.drive_node, "drive", self.cfg.drive.identity),
+                                  (self.enc_node, "encoder", self.cfg.encoder.identity)):
+            for sub, key in ((1, "vendor"), (2, "product")):
+                want = getattr(ident, key)
+                if want is None:
+                    continue
+                found = self._sdo_step(f"{role} identity 0x1018:{sub:02X}", read, node, 0x1018, sub)
+                if found != want:
+                    raise HardwareFault(f"bring-up: {role} (node 0x{node.id:02X}) identity 0x1018:{sub:02X} {key}: "
+                                        f"expected 0x{want:08X} (cia402.yaml {role}.identity.{key}), found "
+                                        f"0x{found:08X}: not the device this config was written for")
+            if ident.pinned:
+                self.found.setdefault("bring_up", []).append(
+                    f"{role} identity as pinned: " + ", ".join(f"{k} 0x{getattr(ident, k):08X}" for k in
+                                                               ("vendor", "product") if getattr(ident, k) is not None))
+
+    def _note_opt_out(self, absent: list[int]) -> None:
+        """drive.safety_opt_out: said in the bring-up summary and recorded in the session, with what
+        it covered (_check_eds has refused an absent 0x1016/0x6007 without it)."""
+        opt = self.cfg.drive.safety_opt_out
+        if opt is None:
+            return
+        objects = " and ".join(f"0x{i:04X}" for i in absent)
+        what = (f"{objects} absent from the drive's EDS: no master-loss reaction on the drive itself"
+                if absent else "not needed: 0x1016 and 0x6007 are in the drive's EDS and configured")
+        self.found.setdefault("bring_up", []).append(f"drive safety opt-out (reason: {opt.reason}): {what}")
+        self.observer.on_event("safety_opt_out", reason=opt.reason, absent=[f"0x{i:04X}" for i in absent])
+
+    def _zero(self, preset: int | None) -> int:
+        """The count at θ = 0. encoder.zero: preset, 0x6003 (``preset``, read already); rest, 0x6004
+        once it has not changed for REST_S with the pendulum left alone (no command: the drive is not
+        enabled yet). In lockstep the device's time moves only with SYNCs, so the watch sends
+        REST_SYNCS of them between reads and counts simulated time (a rerun sees the same frames);
+        on the real clock it reads every REST_POLL_S of wall time."""
+        e, en, step, timing = self.cfg.encoder, self.enc_node, self._sdo_step, self.timing
+        if preset is not None:
+            self._zero_found("preset", f"encoder zero: preset, 0x6003 = {preset}", preset)
+            return preset
+        limit = timing.startup_timeout
+        t = still_since = 0.0
+        last = step("encoder 0x6004 (zero at rest)", read, en, 0x6004)
+        wall0 = time.perf_counter()
+        while t - still_since < REST_S:
+            if timing.lockstep:
+                for _ in range(REST_SYNCS):
+                    self._counter = self._counter % self.cfg.sync_counter_overflow + 1
+                    self._sync.data[0] = self._counter
+                    self.bus.send(self._sync)
+                t += REST_SYNCS * timing.period
+            else:
+                self._sleep_pumping(REST_POLL_S)
+                t = time.perf_counter() - wall0
+            now = step("encoder 0x6004 (zero at rest)", read, en, 0x6004)
+            if now != last:
+                last, still_since = now, t
+            if t > limit and t - still_since < REST_S:
+                raise HardwareFault(f"bring-up: encoder (node 0x{en.id:02X}) 0x6004 still changing after {limit:g} s "
+                                    f"(loop.startup_timeout): the pendulum is not at rest; let it hang still, or "
+                                    f"set cia402.yaml encoder.zero: preset")
+        self._zero_found("rest", f"encoder zero: rest, 0x6004 = {last} with the pendulum still for {REST_S:g} s", last)
+        return last
+
+    def _zero_found(self, mode: str, text: str, count: int) -> None:
+        self.found["zero"] = {"mode": mode, "count": count}
+        self.found.setdefault("bring_up", []).append(text)
+        self.observer.on_event("bring_up_zero", mode=mode, count=count)
+
     def _sdo_step(self, what: str, fn, *args):
         try:
             return fn(*args)
@@ -218,6 +303,7 @@ class System(SyncedSystem):
                 raise HardwareFault(f"bring-up: {name} (node 0x{node.id:02X}) device type 0x1000 = 0x{dtype:08X}: "
                                     f"not a CiA {want & 0xFFF:d} device (low 16 bits 0x{want:04X})")
             self.found[f"{name}_device_type"] = f"0x{dtype:08X}"
+        self._check_identity()
         # encoder scale; the objects CiA 406 lets an encoder omit get the standard's meaning
         def optional(index: int) -> int | None:
             return step(f"encoder 0x{index:04X}", read, en, index) if has_object(en.object_dictionary, index) else None
@@ -228,7 +314,7 @@ class System(SyncedSystem):
             raise HardwareFault(f"bring-up: encoder 0x6001 measuring units per revolution = {cpr}, but "
                                 f"cia402.yaml encoder.counts_per_rev is {e.counts_per_rev}")
         total = optional(0x6002)
-        preset = step("encoder 0x6003", read, en, 0x6003)
+        preset = step("encoder 0x6003", read, en, 0x6003) if e.zero == "preset" else None
         operating = optional(0x6000)
         if operating is None:
             operating = 0
@@ -236,6 +322,7 @@ class System(SyncedSystem):
         if total is None:
             total, why = default_range(dtypes["encoder"], operating, cpr, optional(0x6501), optional(0x6502))
             defaults.append(range_absent(dtypes["encoder"], why))
+        preset = self._zero(preset)
         try:
             self.scale = PositionScale(total, preset, bool(operating & CODE_SEQUENCE_CCW))
         except ValueError as exc:
@@ -247,8 +334,12 @@ class System(SyncedSystem):
         # heartbeats: producers, and the drive's consumer of the master with its reaction
         step("drive 0x1017", write, dn, 0x1017, 0, d.heartbeat_ms)
         step("encoder 0x1017", write, en, 0x1017, 0, e.heartbeat_ms)
-        step("drive 0x1016", write, dn, 0x1016, 1, (cfg.master_node << 16) | d.consumer_timeout_ms)
-        step("drive 0x6007", write, dn, 0x6007, 0, d.abort_option)
+        absent = [index for index in (0x1016, 0x6007) if not has_object(dn.object_dictionary, index)]
+        if 0x1016 not in absent:
+            step("drive 0x1016", write, dn, 0x1016, 1, (cfg.master_node << 16) | d.consumer_timeout_ms)
+        if 0x6007 not in absent:
+            step("drive 0x6007", write, dn, 0x6007, 0, d.abort_option)
+        self._note_opt_out(absent)
         # mode
         mode = d.torque.mode if self.torque else d.voltage.mode
         step("drive 0x6060", write, dn, 0x6060, 0, mode)

@@ -3,6 +3,7 @@ simulated ticks on the embedded device), the encoder's zero at rest, the identit
 drive's safety objects 0x1016/0x6007 with their stated opt-out."""
 from __future__ import annotations
 
+import math
 import re
 
 import can
@@ -147,3 +148,150 @@ def test_a_cia402_session_from_before_encoder_zero_reruns_identically(capsys, tm
     out = capsys.readouterr()
     assert code == 0, out.out + out.err
     assert f"rerun of {path}: identical — 1000 ticks" in out.out, out.out
+
+
+# ---- encoder.zero
+
+def _eds_value(path, index: int, sub: int | None = None) -> int:
+    section = f"{index:04X}" + (f"sub{sub}" if sub is not None else "")
+    return int(re.search(rf"(?m)^\[{section}\][^\[]*?DefaultValue=(\S+)", path.read_text()).group(1), 0)
+
+
+def _pp(out: str) -> list[str]:
+    return [ln for ln in out.splitlines() if "peak-to-peak" in ln]
+
+
+@pytest.fixture(scope="module")
+def baseline() -> list[str]:
+    import contextlib
+    import io
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(io.StringIO()):
+        assert main([*RUN, "--duration", "3"]) == 0
+    lines = _pp(buf.getvalue())
+    assert len(lines) == 2
+    return lines
+
+
+def test_zero_rest_is_the_still_pendulum_s_count_and_preset_is_0x6003(capsys, tmp_path) -> None:
+    """The simulated pendulum held by Coulomb friction at 0.01 rad (gravity's torque there, 2 mN m,
+    is below the 50 mN m of friction), so it is still, off the encoder's preset: rest takes that count
+    as θ = 0, preset takes 0x6003."""
+    d = config_dir_copy(tmp_path, sim={"initial_angle": 0.01, "plant": {"coulomb": 0.05}})
+    counts = math.floor(0.01 / (2 * math.pi / 4000))             # the simulator's quantiser: floor
+    total = _eds_value(d / "eds/encoder.eds", 0x6002)
+    preset = _eds_value(d / "eds/encoder.eds", 0x6003)
+    session = tmp_path / "rest.mcap"
+    code = main(["run", "--hardware", "cia402", "--clock", "sim", "--duration", "0.2", "--config", str(d),
+                 "--out", str(session)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    rest = int(re.search(r"bring-up: encoder zero: rest, 0x6004 = (\d+) with the pendulum still for 0.5 s", out)
+               .group(1))
+    assert rest in ((preset + counts) % total, (preset - counts) % total) and counts == 6, out
+    from rig.session.reader import load_session
+    s = load_session(session)
+    assert [e["data"] for e in s.events if e["kind"] == "bring_up_zero"] == [{"mode": "rest", "count": rest}]
+    assert abs(s.ticks["theta_raw"][0]) < 1e-12 and abs(s.ticks["theta_true"][0] - 0.01) < 1e-6
+    (d / "cia402.yaml").write_text((d / "cia402.yaml").read_text().replace("zero: rest", "zero: preset"))
+    code = main([*RUN, "--duration", "0.2", "--config", str(d)])
+    out = capsys.readouterr().out
+    assert code == 0 and f"bring-up: encoder zero: preset, 0x6003 = {preset}" in out, out
+
+
+def test_zero_rest_on_a_swinging_pendulum_is_one_line_exit_1(capsys, tmp_path) -> None:
+    d = config_dir_copy(tmp_path, sim={"initial_angle": 0.1}, control={"loop": {"startup_timeout": 1.0}})
+    code = main([*RUN, "--duration", "0.2", "--config", str(d)])
+    first = capsys.readouterr().out.splitlines()[0]
+    assert code == 1, first
+    assert ("0 ticks" in first and "bring-up: encoder (node 0x10) 0x6004 still changing after 1 s" in first
+            and "encoder.zero: preset" in first), first
+
+
+def test_zero_rest_gives_the_preset_numbers_when_the_pendulum_hangs_at_the_preset(capsys, baseline, tmp_path) -> None:
+    d = config_dir_copy(tmp_path)
+    (d / "cia402.yaml").write_text((d / "cia402.yaml").read_text().replace("zero: rest", "zero: preset"))
+    code = main([*RUN, "--duration", "3", "--config", str(d)])
+    out = capsys.readouterr().out
+    assert code == 0 and _pp(out) == baseline, out
+
+
+# ---- identity pin
+
+@pytest.mark.parametrize("role,key,sub", [("drive", "vendor", 1), ("encoder", "product", 2)])
+def test_a_pinned_identity_that_differs_is_one_line_in_run_and_probe(capsys, tmp_path, role, key, sub) -> None:
+    d = config_dir_copy(tmp_path)
+    found = _eds_value(d / f"eds/{role}.eds", 0x1018, sub)      # what the simulated device serves
+    want = found ^ 0x00A5A5A5
+    d = config_dir_copy(tmp_path / "x", cia402={role: {"identity": {key: want}}})
+    node = {"drive": 0x20, "encoder": 0x10}[role]
+    line = (f"{role} (node 0x{node:02X}) identity 0x1018:{sub:02X} {key}: expected 0x{want:08X} "
+            f"(cia402.yaml {role}.identity.{key}), found 0x{found:08X}")
+    code = main([*RUN, "--duration", "0.2", "--config", str(d)])
+    first = capsys.readouterr().out.splitlines()[0]
+    assert code == 1 and f"bring-up: {line}: not the device this config was written for" in first, first
+    code = main(["probe", "--hardware", "cia402", "--config", str(d)])
+    out = capsys.readouterr().out
+    assert code == 1
+    assert len([ln for ln in out.splitlines() if line in ln]) == 1, out
+
+
+def test_a_pinned_identity_that_matches_runs_and_says_so(capsys, tmp_path) -> None:
+    d = config_dir_copy(tmp_path)
+    vendor, product = _eds_value(d / "eds/drive.eds", 0x1018, 1), _eds_value(d / "eds/drive.eds", 0x1018, 2)
+    d = config_dir_copy(tmp_path / "x", cia402={"drive": {"identity": {"vendor": vendor, "product": product}}})
+    code = main([*RUN, "--duration", "0.2", "--config", str(d)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert f"bring-up: drive identity as pinned: vendor 0x{vendor:08X}, product 0x{product:08X}" in out
+    assert main(["probe", "--hardware", "cia402", "--config", str(d)]) == 0
+
+
+# ---- 0x1016 / 0x6007 and the opt-out
+
+def _without(text: str, index: int) -> str:
+    sections = re.split(r"(?m)^(?=\[)", text)
+    out = "".join(s for s in sections if not re.match(rf"\[{index:04X}(sub[0-9A-Fa-f]+)?\]", s))
+    return re.sub(rf"(?m)^\d+=0x{index:04X}\n", "", out)
+
+
+@pytest.mark.parametrize("index", [0x1016, 0x6007])
+def test_an_absent_safety_object_is_refused_in_one_line_without_an_opt_out(capsys, tmp_path, index) -> None:
+    d = config_dir_copy(tmp_path)
+    eds = d / "eds/drive.eds"
+    eds.write_text(_without(eds.read_text(), index))
+    code = main([*RUN, "--duration", "0.2", "--config", str(d)])
+    first = capsys.readouterr().out.splitlines()[0]
+    sub = 1 if index == 0x1016 else 0
+    assert code == 1 and f"bring-up: drive (node 0x20) 0x{index:04X}:{sub:02X} is not in {eds}" in first, first
+    assert main(["probe", "--hardware", "cia402", "--config", str(d)]) == 1
+    assert f"drive (node 0x20) 0x{index:04X}:{sub:02X} is not in {eds}" in capsys.readouterr().out
+
+
+def test_the_opt_out_runs_without_0x1016_and_0x6007_and_is_printed_and_recorded(capsys, tmp_path, baseline) -> None:
+    reason = "bench drive without a CANopen consumer; the lab's e-stop relay cuts its supply"
+    d = config_dir_copy(tmp_path, cia402={"drive": {"safety_opt_out": {"reason": reason}}})
+    eds = d / "eds/drive.eds"
+    eds.write_text(_without(_without(eds.read_text(), 0x1016), 0x6007))
+    session = tmp_path / "o.mcap"
+    code = main(["run", "--hardware", "cia402", "--clock", "sim", "--duration", "3", "--config", str(d),
+                 "--out", str(session)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert _pp(out) == baseline
+    assert (f"bring-up: drive safety opt-out (reason: {reason}): 0x1016 and 0x6007 absent from the drive's EDS"
+            in out), out
+    from rig.session.reader import load_session
+    events = [e["data"] for e in load_session(session).events if e["kind"] == "safety_opt_out"]
+    assert events == [{"reason": reason, "absent": ["0x1016", "0x6007"]}]
+    assert main(["probe", "--hardware", "cia402", "--config", str(d)]) == 0
+    assert f"drive.safety_opt_out (reason: {reason})" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("reason", ["", "   "])
+def test_an_opt_out_with_an_empty_reason_is_refused(capsys, tmp_path, reason) -> None:
+    d = config_dir_copy(tmp_path, cia402={"drive": {"safety_opt_out": {"reason": reason}}})
+    code = main([*RUN, "--duration", "0.2", "--config", str(d)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "cia402.yaml" in err[0] and "safety_opt_out" in err[0] and "empty reason" in err[0], err

@@ -238,7 +238,7 @@ class System(SyncedSystem):
         t = still_since = 0.0
         last = step("encoder 0x6004 (zero at rest)", read, en, 0x6004)
         wall0 = time.perf_counter()
-        while t - still_since < REST_S:
+        while t - still_since < REST_S - 1e-9:          # (the sum of REST_SYNCS periods is inexact)
             if timing.lockstep:
                 for _ in range(REST_SYNCS):
                     self._counter = self._counter % self.cfg.sync_counter_overflow + 1
@@ -251,7 +251,7 @@ class System(SyncedSystem):
             now = step("encoder 0x6004 (zero at rest)", read, en, 0x6004)
             if now != last:
                 last, still_since = now, t
-            if t > limit and t - still_since < REST_S:
+            if t > limit and t - still_since < REST_S - 1e-9:
                 raise HardwareFault(f"bring-up: encoder (node 0x{en.id:02X}) 0x6004 still changing after {limit:g} s "
                                     f"(loop.startup_timeout): the pendulum is not at rest; let it hang still, or "
                                     f"set cia402.yaml encoder.zero: preset")

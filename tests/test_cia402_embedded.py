@@ -139,6 +139,7 @@ def test_a_silent_drive_that_looks_enabled_but_applies_nothing_is_exit_1(tmp_pat
 def test_the_drives_own_heartbeat_consumer_cuts_it_when_the_master_goes_quiet(monkeypatch) -> None:
     cfg = _cfg()
     wire, bus, dev, system, obs = _brought_up(cfg)
+    armed = dev.now                         # the consumer's start: the activate heartbeat (after the zero's watch)
     try:
         system._hb_every = 10 ** 9          # the rig stops its heartbeat (as a killed rig does)
         for k in range(60):
@@ -146,7 +147,7 @@ def test_the_drives_own_heartbeat_consumer_cuts_it_when_the_master_goes_quiet(mo
             system.read(k)
             system.write(1.0)
         lost = dev.master_lost_at
-        assert lost is not None and 0.025 < lost <= 0.027       # consumer T = 25 ms of simulated time
+        assert lost is not None and 0.025 < lost - armed <= 0.027       # consumer T = 25 ms of simulated time
         assert dev.state402 == sm.SWITCH_ON_DISABLED and dev.applied == 0.0      # 0x6007 = 2
         assert system.fault is not None and "EMCY 0x8130" in system.fault.reason
     finally:

@@ -204,7 +204,7 @@ def test_zero_rest_on_a_swinging_pendulum_is_one_line_exit_1(capsys, tmp_path) -
     code = main([*RUN, "--duration", "0.2", "--config", str(d)])
     first = capsys.readouterr().out.splitlines()[0]
     assert code == 1, first
-    assert ("0 ticks" in first and "bring-up: encoder (node 0x10) 0x6004 still changing after 1 s" in first
+    assert ("0 ticks" in first and "bring-up: encoder (node 0x10) 0x6004 still changing after 1.5 s" in first
             and "encoder.zero: preset" in first), first
 
 

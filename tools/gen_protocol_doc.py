@@ -152,12 +152,22 @@ and uses what the device holds.
    one byte `00`), then is pre-operational. The rig collects boot-ups from the moment it sends
    the reset; both must arrive within `loop.startup_timeout`.
 2. 0x1000 device type: low 16 bits 0x0192 (CiA 402) on the drive, 0x0196 (CiA 406) on the encoder.
+   A pinned identity (`drive.identity` / `encoder.identity`: `vendor`, `product`) is read from
+   0x1018 sub 1 / sub 2 and must match: else one line naming node, expected and found, exit 1.
 3. Encoder: 0x6001 (measuring units per revolution) must equal `encoder.counts_per_rev`
-   ({cpr}); 0x6002 total measuring range, 0x6003 preset, 0x6000 bit 0 (code sequence) are read.
+   ({cpr}); 0x6002 total measuring range, 0x6000 bit 0 (code sequence) are read. The zero
+   (the count at θ = 0), by `encoder.zero`: `rest` (default) reads 0x6004 until it has not
+   changed for 0.5 s — in lockstep sending 10 SYNCs between reads, so the watch runs on
+   simulated time — and takes that count; `preset` reads 0x6003. The summary says which, and
+   the count. (A session recorded before `encoder.zero` existed reruns with `preset`.)
 4. 0x1017 producer heartbeat: drive {drive_hb} ms, encoder {enc_hb} ms.
 5. Drive 0x1016 sub 1 consumer heartbeat = (master node << 16) | T_ms =
    0x{consumer:08X} (T = {consumer_ms} ms > 1.5 × the master's {master_hb} ms heartbeat), and
    0x6007 abort connection option = {abort} (1 fault, 2 disable voltage, 3 quick stop).
+   Both are required (the drive's own reaction to a lost master rests on them): a drive EDS
+   without either is refused before any SDO transfer, one line naming node, object and file,
+   unless `drive.safety_opt_out: {{reason: "..."}}` states why (an empty reason is refused);
+   the opt-out and its reason are printed in the summary and recorded (event `safety_opt_out`).
 6. 0x6060 modes of operation = {mode} ({mode_name}); 0x6061 must then read the same value.
    {mode_extra}
 7. PDO maps, each by: COB-ID sub 1 with bit 31 set (PDO invalid), transmission type sub 2,
@@ -175,7 +185,11 @@ and uses what the device holds.
    The read-back must hold these objects byte-aligned (any order, any other entries), the
    two TPDOs with transmission type 1; else a one-line stop names what the PDO holds.
    The shipped EDS files give: {shipped_maps}.
-8. NMT start (0x000: `01 00`); the master heartbeat (0x{master_hb_id:03X}, `05`) starts.
+8. NMT start (0x000: `01 00`); the master heartbeat (0x{master_hb_id:03X}, `05`) starts: on the
+   embedded simulated device one now and then on simulated ticks in lockstep (wall time on the
+   real clock); on any other bus (`--iface`) the bus sends it itself every {master_hb} ms of wall
+   time (python-can `send_periodic`: the kernel's broadcast manager on SocketCAN), in lockstep
+   too, as well as on simulated ticks in lockstep (for a device counting simulated time).
 9. The CiA 402 state machine, walked over SDO (write 0x6040, read 0x6041) until the drive
    reports operation enabled, within `loop.startup_timeout`; otherwise one line naming the
    state it stays in, exit 1. Then the first RPDO (controlword 0x000F, command 0).
@@ -236,7 +250,9 @@ fault reaction active, naming the last EMCY.
   t = 0, later SYNCs advance by the counter's step × T); the command received in tick k is
   held over [kT, (k+1)T] with RPDO type 255, over [(k+1)T, (k+2)T] with type 1 (applied at
   the next SYNC: one period more delay). Heartbeats and the 0x1016 consumer run on simulated
-  time in lockstep, on the wall clock otherwise.
+  time in lockstep, on the wall clock otherwise; sim.yaml `master_heartbeat_clock: wall` makes
+  the simulated drive's consumer count wall time in any clock, as a real drive's does, and
+  `sync_delay_s` makes the simulated device spend that much wall time on each SYNC (a slow host).
 
 ## Heartbeat consumer, abort option, lost SYNC
 
@@ -246,8 +262,13 @@ master heartbeat for T ({consumer_ms} ms) it sends EMCY 0x8130 (error register 0
 3 → quick stop; the output is 0 V in all three. It stays so until the rig walks it again.
 A killed rig is thus stopped by the drive itself within T. The master's heartbeat period
 must be well below T: a 100 ms heartbeat cannot guard 20 ms. 0x1016 watches heartbeats, not
-SYNC: the rig's heartbeat is sent from its tick, so a rig that stops ticking stops both; a
-lost SYNC with heartbeats still flowing is caught by the rig (no encoder answer:
+SYNC. On the embedded device the rig's heartbeat is sent from its tick, so a rig that stops
+ticking stops both. On an external bus the bus sends it (the kernel's broadcast manager on
+SocketCAN, python-can's thread elsewhere), so a slow tick or a lockstep run slower than real time
+never starves a real drive's consumer; it stops when the rig's stop sequence stops it, or with
+the process (the kernel drops a closed socket's broadcast jobs). A rig process alive but stuck
+outside its loop would keep it going: the drive's consumer then guards the process, not the
+loop. A lost SYNC with heartbeats still flowing is caught by the rig (no encoder answer:
 `loop.max_missed_in_row`, no drive status: `safety.drive_silent_ticks`). 0x1006 (SYNC cycle
 period) belongs to the SYNC producer, the rig (its `loop.period`); the rig does not write it
 to the nodes. Drives in a cyclic mode take the interpolation period 0x60C2.

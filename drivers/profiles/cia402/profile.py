@@ -234,7 +234,7 @@ class System(SyncedSystem):
         if preset is not None:
             self._zero_found("preset", f"encoder zero: preset, 0x6003 = {preset}", preset)
             return preset
-        limit = timing.startup_timeout
+        limit = timing.startup_timeout + REST_S     # to come to rest, then to stay still
         t = still_since = 0.0
         last = step("encoder 0x6004 (zero at rest)", read, en, 0x6004)
         wall0 = time.perf_counter()
@@ -253,8 +253,8 @@ class System(SyncedSystem):
                 last, still_since = now, t
             if t > limit and t - still_since < REST_S - 1e-9:
                 raise HardwareFault(f"bring-up: encoder (node 0x{en.id:02X}) 0x6004 still changing after {limit:g} s "
-                                    f"(loop.startup_timeout): the pendulum is not at rest; let it hang still, or "
-                                    f"set cia402.yaml encoder.zero: preset")
+                                    f"(loop.startup_timeout + {REST_S:g} s still): the pendulum is not at rest; let "
+                                    f"it hang still, or set cia402.yaml encoder.zero: preset")
         self._zero_found("rest", f"encoder zero: rest, 0x6004 = {last} with the pendulum still for {REST_S:g} s", last)
         return last
 

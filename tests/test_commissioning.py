@@ -221,8 +221,6 @@ def test_a_cia402_session_carries_its_profile_file_and_eds_and_reruns(capsys, tm
     capsys.readouterr()
     code = main(["replay", str(session), "--rerun"])
     out = capsys.readouterr().out.splitlines()
-    assert out[0].startswith(f"rerun of {session}: "), out
-    # the tick rows rerun identically; the frame log may differ by master heartbeats during bring-up,
-    # which the cia402 profile sends on wall time while it waits for SDO answers (a slower first run
-    # sends one more): only frame counts may then differ
-    assert code == 0 or all(ln.startswith(("  tx frames", "  rx frames")) for ln in out[1:]), out
+    # frames included: on the embedded device the bring-up's master heartbeat is not timed by how
+    # long the SDO waits took (tests/test_commissioning_safety.py)
+    assert code == 0 and out[0].startswith(f"rerun of {session}: identical"), out

@@ -100,17 +100,6 @@ def test_on_the_embedded_device_the_master_heartbeat_stays_on_simulated_ticks(ca
     assert runner.is_external("vcan0") and runner.is_external("virtual:bench")
 
 
-def test_a_cia402_lockstep_rerun_is_identical_frames_included(capsys, tmp_path) -> None:
-    """The bring-up's master heartbeat on the embedded device is no longer timed by how long the SDO
-    waits took: a rerun gives the same frames, not only the same tick rows."""
-    session = tmp_path / "c.mcap"
-    assert main(["run", "--hardware", "cia402", "--clock", "sim", "--duration", "0.5", "--out", str(session)]) == 0
-    capsys.readouterr()
-    code = main(["replay", str(session), "--rerun"])
-    out = capsys.readouterr().out
-    assert code == 0 and f"rerun of {session}: identical" in out, out
-
-
 def test_a_wall_time_consumer_loses_a_tick_timed_master_on_a_slow_host(capsys, tmp_path) -> None:
     """Why the external bus needs the wall-time heartbeat: the embedded device with its consumer on
     wall time (sim.yaml master_heartbeat_clock: wall) and each SYNC taking 20 ms of wall time gets the

@@ -230,7 +230,7 @@ class System(SyncedSystem):
         enabled yet). In lockstep the device's time moves only with SYNCs, so the watch sends
         REST_SYNCS of them between reads and counts simulated time (a rerun sees the same frames);
         on the real clock it reads every REST_POLL_S of wall time."""
-        e, en, step, timing = self.cfg.encoder, self.enc_node, self._sdo_step, self.timing
+        en, step, timing = self.enc_node, self._sdo_step, self.timing
         if preset is not None:
             self._zero_found("preset", f"encoder zero: preset, 0x6003 = {preset}", preset)
             return preset
@@ -239,6 +239,7 @@ class System(SyncedSystem):
         last = step("encoder 0x6004 (zero at rest)", read, en, 0x6004)
         wall0 = time.perf_counter()
         while t - still_since < REST_S - 1e-9:          # (the sum of REST_SYNCS periods is inexact)
+            self.check_abort()                          # a stop request (Ctrl-C) ends the watch
             if timing.lockstep:
                 for _ in range(REST_SYNCS):
                     self._counter = self._counter % self.cfg.sync_counter_overflow + 1

@@ -1,20 +1,19 @@
 """rig.yaml, read the same way by the rig and by ``sim-device``: its ``plant:`` section (the
-parameters of eq. 8, rig.plant) and beside it only ``hardware``, the device profile's name."""
+parameters of eq. 8, rig.plant, written in place or ``from:`` an identified plant.yaml) and beside
+it only ``hardware``, the device profile's name. The plant is resolved by
+rig.config_io.plant_source.resolve_plant, the one function every reader goes through."""
 from __future__ import annotations
 
 from typing import Any
 
 from rig.plant import PendulumParams
 
-from rig.config_io.strict_yaml import ConfigError, load_dataclass, only_section, short
+from rig.config_io.plant_source import resolve_plant
 
 __all__ = ["params_from"]
 
 
-def params_from(data: dict[str, Any], source: str) -> PendulumParams:
-    """rig.yaml's mapping → PendulumParams: its ``plant:`` section; beside it only ``hardware``
-    (the device profile's name, checked where the profile is chosen)."""
-    hardware = data.get("hardware", "")
-    if not isinstance(hardware, str):
-        raise ConfigError(source, "hardware", f"expected a profile name, got {short(hardware)}")
-    return load_dataclass(PendulumParams, only_section(data, "plant", source, ("hardware",)), source, "plant")
+def params_from(data: dict[str, Any], source: str, mode: str | None = None) -> PendulumParams:
+    """rig.yaml's mapping → the model's PendulumParams (resolve_plant's); ``mode``, the profile's
+    input when known, refuses a plant.yaml identified in the other."""
+    return resolve_plant(data, source, mode).params

@@ -19,6 +19,7 @@ controller:
   feedforward: true       # V_d of eq. 9
   feedback: true          # u = -K e of eq. 10
   feedforward_at: mid     # evaluate theta_d, its derivatives and V_d mid-hold (t_k + T/2) or at the sample
+  friction_feedforward: false  # add c sign(dtheta_d)/b0 to V_d: the model's Coulomb friction (an identified plant.yaml's c)
   max_angle_error: 0.003      # rad   } Bryson weights of the LQR design in `rig gains`
   max_velocity_error: 0.3     # rad/s }
   max_feedback_voltage: 3.0   # V     }

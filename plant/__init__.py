@@ -45,6 +45,16 @@ class PendulumParams:
     Kb: MotorConstant = 0.0592
     Ki: MotorConstant = 0.0592
     b: Friction = 0.0045
+    # N m: the model's Coulomb friction torque. Only an identified plant sets it (rig.yaml
+    # ``plant: {from: plant.yaml}``, rig.config_io.plant_source); the friction feed-forward reads
+    # it. The simulator's friction is sim.yaml's own (PlantOverride.coulomb), like any physics
+    # the model may get wrong.
+    coulomb: Annotated[float, Field(ge=0.0, le=10.0)] = 0.0
+
+    @property
+    def friction(self) -> float:
+        """c = coulomb/J: the friction's angular deceleration (rad/s²), the identified c."""
+        return self.coulomb / self.J
 
     @property
     def stiffness(self) -> float:

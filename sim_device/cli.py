@@ -122,7 +122,7 @@ def _main(argv: list[str] | None) -> int:
             raise ConfigError("command line" if args.hardware else str(rig_yaml),
                               "--hardware" if args.hardware else "hardware", str(exc)) from None
         layout = profile.load_config(args.config / profile.CONFIG_FILE)
-        params = load_params(rig_yaml)
+        params = load_params(rig_yaml, profile.input_mode(layout))
         cfg = apply_flags(load_sim_config(args.config / "sim.yaml"), args)
         if not args.period > 0:
             raise ConfigError("command line", "--period", "must be positive")

@@ -25,8 +25,10 @@ def load_sim_config(path: Path | str) -> SimConfig:
     return load_dataclass(SimConfig, read_yaml(path), str(path))
 
 
-def load_params(path: Path | str) -> PendulumParams:
-    return params_from(read_yaml(path), str(path))
+def load_params(path: Path | str, mode: str | None = None) -> PendulumParams:
+    """rig.yaml's plant, resolved as the rig resolves it (Table 1 in place, or ``from:`` an
+    identified plant.yaml of input ``mode``): the simulator's default physics."""
+    return params_from(read_yaml(path), str(path), mode)
 
 
 def wall_offset(tries: int = 50) -> float:

@@ -8,7 +8,10 @@ defines
 * ``load_config(path)``: that file, validated, as the object ``System`` takes;
 * ``rig_filters(config)``: the kernel receive filters for the frames the rig consumes;
 * ``used_ids(config)``: every CAN id the profile puts on the bus → frame name (collision checks, logs);
-* ``counts_per_rev(config)``, ``bitrate(config)``: encoder resolution and bus bitrate.
+* ``counts_per_rev(config)``, ``bitrate(config)``: encoder resolution and bus bitrate;
+* ``input_mode(config)``: the plant's input, ``voltage`` or ``torque`` (an identified plant's mode);
+* optionally ``with_plant(config, plant)``: the config using the model's resolved plant (cia402's
+  torque conversion takes its motor constants from it).
 
 Profiles are found by package name, so a new one is one new package plus its config file.
 """

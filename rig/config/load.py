@@ -15,7 +15,7 @@ from typing import Any, Mapping
 from rig.config.files import ConfigFiles
 from rig.config.overrides import OverrideError, apply, attribute, flatten
 from rig.config.schema import DEFAULT_CONFIG_DIR, MAX_COMMAND_STEP_FRACTION, MOVED, ControlFile
-from rig.config_io.rig_file import params_from
+from rig.config_io.plant_source import PlantSource, resolve_plant
 from rig.config_io.strict_yaml import ConfigError, defaulted_fields, load_dataclass, read_text
 from rig.drivers.profiles import DEFAULT_PROFILE, load_profile
 from rig.drivers.profiles.rig_nodes.protocol import CanLayout, layout_from
@@ -29,7 +29,7 @@ class RigConfig:
     """Everything a run needs, resolved."""
 
     control: ControlFile
-    plant: PendulumParams
+    plant: PendulumParams        # the model's plant, resolved (rig.config_io.plant_source)
     layout: CanLayout
     sim: SimConfig
     config_dir: Path
@@ -41,6 +41,8 @@ class RigConfig:
     origin: ConfigFiles | None = field(default=None, repr=False, compare=False)
     overrides: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
     gains_required: bool = field(default=True, repr=False, compare=False)
+    # where an identified plant came from (rig.yaml ``plant: {from: plant.yaml}``); None: rig.yaml's own
+    plant_source: PlantSource | None = None
 
     @property
     def rad_per_count(self) -> float:
@@ -77,9 +79,12 @@ class RigConfig:
 
     def resolved(self) -> dict[str, Any]:
         """Plain-data view of the whole resolved configuration."""
-        return {"control": dataclasses.asdict(self.control), "plant": dataclasses.asdict(self.plant),
-                "sim": dataclasses.asdict(self.sim), "can": dataclasses.asdict(self.layout.spec),
-                "hardware": self.hardware}
+        out = {"control": dataclasses.asdict(self.control), "plant": dataclasses.asdict(self.plant),
+               "sim": dataclasses.asdict(self.sim), "can": dataclasses.asdict(self.layout.spec),
+               "hardware": self.hardware}
+        if self.plant_source is not None:      # absent for rig.yaml's own plant (as every older session)
+            out["plant_source"] = self.plant_source.record()
+        return out
 
 
 def file_check(control: ControlFile) -> tuple[str, str] | None:
@@ -163,13 +168,15 @@ def _load(files: ConfigFiles, data: dict[str, dict[str, Any]], gains_required: b
     if design_only:
         data["control.yaml"]["controller"] = dict(controller, gains=[0.0, 0.0])
     control = load_dataclass(ControlFile, data["control.yaml"], str(control_path))
-    plant = params_from(data["rig.yaml"], str(d / "rig.yaml"))
+    resolved_plant = resolve_plant(data["rig.yaml"], str(d / "rig.yaml"))
+    plant = resolved_plant.params
     layout = layout_from(data["can.yaml"], str(d / "can.yaml"))
     sim = load_dataclass(SimConfig, data["sim.yaml"], str(d / "sim.yaml"))
-    defaults = tuple(f"{name}: {f}" for name, obj, section in (
-        ("control.yaml", control, data["control.yaml"]), ("rig.yaml", plant, data["rig.yaml"]["plant"]),
-        ("can.yaml", layout.spec, data["can.yaml"]), ("sim.yaml", sim, data["sim.yaml"]))
-        for f in defaulted_fields(obj, section, "plant" if name == "rig.yaml" else ""))
+    defaults = tuple(f"control.yaml: {f}" for f in defaulted_fields(control, data["control.yaml"])) + \
+        tuple(f"rig.yaml: {f}" for f in resolved_plant.defaulted) + \
+        tuple(f"{name}: {f}" for name, obj, section in (("can.yaml", layout.spec, data["can.yaml"]),
+                                                       ("sim.yaml", sim, data["sim.yaml"]))
+              for f in defaulted_fields(obj, section))
     if design_only:
         defaults += ("control.yaml: controller.gains (not set: `rig gains` designs them)",)
     options = sensing_registry.get(control.sensing.scheme).options
@@ -182,10 +189,18 @@ def _load(files: ConfigFiles, data: dict[str, dict[str, Any]], gains_required: b
     problem = sim_check(control, sim)
     if problem:
         raise ConfigError(str(d / "sim.yaml"), *problem)
+    if control.controller.friction_feedforward and plant.coulomb == 0.0:
+        raise ConfigError(str(control_path), "controller.friction_feedforward",
+                          "true, but the model has no Coulomb friction (rig.yaml's plant has none; point it at an "
+                          "identified plant: plant: {from: plant.yaml})")
     if "hardware" not in data["rig.yaml"]:
         defaults += ("rig.yaml: hardware",)
+    src = resolved_plant.source
+    if src is not None and resolved_plant.relative is not None:
+        texts[resolved_plant.relative] = src.text      # carried by the session (rig replay --rerun)
     cfg = RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=texts,
-                    hardware_config=layout, defaults=defaults, origin=files, gains_required=gains_required)
+                    hardware_config=layout, defaults=defaults, origin=files, gains_required=gains_required,
+                    plant_source=src)
     rig_path = d / "rig.yaml"
     name = data["rig.yaml"].get("hardware", DEFAULT_PROFILE)
     return _with_profile(cfg, name, rig_path, "hardware")
@@ -200,10 +215,24 @@ def _with_profile(cfg: RigConfig, name: Any, source: Path, field_name: str = "")
             raise ConfigError(str(source), field_name, str(exc)) from None
         raise
     if name == cfg.hardware and cfg.hardware_config is not None:
+        _check_mode(cfg, profile, cfg.hardware_config)
         return cfg
     path = cfg.config_dir / profile.CONFIG_FILE
     hw = cfg.layout if profile.CONFIG_FILE == "can.yaml" else profile.load_config(path)
+    _check_mode(cfg, profile, hw)
+    with_plant = getattr(profile, "with_plant", None)
+    if with_plant is not None:       # the profile converts with the model's plant (cia402's torque mode)
+        hw = with_plant(hw, cfg.plant)
     files = dict(cfg.files)
     if profile.CONFIG_FILE not in files:
         files[profile.CONFIG_FILE] = read_text(path)
     return dataclasses.replace(cfg, hardware=name, hardware_config=hw, files=files)
+
+
+def _check_mode(cfg: RigConfig, profile: Any, hw: Any) -> None:
+    """An identified plant is of one input (voltage or torque): the profile's must be it."""
+    src = cfg.plant_source
+    mode = profile.input_mode(hw)
+    if src is not None and src.mode != mode:
+        raise ConfigError(src.path, "mode", f"{src.mode!r}, but the profile's operation mode is {mode!r}: the "
+                                            f"identified b0 and a2 are of another input")

@@ -7,7 +7,9 @@ value written into the file. Which file a path refers to follows from its first 
 - ``loop.*``, ``controller.*``, ``sensing.*``, ``trajectory.*``, ``safety.*`` → control.yaml
   (e.g. ``sensing.filter_cutoff_hz``)
 - ``plant.*`` → rig.yaml: the plant of the rig's model *and* of the simulator (``plant.J``);
-  ``hardware`` → rig.yaml's device profile
+  ``plant.from`` points the model at an identified plant.yaml (path relative to rig.yaml's
+  folder), which then replaces the file's m, J and b (its Ra, Ki, Kb, g, l stay the given
+  values, rig.config_io.plant_source); ``hardware`` → rig.yaml's device profile
 - ``sim.*`` → sim.yaml's top-level keys (``sim.faults.seed``, ``sim.nonlinear``)
 - ``sim.plant.*`` → sim.yaml's ``plant:`` section: the simulated physics only, the rig's
   model stays rig.yaml's (model-mismatch studies)
@@ -30,6 +32,7 @@ from pydantic import TypeAdapter
 
 from rig.config.files import ConfigFiles, plain_copy
 from rig.config.schema import MOVED, ControlFile
+from rig.config_io.plant_source import GIVEN_BESIDE
 from rig.config_io.strict_yaml import ConfigError, short
 from rig.drivers.profiles.rig_nodes.protocol import LayoutSpec
 from rig.plant import PendulumParams
@@ -51,6 +54,10 @@ class Target:
     file: str
     keys: tuple[str, ...]
 
+
+PLANT_FROM = "plant.from"
+# rig.yaml's plant fields an identified plant determines (the rest are the values it is given)
+DETERMINED = tuple(f.name for f in dataclasses.fields(PendulumParams) if f.name not in GIVEN_BESIDE)
 
 _OLD_PATHS = {f"sensing.options.{scheme}.{name}": f"sensing.{old}" for (scheme, name), old in MOVED.items()}
 
@@ -92,6 +99,8 @@ def resolve_path(path: str, mappings: Mapping[str, Mapping[str, Any]] | None = N
     e.g. ``loop.overrun_budget``, can still be set); below a free-form mapping (``can.frames``)
     the key must exist in the file's ``mappings``.
     """
+    if path == PLANT_FROM:
+        return Target("rig.yaml", ("plant", "from"))
     parts = _OLD_PATHS.get(path, path).split(".")       # a moved option: where the section holds it
     if not path or any(not p for p in parts):
         raise OverrideError(path, "expected a dotted config path such as sensing.filter_cutoff_hz")
@@ -223,6 +232,9 @@ def apply(files: ConfigFiles, overrides: Mapping[str, Any] | None) -> dict[str, 
                 child = node[key] = {}
             node = child
         node[target.keys[-1]] = plain_copy(value)
+        if path == PLANT_FROM:          # the identified plant determines these (plant_source)
+            for key in DETERMINED:
+                node.pop(key, None)
     return out
 
 

@@ -96,6 +96,8 @@ class ControllerConfig:
     feedforward: bool = True
     feedback: bool = True
     feedforward_at: Literal["sample", "mid"] = "mid"   # evaluate V_d at the tick or mid-hold
+    # add c·sign(θ̇_d)/b0 to eq. 9: the model's Coulomb friction (an identified plant's c) cancelled
+    friction_feedforward: bool = False
     # LQR weights used by `rig gains` (Bryson's rule: 1/max²)
     max_angle_error: BrysonMax = 0.003
     max_velocity_error: BrysonMax = 0.3

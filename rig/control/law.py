@@ -25,6 +25,8 @@ def hold_prediction(last: float, prev: float) -> float:
 
 
 class ControlLaw:
+    _friction_v = 0.0     # V: c/b0 of the friction feed-forward (controller.friction_feedforward)
+
     def __init__(self, cfg: RigConfig) -> None:
         c = cfg.control
         self.period = T = c.loop.period
@@ -43,6 +45,10 @@ class ControlLaw:
         self._damping, self._stiffness, self._gain = p.damping, p.stiffness, p.gain
         self.gains = c.controller.gains if c.controller.feedback else (0.0, 0.0)
         self.feedforward_on = c.controller.feedforward
+        if c.controller.friction_feedforward and p.coulomb > 0.0:
+            # eq. 9's optional friction term c·sign(θ̇_d)/b0 (V); only set when on, so the law of
+            # a frictionless model keeps its 29 inline attributes (the class default 0.0 is read)
+            self._friction_v = p.friction / self._gain
         self.t_ref_offset = 0.5 * T if c.controller.feedforward_at == "mid" else 0.0
         self.voltage_limit = c.safety.voltage_limit
         self.started = False
@@ -102,7 +108,13 @@ class ControlLaw:
         vel = self.velocity_estimator.update(sensed, th_r, thd_r) if self.observer is None \
             else self.observer.velocity
         # eq. 9, model.feedforward inline
-        v_d = (thdd_r + self._damping * thd_r + self._stiffness * th_r) / self._gain if self.feedforward_on else 0.0
+        if self.feedforward_on:
+            v_d = (thdd_r + self._damping * thd_r + self._stiffness * th_r) / self._gain
+            fv = self._friction_v
+            if fv:
+                v_d = v_d + fv if thd_r > 0.0 else v_d - fv if thd_r < 0.0 else v_d
+        else:
+            v_d = 0.0
         k1, k2 = self.gains
         v_a = v_d + k1 * (th_r - sensed) + k2 * (thd_r - vel)
         vlim = self.voltage_limit

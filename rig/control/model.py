@@ -34,9 +34,13 @@ class Trajectory:
         return 2.0 * self.amplitude
 
 
-def feedforward(params: PendulumParams, th: float, thd: float, thdd: float) -> float:
-    """V_d of eq. 9: the armature voltage that makes the linear model follow θ_d exactly."""
-    return (thdd + params.damping * thd + params.stiffness * th) / params.gain
+def feedforward(params: PendulumParams, th: float, thd: float, thdd: float, friction: bool = False) -> float:
+    """V_d of eq. 9: the armature voltage that makes the linear model follow θ_d exactly; with
+    ``friction``, plus c·sign(θ̇_d)/b0, the voltage that cancels the model's Coulomb friction."""
+    v_d = (thdd + params.damping * thd + params.stiffness * th) / params.gain
+    if friction and params.coulomb > 0.0 and thd != 0.0:
+        v_d = v_d + math.copysign(params.friction / params.gain, thd)
+    return v_d
 
 
 def discretise(params: PendulumParams, period: float) -> tuple[np.ndarray, np.ndarray]:

@@ -13,6 +13,7 @@ from typing import Annotated, Literal
 from pydantic import Field
 
 from rig.config_io.rig_file import params_from
+from rig.plant import PendulumParams
 from rig.config_io.types import HeartbeatMs, NodeId
 
 from rig.config_io.strict_yaml import ConfigError, load_dataclass, read_yaml
@@ -149,7 +150,7 @@ def load_cia402(path: Path | str) -> Cia402Config:
     cfg = load_dataclass(Cia402Config, dict(data, source=str(path)), str(path))
     rig_yaml = Path(path).parent / "rig.yaml"
     if rig_yaml.is_file():
-        cfg = dataclasses.replace(cfg, motor=load_motor(rig_yaml))
+        cfg = dataclasses.replace(cfg, motor=load_motor(rig_yaml, cfg.drive.operation))
     elif cfg.drive.operation == "torque":
         raise ConfigError(str(path), "drive.operation", f"torque mode needs the motor constants of {rig_yaml}")
     for what, eds in (("drive.eds", cfg.drive.eds), ("encoder.eds", cfg.encoder.eds)):
@@ -158,7 +159,17 @@ def load_cia402(path: Path | str) -> Cia402Config:
     return cfg
 
 
-def load_motor(rig_yaml: Path) -> MotorConstants:
-    """Ki, Kb, Ra of rig.yaml's plant, loaded as strictly as the rig loads it."""
-    plant = params_from(read_yaml(rig_yaml), str(rig_yaml))
+def load_motor(rig_yaml: Path, mode: str | None = None) -> MotorConstants:
+    """Ki, Kb, Ra of the model's plant, resolved from rig.yaml as the rig resolves it
+    (rig.config_io.plant_source: Table 1 in place or an identified plant.yaml of ``mode``)."""
+    return motor_of(params_from(read_yaml(rig_yaml), str(rig_yaml), mode))
+
+
+def motor_of(plant: PendulumParams) -> MotorConstants:
     return MotorConstants(plant.Ki, plant.Kb, plant.Ra)
+
+
+def with_plant(cfg: Cia402Config, plant: PendulumParams) -> Cia402Config:
+    """This config converting with ``plant``'s motor constants: the rig's resolved plant, its
+    ``--set plant.*`` overrides included, rather than rig.yaml's file as read from disk."""
+    return dataclasses.replace(cfg, motor=motor_of(plant))

@@ -37,7 +37,7 @@ from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from rig.drivers.profiles.cia402 import state as sm
 from rig.drivers.bus import bus_error_text, id_filters
-from rig.drivers.profiles.cia402.config import Cia402Config, load_cia402
+from rig.drivers.profiles.cia402.config import Cia402Config, load_cia402, with_plant  # noqa: F401 (the profile's with_plant)
 from rig.drivers.eds import has_object
 from rig.drivers.profiles.cia402.cia406 import (CODE_SEQUENCE_CCW, OPERATING_ABSENT, PositionScale, default_range,
                                                range_absent)
@@ -59,6 +59,11 @@ def load_config(path: Path | str) -> Cia402Config:
 
 def _eds_pdo_ids(cfg: Cia402Config) -> dict[str, list[int]]:
     return eds_pdo_cob_ids(cfg)
+
+
+def input_mode(cfg: Cia402Config) -> str:
+    """The plant's input under this config: the drive's operation (voltage | torque)."""
+    return cfg.drive.operation
 
 
 def rig_filters(cfg: Cia402Config, kernel_sync: bool = False) -> list[dict]:

@@ -37,6 +37,11 @@ def load_config(path: Path | str) -> CanLayout:
     return load_layout(path)
 
 
+def input_mode(layout: CanLayout) -> str:
+    """The plant's input: the amplifier's voltage."""
+    return "voltage"
+
+
 def rig_filters(layout: CanLayout, kernel_sync: bool = False) -> list[dict]:
     """Kernel filters for the frames the rig consumes (with kernel SYNC, the SYNC itself)."""
     names = ["encoder_position", "encoder_emcy", "encoder_heartbeat", "amplifier_status", "amplifier_emcy",

@@ -196,13 +196,15 @@ def _from_file(section: dict[str, Any], source: str, mode: str | None) -> Resolv
     for k, v in values.items():
         if not math.isfinite(v):
             raise ConfigError(where, f"identified.{_DERIVED_FROM.get(k, 'b0')}", f"gives a non-finite {k}")
-    try:
+    try:       # J first: a wrong b0 puts every derived value out of range, and b0 is the cause
+        load_dataclass(PendulumParams, {"J": J}, where, "plant")
         params = load_dataclass(PendulumParams, values, where, "plant")
     except ConfigError as exc:
         name = exc.field.removeprefix("plant.")
         raise ConfigError(where, f"identified.{_DERIVED_FROM.get(name, 'b0')}",
-                          f"gives {name} = {values.get(name, float('nan')):g}, out of range ({exc.problem}) "
-                          f"with {', '.join(f'{k}={given[k]:g}' for k in ('Ra', 'Ki'))}") from None
+                          f"gives {name} = {values.get(name, float('nan')):g}, out of range "
+                          f"({exc.problem.split(', got')[0]}) with "
+                          f"{', '.join(f'{k}={given[k]:g}' for k in ('Ra', 'Ki'))}") from None
     rel: str | None = None
     try:
         rel = path.resolve().relative_to(Path(source).resolve().parent).as_posix()

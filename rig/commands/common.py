@@ -87,6 +87,15 @@ def config_source(cfg: RigConfig) -> str:
     return str(cfg.config_dir)
 
 
+def plant_line(cfg: RigConfig) -> str:
+    """Which plant the model used, in words: an identified plant.yaml (path, hash, values) or rig.yaml's own."""
+    src = cfg.plant_source
+    if src is None:
+        return f"model plant: rig.yaml's (a1={cfg.plant.stiffness:.6g}, a2={cfg.plant.damping:.6g}, b0={cfg.plant.gain:.6g})"
+    given = ", ".join(f"{k}={v:g} ({src.given_from[k]})" for k, v in src.given.items() if k in ("Ra", "Ki"))
+    return f"model plant: identified, from {src.summary()}; given {given}"
+
+
 def add_stability_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allow-unstable", action="store_true",
                    help="run even if the model of the sampled closed loop (rig.analysis.margins) has a pole "

@@ -11,7 +11,7 @@ import numpy as np
 
 from rig.config.load import load_config
 from rig.control.model import closed_loop_poles, lqr_gains
-from rig.commands.common import add_config_arguments
+from rig.commands.common import add_config_arguments, plant_line
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,6 +28,7 @@ def main(args: argparse.Namespace) -> int:
     poles = closed_loop_poles(cfg.plant, T, k)
     print(f"discrete LQR at T = {T * 1e3:g} ms, Bryson weights: max angle error {cc.max_angle_error:g} rad, "
           f"max velocity error {cc.max_velocity_error:g} rad/s, max feedback voltage {cc.max_feedback_voltage:g} V")
+    print(plant_line(cfg))
     print(f"K = [{k[0]:.2f}, {k[1]:.3f}]   (V/rad, V·s/rad)")
     print("closed-loop poles (1/s): " + ", ".join(f"{p.real:.1f}{p.imag:+.1f}j" for p in poles))
     print(f"put into control.yaml:  controller: {{gains: [{k[0]:.2f}, {k[1]:.3f}]}}")

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 from rig.config.load import RigConfig
 from rig.startup import deferred_signals
 from rig.commands.common import (add_live_arguments, add_run_arguments, cli_overrides, cli_settings, config_source,
-                     live_options, resolve_config)
+                     live_options, plant_line, resolve_config)
 
 if TYPE_CHECKING:     # imported where used: a bad config is rejected without loading the loop
     from rig.control.loop import ControlLoop, RunResult
@@ -237,6 +237,8 @@ def main(args: argparse.Namespace) -> int:
         session_line = close_session(writer) if writer is not None else None
     print(format_summary(result, cfg))
     print(f"config: {config_source(cfg)}")
+    if cfg.plant_source is not None:
+        print(plant_line(cfg))
     if cfg.defaults:
         print(defaults_line(cfg))
     if session_line:

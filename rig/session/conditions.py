@@ -92,14 +92,28 @@ def _faults(sim: dict[str, Any]) -> list[str]:
     return active
 
 
+def _source(config: dict[str, Any]) -> str:
+    """An identified plant's origin (rig.yaml ``plant: {from: ...}``), or "" for rig.yaml's own
+    (every session before it had no record: rig.yaml's own)."""
+    src = config.get("plant_source")
+    if not isinstance(src, dict):
+        return ""
+    ident = src.get("identified")
+    values = ", ".join(f"{k}={v:.6g}" for k, v in ident.items() if isinstance(v, (int, float))) \
+        if isinstance(ident, dict) else "?"
+    return (f"identified, from {src.get('path', '?')} (sha256 {str(src.get('sha256', '?'))[:12]}, "
+            f"{src.get('mode', '?')} mode: {values}) as ")
+
+
 def _plant(config: dict[str, Any]) -> str:
     model = config.get("plant")
     if not isinstance(model, dict):
         return "?"
-    text = ", ".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}" for k, v in model.items())
+    text = _source(config) + ", ".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}"
+                                       for k, v in model.items())
     sim = config.get("sim", {}).get("plant") if isinstance(config.get("sim"), dict) else None
-    # a number replaces the model's value; coulomb (the simulator's own friction, absent from the
-    # model) differs only when it is not 0
+    # a number replaces the model's value; coulomb (the simulator's own friction, which the model's
+    # plant.coulomb does not set) differs only when it is not 0
     own = {k: v for k, v in (sim or {}).items() if v is not None and not (k == "coulomb" and v == 0)}
     if own:
         text += "; simulated physics differs: " + ", ".join(f"sim.plant.{k}={v:g}" if isinstance(v, (int, float))

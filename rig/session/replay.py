@@ -89,13 +89,30 @@ def session_config(session: Session, directory: Path) -> tuple[RigConfig, dict, 
             (d / name).parent.mkdir(parents=True, exist_ok=True)
             (d / name).write_bytes(data)
     settings = json.loads(session.meta.get("set", "{}"))
+    logged = session.config if isinstance(session.config, dict) else {}
+    source = logged.get("plant_source")
+    if isinstance(source, dict) and isinstance(source.get("text"), str):
+        # the identified plant the model used, as recorded (its file may be anywhere, or gone)
+        copy = d / ".plant_source" / "plant.yaml"
+        copy.parent.mkdir(parents=True, exist_ok=True)
+        copy.write_text(source["text"], encoding="utf-8")
+        settings = {**settings, "plant.from": str(copy)}
     cfg = load_config(d, overrides=settings or None)
     overrides = json.loads(session.meta.get("overrides", "{}"))
     cfg = cfg.replace(**overrides) if overrides else cfg
-    if not _reproduces(session.config, json.loads(S.to_json(cfg.resolved()))):
+    if not _reproduces(_located(logged), _located(json.loads(S.to_json(cfg.resolved())))):
         raise SessionError(f"{session.path}: its config attachments and overrides do not reproduce the "
                            f"logged resolved config")
     return cfg, overrides, settings
+
+
+def _located(config: dict) -> dict:
+    """A resolved config without where its identified plant's file was (the rerun reads the
+    recorded copy: its hash and values must agree, not its path)."""
+    src = config.get("plant_source") if isinstance(config, dict) else None
+    if not isinstance(src, dict):
+        return config
+    return {**config, "plant_source": {k: v for k, v in src.items() if k not in ("written", "path")}}
 
 
 def _reproduces(logged: object, now: object) -> bool:

@@ -3,6 +3,8 @@
 # Device profile behind the loop (rig.drivers.profiles; `--hardware NAME` overrides):
 #   rig_nodes  the rig's own CANopen layout of can.yaml (docs/protocol.md), the default
 #   cia402     a CiA 402 drive and a CiA 406 encoder, brought up over SDO (cia402.yaml)
+# The plant may instead be an identified one (docs/identify.md): `plant: {from: ../id/plant.yaml}`
+# (relative to this file), with only Ra, Ki (Kb, g, l) beside it, the values identification cannot fix.
 hardware: rig_nodes
 plant:
   m: 0.125      # pendulum mass, kg

@@ -87,6 +87,11 @@ def write_report(ident: Identification, y: np.ndarray, u: np.ndarray, mode: str,
                   "| quantity | value | unit |", "|---|---|---|"]
         lines += [f"| {k} | {v:.6g} | {DERIVED_UNITS.get(k, '')} |" for k, v in derived.items()]
         lines.append("")
-    lines += ["![validation](identify_validation.png)", "", "![residuals](identify_residuals.png)", ""]
+    lines += ["![validation](identify_validation.png)", "", "![residuals](identify_residuals.png)", "",
+              "To make this the model (feed-forward, `rig gains`, the stability check, kalman, the simulator's "
+              "default physics): rig.yaml `plant: {from: <path of this folder>/plant.yaml}`, the path relative to "
+              "rig.yaml" + ("" if derived is not None and "Ra" in derived else
+                             ", with the motor's `Ra` and `Ki` beside it (else Table 1's are assumed)")
+              + " (docs/identify.md).", ""]
     return {"identify.md": "\n".join(lines).encode(), "identify_validation.png": validation,
             "identify_residuals.png": residuals}

@@ -252,7 +252,13 @@ def test_gains_and_run_use_an_identified_plant(tmp_path, capsys, monkeypatch) ->
     assert math.isclose(s.config["plant"]["J"], s.config["plant"]["Ki"] / (s.config["plant"]["Ra"] * a["b0"]))
     line = conditions(s)
     assert "model plant identified, from" in line and src["sha256"][:12] in line
+    # cia402 (whose config loading reads rig.yaml too) on the same plant
+    session2 = tmp_path / "s2.mcap"
+    assert main(["run", "--config", "cfg", "--hardware", "cia402", "--clock", "sim", "--duration", "0.5",
+                 "--quiet", "--out", str(session2)]) == 0
+    capsys.readouterr()
     # the rerun reads the recorded copy, so it needs neither the file nor its path
     (tmp_path / "id" / "plant.yaml").rename(tmp_path / "id" / "moved.yaml")
-    assert main(["replay", str(session), "--rerun"]) == 0
-    assert "identical" in capsys.readouterr().out
+    for path in (session, session2):
+        assert main(["replay", str(path), "--rerun"]) == 0
+        assert "identical" in capsys.readouterr().out

@@ -20,6 +20,7 @@ from typing import Any, Callable, Iterable
 
 import can
 import numpy as np
+import yaml
 
 from rig.plant import PendulumParams
 
@@ -96,7 +97,10 @@ def session_config(session: Session, directory: Path) -> tuple[RigConfig, dict, 
         copy = d / ".plant_source" / "plant.yaml"
         copy.parent.mkdir(parents=True, exist_ok=True)
         copy.write_text(source["text"], encoding="utf-8")
-        settings = {**settings, "plant.from": str(copy)}
+        if "plant.from" in settings:
+            settings = {**settings, "plant.from": str(copy)}
+        else:           # rig.yaml named it: point the attached rig.yaml at the copy (a profile reads it too)
+            _point_rig_yaml_at(d / "rig.yaml", copy)
     cfg = load_config(d, overrides=settings or None)
     overrides = json.loads(session.meta.get("overrides", "{}"))
     cfg = cfg.replace(**overrides) if overrides else cfg
@@ -104,6 +108,14 @@ def session_config(session: Session, directory: Path) -> tuple[RigConfig, dict, 
         raise SessionError(f"{session.path}: its config attachments and overrides do not reproduce the "
                            f"logged resolved config")
     return cfg, overrides, settings
+
+
+def _point_rig_yaml_at(rig_yaml: Path, plant_file: Path) -> None:
+    """Rewrite rig.yaml's ``plant.from`` to ``plant_file`` (the rest of the file as it was)."""
+    data = yaml.safe_load(rig_yaml.read_text(encoding="utf-8"))
+    if isinstance(data, dict) and isinstance(data.get("plant"), dict) and "from" in data["plant"]:
+        data["plant"]["from"] = str(plant_file)
+        rig_yaml.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
 
 
 def _located(config: dict) -> dict:

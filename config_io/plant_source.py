@@ -14,9 +14,11 @@ values identification cannot fix (``given``): Ra and Ki from plant.yaml's *deriv
 defaults). Then
 
 * voltage mode: J = Ki/(Ra·b0); torque mode (u the torque, b0 = 1/J): J = 1/b0;
-* b = a2·J − Kb·Ki/Ra, so (b + Kb·Ki/Ra)/J = a2 in either mode (torque mode's command is the
-  V-equivalent whose back-EMF the cia402 profile takes out again: the command→angle map the
-  identification measured, a2 included, is what the model must reproduce);
+* b = a2·J − Kb·Ki/Ra, so the model's damping (b + Kb·Ki/Ra)/J is a2. In torque mode the command
+  is a V-equivalent whose back-EMF term the cia402 profile took out again during the
+  identification, with the constants plant.yaml's ``conversion:`` records: b = a2·J − that term
+  (the bearing's own), and the model's damping follows the constants the profile converts with now;
+  without the record, the given values are taken to be those constants;
 * m = 2·a1·J/(g·l) with rig.yaml's (or Table 1's) g and l (only m·g·l enters any equation);
 * coulomb = c·J (N·m), Kb = Ki unless rig.yaml sets Kb.
 
@@ -71,6 +73,19 @@ class Derived:
     note: str = ""
 
 
+MotorConstant = Annotated[float, Field(gt=1e-5, le=10.0)]    # as rig.plant's
+
+
+@dataclass(frozen=True)
+class Conversion:
+    """plant.yaml's ``conversion:`` (torque mode): the motor constants the profile converted the
+    V-equivalent command with, τ = Ki·(V − Kb·ω̂)/Ra; its back-EMF term is inside the identified a2."""
+
+    Ki: MotorConstant
+    Kb: MotorConstant
+    Ra: Annotated[float, Field(gt=1e-3, le=1e4)]
+
+
 @dataclass(frozen=True)
 class PlantFile:
     """plant.yaml as ``rig identify`` writes it; only ``identified`` and ``mode`` are the model,
@@ -85,6 +100,7 @@ class PlantFile:
     samples: dict[str, float] | None = None
     bootstrap: dict[str, int] | None = None
     excitation: dict[str, Any] | None = None
+    conversion: Conversion | None = None
     derived: Derived | None = None
 
 
@@ -184,7 +200,10 @@ def _from_file(section: dict[str, Any], source: str, mode: str | None) -> Resolv
     ident = pf.identified
     Ra, Ki, Kb, g, l = (given[k] for k in GIVEN_BESIDE)
     J = Ki / (Ra * ident.b0) if pf.mode == "voltage" else 1.0 / ident.b0
-    back_emf = Kb * Ki / Ra
+    conv = pf.conversion if pf.mode == "torque" else None
+    # the back-EMF share of the identified a2: the motor's (voltage mode) or the one the profile
+    # took out during the identification (torque mode, with the constants it converted with)
+    back_emf = Kb * Ki / Ra if conv is None else conv.Kb * conv.Ki / conv.Ra
     b = ident.a2 * J - back_emf
     if not b >= 0.0:
         raise ConfigError(where, "identified.a2", f"{ident.a2:g} 1/s is below the back-emf damping Kb·Ki/(Ra·J) = "

@@ -151,6 +151,22 @@ def test_cia402_torque_mode_reads_the_resolved_plant(tmp_path) -> None:
     assert (m.Ki, m.Kb, m.Ra) == (0.06, 0.06, 2.5)
 
 
+def test_torque_mode_takes_the_recorded_conversion_out_of_a2(tmp_path) -> None:
+    """The identification's profile converted with Ki = Kb = 0.05, Ra = 2.5 (plant.yaml
+    ``conversion``); the bench now converts with Ki = Kb = 0.06: the bearing's b is a2·J minus the
+    back-EMF the profile took out then, the model's damping adds today's."""
+    d = _config(tmp_path, {"from": "plant.yaml", "Ra": 2.5, "Ki": 0.06}, {**IDENT, "b0": 250.0}, "torque",
+                extra={"conversion": {"Ki": 0.05, "Kb": 0.05, "Ra": 2.5}}, hardware="cia402")
+    text = (d / "cia402.yaml").read_text()
+    (d / "cia402.yaml").write_text(text.replace("operation: voltage", "operation: torque"))
+    cfg = load_config(d)
+    J = 1.0 / 250.0
+    b = IDENT["a2"] * J - 0.05 * 0.05 / 2.5
+    assert math.isclose(cfg.plant.b, b, rel_tol=1e-12)
+    assert math.isclose(cfg.plant.damping, (b + 0.06 * 0.06 / 2.5) / J, rel_tol=1e-12)
+    assert math.isclose(cfg.plant.gain, 0.06 / (2.5 * J), rel_tol=1e-12)
+
+
 def _law(cfg):
     from rig.control.law import ControlLaw
     return ControlLaw(cfg)

@@ -21,9 +21,12 @@ def _units(mode: str) -> dict[str, str]:
     return UNITS | (TORQUE_UNITS if mode == "torque" else {})
 
 
-def plant_yaml(ident: Identification, mode: str, derived: dict[str, float] | None, run: dict[str, Any]) -> str:
+def plant_yaml(ident: Identification, mode: str, derived: dict[str, float] | None, run: dict[str, Any],
+               conversion: dict[str, float] | None = None) -> str:
     """The identified combinations with their standard errors, the validation fit, the input mode
-    and - only when datasheet values were given - the derived physical set, marked as derived."""
+    and - only when datasheet values were given - the derived physical set, marked as derived.
+    ``conversion`` (torque mode): the motor constants the profile turned the V-equivalent command
+    into torque with; part of what the identified a2 measured (the back-EMF it took out again)."""
     doc: dict[str, Any] = {
         "identified": ident.fit.model.as_dict(),
         "stderr": {k: ident.stderr[k] for k in PARAMETERS},
@@ -35,6 +38,8 @@ def plant_yaml(ident: Identification, mode: str, derived: dict[str, float] | Non
         "bootstrap": {"replicates": int(ident.replicates.shape[0])},
         "excitation": run,
     }
+    if conversion is not None:
+        doc["conversion"] = dict(conversion)
     if derived is not None:
         doc["derived"] = {"note": "derived from the identified combinations and the given values, not measured",
                           **derived}

@@ -139,7 +139,7 @@ def _input(command: np.ndarray, mode: str, ki: float, ra: float) -> np.ndarray:
     return command * (ki / ra) if mode == "torque" else command.copy()
 
 
-def _from_session(path: Path) -> tuple[np.ndarray, np.ndarray, float, str, dict[str, Any], float]:
+def _from_session(path: Path) -> tuple[np.ndarray, np.ndarray, float, str, dict[str, Any], dict[str, float]]:
     from rig.cli import UserError
     from rig.session.reader import SessionError, load_session
     try:
@@ -158,7 +158,8 @@ def _from_session(path: Path) -> tuple[np.ndarray, np.ndarray, float, str, dict[
         raise UserError(f"{path}: the session has ticks without an encoder sample; cannot refit")
     plant = s.config["plant"]
     u = _input(s.ticks["v_a"], mode, float(plant["Ki"]), float(plant["Ra"]))
-    return y, u, period, mode, {"session": str(path), "excitation": excitation_kind}, float(plant["g"])
+    return y, u, period, mode, {"session": str(path), "excitation": excitation_kind}, \
+        {k: float(plant[k]) for k in ("g", "Ki", "Kb", "Ra")}
 
 
 # every file --out DIR receives (rig.analysis.identify_report names the report's)
@@ -176,16 +177,21 @@ def main(args: argparse.Namespace) -> int:
     if args.out is not None:          # refused before the excitation runs, by the one write rule
         check_folder(args.out, "--out", OUTPUTS, args.force, inputs)
     if args.source is not None:
-        y, u, period, mode, run, g = _from_session(args.source)
+        y, u, period, mode, run, model = _from_session(args.source)
     else:
         y, u, period, mode, run = _excite(args)
-        g = resolve_config(args).plant.g
+        p = resolve_config(args).plant
+        model = {"g": p.g, "Ki": p.Ki, "Kb": p.Kb, "Ra": p.Ra}
+    g = model["g"]
+    # torque mode: the motor constants the profile converted the command with; the V-equivalent
+    # model built from this plant.yaml needs them (rig.config_io.plant_source)
+    conversion = {k: model[k] for k in ("Ki", "Kb", "Ra")} if mode == "torque" else None
     try:
         ident = identify(y, u, period, n_boot=args.boot, seed=args.seed)
         derived = derive_physical(ident.fit.model, mode, g, given) if given or mode == "torque" else None
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    text = plant_yaml(ident, mode, derived, run)
+    text = plant_yaml(ident, mode, derived, run, conversion)
     print(text, end="")
     if args.out is not None:
         make_folder(args.out)

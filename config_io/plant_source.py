@@ -37,7 +37,7 @@ from pydantic import Field
 
 from rig.config_io.strict_yaml import ConfigError, defaulted_fields, load_dataclass, only_section, parse_mapping, \
     read_text, short
-from rig.plant import PendulumParams
+from rig.plant import MotorConstant, PendulumParams, Resistance
 
 __all__ = ["GIVEN_BESIDE", "PlantSource", "ResolvedPlant", "resolve_plant", "plant_file_path"]
 
@@ -73,9 +73,6 @@ class Derived:
     note: str = ""
 
 
-MotorConstant = Annotated[float, Field(gt=1e-5, le=10.0)]    # as rig.plant's
-
-
 @dataclass(frozen=True)
 class Conversion:
     """plant.yaml's ``conversion:`` (torque mode): the motor constants the profile converted the
@@ -83,7 +80,7 @@ class Conversion:
 
     Ki: MotorConstant
     Kb: MotorConstant
-    Ra: Annotated[float, Field(gt=1e-3, le=1e4)]
+    Ra: Resistance
 
 
 @dataclass(frozen=True)

@@ -278,3 +278,25 @@ def test_gains_and_run_use_an_identified_plant(tmp_path, capsys, monkeypatch) ->
     for path in (session, session2):
         assert main(["replay", str(path), "--rerun"]) == 0
         assert "identical" in capsys.readouterr().out
+
+
+def test_torque_mode_identification_gives_back_the_simulated_bench(tmp_path, capsys, monkeypatch) -> None:
+    """cia402 in torque mode on the embedded device (whose torque drive has no back-EMF: the
+    profile's V-equivalent takes Kb·ω̂ out, so the bench seen from the command is Table 1): the
+    identified plant.yaml records the conversion, its derived b is the bearing's, and the model
+    resolved from it is Table 1's within the identification's tolerances."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["init", "cfg"]) == 0
+    text = (tmp_path / "cfg" / "cia402.yaml").read_text()
+    (tmp_path / "cfg" / "cia402.yaml").write_text(text.replace("operation: voltage", "operation: torque"))
+    assert main(["identify", "--config", "cfg", "--hardware", "cia402", "--clock", "sim", "--duration", "6",
+                 "--boot", "2", "--quiet", "--out", "id"]) == 0
+    capsys.readouterr()
+    doc = yaml.safe_load((tmp_path / "id" / "plant.yaml").read_text())
+    t1 = PendulumParams()
+    assert doc["mode"] == "torque" and doc["conversion"] == {"Ki": t1.Ki, "Kb": t1.Kb, "Ra": t1.Ra}
+    assert doc["derived"]["b"] == pytest.approx(t1.b, rel=0.03)
+    (tmp_path / "cfg" / "rig.yaml").write_text("hardware: cia402\nplant:\n  from: ../id/plant.yaml\n")
+    p = load_config(tmp_path / "cfg").plant
+    assert p.J == pytest.approx(t1.J, rel=0.01) and p.b == pytest.approx(t1.b, rel=0.03)
+    assert p.gain == pytest.approx(t1.gain, rel=0.01) and p.damping == pytest.approx(t1.damping, rel=0.03)

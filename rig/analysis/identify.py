@@ -267,14 +267,17 @@ def identify(y: np.ndarray, u: np.ndarray, dt: float, holdout: float = 0.25, n_b
 GIVEN_NAMES = ("Ra", "Ki", "J")
 
 
-def derive_physical(model: Model, mode: Mode, g: float, given: Mapping[str, float]) -> dict[str, float]:
+def derive_physical(model: Model, mode: Mode, g: float, given: Mapping[str, float],
+                    back_emf: float = 0.0) -> dict[str, float]:
     """The physical set behind the combinations, *derived* (not measured): J, b, m·l, Ki = Kb, Ra and
     the friction torque. In voltage mode the three combinations fix five unknowns only with two of
-    Ra, Ki and J given (a datasheet's); in torque mode u is the torque itself, so b0 = 1/J and no
-    motor constant enters."""
+    Ra, Ki and J given (a datasheet's); in torque mode u is the torque itself, so b0 = 1/J, and
+    ``back_emf`` = Kb·Ki/Ra of the profile's conversion (the V-equivalent's back-EMF term it takes
+    out, which the identified a2 holds) is taken out of b."""
     if mode == "torque":
         J = 1.0 / model.b0
-        return {"J": J, "b": model.a2 * J, "ml": 2.0 * J * model.a1 / g, "friction_torque": model.coulomb * J}
+        return {"J": J, "b": model.a2 * J - back_emf, "ml": 2.0 * J * model.a1 / g,
+                "friction_torque": model.coulomb * J}
     names = set(given)
     unknown = names - set(GIVEN_NAMES)
     if unknown:

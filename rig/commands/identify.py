@@ -188,7 +188,9 @@ def main(args: argparse.Namespace) -> int:
     conversion = {k: model[k] for k in ("Ki", "Kb", "Ra")} if mode == "torque" else None
     try:
         ident = identify(y, u, period, n_boot=args.boot, seed=args.seed)
-        derived = derive_physical(ident.fit.model, mode, g, given) if given or mode == "torque" else None
+        back_emf = conversion["Kb"] * conversion["Ki"] / conversion["Ra"] if conversion is not None else 0.0
+        derived = derive_physical(ident.fit.model, mode, g, given, back_emf) if given or mode == "torque" \
+            else None
     except ValueError as exc:
         raise UserError(str(exc)) from None
     text = plant_yaml(ident, mode, derived, run, conversion)

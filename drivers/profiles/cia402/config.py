@@ -160,8 +160,7 @@ def load_cia402(path: Path | str) -> Cia402Config:
 
 
 def load_motor(rig_yaml: Path, mode: str | None = None) -> MotorConstants:
-    """Ki, Kb, Ra of the model's plant, resolved from rig.yaml as the rig resolves it
-    (rig.config_io.plant_source: Table 1 in place or an identified plant.yaml of ``mode``)."""
+    """Ki, Kb, Ra of the model's plant, resolved from rig.yaml as the rig does (rig.config_io.plant_source)."""
     return motor_of(params_from(read_yaml(rig_yaml), str(rig_yaml), mode))
 
 

@@ -104,7 +104,7 @@ def session_config(session: Session, directory: Path) -> tuple[RigConfig, dict, 
     cfg = load_config(d, overrides=settings or None)
     overrides = json.loads(session.meta.get("overrides", "{}"))
     cfg = cfg.replace(**overrides) if overrides else cfg
-    if not _reproduces(_located(logged), _located(json.loads(S.to_json(cfg.resolved())))):
+    if not _reproduces(_located(session.config), _located(json.loads(S.to_json(cfg.resolved())))):
         raise SessionError(f"{session.path}: its config attachments and overrides do not reproduce the "
                            f"logged resolved config")
     return cfg, overrides, settings
@@ -118,7 +118,7 @@ def _point_rig_yaml_at(rig_yaml: Path, plant_file: Path) -> None:
         rig_yaml.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
 
 
-def _located(config: dict) -> dict:
+def _located(config: Any) -> Any:
     """A resolved config without where its identified plant's file was (the rerun reads the
     recorded copy: its hash and values must agree, not its path)."""
     src = config.get("plant_source") if isinstance(config, dict) else None

@@ -29,7 +29,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -128,7 +128,7 @@ class ResolvedPlant:
     params: PendulumParams
     source: PlantSource | None = None
     defaulted: tuple[str, ...] = ()          # "plant.X" fields that took their defaults
-    relative: str | None = field(default=None)   # the file's path relative to rig.yaml's folder, if inside it
+    relative: str | None = None   # the file's path relative to rig.yaml's folder, if inside it
 
 
 def plant_file_path(written: str, rig_yaml: str) -> Path:

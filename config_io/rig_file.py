@@ -1,26 +1,19 @@
 """rig.yaml, read the same way by the rig and by ``sim-device``: its ``plant:`` section (the
-parameters of eq. 8, rig.plant) and beside it only ``hardware``, the device profile's name."""
+parameters of eq. 8, rig.plant, written in place or ``from:`` an identified plant.yaml) and beside
+it only ``hardware``, the device profile's name. The plant is resolved by
+rig.config_io.plant_source.resolve_plant, the one function every reader goes through."""
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 from rig.plant import PendulumParams
 
-from rig.config_io.strict_yaml import load_dataclass
+from rig.config_io.plant_source import RigFile, resolve_plant
 
 __all__ = ["RigFile", "params_from"]
 
 
-@dataclass(frozen=True)
-class RigFile:
-    """rig.yaml's top level. ``hardware`` is checked where the profile is chosen (its default,
-    rig.drivers.profiles.DEFAULT_PROFILE, is the drivers' to say)."""
-
-    plant: PendulumParams
-    hardware: str = ""
-
-
-def params_from(data: dict[str, Any], source: str) -> PendulumParams:
-    """rig.yaml's mapping → PendulumParams (its ``plant:`` section)."""
-    return load_dataclass(RigFile, data, source).plant
+def params_from(data: dict[str, Any], source: str, mode: str | None = None) -> PendulumParams:
+    """rig.yaml's mapping → the model's PendulumParams (resolve_plant's); ``mode``, the profile's
+    input when known, refuses a plant.yaml identified in the other."""
+    return resolve_plant(data, source, mode).params

@@ -11,6 +11,7 @@ import yaml
 
 from rig.cli import main
 from rig.config.load import load_config
+from rig.config_io.strict_yaml import ConfigError
 from rig.config.schema import DEFAULT_CONFIG_DIR
 from rig.config.files import CONFIG_FILES, ConfigFiles
 from rig.config.overrides import OverrideError, parse_assignment, parse_assignments, resolve_path
@@ -131,7 +132,11 @@ def test_every_declared_field_resolves_and_loads_back_with_its_own_value() -> No
     for path in sections:
         with pytest.raises(OverrideError, match="is a section"):
             resolve_path(path)
-    overrides = {p: list(v) if isinstance(v, tuple) else v for p, v in leaves if p not in sections}
+    # the model's friction is an identified plant's only (rig.config_io.plant_source): rig.yaml refuses it
+    with pytest.raises(ConfigError, match="identified plant only"):
+        load_config(overrides={"plant.coulomb": 0.0})
+    overrides = {p: list(v) if isinstance(v, tuple) else v for p, v in leaves
+                 if p not in sections and p != "plant.coulomb"}
     assert len(overrides) > 60 and {"loop.overrun_budget", "sim.plant.J", "can.nodes.encoder"} <= set(overrides)
     assert all(resolve_path(p).file for p in overrides)
     assert load_config(overrides=overrides).resolved() == cfg.resolved()

@@ -217,9 +217,14 @@ def test_ctrl_c_during_the_live_wait_stops_at_once_and_finishes_the_file(tmp_pat
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)   # far less than the 120 s wait
     except subprocess.TimeoutExpired:
+        exited = proc.poll()                      # None: rig itself still ran (else a child held its pipes)
         proc.kill()
-        out, err = proc.communicate()             # what the rig said before it was killed, for the report
-        raise AssertionError(f"SIGINT did not end --live-wait; stdout {out!r}, stderr {err!r}") from None
+        try:
+            out, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            out = err = "(pipes still held open by a child process)"
+        raise AssertionError(f"SIGINT did not end --live-wait (rig's exit status then: {exited}); "
+                             f"stdout {out!r}, stderr {err!r}") from None
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     # the run never reached its bus: it leaves no session file (nor a temporary one)

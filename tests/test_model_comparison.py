@@ -1,0 +1,34 @@
+"""Issue 25's model comparison on one plant, short (docs/identify.md has the three-plant table from
+benchmarks/model_comparison.py): the simulator is a drawn plant (Table 1 ± 30 %, Coulomb friction),
+`rig identify` runs on it in lockstep with the quantisation on, and `rig run --sensing foh` tracks
+with the rig's model Table 1, the identified plant and the true plant in turn. The identified
+model's peak-to-peak error is within 5 % of the true model's; the Table 1 model's is not, so the
+comparison does resolve a model error of that size."""
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "model_comparison.py"
+
+
+@pytest.fixture(scope="module")
+def comparison():
+    spec = importlib.util.spec_from_file_location("model_comparison", BENCH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_identified_model_tracks_within_5_percent_of_the_true_model(comparison, tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)              # rig identify's session goes to ./sessions
+    r = comparison.compare(seed=4, duration=4.0, id_duration=10.0, boot=2, work=tmp_path)
+    assert r["c"] > 0.0                      # a plant with friction
+    runs = r["runs"]
+    true, ident, table1 = runs["true"], runs["identified"], runs["table1"]
+    for reading in ("encoder", "true"):
+        ref = getattr(true, reading)
+        assert abs(getattr(ident, reading) - ref) <= 0.05 * ref, (reading, runs)
+        assert getattr(table1, reading) > 1.05 * ref, (reading, runs)

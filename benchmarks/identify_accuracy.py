@@ -53,8 +53,11 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=14.0)
     args = ap.parse_args()
     window = 0.6 * load_config().control.safety.angle_limit / RAD_PER_COUNT
-    print("| seed | c (rad/s²) | A (V) | counts | a1 err | a2 err | b0 err | c err | max abs z | fit % | true-plant fit % | CPU s |")
+    print("| seed | c (rad/s²) | A (V) | counts | a1 err | a2 err | b0 err | c err | z a1, a2, b0, c | fit % | "
+          "true-plant fit % | CPU s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    inside = total = 0
+    worst: dict[str, float] = {}
     for seed in args.seeds:
         params, c = draw(seed)
         shape = excitation("chirp", args.duration, DT, 1.0, seed=seed)
@@ -68,13 +71,20 @@ def main() -> None:
         true = {"a1": params.stiffness, "a2": params.damping, "b0": params.gain, "coulomb": c}
         got = r.fit.model.as_dict()
         rel = {k: (got[k] - v) / v if v else got[k] - v for k, v in true.items()}
-        z = max(abs(got[k] - v) / r.stderr[k] for k, v in true.items() if v)
+        z = {k: abs(got[k] - v) / r.stderr[k] for k, v in true.items() if v}    # c = 0 lies on its bound
+        inside += sum(x <= 3.0 for x in z.values())
+        total += len(z)
+        for k, x in z.items():
+            worst[k] = max(worst.get(k, 0.0), x)
         n = r.n_estimation
         ts = simulate(Model(**true), 0.0, 0.0, u, DT)
         tf = fit_percent(y[n:], ts[n:] + np.mean(y[:n] - ts[:n]))
         print(f"| {seed} | {c:.3f} | {amp:.3g} | {trials[-1][1]:.0f} | {rel['a1']:+.2e} | {rel['a2']:+.2e} | "
-              f"{rel['b0']:+.2e} | {rel['coulomb']:+.2e}{'' if c else ' (abs)'} | {z:.1f} | {r.fit_percent:.2f} | "
+              f"{rel['b0']:+.2e} | {rel['coulomb']:+.2e}{'' if c else ' (abs)'} | {', '.join(f'{x:.1f}' for x in z.values())} | {r.fit_percent:.2f} | "
               f"{tf:.2f} | {cpu:.0f} |", flush=True)
+    print(f"\ncoverage: {inside} of {total} true values ({100.0 * inside / total:.0f} %) within 3 bootstrap standard "
+          f"errors ({r.bootstrap} bootstrap, {args.boot} replicates); largest z: "
+          + ", ".join(f"{k} {x:.1f}" for k, x in worst.items()))
 
 
 if __name__ == "__main__":

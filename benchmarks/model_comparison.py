@@ -105,14 +105,14 @@ def redesigned_gains(model: PendulumParams) -> list[str]:
 
 
 def tracking(params: PendulumParams, c: float, model: PendulumParams | None, duration: float,
-             redesign: bool = False) -> Tracking:
+             redesign: bool = False, extra: tuple[str, ...] = ()) -> Tracking:
     """``rig run --clock sim --sensing foh`` on the drawn plant with ``model`` as the rig's model:
     the command's own set-up (its parser, config resolution, stability check and run)."""
     from rig.analysis.stats import steady_state
     from rig.cli import parse
     from rig.commands.common import check_stable, resolve_config
     from rig.commands.run import execute
-    sets = sim_settings(params, c) + model_settings(model)
+    sets = sim_settings(params, c) + model_settings(model) + list(extra)
     if redesign:
         sets += redesigned_gains(model if model is not None else PendulumParams())
     args = parse(_argv("run", sets, "--clock", "sim", "--sensing", "foh", "--duration", repr(duration),
@@ -137,6 +137,11 @@ def compare(seed: int, duration: float, id_duration: float, boot: int, work: Pat
     identified, doc = identified_params(params, c, work / f"id{seed}", id_duration, boot)
     runs = {name: tracking(params, c, model, duration, redesign)
             for name, model in (("table1", None), ("identified", identified), ("true", params))}
+    # the same true model, the pendulum started a third of a count off: how much the peak-to-peak
+    # figures move between two runs of one model (the count's phase under the motion changes)
+    from rig.config.load import load_config
+    count = load_config().rad_per_count
+    runs["true, ⅓ count"] = tracking(params, c, params, duration, redesign, (f"sim.initial_angle={count / 3.0!r}",))
     return {"seed": seed, "params": params, "c": c, "identified": doc["identified"], "runs": runs}
 
 

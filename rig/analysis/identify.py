@@ -16,8 +16,10 @@ that angle and voltage data can tell apart, and c is the friction torque over J 
   simulated bench obey one rule. Velocity is not measured; the encoder's quantisation is the noise.
 * **Start.** Output error has local minima for a wrong natural frequency, so the search starts from
   an equation-error regression on Savitzky-Golay derivatives of the angle.
-* **Uncertainty.** Standard errors from a moving-block bootstrap of the residuals: the quantisation
-  error is correlated over the stretches the pendulum moves slowly, which blocks keep.
+* **Uncertainty.** Standard errors from a bootstrap that reproduces the noise: for a record whose
+  residual is the encoder's quantisation, the fitted angle re-quantised with the encoder's zero at a
+  random fraction of a count (the count error is a function of the motion, which residual blocks
+  moved elsewhere do not keep); otherwise a moving-block bootstrap of the residuals.
 * **Validation.** On a held-out tail of the record, simulated on from the estimation part, with the
   NRMSE fit % of MATLAB's ``compare``: 100·(1 − ‖y − ŷ‖/‖y − mean(y)‖).
 """
@@ -34,7 +36,8 @@ from scipy.signal import savgol_filter
 from rig.sim_device.friction import FrictionPlant
 
 __all__ = ["EXCITATIONS", "Fit", "Identification", "Model", "PARAMETERS", "UNITS", "adapt_amplitude",
-           "derive_physical", "excitation", "fit", "fit_percent", "identify", "initial_guess", "simulate"]
+           "derive_physical", "excitation", "fit", "fit_percent", "identify", "initial_guess",
+           "quantisation_step", "simulate"]
 
 Mode = Literal["voltage", "torque"]
 PARAMETERS = ("a1", "a2", "b0", "coulomb")
@@ -196,6 +199,7 @@ def _residual_fn(y: np.ndarray, u: np.ndarray, dt: float):
 
 
 _LOWER = np.array([1e-6, 0.0, 1e-9, 0.0, -np.inf, -np.inf])
+_RESTARTS = 4
 
 
 def fit(y: np.ndarray, u: np.ndarray, dt: float, start: np.ndarray | None = None) -> Fit:
@@ -206,13 +210,26 @@ def fit(y: np.ndarray, u: np.ndarray, dt: float, start: np.ndarray | None = None
         start = np.array([m0.a1, m0.a2, m0.b0, m0.coulomb, th0, om0])
     start = np.maximum(start, _LOWER)
     residual = _residual_fn(y, u, dt)
-    sol = least_squares(residual, start, bounds=(_LOWER, np.inf), x_scale="jac", method="trf",
-                        xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=400)
+    def solve(x0: np.ndarray):
+        return least_squares(residual, x0, bounds=(_LOWER, np.inf), x_scale="jac", method="trf",
+                             xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=400)
+    sol = solve(start)
+    nfev = int(sol.nfev)
+    # The cost has kinks where a velocity reversal moves across a sample (the friction switches), and
+    # trf can end on its step tolerance at one of them short of the minimum (seen: twice the cost,
+    # a2 off by 1.5 %). A restart from the point, with a fresh trust region, continues; at a true
+    # minimum it stops after a few evaluations.
+    for _ in range(_RESTARTS):
+        again = solve(sol.x)
+        nfev += int(again.nfev)
+        if not again.cost < sol.cost * (1.0 - 1e-9):
+            break
+        sol = again
     p = sol.x
     model = Model(*(float(x) for x in p[:4]))
     theta = simulate(model, p[4], p[5], u, dt)
     offset = float(np.mean(y - theta))
-    return Fit(model, float(p[4]), float(p[5]), offset, theta + offset, float(sol.cost), int(sol.nfev))
+    return Fit(model, float(p[4]), float(p[5]), offset, theta + offset, float(sol.cost), nfev)
 
 
 @dataclass(frozen=True)
@@ -226,6 +243,24 @@ class Identification:
     y_validation_hat: np.ndarray     # simulated measurement over the validation part
     replicates: np.ndarray           # bootstrap estimates, one row per replicate (a1, a2, b0, c)
     dt: float
+    bootstrap: str = "block"         # "quantisation" (the count re-drawn) or "block" (residual blocks)
+    step: float | None = None        # the encoder's step found in the record (rad), if it is quantised
+
+
+def quantisation_step(y: np.ndarray) -> float | None:
+    """The step of a quantised record: the smallest gap between its distinct values, when every
+    value lies a whole number of such steps from the lowest (to 1e-6 of a step); None otherwise."""
+    levels = np.unique(np.asarray(y, float))
+    if levels.size < 3:
+        return None
+    step = float(np.min(np.diff(levels)))
+    k = (levels - levels[0]) / step
+    return step if step > 0.0 and bool(np.all(np.abs(k - np.round(k)) < 1e-6)) else None
+
+
+# The record counts as quantisation-limited when its residual RMS is within this factor of a
+# uniform quantiser's step/√12: then any other noise has under half the quantisation's variance.
+QUANTISATION_LIMITED = 1.2
 
 
 def _block_resample(r: np.ndarray, block: int, rng: np.random.Generator) -> np.ndarray:
@@ -238,8 +273,18 @@ def _block_resample(r: np.ndarray, block: int, rng: np.random.Generator) -> np.n
 
 def identify(y: np.ndarray, u: np.ndarray, dt: float, holdout: float = 0.25, n_boot: int = 20,
              block_s: float = 0.5, seed: int = 0) -> Identification:
-    """Fit the first (1 − ``holdout``) of the record, bootstrap it ``n_boot`` times in blocks of
-    ``block_s`` seconds, and score the rest as MATLAB's compare does."""
+    """Fit the first (1 − ``holdout``) of the record, bootstrap it ``n_boot`` times, and score the
+    rest as MATLAB's compare does.
+
+    The bootstrap reproduces the measurement noise. When the record is quantised and its residual
+    is what the quantisation alone leaves (``QUANTISATION_LIMITED``), that noise is the encoder's
+    count: a deterministic function of the angle, largest in effect where the pendulum turns
+    slowly inside one count cell, which is also where the friction and the damping are told apart.
+    Residual blocks moved to random places lose that alignment with the motion (it understated
+    a2's spread about 1.5×), so each replicate instead re-quantises the fitted model's angle with
+    the encoder's zero moved by a uniform random fraction of a count (the zero's place under the
+    rest is arbitrary) and refits. Otherwise (noise other than the count) the residuals are
+    resampled in moving blocks of ``block_s`` seconds."""
     y, u = np.asarray(y, float), np.asarray(u, float)
     if y.shape != u.shape or y.ndim != 1:
         raise ValueError("identify: angle and input must be 1-D records of one length")
@@ -253,15 +298,22 @@ def identify(y: np.ndarray, u: np.ndarray, dt: float, holdout: float = 0.25, n_b
     y_val_hat = theta[n_est:]
     score = fit_percent(y[n_est:], y_val_hat)
     residuals = y[:n_est] - best.y_hat
+    step = quantisation_step(y[:n_est])
+    rms = float(np.sqrt(np.mean(residuals ** 2)))
+    quantised = step is not None and rms <= QUANTISATION_LIMITED * step / math.sqrt(12.0)
     rng = np.random.default_rng(seed)
     block = int(round(block_s / dt))
     reps = np.empty((n_boot, len(PARAMETERS)))
     for i in range(n_boot):
-        y_star = best.y_hat + _block_resample(residuals, block, rng)
+        if quantised:
+            y_star = step * np.floor((best.y_hat + rng.uniform(0.0, step)) / step)
+        else:
+            y_star = best.y_hat + _block_resample(residuals, block, rng)
         reps[i] = fit(y_star, u[:n_est], dt, start=best.vector).vector[:4]
     stderr = {k: float(np.std(reps[:, j], ddof=1)) if n_boot > 1 else math.nan
               for j, k in enumerate(PARAMETERS)}
-    return Identification(best, stderr, score, n_est, y_val_hat, reps, dt)
+    return Identification(best, stderr, score, n_est, y_val_hat, reps, dt,
+                          "quantisation" if quantised else "block", step)
 
 
 GIVEN_NAMES = ("Ra", "Ki", "J")

@@ -35,7 +35,7 @@ def plant_yaml(ident: Identification, mode: str, derived: dict[str, float] | Non
         "mode": mode,
         "initial_state": {"theta0": ident.fit.theta0, "omega0": ident.fit.omega0, "offset": ident.fit.offset},
         "samples": {"estimation": ident.n_estimation, "validation": len(ident.y_validation_hat), "period": ident.dt},
-        "bootstrap": {"replicates": int(ident.replicates.shape[0])},
+        "bootstrap": {"replicates": int(ident.replicates.shape[0]), "method": ident.bootstrap},
         "excitation": run,
     }
     if conversion is not None:

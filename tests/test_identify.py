@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from rig.analysis.identify import (PARAMETERS, Model, adapt_amplitude, derive_physical, excitation, fit_percent,
-                                   identify, simulate)
+                                   identify, quantisation_step, simulate)
 from rig.config.load import load_config
 from rig.plant import PendulumParams
 from rig.sim_device.plant import make_plant
@@ -94,6 +94,40 @@ def test_recovers_a_random_plant_within_the_tolerances(seed: int) -> None:
     true_sim = simulate(Model(**want), 0.0, 0.0, u, DT)
     true_fit = fit_percent(y[n:], true_sim[n:] + np.mean(y[:n] - true_sim[:n]))
     assert ident.fit_percent >= true_fit - 0.5
+
+
+def test_bootstrap_standard_errors_cover_the_true_values() -> None:
+    """Issue 25: over the plants, ≥ 90 % of the true values lie within 3 bootstrap standard errors
+    (c = 0 of the frictionless plant sits on its bound and is left out). The records are
+    quantisation-limited, so the bootstrap re-draws the count (the encoder's zero at a random
+    fraction of a count); the residual-block bootstrap it replaced put 20 of these 23 inside."""
+    inside, total = 0, 0
+    for seed in SEEDS:
+        params, c, _, _, _, ident = _identified(seed)
+        assert ident.bootstrap == "quantisation" and ident.step == pytest.approx(RAD_PER_COUNT, rel=1e-9)
+        got = ident.fit.model.as_dict()
+        for k, v in _truth(params, c).items():
+            if v:
+                total += 1
+                inside += abs(got[k] - v) <= 3.0 * ident.stderr[k]
+    assert total == 4 * len(SEEDS) - 1
+    assert inside >= 0.9 * total, f"{inside} of {total} within 3 standard errors"
+
+
+def test_a_record_with_noise_beyond_the_count_gets_the_block_bootstrap() -> None:
+    """Noise other than the quantisation is not re-drawn by the count bootstrap: a quantised record
+    plus two counts of white noise falls back to resampling residual blocks; a record that is not
+    on a grid has no step."""
+    params, c = _draw(2)
+    u = excitation("chirp", 4.0, DT, 0.8, seed=2)
+    y, _ = _measure(params, c, u)
+    rng = np.random.default_rng(7)
+    assert quantisation_step(y) == pytest.approx(RAD_PER_COUNT, rel=1e-9)
+    noisy = y + rng.normal(0.0, 2.0 * RAD_PER_COUNT, len(y))
+    assert quantisation_step(noisy) is None
+    noisy_counts = np.round(noisy / RAD_PER_COUNT) * RAD_PER_COUNT       # noisy, yet on the grid
+    ident = identify(noisy_counts, u, DT, n_boot=2, seed=0)
+    assert ident.step == pytest.approx(RAD_PER_COUNT, rel=1e-9) and ident.bootstrap == "block"
 
 
 def test_the_fit_model_is_the_simulators_plant() -> None:

@@ -9,6 +9,7 @@ the command itself; the errors are checked against twice the lockstep tolerances
 a2 6 %, c max(20 %, 0.04 rad/s²)). Wall-clock figures: not a unit test (docs/identify.md).
 
     .venv/bin/python benchmarks/identify_realclock.py [--seeds 1 2 3] [--duration 16] [--boot 4] [--clock real]
+                                                      [--set sim.master_timeout_ms=200]
 """
 from __future__ import annotations
 
@@ -36,12 +37,12 @@ def _accuracy_module():
     return module
 
 
-def run(seed: int, clock: str, duration: float, boot: int, out: Path) -> dict:
+def run(seed: int, clock: str, duration: float, boot: int, out: Path, extra: list[str]) -> dict:
     from rig.analysis.stats import overrun
     from rig.cli import main
     from rig.session.reader import load_session
     params, c = _accuracy_module().draw(seed)
-    sets = [f"sim.plant.{k}={getattr(params, k)!r}" for k in FIELDS] + [f"sim.plant.coulomb={c * params.J!r}"]
+    sets = [f"sim.plant.{k}={getattr(params, k)!r}" for k in FIELDS] + [f"sim.plant.coulomb={c * params.J!r}"] + extra
     argv = ["identify", "--clock", clock, "--duration", repr(duration), "--boot", str(boot), "--quiet",
             "--out", str(out)] + [a for s in sets for a in ("--set", s)]
     sink = io.StringIO()
@@ -70,9 +71,12 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=16.0)
     ap.add_argument("--boot", type=int, default=4)
     ap.add_argument("--clock", choices=("real", "sim"), default="real")
+    ap.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", dest="settings",
+                    help="a further --set for rig identify, e.g. sim.master_timeout_ms=200")
     args = ap.parse_args()
-    print(f"rig identify --clock {args.clock}, {args.duration:g} s chirp; load average {os.getloadavg()[0]:.1f} "
-          f"on {os.cpu_count()} CPUs at the start")
+    print(f"rig identify --clock {args.clock}, {args.duration:g} s chirp"
+          + "".join(f", --set {x}" for x in args.settings)
+          + f"; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs at the start")
     print("| seed | c (rad/s²) | A (V) | trials | a1 err | a2 err | b0 err | c err | within 2× tolerances | "
           "fit % | missed deadlines | lost samples | wall s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -81,7 +85,7 @@ def main() -> int:
         os.chdir(tmp)                          # rig identify's session goes to ./sessions
         try:
             for seed in args.seeds:
-                r = run(seed, args.clock, args.duration, args.boot, Path(tmp) / f"id{seed}")
+                r = run(seed, args.clock, args.duration, args.boot, Path(tmp) / f"id{seed}", args.settings)
                 if "error" in r:
                     print(f"| {seed} | {r['error']} |" + " |" * 11, flush=True)
                     continue

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import importlib.util
 import io
 import os
@@ -130,19 +131,38 @@ def tracking(params: PendulumParams, c: float, model: PendulumParams | None, dur
     return Tracking(st.encoder.pp_percent, st.true.pp_percent, clamp)
 
 
+# Relative changes of the model's J (so of a1, a2 and b0 together) each figure is averaged over.
+# One run's peak-to-peak is a maximum over a quantised, clamping loop: with plant 2's true model,
+# J × (1 − 1e-4) moved it −10 % vs the encoder, J × (1 + 1e-3) −32 % vs true θ. Models this close
+# are one model for identification (whose errors are ~1e-3), so the mean over these is the figure.
+JITTER = (0.0, -2e-4, -1e-4, 1e-4, 2e-4)
+
+
+def jittered(model: PendulumParams | None, d: float) -> PendulumParams | None:
+    """``model`` (None: Table 1) with J × (1 + d); d = 0 leaves it as it is."""
+    if d == 0.0:
+        return model
+    base = model if model is not None else PendulumParams()
+    return dataclasses.replace(base, J=base.J * (1.0 + d))
+
+
 def compare(seed: int, duration: float, id_duration: float, boot: int, work: Path,
-            redesign: bool = False) -> dict:
-    """One plant: its identification and the three closed-loop runs."""
+            redesign: bool = False, jitter: int = len(JITTER)) -> dict:
+    """One plant: its identification and, for each model, the closed-loop runs over ``jitter`` of JITTER."""
     params, c = draw(seed)
     identified, doc = identified_params(params, c, work / f"id{seed}", id_duration, boot)
-    runs = {name: tracking(params, c, model, duration, redesign)
+    runs = {name: [tracking(params, c, jittered(model, d), duration, redesign) for d in JITTER[:jitter]]
             for name, model in (("table1", None), ("identified", identified), ("true", params))}
-    # the same true model, the pendulum started a third of a count off: how much the peak-to-peak
-    # figures move between two runs of one model (the count's phase under the motion changes)
-    from rig.config.load import load_config
-    count = load_config().rad_per_count
-    runs["true, ⅓ count"] = tracking(params, c, params, duration, redesign, (f"sim.initial_angle={count / 3.0!r}",))
     return {"seed": seed, "params": params, "c": c, "identified": doc["identified"], "runs": runs}
+
+
+def mean(runs: list[Tracking], reading: str) -> float:
+    return float(np.mean([getattr(t, reading) for t in runs]))
+
+
+def _cell(runs: list[Tracking], reading: str) -> str:
+    x = [getattr(t, reading) for t in runs]
+    return f"{np.mean(x):.4f} ({min(x):.3f}–{max(x):.3f})" if len(x) > 1 else f"{x[0]:.4f}"
 
 
 def _rel(x: float, ref: float) -> str:
@@ -156,7 +176,13 @@ def main() -> int:
     ap.add_argument("--id-duration", type=float, default=16.0, help="s of excitation (default 16)")
     ap.add_argument("--boot", type=int, default=4, help="bootstrap replicates of rig identify (default 4)")
     ap.add_argument("--redesign", action="store_true", help="each model's own LQR gains, not control.yaml's")
+    ap.add_argument("--jitter", type=int, default=len(JITTER), choices=range(1, len(JITTER) + 1),
+                    help=f"runs per model, J × (1 + d) for the first N of d = {JITTER} (default all)")
     args = ap.parse_args()
+    print(f"closed-loop foh, {args.duration:g} s lockstep runs; each cell the mean (min–max) over {args.jitter} runs "
+          f"with the model's J × (1 + d), d in {JITTER[:args.jitter]}; gains: "
+          + ("each model's own LQR design" if args.redesign else "control.yaml's"))
+    print()
     print("| plant (seed) | a1, a2, b0, c true | identified | model | pp vs encoder (%) | pp vs true θ (%) "
           "| vs true model (encoder / true θ) | ticks at the voltage limit |")
     print("|---|---|---|---|---|---|---|---|")
@@ -165,15 +191,18 @@ def main() -> int:
         os.chdir(tmp)                          # rig identify's session goes to ./sessions
         try:
             for seed in args.seeds:
-                r = compare(seed, args.duration, args.id_duration, args.boot, Path(tmp), args.redesign)
+                r = compare(seed, args.duration, args.id_duration, args.boot, Path(tmp), args.redesign, args.jitter)
                 p, ident, runs = r["params"], r["identified"], r["runs"]
                 true_s = f"{p.stiffness:.3f}, {p.damping:.4f}, {p.gain:.3f}, {r['c']:.3f}"
                 id_s = f"{ident['a1']:.3f}, {ident['a2']:.4f}, {ident['b0']:.3f}, {ident['coulomb']:.3f}"
                 ref = runs["true"]
                 for i, (name, t) in enumerate(runs.items()):
                     cells = (f"{seed}", true_s, id_s) if i == 0 else ("", "", "")
-                    vs = "—" if name == "true" else f"{_rel(t.encoder, ref.encoder)} / {_rel(t.true, ref.true)}"
-                    print(f"| {' | '.join(cells)} | {name} | {t.encoder:.4f} | {t.true:.4f} | {vs} | {t.clamp_ticks} |", flush=True)
+                    vs = "—" if name == "true" else (f"{_rel(mean(t, 'encoder'), mean(ref, 'encoder'))} / "
+                                                     f"{_rel(mean(t, 'true'), mean(ref, 'true'))}")
+                    clamp = f"{np.mean([x.clamp_ticks for x in t]):.0f}"
+                    print(f"| {' | '.join(cells)} | {name} | {_cell(t, 'encoder')} | {_cell(t, 'true')} | {vs} "
+                          f"| {clamp} |", flush=True)
         finally:
             os.chdir(cwd)
     return 0

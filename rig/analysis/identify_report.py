@@ -35,7 +35,7 @@ def plant_yaml(ident: Identification, mode: str, derived: dict[str, float] | Non
         "mode": mode,
         "initial_state": {"theta0": ident.fit.theta0, "omega0": ident.fit.omega0, "offset": ident.fit.offset},
         "samples": {"estimation": ident.n_estimation, "validation": len(ident.y_validation_hat), "period": ident.dt},
-        "bootstrap": {"replicates": int(ident.replicates.shape[0]), "method": ident.bootstrap},
+        "bootstrap": {"replicates": int(ident.replicates.shape[0])},
         "excitation": run,
     }
     if conversion is not None:
@@ -82,6 +82,10 @@ def write_report(ident: Identification, y: np.ndarray, u: np.ndarray, mode: str,
              f"{n0} samples ({n0 * dt:g} s), validation on the last {len(measured)} samples.", "",
              f"Excitation: {run.get('excitation')}" + (f", {run['amplitude_v']:.3g} V peak" if 'amplitude_v' in run else "")
              + (f", session {run['session']}" if run.get('session') else ""), "",
+             f"Standard errors: {ident.replicates.shape[0]} bootstrap replicates, "
+             + ("each the fitted angle re-quantised with the encoder's zero at a random fraction of a count "
+                "(the residual is the quantisation's)" if ident.bootstrap == "quantisation"
+                else "residuals resampled in 0.5 s blocks (the residual exceeds the quantisation's)") + ".", "",
              "| parameter | value | ± (bootstrap s.e.) | unit |", "|---|---|---|---|"]
     lines += [f"| {k if k != 'coulomb' else 'c (coulomb)'} | {m[k]:.6g} | {ident.stderr[k]:.2g} | {units[k]} |"
               for k in PARAMETERS]

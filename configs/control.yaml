@@ -61,3 +61,19 @@ safety:
   applied_tolerance: 0.05       # V
   applied_mismatch_ticks: 10    # ticks in a row off by more than applied_tolerance before a safe stop
   drive_silent_ticks: 20        # ticks without any drive status before a safe stop
+# Bring-up direction check (rig/control/direction.py; `rig probe --direction` runs it alone): with
+# the pendulum still, an open-loop doublet (+amplitude for pulse, then -amplitude for pulse: it ends
+# near rest) before the first control tick; the sign of the first excursion of excursion_counts
+# within window of the pulse decides. Reversed: exit 1, "set encoder.direction: -1" (rig.yaml).
+# No motion: exit 1, saying from the drive's applied-voltage report whether the drive did not
+# apply the voltage or the encoder is not on this shaft. Without this section the check is off.
+direction_check:
+  enabled: true
+  amplitude: 2.0          # V (at most safety.voltage_limit): 2 V for 40 ms turns Table 1's pendulum ~4 counts
+  pulse: 0.04             # s, each half of the doublet
+  max_motion: 0.1         # rad the check may move the pendulum (below safety.angle_limit): else exit 1
+  excursion_counts: 3     # counts of the first excursion that decides its sign
+  window: 0.1             # s after the pulse's start within which it must come
+  still_time: 0.5         # s the count must stay within still_counts, before the pulse and after it
+  still_counts: 1         # counts the reading may wander and be still (a floor quantiser at an edge toggles)
+  settle_timeout: 10.0    # s to wait for still (before and after) before giving up, exit 1

@@ -13,3 +13,9 @@ plant:
   Kb: 0.0592    # back-emf constant, V s/rad
   Ki: 0.0592    # torque constant, N m/A
   b: 0.0045     # torsional damping, N m s/rad
+# How the rig reads the encoder (every profile; the simulator never reads it, its mounting is
+# sim.yaml's encoder_mounting). θ = direction × (count − zero) × 2π / counts_per_rev, positive in
+# the direction a positive voltage turns the pendulum (eq. 8). If the bring-up direction check
+# (control.yaml direction_check, `rig probe --direction`) says "polarity reversed", set -1.
+encoder:
+  direction: 1          # 1 | -1

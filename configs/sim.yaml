@@ -5,6 +5,11 @@ voltage_limit: 12.0     # amplifier output rail, V (about 4.5x the 2.7 V feed-fo
 initial_angle: 0.0      # rad, hanging at rest
 initial_velocity: 0.0   # rad/s
 truth_output: true      # also send the unquantised angle (sim_truth frame) for true-error figures
+# How the simulated encoder sits on the shaft (both profiles): normal: its count grows with θ (the
+# direction a positive voltage turns the pendulum; cia402: with 0x6000's code-sequence bit clear,
+# its reset value) | reversed: the negated count of the normal mounting | detached: not on this
+# shaft (the count never moves). The rig's encoder.direction (rig.yaml) is not read here.
+encoder_mounting: normal
 master_timeout_ms: null # null: amplifier_master_timeout_ms of can.yaml
 # Simulated physics differing from rig.yaml's plant (which the rig's model, feed-forward, gains and
 # the kalman observer use), for model-mismatch studies: a number replaces rig.yaml's value in the

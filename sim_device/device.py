@@ -28,6 +28,10 @@ from rig.sim_device.faults import FaultConfig, FaultInjector
 from rig.sim_device.plant import LinearPlant, make_plant
 
 ClockMode = Literal["sim", "real"]
+# sim.yaml encoder_mounting → the factor of the normal mounting's count: the physical frame is θ's
+# (positive where a positive voltage turns the pendulum, eq. 8), and a normally mounted encoder
+# counts up with it; reversed on the shaft it counts the other way; detached it never turns
+MOUNT_SIGN = {"normal": 1, "reversed": -1, "detached": 0}
 
 
 @dataclass(frozen=True)
@@ -40,6 +44,9 @@ class SimConfig:
     initial_angle: Annotated[float, Field(ge=-math.pi, le=math.pi)] = 0.0   # rad from the hanging equilibrium
     initial_velocity: Annotated[float, Field(ge=-100, le=100)] = 0.0        # rad/s
     truth_output: bool = True            # send the sim_truth frame (unquantised angle) after each sample
+    # how the encoder sits on the shaft: normal (count grows with θ), reversed (the negated count
+    # of the normal mounting), detached (not on this shaft: the count stays 0)
+    encoder_mounting: Literal["normal", "reversed", "detached"] = "normal"
     master_timeout_ms: Annotated[float, Field(gt=0, le=10_000)] | None = None   # None: the layout's amplifier_master_timeout_ms
     faults: FaultConfig = field(default_factory=FaultConfig)   # fault injection (sim_device/faults.py)
     plant: PlantOverride = field(default_factory=PlantOverride)  # physics differing from rig.yaml's model
@@ -86,7 +93,7 @@ class SimDevice(DeviceBase):
         "__dict__", "_Kb", "_Ra", "_amp_codec", "_amp_data", "_amp_emcy", "_amp_fault_at", "_amp_hb",
         "_amp_msg", "_amp_pack", "_answers", "_cmd_dlc", "_cmd_scale", "_cmd_unpack", "_emcy_codec",
         "_enc_codec", "_enc_data", "_enc_hb", "_enc_msg", "_enc_pack", "_handlers", "_last_counter",
-        "_linear_cache", "_next_hb", "_overflow", "_per_amp", "_per_volt", "_real", "_round", "_send",
+        "_linear_cache", "_mount", "_next_hb", "_overflow", "_per_amp", "_per_volt", "_real", "_round", "_send",
         "_send_many", "_send_one", "_sim", "_t_first", "_tick", "_truth_codec", "_truth_data", "_truth_msg",
         "_truth_pack", "amp_enabled", "amp_fault", "amplifier", "applied", "cfg", "clock", "encoder",
         "events", "faults", "hb_period", "last_master", "layout", "malformed_frames", "master_lost_at",
@@ -126,6 +133,7 @@ class SimDevice(DeviceBase):
         self.amplifier = NodeState(layout.nodes.amplifier)
         self.rad_per_count = layout.rad_per_count
         self._round = cfg.quantiser == "round"
+        self._mount = MOUNT_SIGN[cfg.encoder_mounting]
         timeout = cfg.master_timeout_ms if cfg.master_timeout_ms is not None else \
             layout.spec.amplifier_master_timeout_ms
         self.master_timeout = timeout / 1000.0
@@ -244,7 +252,9 @@ class SimDevice(DeviceBase):
             # the packers are called through locals: CPython 3.11 does not specialise a call through
             # an attribute the instance holds
             pack = self._enc_pack
-            pack(self._enc_data, 0, round(q) if self._round else _floor(q), counter, ENC_READY)
+            n = round(q) if self._round else _floor(q)
+            mount = self._mount
+            pack(self._enc_data, 0, n if mount == 1 else mount * n, counter, ENC_READY)
             if not burst:
                 send(self._enc_msg)
             if truth:

@@ -14,9 +14,9 @@ from typing import Any, Mapping
 
 from rig.config.files import ConfigFiles
 from rig.config.overrides import OverrideError, apply, attribute, flatten
-from rig.config.schema import DEFAULT_CONFIG_DIR, MAX_COMMAND_STEP_FRACTION, MOVED, ControlFile
+from rig.config.schema import DEFAULT_CONFIG_DIR, MAX_COMMAND_STEP_FRACTION, MOVED, ControlFile, EncoderConfig
 from rig.config_io.rig_file import params_from
-from rig.config_io.strict_yaml import ConfigError, defaulted_fields, load_dataclass, read_text
+from rig.config_io.strict_yaml import ConfigError, defaulted_fields, load_dataclass, read_text, short
 from rig.drivers.profiles import DEFAULT_PROFILE, load_profile
 from rig.drivers.profiles.rig_nodes.protocol import CanLayout, layout_from
 from rig.plant import PendulumParams
@@ -35,6 +35,7 @@ class RigConfig:
     config_dir: Path
     files: dict[str, str]        # file name → text, as loaded (for the session record)
     hardware: str = DEFAULT_PROFILE   # device profile (rig.drivers.profiles), rig.yaml `hardware`
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)   # rig.yaml `encoder` (the rig's reading)
     hardware_config: Any = None       # that profile's bus description (rig_nodes: the CanLayout)
     defaults: tuple[str, ...] = ()   # "file: field" of every value not in the files (defaults used)
     # what it was loaded from, so that replace() loads again instead of editing around the rules
@@ -70,7 +71,8 @@ class RigConfig:
         except OverrideError as exc:
             raise ValueError(str(exc)) from None
         # the other parts are this config's own (a caller may have set them in code): checked again
-        problem = cross_check(control, self.layout) or sim_check(control, self.sim)
+        problem = cross_check(control, self.layout) or direction_check_limits(control) or \
+            sim_check(control, self.sim)
         if problem:
             raise ValueError(f"{problem[0]}: {problem[1]}")
         return dataclasses.replace(self, control=control, overrides=overrides)
@@ -79,7 +81,7 @@ class RigConfig:
         """Plain-data view of the whole resolved configuration."""
         return {"control": dataclasses.asdict(self.control), "plant": dataclasses.asdict(self.plant),
                 "sim": dataclasses.asdict(self.sim), "can": dataclasses.asdict(self.layout.spec),
-                "hardware": self.hardware}
+                "hardware": self.hardware, "encoder": dataclasses.asdict(self.encoder)}
 
 
 def file_check(control: ControlFile) -> tuple[str, str] | None:
@@ -96,6 +98,21 @@ def amplitude_check(control: ControlFile) -> tuple[str, str] | None:
     if not control.trajectory.amplitude < control.safety.angle_limit:
         return "trajectory.amplitude", (f"{control.trajectory.amplitude:g} rad reaches safety.angle_limit "
                                         f"{control.safety.angle_limit:g} rad: the run would stop by design")
+    return None
+
+
+def direction_check_limits(control: ControlFile) -> tuple[str, str] | None:
+    """The bring-up direction check moves the pendulum open-loop: inside the safety limits."""
+    dc, s = control.direction_check, control.safety
+    if dc.amplitude > s.voltage_limit:
+        return "direction_check.amplitude", (f"{dc.amplitude:g} V exceeds safety.voltage_limit "
+                                             f"{s.voltage_limit:g} V")
+    if not dc.max_motion < s.angle_limit:
+        return "direction_check.max_motion", (f"{dc.max_motion:g} rad must be below safety.angle_limit "
+                                              f"{s.angle_limit:g} rad")
+    if dc.pulse < control.loop.period:
+        return "direction_check.pulse", (f"{dc.pulse:g} s is shorter than loop.period "
+                                         f"{control.loop.period:g} s")
     return None
 
 
@@ -164,19 +181,25 @@ def _load(files: ConfigFiles, data: dict[str, dict[str, Any]], gains_required: b
         data["control.yaml"]["controller"] = dict(controller, gains=[0.0, 0.0])
     control = load_dataclass(ControlFile, data["control.yaml"], str(control_path))
     plant = params_from(data["rig.yaml"], str(d / "rig.yaml"))
+    encoder_data = data["rig.yaml"].get("encoder", {})
+    if not isinstance(encoder_data, dict):
+        raise ConfigError(str(d / "rig.yaml"), "encoder", f"expected a mapping, got {short(encoder_data)}")
+    encoder = load_dataclass(EncoderConfig, encoder_data, str(d / "rig.yaml"), "encoder")
     layout = layout_from(data["can.yaml"], str(d / "can.yaml"))
     sim = load_dataclass(SimConfig, data["sim.yaml"], str(d / "sim.yaml"))
     defaults = tuple(f"{name}: {f}" for name, obj, section in (
         ("control.yaml", control, data["control.yaml"]), ("rig.yaml", plant, data["rig.yaml"]["plant"]),
-        ("can.yaml", layout.spec, data["can.yaml"]), ("sim.yaml", sim, data["sim.yaml"]))
-        for f in defaulted_fields(obj, section, "plant" if name == "rig.yaml" else ""))
+        ("can.yaml", layout.spec, data["can.yaml"]), ("sim.yaml", sim, data["sim.yaml"]),
+        ("rig.yaml", encoder, encoder_data))
+        for f in defaulted_fields(obj, section, ("plant" if obj is plant else "encoder") if name == "rig.yaml" else ""))
     if design_only:
         defaults += ("control.yaml: controller.gains (not set: `rig gains` designs them)",)
     options = sensing_registry.get(control.sensing.scheme).options
     if options is None or all((control.sensing.scheme, f.name) in MOVED for f in dataclasses.fields(options)):
         # no part of the run reads it (its moved options are the section's own fields)
         defaults = tuple(d for d in defaults if d != "control.yaml: sensing.options")
-    problem = cross_check(control, layout) or (file_check(control) if check_file else None)
+    problem = cross_check(control, layout) or direction_check_limits(control) or \
+        (file_check(control) if check_file else None)
     if problem:
         raise ConfigError(str(control_path), *problem)
     problem = sim_check(control, sim)
@@ -184,7 +207,7 @@ def _load(files: ConfigFiles, data: dict[str, dict[str, Any]], gains_required: b
         raise ConfigError(str(d / "sim.yaml"), *problem)
     if "hardware" not in data["rig.yaml"]:
         defaults += ("rig.yaml: hardware",)
-    cfg = RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=texts,
+    cfg = RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=texts, encoder=encoder,
                     hardware_config=layout, defaults=defaults, origin=files, gains_required=gains_required)
     rig_path = d / "rig.yaml"
     name = data["rig.yaml"].get("hardware", DEFAULT_PROFILE)

@@ -7,13 +7,14 @@ value written into the file. Which file a path refers to follows from its first 
 - ``loop.*``, ``controller.*``, ``sensing.*``, ``trajectory.*``, ``safety.*`` → control.yaml
   (e.g. ``sensing.filter_cutoff_hz``)
 - ``plant.*`` → rig.yaml: the plant of the rig's model *and* of the simulator (``plant.J``);
-  ``hardware`` → rig.yaml's device profile
+  ``hardware`` → rig.yaml's device profile; ``encoder.*`` → rig.yaml's encoder section (the rig's
+  reading of the encoder, ``encoder.direction``)
 - ``sim.*`` → sim.yaml's top-level keys (``sim.faults.seed``, ``sim.nonlinear``)
 - ``sim.plant.*`` → sim.yaml's ``plant:`` section: the simulated physics only, the rig's
   model stays rig.yaml's (model-mismatch studies)
 - ``can.*`` → can.yaml's top-level keys (``can.encoder_counts_per_rev``)
 
-Every path is unique: the first part is a control.yaml section, ``plant``, ``hardware``, ``sim`` or ``can``,
+Every path is unique: the first part is a control.yaml section, ``plant``, ``hardware``, ``encoder``, ``sim`` or ``can``,
 and no name is used twice. Values are YAML scalars or lists (``yaml.safe_load`` of the text
 after ``=``).
 """
@@ -29,7 +30,7 @@ import yaml
 from pydantic import TypeAdapter
 
 from rig.config.files import ConfigFiles, plain_copy
-from rig.config.schema import MOVED, ControlFile
+from rig.config.schema import MOVED, ControlFile, EncoderConfig
 from rig.config_io.strict_yaml import ConfigError, short
 from rig.drivers.profiles.rig_nodes.protocol import LayoutSpec
 from rig.plant import PendulumParams
@@ -58,6 +59,7 @@ _OLD_PATHS = {f"sensing.options.{scheme}.{name}": f"sensing.{old}" for (scheme, 
 _SECTIONS: dict[str, tuple[str, Any, bool]] = {
     **{f.name: ("control.yaml", ControlFile, True) for f in dataclasses.fields(ControlFile)},
     "plant": ("rig.yaml", PendulumParams, True), "hardware": ("rig.yaml", str, True),
+    "encoder": ("rig.yaml", EncoderConfig, True),
     "sim": ("sim.yaml", SimConfig, False), "can": ("can.yaml", LayoutSpec, False)}
 
 

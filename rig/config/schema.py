@@ -162,11 +162,54 @@ class SensingSection:
 
 
 @dataclass(frozen=True)
+class EncoderConfig:
+    """rig.yaml's ``encoder:`` section: how the rig reads the encoder, for every profile.
+
+    θ = direction × signed(count − zero) × 2π / counts_per_rev, positive in the direction a
+    positive voltage turns the pendulum (eq. 8's sign). Motor wiring and encoder mounting are
+    arbitrary on a bench, so the sign is the user's to set (the bring-up direction check says
+    which); no device object is applied for it (a CiA 406 encoder's code-sequence bit is only
+    reported: reversing it on the device is how a lab reverses an encoder)."""
+
+    direction: Literal[1, -1] = 1
+
+
+@dataclass(frozen=True)
+class DirectionCheckConfig:
+    """control.yaml's ``direction_check:`` section: the bring-up check of the encoder's direction
+    against the drive's (rig/control/direction.py), before the first control tick.
+
+    With the pendulum still, an open-loop doublet (+amplitude for ``pulse``, then −amplitude for
+    ``pulse``: it ends near rest) while the encoder is watched; the sign of the first excursion of
+    ``excursion_counts`` within ``window`` of the pulse's start decides. Absent from a file, the
+    check is off: sessions recorded before it rerun as they ran (configs/control.yaml turns it on)."""
+
+    enabled: bool = False
+    amplitude: Annotated[float, Field(gt=0, le=100)] = 2.0        # V of the doublet (inside safety.voltage_limit)
+    pulse: Annotated[float, Field(gt=0, le=1.0)] = 0.04           # s of each half of the doublet
+    max_motion: Annotated[float, Field(gt=0, le=math.pi)] = 0.1   # rad the check may move the pendulum (< angle_limit)
+    excursion_counts: Annotated[int, Field(ge=1, le=1000)] = 3    # counts of the first excursion that decides
+    window: Annotated[float, Field(gt=0, le=1.0)] = 0.1           # s after the pulse's start to see it
+    still_time: Annotated[float, Field(gt=0, le=60)] = 0.5        # s the reading must stay still before and after
+    still_counts: Annotated[int, Field(ge=0, le=100)] = 1         # counts it may wander and still be still
+    settle_timeout: Annotated[float, Field(gt=0, le=MAX_WAIT_S)] = 10.0   # s to wait for still, before and after
+
+    def __post_init__(self) -> None:
+        if not self.window >= self.pulse:
+            raise ValueError(f"window: {self.window:g} s must cover the +V half of the doublet (pulse {self.pulse:g} s)")
+        if not self.still_time < self.settle_timeout:
+            raise ValueError(f"still_time: {self.still_time:g} s must be shorter than settle_timeout "
+                             f"{self.settle_timeout:g} s")
+
+
+@dataclass(frozen=True)
 class ControlFile:
-    """Every section is required: a missing ``controller:`` must not become K = (0, 0)."""
+    """Every section is required (a missing ``controller:`` must not become K = (0, 0)), but
+    ``direction_check``, which files written before it lack (it is then off)."""
 
     loop: LoopConfig
     controller: ControllerConfig
     sensing: SensingSection
     trajectory: Trajectory
     safety: SafetyConfig
+    direction_check: DirectionCheckConfig = dataclasses.field(default_factory=DirectionCheckConfig)

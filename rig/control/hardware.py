@@ -12,7 +12,8 @@ from rig.config.load import RigConfig
 
 def make_system(cfg: RigConfig, bus: can.BusABC, timing: SystemTiming, observer: SystemObserver,
                 stats: FrameStats) -> SystemInterface:
-    return load_profile(cfg.hardware).System(bus, timing, observer, stats, cfg.hardware_config)
+    return load_profile(cfg.hardware).System(bus, timing, observer, stats, cfg.hardware_config,
+                                             direction=cfg.encoder.direction)
 
 
 def rig_filters(cfg: RigConfig) -> list[dict]:

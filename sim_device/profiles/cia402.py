@@ -26,9 +26,8 @@ from rig.drivers.canopen_ids import (EMCY_MASTER_LOST, NMT_ID, NMT_PRE_OPERATION
                                      STATE_STOPPED, emcy_id, heartbeat_id, sdo_rx_id)
 from rig.drivers.profiles.cia402.canopen_setup import eds_pdo_cob_ids
 from rig.drivers.profiles.cia402.config import Cia402Config
-from rig.drivers.profiles.cia402.cia406 import CODE_SEQUENCE_CCW, PositionScale
 
-from rig.sim_device.device import ClockMode, SimConfig
+from rig.sim_device.device import MOUNT_SIGN, ClockMode, SimConfig
 from rig.sim_device.device_base import DeviceBase
 from rig.sim_device.od_server import (ABORT_NOT_MAPPABLE, ABORT_PDO_LENGTH, ABORT_RANGE, ABORT_STATE, Entry,
                                      ObjectDictionary, SdoServer)
@@ -41,6 +40,7 @@ __all__ = ["Device", "device_filters"]
 
 VOLTAGE_MODE, TORQUE_MODE = -1, 10   # the modes the simulated drive has (-1: its manufacturer voltage mode)
 PDO_INVALID = 0x80000000
+CODE_SEQUENCE_CCW = 0x0001   # 0x6000 bit 0 (CiA 406): set, the position increases counter-clockwise
 TRUTH = struct.Struct("<ff")
 EMCY = struct.Struct("<HB5s")
 
@@ -171,6 +171,7 @@ class Device(DeviceBase):
         self.last_master_hb: float | None = None
         self.master_lost_at: float | None = None
         self._round = cfg.quantiser == "round"
+        self._mount = MOUNT_SIGN[cfg.encoder_mounting]
         self.rad_per_count = 2.0 * math.pi / hw.encoder.counts_per_rev
         self.unknown_frames = 0
         self.faults = None              # no fault injection for this profile's device (DeviceBase.handle)
@@ -220,8 +221,9 @@ class Device(DeviceBase):
         od = self.encoder.od
         self._torque_mode = self.drive.od.has(0x6061) and self.drive.od.get(0x6061) == TORQUE_MODE
         operating = od.get(0x6000) if od.has(0x6000) else 0
-        self._scale = PositionScale(self._wraps_at(operating), od.get(0x6003) if od.has(0x6003) else 0,
-                                    bool(operating & CODE_SEQUENCE_CCW))
+        self._range = self._wraps_at(operating)
+        self._preset = od.get(0x6003) if od.has(0x6003) else 0
+        self._ccw = bool(operating & CODE_SEQUENCE_CCW)
 
     def _wraps_at(self, operating: int) -> int:
         """Where this encoder's position wraps: 0x6002, or, for an EDS without it, what an encoder of
@@ -284,7 +286,13 @@ class Device(DeviceBase):
         return sw
 
     def _position_raw(self) -> int:
-        return self._scale.raw(self.counts())
+        """0x6004 as this encoder reports it, from the physics: the frame is θ's, and the encoder is
+        mounted so that (sim.yaml encoder_mounting normal) θ growing turns its shaft clockwise as
+        the encoder sees it; reversed, counter-clockwise; detached, not at all. CiA 406: with the
+        code-sequence bit (0x6000 bit 0) clear the position increases clockwise, set
+        counter-clockwise; it is the preset 0x6003 at θ = 0 and wraps at the total range."""
+        clockwise = self._mount * self.counts()
+        return (self._preset + (-clockwise if self._ccw else clockwise)) % self._range
 
     def _actual_raw(self) -> int:
         lo, hi = self._act_range

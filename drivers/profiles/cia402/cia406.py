@@ -1,16 +1,18 @@
 """CiA 406 encoder position: UNSIGNED32 modulo the total measuring range, as a signed count.
 
 0x6004 (position value) wraps modulo 0x6002 (total measuring range), so a pendulum that
-swings through zero reads −1 count as range − 1. The rig's angle is signed around the
-preset 0x6003 (the value the encoder reports at the hanging equilibrium), and positive
-counter-clockwise: 0x6000 bit 0 (code sequence) set means counts increase counter-clockwise.
-Both sides use these two functions, so the simulated encoder and the rig agree by construction.
+swings through zero reads −1 count as range − 1. The rig's count is signed around the
+preset 0x6003 (the value the encoder reports at the hanging equilibrium). 0x6000 bit 0 (code
+sequence: set, counts increase counter-clockwise) is reported, never applied: the rig's angle is
+rig.yaml ``encoder.direction`` × this count (reversing the bit on the device is how a lab
+reverses an encoder, and the rig must see it). The simulated encoder computes its 0x6004 from
+the physics itself (rig.sim_device.profiles.cia402), not from these functions.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-CODE_SEQUENCE_CCW = 0x0001      # 0x6000 bit 0
+CODE_SEQUENCE_CCW = 0x0001      # 0x6000 bit 0 (reported only)
 SCALING_ON = 0x0004             # 0x6000 bit 2: scaling function control (0x6001/0x6002 apply)
 FULL_RANGE = 1 << 32            # an UNSIGNED32 position that only wraps at its own width
 SINGLE_TURN = {1}               # CiA 406 encoder types (0x1000 bits 16-31), rig.drivers.scan.ENCODER_TYPES
@@ -55,7 +57,6 @@ class PositionScale:
 
     total_range: int            # 0x6002
     preset: int                 # 0x6003
-    ccw: bool                   # 0x6000 bit 0: counts increase counter-clockwise
 
     def __post_init__(self) -> None:
         if not 2 <= self.total_range <= 1 << 32:
@@ -64,13 +65,18 @@ class PositionScale:
             raise ValueError(f"preset 0x6003 = {self.preset} is outside the measuring range 0..{self.total_range - 1}")
 
     def signed_counts(self, raw: int) -> int:
-        """0x6004 as counts from the preset, in (−range/2, range/2], positive counter-clockwise."""
+        """0x6004 as counts from the preset, in (−range/2, range/2], in the encoder's own sense."""
         r = self.total_range
         d = (raw - self.preset) % r
         if d > r // 2:
             d -= r
-        return d if self.ccw else -d
+        return d
 
     def raw(self, counts: int) -> int:
         """The 0x6004 value an encoder reports ``counts`` from the preset (the inverse)."""
-        return (self.preset + (counts if self.ccw else -counts)) % self.total_range
+        return (self.preset + counts) % self.total_range
+
+
+def code_sequence(operating: int) -> str:
+    """0x6000 bit 0 in words (CiA 406), for the bring-up summary, the session and rig probe."""
+    return "counter-clockwise" if operating & CODE_SEQUENCE_CCW else "clockwise"

@@ -39,7 +39,7 @@ from rig.drivers.profiles.cia402 import state as sm
 from rig.drivers.bus import bus_error_text, id_filters
 from rig.drivers.profiles.cia402.config import Cia402Config, load_cia402
 from rig.drivers.eds import has_object
-from rig.drivers.profiles.cia402.cia406 import (CODE_SEQUENCE_CCW, OPERATING_ABSENT, PositionScale, default_range,
+from rig.drivers.profiles.cia402.cia406 import (OPERATING_ABSENT, PositionScale, code_sequence, default_range,
                                                range_absent)
 from rig.drivers.profiles.cia402.needs import needs
 from rig.drivers.profiles.cia402.canopen_setup import MappedPdo, eds_pdo_cob_ids, SdoLink, configure_pdo, default_pdo, read, read_back, write
@@ -105,9 +105,10 @@ class System(SyncedSystem):
     name = "cia402"
 
     def __init__(self, bus: can.BusABC, timing: SystemTiming, observer: SystemObserver,
-                 stats: FrameStats, cfg: Cia402Config) -> None:
+                 stats: FrameStats, cfg: Cia402Config, direction: int = 1) -> None:
         super().__init__(bus, timing, observer, stats)
         self.cfg = cfg
+        self.direction = direction       # rig.yaml encoder.direction: θ = direction × count × 2π/cpr
         d = cfg.drive
         self.torque = d.operation == "torque"
         self.command_unit = "V-equivalent" if self.torque else "V"
@@ -223,9 +224,12 @@ class System(SyncedSystem):
             total, why = default_range(dtypes["encoder"], operating, cpr, optional(0x6501), optional(0x6502))
             defaults.append(range_absent(dtypes["encoder"], why))
         try:
-            self.scale = PositionScale(total, preset, bool(operating & CODE_SEQUENCE_CCW))
+            self.scale = PositionScale(total, preset)
         except ValueError as exc:
             raise HardwareFault(f"bring-up: encoder: {exc}") from None
+        # reported, not applied: the angle's sign is rig.yaml encoder.direction's
+        self.found["code_sequence"] = f"0x6000 bit 0 = {operating & 1}: counts increase {code_sequence(operating)}"
+        self.found["encoder_direction"] = self.direction
         if defaults:
             self.found["defaults"] = defaults
             for text in defaults:
@@ -323,7 +327,7 @@ class System(SyncedSystem):
             self._act_scale = d.voltage.actual.scale
             self._cmd_inv = 1.0 / d.voltage.command.scale
             self._kb = 0.0
-        self._rad_per_count = 2.0 * math.pi / self.cfg.encoder.counts_per_rev
+        self._rad_per_count = self.direction * (2.0 * math.pi / self.cfg.encoder.counts_per_rev)
         self._signed = self.scale.signed_counts
         self._cw = sm.CONTROLWORD[sm.SHUTDOWN]
         c = self.cfg

@@ -62,7 +62,7 @@ class System(SyncedSystem):
     name = "rig_nodes"
 
     def __init__(self, bus: can.BusABC, timing: SystemTiming, observer: SystemObserver,
-                 stats: FrameStats, layout: CanLayout) -> None:
+                 stats: FrameStats, layout: CanLayout, direction: int = 1) -> None:
         super().__init__(bus, timing, observer, stats)
         # at most 29 instance attributes: CPython 3.11 keeps an instance's attributes inline (and its
         # per-tick loads and method calls specialised) only up to that many; the layout is the amp's
@@ -73,7 +73,9 @@ class System(SyncedSystem):
         self._enc_id = self.encoder.position_id
         self._enc_dlc = layout.encoder_position.dlc
         self._enc_unpack = layout.encoder_position.unpack
-        self._rad_per_count = layout.rad_per_count
+        # rig.yaml encoder.direction: θ = direction × count × 2π/cpr (the count as the encoder sends
+        # it); held in the sign only, no attribute more (the 29 above)
+        self._rad_per_count = direction * layout.rad_per_count
         st = layout.amplifier_status
         self._st_unpack, self._st_scales = st.unpack, st.scales
         self._truth_unpack = layout.sim_truth.unpack
@@ -271,7 +273,7 @@ class System(SyncedSystem):
         return counter
 
     def describe(self) -> dict[str, Any]:
-        return {"profile": self.name, "layout": self.layout.source,
+        return {"profile": self.name, "layout": self.layout.source, "encoder_direction": 1 if self._rad_per_count > 0 else -1,
                 "sync_source": "kernel" if self.kernel_sync is not None else "python"}
 
     # -- frames --

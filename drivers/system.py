@@ -159,6 +159,10 @@ class SystemInterface(ABC):
     def deactivate(self) -> tuple[bool, str]:
         """The safe stop sequence; (all sent, one-line account). Never raises."""
 
+    def rebase(self) -> None:
+        """A bring-up check (rig.control.direction) ran ticks of its own after ``activate``: forget
+        which tick the next status and truth frames answer, so the loop's tick 0 starts afresh."""
+
     def describe(self) -> dict[str, Any]:
         """What the system found and configured at bring-up (for the session record)."""
         return {"profile": self.name}
@@ -312,6 +316,9 @@ class SyncedSystem(SystemInterface):
         self.status_seen = -1            # tick of the last drive status received
         # the in-process wire's receive buffer (what recv(0.0) pops, taken without a call); None: recv
         self._rx_queue = receive_queue_of(bus)
+
+    def rebase(self) -> None:
+        self._truth_tick = self._status_tick = self.status_seen = -1
 
     def stop_sync_producer(self) -> list[str]:
         """The first step of every profile's deactivate: stop the kernel's SYNC producer (if it runs)

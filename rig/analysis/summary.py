@@ -59,6 +59,13 @@ def format_summary(result: RunResult, cfg: RigConfig) -> str:
     lines += tuning_lines(result.events)
     for text in (result.hardware or {}).get("defaults", ()):
         lines.append(f"bring-up default (by the standard): {text}")
+    code_sequence = (result.hardware or {}).get("code_sequence")
+    if code_sequence:
+        lines.append(f"bring-up: encoder {code_sequence} (reported, not applied: the angle's sign is "
+                     f"rig.yaml encoder.direction {result.hardware.get('encoder_direction', 1)})")
+    dc = result.direction_check
+    if dc is not None and dc.get("outcome") == "expected":
+        lines.append(f"{dc['reason']}; {dc['ticks']} ticks before the loop's first")
     if result.shutdown:
         lines.append(f"shutdown: {result.shutdown}")
     return "\n".join(lines)

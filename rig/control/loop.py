@@ -21,6 +21,7 @@ from rig.drivers.bus import bus_error_text
 from rig.drivers.system import DriveStatus, FrameStats, HardwareFault, SystemInterface, SystemTiming
 
 from rig.config.load import RigConfig
+from rig.control.direction import DirectionCheck, DirectionResult
 from rig.control.law import ControlLaw
 from rig.control.hardware import make_system
 from rig.control.pacing import LockstepPacer, RealTimePacer
@@ -60,6 +61,7 @@ class RunResult:
     realtime: str = ""             # what the OS granted for the run (rig.control.realtime), if set up
     hardware: dict[str, Any] = field(default_factory=dict)   # what the profile found at bring-up
     sync_stamps: Any = None        # kernel SYNC: each tick's SYNC kernel receive time (s), else None
+    direction_check: dict[str, Any] | None = None   # the bring-up direction check's result, if it ran
 
 
 class _Observer:
@@ -115,6 +117,7 @@ class ControlLoop:
         self.kernel_sync = timing.kernel_sync
         self.pacer = LockstepPacer(self.period) if lockstep or self.kernel_sync else \
             RealTimePacer(self.period, c.loop.spin_us)
+        self.direction: DirectionResult | None = None   # the bring-up direction check's, if it ran
         self.k = 0                       # current tick, read by the status thread
         self.last_error = float("nan")   # read by the status thread
 
@@ -138,6 +141,8 @@ class ControlLoop:
         try:
             self.system.configure()
             self.system.activate()
+            if c.direction_check.enabled:
+                self.direction_check()
             self.event("start", scheme=self.scheme, clock=c.loop.clock)
             # no garbage collection inside the loop: a collection of what earlier work left (another
             # run's cycles) costs milliseconds at a random tick; the loop itself makes no cycles
@@ -170,7 +175,17 @@ class ControlLoop:
         return RunResult(self.records, self.counters, reason, code, self.scheme, c.loop.clock, self.period,
                          time.perf_counter() - wall0, self.events, shutdown, ok,
                          hardware=self.system.describe(),
-                         sync_stamps=None if stamps is None else stamps[:self.counters.ticks])
+                         sync_stamps=None if stamps is None else stamps[:self.counters.ticks],
+                         direction_check=None if self.direction is None else self.direction.describe())
+
+    def direction_check(self) -> DirectionResult:
+        """The bring-up direction check (rig.control.direction) on the activated system; raises
+        StopRun on a refusal (the caller's stop path shuts the drive down). Its result is kept for
+        the run's result and session either way."""
+        check = DirectionCheck(self.cfg, self.system, self.counters, self.event)
+        self.direction = check.result
+        self.system.check_abort()
+        return check.run()
 
     def _loop(self) -> None:
         T = self.period

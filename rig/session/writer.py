@@ -434,6 +434,10 @@ class SessionWriter:
         c = result.counters
         self._result = {"reason": result.reason, "exit_code": str(result.exit_code), "ticks": str(c.ticks),
                         "wall_time": repr(result.wall_time), "counters": S.to_json(vars(c))}
+        if result.direction_check is not None:       # the bring-up direction check, when it ran
+            self._result["direction_check"] = S.to_json(result.direction_check)
+        if result.hardware:                          # what the bring-up found (0x6000's code sequence...)
+            self._result["bring_up"] = S.to_json(result.hardware)
         if stopped_in_bring_up(result):
             self._result[S.RESULT_STAGE] = S.STAGE_BRING_UP
 

@@ -35,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"seconds to listen for boot-ups and heartbeats first (default {LISTEN_S:g})")
     p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", dest="settings",
                    help="override a config field as for rig run (e.g. cia402.drive.node=0x21); repeatable")
+    p.add_argument("--direction", action="store_true",
+                   help="run the bring-up direction check alone (control.yaml direction_check): the one probe "
+                        "form that MOVES the pendulum (an open-loop doublet), with NMT and SDO writes as rig run")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the findings as JSON")
     p.add_argument("--force", action="store_true", help="with --json: overwrite FILE if it exists")
 
@@ -95,6 +98,8 @@ def main(args: argparse.Namespace) -> int:
     if args.json is not None:          # refused before the bus is opened, by the one write rule
         check_file(args.json, "--json", args.force)
     cfg = resolve_config(args)
+    if args.direction:
+        return direction(args, cfg)
     try:
         module = importlib.import_module(f"rig.drivers.profiles.{cfg.hardware}.probe")
     except ModuleNotFoundError:
@@ -142,3 +147,31 @@ def main(args: argparse.Namespace) -> int:
                                           "ready": ready, "verdict": verdict}, indent=1) + "\n",
                    "--json", args.force)
     return 0 if ready else 1
+
+
+def direction(args: argparse.Namespace, cfg) -> int:
+    """``rig probe --direction``: bring-up as rig run does it (NMT, SDO writes, enable), the
+    direction check, the safe stop; no control loop. Exit 0: θ grows with the voltage; 1: not."""
+    from rig.control.loop import ControlLoop
+    from rig.runner import rig_bus
+    dc = cfg.control.direction_check
+    where = args.iface or "the embedded simulated device"
+    print(f"rig probe --direction: {where}, hardware {cfg.hardware}: this MOVES the pendulum (an open-loop "
+          f"doublet of +{dc.amplitude:g} V then -{dc.amplitude:g} V for {dc.pulse * 1e3:g} ms each, at most "
+          f"{dc.max_motion:g} rad; control.yaml direction_check), and brings the drive up as rig run does",
+          flush=True)
+    with rig_bus(cfg, args.iface) as bus:
+        result = ControlLoop(cfg, bus).run(direction_only=True)
+    found = result.direction_check or {}
+    ok = found.get("outcome") == "expected" and result.exit_code == 0
+    print(found.get("reason") if ok else result.reason)
+    if result.shutdown:
+        print(f"shutdown: {result.shutdown}")
+    verdict = (f"direction ok: encoder.direction {cfg.encoder.direction} is right for this bench" if ok
+               else "direction not ok: see the line above")
+    print(verdict)
+    if args.json is not None:
+        write_text(args.json, json.dumps({"iface": args.iface or "embedded", "hardware": cfg.hardware,
+                                          "direction_check": found, "reason": result.reason, "ok": ok,
+                                          "verdict": verdict}, indent=1) + "\n", "--json", args.force)
+    return 0 if ok else 1

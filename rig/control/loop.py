@@ -134,15 +134,20 @@ class ControlLoop:
         if self.safety.pending is not None:
             raise self.safety.pending
 
-    def run(self) -> RunResult:
+    def run(self, direction_only: bool = False) -> RunResult:
+        """The run: bring-up, the direction check (if on), the loop, the stop. ``direction_only``:
+        bring-up, the direction check (whatever control.yaml's enabled says) and the stop, no loop
+        (`rig probe --direction`)."""
         c = self.cfg.control
         wall0 = time.perf_counter()
         reason, code = "completed", EXIT_OK
         try:
             self.system.configure()
             self.system.activate()
-            if c.direction_check.enabled:
+            if c.direction_check.enabled or direction_only:
                 self.direction_check()
+            if direction_only:
+                raise StopRun("direction check only", EXIT_OK)
             self.event("start", scheme=self.scheme, clock=c.loop.clock)
             # no garbage collection inside the loop: a collection of what earlier work left (another
             # run's cycles) costs milliseconds at a random tick; the loop itself makes no cycles

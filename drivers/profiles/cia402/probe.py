@@ -130,9 +130,10 @@ def probe(scanner: Scanner, listener: Listener, rows: dict[int, NodeRow], cfg: C
         report.notes.append(f"drive 0x607E polarity = 0x{values[('drive', 0x607E)]:02X} (reported, not changed)")
     if ("encoder", 0x6000) in values:
         report.notes.append(f"encoder 0x6000 code sequence bit = {values[('encoder', 0x6000)] & 1} (counts increase "
-                            f"{'counter-clockwise' if values[('encoder', 0x6000)] & 1 else 'clockwise'})")
-    report.notes.append("not checked by this probe: the direction of the encoder against the motor (the "
-                        "bring-up direction check is not built yet: see docs/commissioning.md)")
+                            f"{'counter-clockwise' if values[('encoder', 0x6000)] & 1 else 'clockwise'}; reported, not applied: "
+                            f"the angle's sign is rig.yaml encoder.direction)")
+    report.notes.append("not checked read-only: the direction of the encoder against the motor; "
+                        "`rig probe --direction` runs the bring-up direction check (it moves the pendulum)")
     if not report.blockers:
         report.checks.append("drive and encoder answer SDO with the device types the profile drives; every "
                              "required object is in the EDS and answered")

@@ -50,6 +50,6 @@ def probe(scanner: Scanner, listener: Listener, rows: dict[int, NodeRow], layout
         else:
             report.notes.append(f"{where}: heard in {'pre-operational' if state in (0, 0x7F) else f'state 0x{state:02X}'}"
                                 f"; it answers SYNC once started (rig run sends NMT start), so {frame} is not checked")
-    report.notes.append("not checked by this probe: the direction of the encoder against the motor (the "
-                        "bring-up direction check is not built yet: see docs/commissioning.md)")
+    report.notes.append("not checked read-only: the direction of the encoder against the motor; "
+                        "`rig probe --direction` runs the bring-up direction check (it moves the pendulum)")
     return report

@@ -251,7 +251,8 @@ def kill_rig_and_watch(timeout_ms: float | None = None, run_s: float = 0.1, extr
     """Real clock, in-process: the sim device in its thread, the rig loop in another; ``extra_s``
     after ``run_s`` of control, the rig's bus freezes (as if its process were SIGKILLed: nothing
     more goes out). Returns what the amplifier did and when."""
-    cfg = load_config().replace(loop=KILL_RUN_LOOP, controller=KILL_RUN_CONTROLLER, safety=KILL_RUN_SAFETY)
+    cfg = load_config().replace(loop=KILL_RUN_LOOP, controller=KILL_RUN_CONTROLLER, safety=KILL_RUN_SAFETY,
+                                direction_check={"enabled": False})   # the kill lands in the loop
     if timeout_ms is not None:
         cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, master_timeout_ms=timeout_ms))
     lay = cfg.layout

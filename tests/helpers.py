@@ -30,6 +30,11 @@ def _merge(base: dict, changes: dict) -> None:
             base[k] = v
 
 
-def lockstep_config(duration: float = 3.0, scheme: str = "foh", **loop: object) -> RigConfig:
+def lockstep_config(duration: float = 3.0, scheme: str = "foh", direction_check: bool = False,
+                    **loop: object) -> RigConfig:
+    """The packaged config in lockstep. The loop's tests time their faults in the device's SYNCs
+    from the first, so the bring-up direction check (on in configs/control.yaml, several seconds
+    of device time before the loop) is off unless asked for: tests/test_polarity.py tests it."""
     cfg = load_config()
-    return cfg.replace(loop={"clock": "sim", "duration": duration, **loop}, sensing={"scheme": scheme})
+    return cfg.replace(loop={"clock": "sim", "duration": duration, **loop}, sensing={"scheme": scheme},
+                       direction_check={"enabled": direction_check})

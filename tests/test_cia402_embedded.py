@@ -130,7 +130,9 @@ def test_a_drive_refusing_to_enable_is_exit_1_naming_its_state(tmp_path) -> None
 
 
 def test_a_silent_drive_that_looks_enabled_but_applies_nothing_is_exit_1(tmp_path) -> None:
-    result = run(_cfg(tmp_path, simulated={"behaviour": "silent"}))
+    # the loop's own applied-vs-commanded check (the bring-up direction check's no-motion line for
+    # the same drive is tests/test_polarity.py's)
+    result = run(_cfg(tmp_path, simulated={"behaviour": "silent"}).replace(direction_check={"enabled": False}))
     assert result.exit_code == EXIT_FAULT
     assert result.reason.startswith("drive does not apply the command"), result.reason
     assert result.counters.ticks < 200
@@ -265,12 +267,12 @@ def test_the_402_transition_table() -> None:
 
 
 def test_cia406_position_unwraps_around_the_preset() -> None:
-    s = PositionScale(total_range=16_384_000, preset=0, ccw=False)
-    assert s.raw(-1) == 1 and s.raw(1) == 16_383_999 and s.signed_counts(16_383_999) == 1
-    s = PositionScale(total_range=16_384_000, preset=0, ccw=True)
-    assert s.raw(-1) == 16_383_999 and s.signed_counts(16_383_999) == -1
-    s = PositionScale(total_range=4000, preset=3990, ccw=True)
+    # the count in the encoder's own sense: 0x6000's code-sequence bit is not applied by the rig
+    s = PositionScale(total_range=16_384_000, preset=0)
+    assert s.raw(-1) == 16_383_999 and s.signed_counts(16_383_999) == -1 and s.signed_counts(1) == 1
+    s = PositionScale(total_range=4000, preset=3990)
+    assert s.signed_counts(5) == 15 and s.signed_counts(3989) == -1
     for counts in range(-1999, 2001, 7):
         assert s.signed_counts(s.raw(counts)) == counts
     with pytest.raises(ValueError):
-        PositionScale(total_range=4000, preset=4000, ccw=True)
+        PositionScale(total_range=4000, preset=4000)

@@ -92,7 +92,7 @@ def test_duplicate_keys_and_huge_numbers(tmp_path, capsys, name, old, new, expec
 # ------------------------------------------------------------------ keys and sections
 
 @pytest.mark.parametrize("edit, expect", [
-    ({"rig": {"extra": 1}}, r"rig\.yaml: extra: unknown key \(expected one of: hardware, plant\)"),
+    ({"rig": {"extra": 1}}, r"rig\.yaml: extra: unknown key \(expected one of: hardware, encoder, plant\)"),
     ({"control": {"controller": {"gains": None}}}, r"control\.yaml: controller\.gains: expected a list"),
     ({"control": {"loops": {}}}, r"control\.yaml: loops: unknown key"),
     ({"can": {"frames": {"sync": {"cob_id": 0x080, "sender": "master", "when": "x",

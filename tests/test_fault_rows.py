@@ -32,7 +32,8 @@ def realtime_cfg(**loop: object):
     """A real-clock run whose other safety stops do not fire on a busy test machine: the test is
     about one fault; the encoder-loss stop and the master watchdog have tests of their own."""
     import dataclasses
-    cfg = load_config().replace(loop={"clock": "real", "duration": 0.6, "max_missed_in_row": 100, **loop})
+    cfg = load_config().replace(loop={"clock": "real", "duration": 0.6, "max_missed_in_row": 100, **loop},
+                                direction_check={"enabled": False})   # the faults are timed from the loop's start
     return dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, master_timeout_ms=1000.0))
 
 

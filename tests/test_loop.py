@@ -63,7 +63,9 @@ def test_feedforward_alone_with_ideal_sensor_tracks_eq7() -> None:
     from rig.config.load import load_config
     cfg = load_config()
     w = 2 * math.pi * cfg.control.trajectory.frequency
-    cfg = cfg.replace(loop={"clock": "sim", "duration": 2.0}, controller={"feedback": False})
+    # (the plant starts moving, on the reference: no bring-up direction check, which wants it still)
+    cfg = cfg.replace(loop={"clock": "sim", "duration": 2.0}, controller={"feedback": False},
+                      direction_check={"enabled": False})
     import dataclasses
     cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, initial_velocity=0.1 * w))
     rec = runner.run(cfg).records

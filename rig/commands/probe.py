@@ -152,8 +152,13 @@ def main(args: argparse.Namespace) -> int:
 def direction(args: argparse.Namespace, cfg) -> int:
     """``rig probe --direction``: bring-up as rig run does it (NMT, SDO writes, enable), the
     direction check, the safe stop; no control loop. Exit 0: θ grows with the voltage; 1: not."""
+    from rig.cli import UserError
     from rig.control.loop import ControlLoop
     from rig.runner import rig_bus
+    try:
+        cfg = cfg.replace(direction_check={"enabled": True})     # whatever control.yaml says for runs
+    except ValueError as exc:
+        raise UserError(f"config error: {exc}", code=2) from None
     dc = cfg.control.direction_check
     where = args.iface or "the embedded simulated device"
     print(f"rig probe --direction: {where}, hardware {cfg.hardware}: this MOVES the pendulum (an open-loop "

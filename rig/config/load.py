@@ -104,6 +104,8 @@ def amplitude_check(control: ControlFile) -> tuple[str, str] | None:
 def direction_check_limits(control: ControlFile) -> tuple[str, str] | None:
     """The bring-up direction check moves the pendulum open-loop: inside the safety limits."""
     dc, s = control.direction_check, control.safety
+    if not dc.enabled:
+        return None                  # (`rig probe --direction` turns it on, and is checked then)
     if dc.amplitude > s.voltage_limit:
         return "direction_check.amplitude", (f"{dc.amplitude:g} V exceeds safety.voltage_limit "
                                              f"{s.voltage_limit:g} V")

@@ -171,7 +171,11 @@ class EncoderConfig:
     which); no device object is applied for it (a CiA 406 encoder's code-sequence bit is only
     reported: reversing it on the device is how a lab reverses an encoder)."""
 
-    direction: Literal[1, -1] = 1
+    direction: Annotated[int, Field(strict=True)] = 1     # 1 | -1 (an integer: not true, not 1.0)
+
+    def __post_init__(self) -> None:
+        if self.direction not in (1, -1):
+            raise ValueError(f"direction: must be 1 or -1, got {self.direction}")
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ frames:
     sender: encoder
     when: on every SYNC (synchronous TPDO1), sampled at SYNC reception
     fields:
-      - {name: position, type: i32, unit: count, doc: "angle from the hanging equilibrium, 4000 counts/rev, positive counter-clockwise"}
+      - {name: position, type: i32, unit: count, doc: "angle from the hanging equilibrium, 4000 counts/rev, as the encoder counts (θ = encoder.direction × count)"}
       - {name: sync_counter, type: u8, doc: "counter of the SYNC this sample answers"}
       - {name: status, type: u8, doc: "bit0 ready, bit1 fault, bit2 position not valid"}
   amplifier_command:

@@ -46,10 +46,17 @@ Everything below is what the simulated device (`sim_device/device.py`) does and 
 (`drivers/profiles/rig_nodes/profile.py`, `rig/control/safety.py`) relies on; a device written from this
 section alone must give the same lockstep numbers bit for bit.
 
-**Angle, sign, zero, quantiser.** `encoder_position.position` is the pendulum angle from the
-hanging equilibrium in counts, {cpr} per revolution, positive counter-clockwise. A positive
-armature voltage drives the angle positive (eq. 8: θ̈ = −(b/J + Ki·Kb/(J·Ra))·θ̇ − (m·g·l/(2J))·θ
-+ (Ki/(J·Ra))·V). Counts = floor(θ / (2π/{cpr})) by default — an incremental encoder counts
+**Angle, sign, zero, quantiser.** The physical frame, for every profile: positive θ is the
+direction in which a positive armature voltage turns the pendulum (eq. 8's sign: θ̈ =
+−(b/J + Ki·Kb/(J·Ra))·θ̇ − (m·g·l/(2J))·θ + (Ki/(J·Ra))·V). `encoder_position.position` is the
+pendulum angle from the hanging equilibrium in counts, {cpr} per revolution, as the encoder
+counts it; the rig's angle is θ = `encoder.direction` × count × 2π/{cpr} (rig.yaml, 1 or −1,
+default 1: a normally mounted encoder counts up as θ grows). Motor wiring and encoder mounting
+are arbitrary on a bench: the bring-up direction check (control.yaml `direction_check`, `rig probe
+--direction`) finds out, before the first control tick, whether a positive voltage makes θ grow,
+and refuses the run if not ("polarity reversed: …; set encoder.direction: -1"). The simulator's
+`encoder_mounting` (sim.yaml: normal, reversed = the negated count of the normal mounting,
+detached) sets how its encoder sits on the shaft. Counts = floor(θ / (2π/{cpr})) by default — an incremental encoder counts
 edges, so −0.5 count reads −1 — or round() with `quantiser: round` in sim.yaml (the rig's
 `sensing.encoder_quantiser` must say the same). The zero is the hanging position at power-up;
 an NMT reset does not move it (the pendulum keeps its angle; only communication restarts).
@@ -153,7 +160,8 @@ and uses what the device holds.
    the reset; both must arrive within `loop.startup_timeout`.
 2. 0x1000 device type: low 16 bits 0x0192 (CiA 402) on the drive, 0x0196 (CiA 406) on the encoder.
 3. Encoder: 0x6001 (measuring units per revolution) must equal `encoder.counts_per_rev`
-   ({cpr}); 0x6002 total measuring range, 0x6003 preset, 0x6000 bit 0 (code sequence) are read.
+   ({cpr}); 0x6002 total measuring range, 0x6003 preset, 0x6000 bit 0 (code sequence: reported,
+   not applied) are read.
 4. 0x1017 producer heartbeat: drive {drive_hb} ms, encoder {enc_hb} ms.
 5. Drive 0x1016 sub 1 consumer heartbeat = (master node << 16) | T_ms =
    0x{consumer:08X} (T = {consumer_ms} ms > 1.5 × the master's {master_hb} ms heartbeat), and
@@ -221,10 +229,16 @@ fault reaction active, naming the last EMCY.
   tick k − 1. The rig compares it with that command (`safety.applied_tolerance`,
   `safety.applied_mismatch_ticks`), skipping statuses with bit 11 (internal limit active).
 * Position: 0x6004 is UNSIGNED32 modulo 0x6002. The rig's signed count is
-  d = (raw − preset) mod range, minus range if d > range/2, negated when 0x6000 bit 0 is 0
-  (counts increasing clockwise); angle = count × 2π / {cpr} rad, positive counter-clockwise,
-  0 at the hanging equilibrium (where the encoder reports the preset). The simulated encoder
-  reports raw = (preset ± floor(θ / resolution)) mod range (floor, like the default profile's
+  d = (raw − preset) mod range, minus range if d > range/2; angle θ = `encoder.direction` × d ×
+  2π / {cpr} rad, 0 at the hanging equilibrium (where the encoder reports the preset), positive
+  where a positive voltage turns the pendulum. 0x6000 bit 0 (code sequence: clear, counts increase
+  clockwise; set, counter-clockwise) is read and reported (bring-up summary, session, `rig
+  probe`), never applied: reversing it on the device is how a lab reverses an encoder, and the
+  rig must see the reversal (the direction check then asks for `encoder.direction: -1`). The
+  simulated encoder is mounted so that θ growing turns its shaft clockwise as it sees it
+  (`encoder_mounting: normal`; reversed: counter-clockwise; detached: not at all), so with the
+  shipped EDS (bit clear) it reports raw = (preset + floor(θ / resolution)) mod range, with the
+  bit set (preset − floor(θ / resolution)) mod range (floor, like the default profile's
   quantiser), at power-up θ = `initial_angle`.
 * Command: {cmd_text}
 * Answers are matched to SYNCs without a counter echo. Lockstep (`--clock sim`): the first

@@ -361,7 +361,9 @@ def main(args: argparse.Namespace) -> int:
     from rig.cli import UserError
     from rig.study.figures import fig3_png
     t_start = time.perf_counter()
-    cfg = load_config(args.config)
+    # the paper's experiment starts from rest at t = 0 on the simulator: no bring-up direction
+    # check (a bench's safety step, which would start every run from its doublet's after-swing)
+    cfg = load_config(args.config).replace(direction_check={"enabled": False})
     if args.sweep_duration <= cfg.control.loop.settle_time:
         raise UserError(f"--sweep-duration must exceed loop.settle_time ({cfg.control.loop.settle_time:g} s)")
     out_dir: Path = args.out

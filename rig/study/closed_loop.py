@@ -85,7 +85,9 @@ def run_sweeps(config_dir: Path | None, sweeps: list[StudySweep], jobs: int | No
     tasks = []
     for sw in sweeps:
         # allow_unstable: the study shows what an unstable design does (e.g. a 25 Hz filter)
-        runs = plan(sw.spec, files, f"study sweep {sw.name}", tag=sw.keep_error, allow_unstable=True)
+        # the paper's runs start from rest at t = 0: no bring-up direction check (a bench's step)
+        spec = dataclasses.replace(sw.spec, fixed={"direction_check.enabled": False, **sw.spec.fixed})
+        runs = plan(spec, files, f"study sweep {sw.name}", tag=sw.keep_error, allow_unstable=True)
         for r in runs:
             if r.task is None:
                 raise ValueError(f"{sw.name} {r.values}: {r.refused}")

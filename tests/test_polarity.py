@@ -224,3 +224,31 @@ def test_a_session_with_the_check_reruns_identically(tmp_path, capsys) -> None:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     found = [m["direction_check"] for m in meta.values() if "direction_check" in m]
     assert len(found) == 1 and '"outcome":"expected"' in found[0]
+
+
+def test_a_stop_request_during_the_check_stops_it_with_the_drive_shut_down() -> None:
+    from rig.control.loop import EXIT_INTERRUPTED, ControlLoop
+    from rig.runner import rig_bus
+    cfg = _lockstep("rig_nodes")
+    with rig_bus(cfg, None) as bus:
+        loop = ControlLoop(cfg, bus)
+        write, sent = loop.system.write, []
+
+        def counting(volts: float) -> None:     # a signal lands at the check's 100th command
+            sent.append(volts)
+            if len(sent) == 100:
+                loop.request_stop("interrupted (test)")
+            write(volts)
+        loop.system.write = counting
+        result = loop.run()
+    assert result.exit_code == EXIT_INTERRUPTED and result.reason == "interrupted (test)", result.reason
+    assert result.counters.ticks == 0 and result.shutdown_ok and 100 <= len(sent) <= 102
+    assert result.direction_check["outcome"] == "stopped"
+
+
+def test_a_fault_the_drive_reports_during_the_check_stops_it() -> None:
+    cfg = load_config(overrides={"sim.faults.amp_fault_at_s": 0.3}).replace(loop={"clock": "sim", "duration": 2.0})
+    result = run(cfg)
+    assert result.exit_code == EXIT_FAULT and result.counters.ticks == 0
+    assert result.reason.startswith("amplifier EMCY 0x2310"), result.reason
+    assert result.direction_check["outcome"] == "stopped" and result.shutdown_ok

@@ -115,6 +115,10 @@ class DirectionCheck:
         if j >= len(self.commands):
             self._stop("the check ran out of its ticks (a bug)")
         system.poll()
+        try:
+            system.check_abort()         # a stop request (a signal) or a reported fault: the loop's own stop
+        except StopRun as stop:
+            self._stop(stop.reason, prefix=False, exit_code=stop.exit_code)
         if system.fault is not None:
             self._stop(system.fault.reason, prefix=False)
         safety.drive_silent(j)
@@ -147,14 +151,14 @@ class DirectionCheck:
         self.system.write(volts)
         self.j += 1
 
-    def _stop(self, why: str, prefix: bool = True) -> None:
+    def _stop(self, why: str, prefix: bool = True, exit_code: int = EXIT_FAULT) -> None:
         r = self.result
         r.ticks = self.j
         if r.outcome == "not run":
             r.outcome = "stopped"
         r.reason = f"direction check: {why}" if prefix else why
         self.event(EVENT, **r.describe())
-        raise StopRun(r.reason, EXIT_FAULT)
+        raise StopRun(r.reason, exit_code)
 
     def _still(self, when: str) -> int:
         """0 V until the count has stayed within still_counts for still_time; the last count."""

@@ -189,7 +189,6 @@ class ControlLoop:
         the run's result and session either way."""
         check = DirectionCheck(self.cfg, self.system, self.counters, self.event)
         self.direction = check.result
-        self.system.check_abort()
         return check.run()
 
     def _loop(self) -> None:

@@ -49,7 +49,9 @@ def modes(duration: float) -> None:
             cfg0 = base if name == "rig_nodes" else base.with_hardware("cia402")
             row = f"{name:28s}"
             for scheme in SCHEMES:
-                cfg = cfg0.replace(loop={"clock": "sim", "duration": duration}, sensing={"scheme": scheme})
+                # from rest at t = 0, as Table 3 (rig study): no bring-up direction check
+                cfg = cfg0.replace(loop={"clock": "sim", "duration": duration}, sensing={"scheme": scheme},
+                                   direction_check={"enabled": False})
                 result = run(cfg)
                 if result.exit_code != 0:
                     row += f"{'stop: ' + result.reason[:14]:>22s}"
@@ -60,7 +62,8 @@ def modes(duration: float) -> None:
 
 
 def speed(runs: int, duration: float) -> None:
-    base = load_config().replace(loop={"clock": "sim", "duration": duration})
+    # the loop's speed alone: no bring-up direction check before it
+    base = load_config().replace(loop={"clock": "sim", "duration": duration}, direction_check={"enabled": False})
     cfgs = {"rig_nodes": base, "cia402": base.with_hardware("cia402").replace(loop={"clock": "sim",
                                                                                      "duration": duration})}
     times: dict[str, list[float]] = {k: [] for k in cfgs}

@@ -303,7 +303,8 @@ def _same(file_value: Any, loaded: Any) -> bool:
 def values_as_in_files(cfg: RigConfig) -> str | None:
     """None if every value the four files set is the value loaded; else the first that is not."""
     resolved = cfg.resolved()
-    views = {"control.yaml": resolved["control"], "rig.yaml": {"plant": resolved["plant"], "hardware": resolved["hardware"]},
+    views = {"control.yaml": resolved["control"], "rig.yaml": {"plant": resolved["plant"], "hardware": resolved["hardware"],
+                                                               "encoder": resolved["encoder"]},
              "can.yaml": resolved["can"], "sim.yaml": resolved["sim"]}
     for name in CONFIG_FILES:
         data = _load(cfg.files[name])

@@ -173,7 +173,9 @@ def test_an_abrupt_disconnect_leaves_the_run_going(tmp_path):
 
 def test_live_only_without_a_session_file(tmp_path):
     port = free_port()
-    proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "1", "--no-log")
+    # (no bring-up direction check: the frames counted below are the loop's alone)
+    proc = start_rig(tmp_path, port, "--clock", "sim", "--duration", "1", "--no-log",
+                     "--set", "direction_check.enabled=false")
 
     async def client():
         c = await Client.connect(port, proc)

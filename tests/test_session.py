@@ -69,7 +69,8 @@ class Tee:
 def record_session(path: Path, duration: float = 1.0, scheme: str = "foh", **writer_options):
     cfg = lockstep_config(duration=duration, scheme=scheme)
     tee = Tee(SessionWriter(path, cfg, overrides={"loop": {"clock": "sim", "duration": duration},
-                                                   "sensing": {"scheme": scheme}}, **writer_options))
+                                                   "sensing": {"scheme": scheme},
+                                                   "direction_check": {"enabled": False}}, **writer_options))
     try:
         result = execute(cfg, None, quiet=True, sink=tee)
     finally:
@@ -126,7 +127,8 @@ def test_lockstep_session_round_trips(session) -> None:
     assert s.frames[0].name == "nmt" and any(f.name == "encoder_position" for f in s.frames)
     assert [e["kind"] for e in s.events] == ["boot_up", "boot_up", "start", "stop"]   # NMT handshake first
     assert s.meta["scheme"] == "foh" and s.meta["clock"] == "sim"
-    assert json.loads(s.meta["overrides"]) == {"loop": {"clock": "sim", "duration": 1.0}, "sensing": {"scheme": "foh"}}
+    assert json.loads(s.meta["overrides"]) == {"loop": {"clock": "sim", "duration": 1.0}, "sensing": {"scheme": "foh"},
+                                               "direction_check": {"enabled": False}}
     assert s.config == json.loads(S.to_json(cfg.resolved()))
     assert {n: d.decode() for n, d in s.attachments.items()} == {f"configs/{n}": t for n, t in cfg.files.items()}
     assert s.counters() == vars(result.counters) and s.result["reason"] == "completed"
@@ -329,7 +331,8 @@ def _rig_subprocess(out: Path, duration: float) -> subprocess.Popen:
     """`rig run` in its own process group (as a shell job), so signals can go to the whole group."""
     env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     return subprocess.Popen([sys.executable, "-m", "rig.cli", "run", "--clock", "sim", "--duration", str(duration),
-                             "--sensing", "zoh", "--quiet", "--out", str(out)],
+                             "--sensing", "zoh", "--quiet", "--out", str(out),
+                             "--set", "direction_check.enabled=false"],      # the loop's ticks from SYNC 1
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=out.parent,
                             start_new_session=True)
 

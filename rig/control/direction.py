@@ -171,8 +171,7 @@ class DirectionCheck:
                            f"{self.dc.still_counts} over still_time {self.dc.still_time:g} s)")
             c = self._tick(0.0)
             if c is None:
-                start, lo, hi = self.j, None, None
-                continue
+                continue                 # a lost sample says nothing of stillness (too many: _tick stops)
             last = c
             if lo is None or max(hi, c) - min(lo, c) > self.dc.still_counts:
                 start, lo, hi = self.j - 1, c, c

@@ -112,9 +112,6 @@ def direction_check_limits(control: ControlFile) -> tuple[str, str] | None:
     if not dc.max_motion < s.angle_limit:
         return "direction_check.max_motion", (f"{dc.max_motion:g} rad must be below safety.angle_limit "
                                               f"{s.angle_limit:g} rad")
-    if dc.pulse < control.loop.period:
-        return "direction_check.pulse", (f"{dc.pulse:g} s is shorter than loop.period "
-                                         f"{control.loop.period:g} s")
     return None
 
 

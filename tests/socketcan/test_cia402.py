@@ -237,7 +237,7 @@ def test_sigkill_of_the_rig_the_drives_heartbeat_consumer_drops_it_to_zero(tmp_p
         control={"loop": {"period": RT_PERIOD, "encoder_timeout": 0.8 * RT_PERIOD, "startup_timeout": 60.0,
                           **KILL_LOOP},
                  "controller": {"feedback": False}, "sensing": {"filter_cutoff_hz": 0.2 / RT_PERIOD},
-                 "safety": {"angle_limit": 3.0, **KILL_SAFETY}},
+                 "safety": {"angle_limit": 3.0, **KILL_SAFETY}, "direction_check": {"enabled": False}},
         cia402={**GUEST_CIA402, "master_heartbeat_ms": 100, "drive": {"consumer_timeout_ms": consumer_ms}})
     dev = forked_device(["--iface", IFACE, "--hardware", "cia402", "--clock", "real", "--config", str(config)])
     mon = open_bus(IFACE, can_filters=[{"can_id": c, "can_mask": 0x7FF, "extended": False}
@@ -297,7 +297,8 @@ def test_kernel_sync_paces_the_loop_from_the_broadcast_manager(tmp_path, device)
                           "max_missed_in_row": 50, "sync_source": "kernel"},
                  "controller": {"feedback": False},
                  "sensing": {"filter_cutoff_hz": 0.2 / period, "velocity_cutoff_hz": 0.2 / period},
-                 "safety": {"angle_limit": 3.0, "applied_mismatch_ticks": 1000, "drive_silent_ticks": 1000}},
+                 "safety": {"angle_limit": 3.0, "applied_mismatch_ticks": 1000, "drive_silent_ticks": 1000},
+                 "direction_check": {"enabled": False}},     # (about SYNC pacing)
         cia402={**GUEST_CIA402, "master_heartbeat_ms": 100, "drive": {"consumer_timeout_ms": 2000}})
     sync_id = load_config(config).with_hardware("cia402").hardware_config.sync_cob_id
     dev = device("real", config)

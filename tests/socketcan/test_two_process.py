@@ -420,9 +420,12 @@ def _realtime_config(tmp_path: Path, master_timeout_ms: float, safety: dict | No
     """
     loop = {"period": RT_PERIOD, "encoder_timeout": 0.8 * RT_PERIOD, "startup_timeout": 60.0,
             "max_missed_in_row": 50, **(loop_edits or {})}
+    # (no bring-up direction check: a real-time doublet in the slow guest proves nothing of this
+    # machinery; tests/socketcan/test_polarity_vcan.py runs the check over vcan0 in lockstep)
     return config_dir_copy(tmp_path, control={"loop": loop, "controller": {"feedback": False},
                                               "sensing": {"filter_cutoff_hz": 0.2 / RT_PERIOD},
-                                              "safety": {"angle_limit": 3.0, **(safety or {})}},
+                                              "safety": {"angle_limit": 3.0, **(safety or {})},
+                                              "direction_check": {"enabled": False}},
                            sim={"master_timeout_ms": master_timeout_ms})
 
 
@@ -627,7 +630,8 @@ def test_kernel_sync_paces_the_loop_from_the_broadcast_manager(tmp_path, sim_dev
                  "max_missed_in_row": 50, "sync_source": "kernel"},
         "controller": {"feedback": False},
         "sensing": {"filter_cutoff_hz": 0.2 / period, "velocity_cutoff_hz": 0.2 / period},
-        "safety": {"angle_limit": 3.0}}, sim={"master_timeout_ms": 2000.0})
+        "safety": {"angle_limit": 3.0}, "direction_check": {"enabled": False}},   # (about SYNC pacing)
+        sim={"master_timeout_ms": 2000.0})
     dev = sim_device(IFACE, "real", config)
     mon = open_bus(IFACE, can_filters=_ids(load_config(config), "sync"))
     # --no-log: the test is about SYNC pacing; the session writer's start-up (a fresh interpreter in

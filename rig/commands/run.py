@@ -36,7 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 class StatusLine:
     """Prints the loop's progress from its own thread, so the 1 kHz path does no terminal I/O."""
 
-    def __init__(self, loop: "ControlLoop", cfg: RigConfig, stream=sys.stderr, label: str = "") -> None:
+    def __init__(self, loop: "ControlLoop", cfg: RigConfig, stream=None, label: str = "") -> None:
+        # sys.stderr as it is now, not as it was at import (a test's capture, long closed)
+        stream = sys.stderr if stream is None else stream
         self.loop, self.cfg, self.stream, self.label = loop, cfg, stream, label
         self.tty = stream.isatty()
         self._stop = threading.Event()
@@ -148,9 +150,10 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     return result
 
 
-def wait_for_live_client(writer: "SessionWriter", stream=sys.stderr) -> bool:
+def wait_for_live_client(writer: "SessionWriter", stream=None) -> bool:
     """--live-wait: say that the run waits for a client, then whether one came or the wait ran out
     (a silent wait looks like a hang)."""
+    stream = sys.stderr if stream is None else stream
     wait = writer.live_wait
     if wait > 0:
         print(f"live: waiting up to {wait:g} s for a client to subscribe to /live/state (Ctrl-C stops)",

@@ -11,6 +11,8 @@ truth_output: true      # also send the unquantised angle (sim_truth frame) for 
 # shaft (the count never moves). The rig's encoder.direction (rig.yaml) is not read here.
 encoder_mounting: normal
 master_timeout_ms: null # null: amplifier_master_timeout_ms of can.yaml
+master_heartbeat_clock: sim  # cia402 drive's consumer 0x1016: sim (device clock) | wall (wall time, as real devices)
+sync_delay_s: 0.0       # cia402 device: wall s spent on each SYNC (a slow host: lockstep slower than real time)
 # Simulated physics differing from rig.yaml's plant (which the rig's model, feed-forward, gains and
 # the kalman observer use), for model-mismatch studies: a number replaces rig.yaml's value in the
 # simulator only; null keeps it (e.g. J: 0.005, or `--set sim.plant.J=0.005`). coulomb: Coulomb

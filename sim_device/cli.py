@@ -122,7 +122,7 @@ def _main(argv: list[str] | None) -> int:
             raise ConfigError("command line" if args.hardware else str(rig_yaml),
                               "--hardware" if args.hardware else "hardware", str(exc)) from None
         layout = profile.load_config(args.config / profile.CONFIG_FILE)
-        params = load_params(rig_yaml)
+        params = load_params(rig_yaml, profile.input_mode(layout))
         cfg = apply_flags(load_sim_config(args.config / "sim.yaml"), args)
         if not args.period > 0:
             raise ConfigError("command line", "--period", "must be positive")
@@ -137,8 +137,12 @@ def _main(argv: list[str] | None) -> int:
         return 1
     try:
         t0: list[float] = [0.0]
-        runner = DeviceRunner(bus, layout, params, cfg, args.clock, args.period, on_event=event_printer(t0),
-                              profile=name)
+        try:
+            runner = DeviceRunner(bus, layout, params, cfg, args.clock, args.period, on_event=event_printer(t0),
+                                  profile=name)
+        except ConfigError as exc:             # what the device cannot play (an EDS's mapping, a setting)
+            print(f"sim-device: config error: {exc}", file=sys.stderr)
+            return 2
         t0[0] = runner.t0
 
         def stop(signum: int, frame: object) -> None:

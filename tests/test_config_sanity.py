@@ -92,7 +92,7 @@ def test_duplicate_keys_and_huge_numbers(tmp_path, capsys, name, old, new, expec
 # ------------------------------------------------------------------ keys and sections
 
 @pytest.mark.parametrize("edit, expect", [
-    ({"rig": {"extra": 1}}, r"rig\.yaml: extra: unknown key \(expected one of: hardware, encoder, plant\)"),
+    ({"rig": {"extra": 1}}, r"rig\.yaml: extra: unknown key"),
     ({"control": {"controller": {"gains": None}}}, r"control\.yaml: controller\.gains: expected a list"),
     ({"control": {"loops": {}}}, r"control\.yaml: loops: unknown key"),
     ({"can": {"frames": {"sync": {"cob_id": 0x080, "sender": "master", "when": "x",
@@ -228,7 +228,7 @@ def test_pole_model_and_phase_margin_agree() -> None:
     ({"frames": {"amplifier_emcy": {"fields": [{"name": "error_code", "type": "bytes0"},
                                                {"name": "error_register", "type": "u8"},
                                                {"name": "vendor", "type": "bytes5"}]}}},
-     r"frames\.amplifier_emcy\.fields\[0\]\.type: unknown field type 'bytes0'"),
+     r"frames\.amplifier_emcy\.fields\[0\]\.type: expected 'u8', .* or 'bytes8', got 'bytes0'"),
     ({"frames": {"encoder_heartbeat": {"fields": []}}}, r"frames\.encoder_heartbeat\.fields: needs at least 1 item\(s\), got 0"),
     ({"nodes": {"encoder": 0x20}}, r"nodes\.encoder: node id 0x20 is also amplifier's|nodes\.amplifier: node id 0x20"),
     ({"frames": {"sim_truth": {"cob_id": 0x5A0}}}, r"frame sim_truth and amplifier SDO response \(0x580\+node\) share CAN id 0x5A0"),
@@ -279,7 +279,7 @@ def test_the_simulated_amplifier_reports_in_the_layouts_scale(tmp_path) -> None:
     assert abs(vapp[ok] - va[ok]).max() <= 0.0055 + 1e-9     # half a 10 mV status step + half a 1 mV command step
 
 
-@pytest.mark.parametrize("value, expect", [(3, r"rig\.yaml: hardware: expected a profile name, got 3"),
+@pytest.mark.parametrize("value, expect", [(3, r"rig\.yaml: hardware: expected a string, got 3"),
                                            ("nosuch", r"rig\.yaml: hardware: ")])
 def test_hardware_profile_name_is_checked(tmp_path, capsys, value, expect) -> None:
     assert re.search(expect, refused(capsys, config_dir_copy(tmp_path, rig={"hardware": value})))

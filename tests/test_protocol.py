@@ -73,7 +73,7 @@ def test_decode_rejects_wrong_dlc_naming_the_frame() -> None:
     ({"nodes": {"encoder": 200}}, "nodes.encoder", "must be <= 127, got 200"),
     ({"frames": {"sync": {"cob_id": 0x190}}}, "frames", "share CAN id 0x190"),
     ({"frames": {"sync": {"fields": [{"name": "counter", "type": "u9"}]}}}, "frames.sync.fields[0].type",
-     "unknown field type"),
+     "expected 'u8', 'i8'"),
 ])
 def test_bad_layout_is_one_line_naming_file_and_field(tmp_path, edit, field, problem) -> None:
     d = config_dir_copy(tmp_path, can=edit)
@@ -93,3 +93,14 @@ def test_protocol_doc_is_generated_from_the_layout() -> None:
     r = subprocess.run([sys.executable, str(root / "tools" / "gen_protocol_doc.py"), "--check"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+def test_every_declared_field_type_packs_as_its_size() -> None:
+    """FieldSpec.type is declared as a Literal; each member must map to a struct code of its width."""
+    import struct
+    from typing import get_args, get_type_hints
+
+    from rig.drivers.profiles.rig_nodes.protocol import FieldSpec
+    sizes = {t: struct.calcsize("<" + FieldSpec("f", t).struct_code) for t in get_args(get_type_hints(FieldSpec)["type"])}
+    assert sizes == {"u8": 1, "i8": 1, "u16": 2, "i16": 2, "u32": 4, "i32": 4, "f32": 4,
+                     **{f"bytes{n}": n for n in range(1, 9)}}

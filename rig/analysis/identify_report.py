@@ -21,9 +21,12 @@ def _units(mode: str) -> dict[str, str]:
     return UNITS | (TORQUE_UNITS if mode == "torque" else {})
 
 
-def plant_yaml(ident: Identification, mode: str, derived: dict[str, float] | None, run: dict[str, Any]) -> str:
+def plant_yaml(ident: Identification, mode: str, derived: dict[str, float] | None, run: dict[str, Any],
+               conversion: dict[str, float] | None = None) -> str:
     """The identified combinations with their standard errors, the validation fit, the input mode
-    and - only when datasheet values were given - the derived physical set, marked as derived."""
+    and - only when datasheet values were given - the derived physical set, marked as derived.
+    ``conversion`` (torque mode): the motor constants the profile turned the V-equivalent command
+    into torque with; part of what the identified a2 measured (the back-EMF it took out again)."""
     doc: dict[str, Any] = {
         "identified": ident.fit.model.as_dict(),
         "stderr": {k: ident.stderr[k] for k in PARAMETERS},
@@ -35,6 +38,8 @@ def plant_yaml(ident: Identification, mode: str, derived: dict[str, float] | Non
         "bootstrap": {"replicates": int(ident.replicates.shape[0])},
         "excitation": run,
     }
+    if conversion is not None:
+        doc["conversion"] = dict(conversion)
     if derived is not None:
         doc["derived"] = {"note": "derived from the identified combinations and the given values, not measured",
                           **derived}
@@ -87,6 +92,11 @@ def write_report(ident: Identification, y: np.ndarray, u: np.ndarray, mode: str,
                   "| quantity | value | unit |", "|---|---|---|"]
         lines += [f"| {k} | {v:.6g} | {DERIVED_UNITS.get(k, '')} |" for k, v in derived.items()]
         lines.append("")
-    lines += ["![validation](identify_validation.png)", "", "![residuals](identify_residuals.png)", ""]
+    lines += ["![validation](identify_validation.png)", "", "![residuals](identify_residuals.png)", "",
+              "To make this the model (feed-forward, `rig gains`, the stability check, kalman, the simulator's "
+              "default physics): rig.yaml `plant: {from: <path of this folder>/plant.yaml}`, the path relative to "
+              "rig.yaml" + ("" if derived is not None and "Ra" in derived else
+                             ", with the motor's `Ra` and `Ki` beside it (else Table 1's are assumed)")
+              + " (docs/identify.md).", ""]
     return {"identify.md": "\n".join(lines).encode(), "identify_validation.png": validation,
             "identify_residuals.png": residuals}

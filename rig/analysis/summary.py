@@ -59,6 +59,8 @@ def format_summary(result: RunResult, cfg: RigConfig) -> str:
     lines += tuning_lines(result.events)
     for text in (result.hardware or {}).get("defaults", ()):
         lines.append(f"bring-up default (by the standard): {text}")
+    for text in (result.hardware or {}).get("bring_up", ()):
+        lines.append(f"bring-up: {text}")
     code_sequence = (result.hardware or {}).get("code_sequence")
     if code_sequence:
         lines.append(f"bring-up: encoder {code_sequence} (reported, not applied: the angle's sign is "

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 from rig.config.load import RigConfig
 from rig.startup import deferred_signals
 from rig.commands.common import (add_live_arguments, add_run_arguments, cli_overrides, cli_settings, config_source,
-                     live_options, resolve_config)
+                     live_options, plant_line, resolve_config)
 
 if TYPE_CHECKING:     # imported where used: a bad config is rejected without loading the loop
     from rig.control.loop import ControlLoop, RunResult
@@ -37,7 +37,7 @@ class StatusLine:
     """Prints the loop's progress from its own thread, so the 1 kHz path does no terminal I/O."""
 
     def __init__(self, loop: "ControlLoop", cfg: RigConfig, stream=None, label: str = "") -> None:
-        # sys.stderr as it is now, not as it was at import (a test's capture, long closed)
+        # sys.stderr when the run starts, not when this module was imported (it may have been replaced)
         stream = sys.stderr if stream is None else stream
         self.loop, self.cfg, self.stream, self.label = loop, cfg, stream, label
         self.tty = stream.isatty()
@@ -117,6 +117,11 @@ def rig_bus(cfg: RigConfig, iface: str | None):
     return open_rig_bus(cfg, iface)
 
 
+def is_external(iface: str | None) -> bool:
+    from rig.runner import is_external as external
+    return external(iface)
+
+
 def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "",
             tuning=None, law=None) -> "RunResult":
     """One run; a sink with attach()/set_result() (the session writer) gets the records and the result.
@@ -129,7 +134,8 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     if wait_for_client is not None:           # --live-wait, where Ctrl-C interrupts it (run set-up's handlers)
         wait_for_live_client(sink)
     with rig_bus(cfg, iface) as bus:
-        loop = ControlLoop(cfg, bus, sink, tuning if tuning is not None else getattr(sink, "tuning", None), law=law)
+        loop = ControlLoop(cfg, bus, sink, tuning if tuning is not None else getattr(sink, "tuning", None), law=law,
+                           external_bus=is_external(iface))
         if hasattr(sink, "attach"):
             sink.attach(loop.records)
         # the session writer chose the loop's CPU when it kept its own process off it
@@ -150,10 +156,9 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     return result
 
 
-def wait_for_live_client(writer: "SessionWriter", stream=None) -> bool:
+def wait_for_live_client(writer: "SessionWriter", stream=sys.stderr) -> bool:
     """--live-wait: say that the run waits for a client, then whether one came or the wait ran out
     (a silent wait looks like a hang)."""
-    stream = sys.stderr if stream is None else stream
     wait = writer.live_wait
     if wait > 0:
         print(f"live: waiting up to {wait:g} s for a client to subscribe to /live/state (Ctrl-C stops)",
@@ -240,6 +245,8 @@ def main(args: argparse.Namespace) -> int:
         session_line = close_session(writer) if writer is not None else None
     print(format_summary(result, cfg))
     print(f"config: {config_source(cfg)}")
+    if cfg.plant_source is not None:
+        print(plant_line(cfg))
     if cfg.defaults:
         print(defaults_line(cfg))
     if session_line:

@@ -10,6 +10,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import tempfile
@@ -20,6 +21,7 @@ from typing import Any, Callable, Iterable
 
 import can
 import numpy as np
+import yaml
 
 from rig.plant import PendulumParams
 
@@ -27,6 +29,7 @@ from rig.control.law import hold_prediction
 from rig.config.files import CONFIG_FILES
 from rig.config.load import RigConfig, load_config
 from rig.config.schema import SensingSection
+from rig.drivers.profiles import load_profile
 from rig.control.records import TICK_FIELDS
 from rig.sensing import SensingConfig, StateSensing, make_sensing, registry as sensing_registry
 from rig.analysis.stats import steady_state
@@ -89,13 +92,44 @@ def session_config(session: Session, directory: Path) -> tuple[RigConfig, dict, 
             (d / name).parent.mkdir(parents=True, exist_ok=True)
             (d / name).write_bytes(data)
     settings = json.loads(session.meta.get("set", "{}"))
+    logged = session.config if isinstance(session.config, dict) else {}
+    source = logged.get("plant_source")
+    if isinstance(source, dict) and isinstance(source.get("text"), str):
+        # the identified plant the model used, as recorded (its file may be anywhere, or gone)
+        copy = d / ".plant_source" / "plant.yaml"
+        copy.parent.mkdir(parents=True, exist_ok=True)
+        copy.write_text(source["text"], encoding="utf-8")
+        if "plant.from" in settings:
+            settings = {**settings, "plant.from": str(copy)}
+        else:           # rig.yaml named it: point the attached rig.yaml at the copy (a profile reads it too)
+            _point_rig_yaml_at(d / "rig.yaml", copy)
     cfg = load_config(d, overrides=settings or None)
     overrides = json.loads(session.meta.get("overrides", "{}"))
     cfg = cfg.replace(**overrides) if overrides else cfg
-    if not _reproduces(session.config, json.loads(S.to_json(cfg.resolved()))):
+    as_recorded = getattr(load_profile(cfg.hardware), "as_recorded", None)
+    if as_recorded is not None:        # what a key added since means for a file written without it
+        cfg = dataclasses.replace(cfg, hardware_config=as_recorded(cfg.hardware_config))
+    if not _reproduces(_located(session.config), _located(json.loads(S.to_json(cfg.resolved())))):
         raise SessionError(f"{session.path}: its config attachments and overrides do not reproduce the "
                            f"logged resolved config")
     return cfg, overrides, settings
+
+
+def _point_rig_yaml_at(rig_yaml: Path, plant_file: Path) -> None:
+    """Rewrite rig.yaml's ``plant.from`` to ``plant_file`` (the rest of the file as it was)."""
+    data = yaml.safe_load(rig_yaml.read_text(encoding="utf-8"))
+    if isinstance(data, dict) and isinstance(data.get("plant"), dict) and "from" in data["plant"]:
+        data["plant"]["from"] = str(plant_file)
+        rig_yaml.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+
+
+def _located(config: Any) -> Any:
+    """A resolved config without where its identified plant's file was (the rerun reads the
+    recorded copy: its hash and values must agree, not its path)."""
+    src = config.get("plant_source") if isinstance(config, dict) else None
+    if not isinstance(src, dict):
+        return config
+    return {**config, "plant_source": {k: v for k, v in src.items() if k not in ("written", "path")}}
 
 
 def _reproduces(logged: object, now: object) -> bool:

@@ -13,6 +13,7 @@ from typing import Annotated, Literal
 from pydantic import Field
 
 from rig.config_io.rig_file import params_from
+from rig.plant import PendulumParams
 from rig.config_io.types import HeartbeatMs, NodeId
 
 from rig.config_io.strict_yaml import ConfigError, load_dataclass, read_yaml
@@ -71,6 +72,37 @@ class TorqueMode:
     interpolation_period_ms: int = 1     # 0x60C2 (sub 1 value, sub 2 index −3: ms); 0 = loop.period
 
 
+U32 = Annotated[int, Field(ge=0, le=0xFFFFFFFF)]
+
+
+@dataclass(frozen=True)
+class Identity:
+    """The identity (0x1018) a node must have: vendor-ID (sub 1) and product code (sub 2) as the
+    vendor's EDS states them; None: not checked. A mismatch is a refusal at bring-up and a blocker
+    in rig probe, so a config written for one bench never drives another."""
+
+    vendor: U32 | None = None
+    product: U32 | None = None
+
+    @property
+    def pinned(self) -> bool:
+        return self.vendor is not None or self.product is not None
+
+
+@dataclass(frozen=True)
+class SafetyOptOut:
+    """Running a drive whose EDS lacks 0x1016 (its heartbeat consumer of the master) or 0x6007 (its
+    reaction to a lost master), on which rig's safety rests: only with a stated reason, printed in the
+    bring-up summary and recorded in the session."""
+
+    reason: str
+
+    def __post_init__(self) -> None:
+        """An empty reason is no reason."""
+        if not self.reason.strip():
+            raise ValueError("reason: state why the drive may run without 0x1016/0x6007 (an empty reason is refused)")
+
+
 @dataclass(frozen=True)
 class DriveConfig:
     node: NodeId = 0x20
@@ -83,6 +115,8 @@ class DriveConfig:
     fault_reset: bool = True                   # reset a drive found in fault at bring-up (rising edge bit 7)
     voltage: VoltageMode = field(default_factory=VoltageMode)
     torque: TorqueMode = field(default_factory=TorqueMode)
+    identity: Identity = field(default_factory=Identity)       # 0x1018 pinned (optional)
+    safety_opt_out: SafetyOptOut | None = None                  # run without 0x1016/0x6007, with a reason
 
 
 @dataclass(frozen=True)
@@ -91,6 +125,11 @@ class EncoderConfig:
     eds: str = "eds/encoder.eds"
     heartbeat_ms: int = 100
     counts_per_rev: Annotated[int, Field(gt=0)] = 4000     # must match 0x6001 on the device
+    # θ = 0: rest, the count with the pendulum still at bring-up (the hanging equilibrium the model
+    # assumes); preset, the encoder's 0x6003 (writing 0x6003 sets the current position to it, so
+    # reading it says nothing of where the pendulum hangs)
+    zero: Literal["rest", "preset"] = "rest"
+    identity: Identity = field(default_factory=Identity)       # 0x1018 pinned (optional)
 
 
 @dataclass(frozen=True)
@@ -149,7 +188,7 @@ def load_cia402(path: Path | str) -> Cia402Config:
     cfg = load_dataclass(Cia402Config, dict(data, source=str(path)), str(path))
     rig_yaml = Path(path).parent / "rig.yaml"
     if rig_yaml.is_file():
-        cfg = dataclasses.replace(cfg, motor=load_motor(rig_yaml))
+        cfg = dataclasses.replace(cfg, motor=load_motor(rig_yaml, cfg.drive.operation))
     elif cfg.drive.operation == "torque":
         raise ConfigError(str(path), "drive.operation", f"torque mode needs the motor constants of {rig_yaml}")
     for what, eds in (("drive.eds", cfg.drive.eds), ("encoder.eds", cfg.encoder.eds)):
@@ -158,7 +197,16 @@ def load_cia402(path: Path | str) -> Cia402Config:
     return cfg
 
 
-def load_motor(rig_yaml: Path) -> MotorConstants:
-    """Ki, Kb, Ra of rig.yaml's plant, loaded as strictly as the rig loads it."""
-    plant = params_from(read_yaml(rig_yaml), str(rig_yaml))
+def load_motor(rig_yaml: Path, mode: str | None = None) -> MotorConstants:
+    """Ki, Kb, Ra of the model's plant, resolved from rig.yaml as the rig does (rig.config_io.plant_source)."""
+    return motor_of(params_from(read_yaml(rig_yaml), str(rig_yaml), mode))
+
+
+def motor_of(plant: PendulumParams) -> MotorConstants:
     return MotorConstants(plant.Ki, plant.Kb, plant.Ra)
+
+
+def with_plant(cfg: Cia402Config, plant: PendulumParams) -> Cia402Config:
+    """This config converting with ``plant``'s motor constants: the rig's resolved plant, its
+    ``--set plant.*`` overrides included, rather than rig.yaml's file as read from disk."""
+    return dataclasses.replace(cfg, motor=motor_of(plant))

@@ -170,7 +170,10 @@ def test_zero_rest_is_the_still_pendulum_s_count_and_preset_is_0x6003(capsys, tm
     total = _eds_value(d / "eds/encoder.eds", 0x6002)
     preset = _eds_value(d / "eds/encoder.eds", 0x6003)
     session = tmp_path / "rest.mcap"
+    # (no direction check: the friction that holds the pendulum off the preset also holds it against
+    # the check's 2 V doublet, which then, rightly, sees no motion)
     code = main(["run", "--hardware", "cia402", "--clock", "sim", "--duration", "0.2", "--config", str(d),
+                 "--set", "direction_check.enabled=false",
                  "--out", str(session)])
     out = capsys.readouterr().out
     assert code == 0, out
@@ -182,7 +185,7 @@ def test_zero_rest_is_the_still_pendulum_s_count_and_preset_is_0x6003(capsys, tm
     assert [e["data"] for e in s.events if e["kind"] == "bring_up_zero"] == [{"mode": "rest", "count": rest}]
     assert abs(s.ticks["theta_raw"][0]) < 1e-12 and abs(s.ticks["theta_true"][0] - 0.01) < 1e-6
     (d / "cia402.yaml").write_text((d / "cia402.yaml").read_text().replace("zero: rest", "zero: preset"))
-    code = main([*RUN, "--duration", "0.2", "--config", str(d)])
+    code = main([*RUN, "--duration", "0.2", "--config", str(d), "--set", "direction_check.enabled=false"])
     out = capsys.readouterr().out
     assert code == 0 and f"bring-up: encoder zero: preset, 0x6003 = {preset}" in out, out
 

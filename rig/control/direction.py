@@ -244,4 +244,5 @@ class DirectionCheck:
                        f"not applying the voltage (its power stage, the motor's wiring, its voltage mode)")
         r.outcome = NO_MOTION_ENCODER
         self._stop(f"no motion: {seen}, though the drive reports {r.applied:+.3f} {unit} applied: the encoder "
-                   f"is not on this shaft (its coupling, or another axis' encoder at this node)")
+                   f"is not on this shaft (its coupling, or another axis' encoder at this node), or the pulse "
+                   f"cannot turn it (friction: raise direction_check.amplitude)")

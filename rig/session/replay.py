@@ -109,10 +109,27 @@ def session_config(session: Session, directory: Path) -> tuple[RigConfig, dict, 
     as_recorded = getattr(load_profile(cfg.hardware), "as_recorded", None)
     if as_recorded is not None:        # what a key added since means for a file written without it
         cfg = dataclasses.replace(cfg, hardware_config=as_recorded(cfg.hardware_config))
+    cfg = _polarity_as_recorded(cfg)
     if not _reproduces(_located(session.config), _located(json.loads(S.to_json(cfg.resolved())))):
         raise SessionError(f"{session.path}: its config attachments and overrides do not reproduce the "
                            f"logged resolved config")
     return cfg, overrides, settings
+
+
+def _polarity_as_recorded(cfg: RigConfig) -> RigConfig:
+    """Before rig.yaml's ``encoder.direction`` and sim.yaml's ``encoder_mounting`` (issue 24), the
+    simulated CiA 406 encoder counted down as θ grew at the code-sequence bit's reset value and the
+    rig negated its count by that bit. That run, frame for frame, is today's reversed mounting read
+    with direction -1; the rig_nodes encoder has always counted up with θ (today's normal)."""
+    if cfg.hardware != "cia402":
+        return cfg
+    rig_yaml = yaml.safe_load(cfg.files.get("rig.yaml", "")) or {}
+    sim_yaml = yaml.safe_load(cfg.files.get("sim.yaml", "")) or {}
+    if not isinstance(rig_yaml, dict) or not isinstance(sim_yaml, dict) or "encoder" in rig_yaml \
+            or "encoder_mounting" in sim_yaml:
+        return cfg
+    return dataclasses.replace(cfg, encoder=dataclasses.replace(cfg.encoder, direction=-1),
+                               sim=dataclasses.replace(cfg.sim, encoder_mounting="reversed"))
 
 
 def _point_rig_yaml_at(rig_yaml: Path, plant_file: Path) -> None:

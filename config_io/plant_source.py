@@ -56,6 +56,9 @@ class RigFile:
 
     plant: dict[str, Any]
     hardware: str = ""
+    # the rig's reading of the encoder (rig.config.schema.EncoderConfig, loaded by rig.config.load);
+    # the simulator never reads it, its mounting is sim.yaml's encoder_mounting
+    encoder: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,9 @@ from typing import Any, Mapping
 
 from rig.config.files import ConfigFiles
 from rig.config.overrides import OverrideError, apply, attribute, flatten
-from rig.config.schema import DEFAULT_CONFIG_DIR, MAX_COMMAND_STEP_FRACTION, MOVED, ControlFile
+from rig.config.schema import DEFAULT_CONFIG_DIR, MAX_COMMAND_STEP_FRACTION, MOVED, ControlFile, EncoderConfig
 from rig.config_io.plant_source import PlantSource, resolve_plant
-from rig.config_io.strict_yaml import ConfigError, defaulted_fields, load_dataclass, read_text
+from rig.config_io.strict_yaml import ConfigError, defaulted_fields, load_dataclass, read_text, short
 from rig.drivers.profiles import DEFAULT_PROFILE, load_profile
 from rig.drivers.profiles.rig_nodes.protocol import CanLayout, layout_from
 from rig.plant import PendulumParams
@@ -35,6 +35,7 @@ class RigConfig:
     config_dir: Path
     files: dict[str, str]        # file name → text, as loaded (for the session record)
     hardware: str = DEFAULT_PROFILE   # device profile (rig.drivers.profiles), rig.yaml `hardware`
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)   # rig.yaml `encoder` (the rig's reading)
     hardware_config: Any = None       # that profile's bus description (rig_nodes: the CanLayout)
     defaults: tuple[str, ...] = ()   # "file: field" of every value not in the files (defaults used)
     # what it was loaded from, so that replace() loads again instead of editing around the rules
@@ -72,7 +73,8 @@ class RigConfig:
         except OverrideError as exc:
             raise ValueError(str(exc)) from None
         # the other parts are this config's own (a caller may have set them in code): checked again
-        problem = cross_check(control, self.layout) or sim_check(control, self.sim)
+        problem = cross_check(control, self.layout) or direction_check_limits(control) or \
+            sim_check(control, self.sim)
         if problem:
             raise ValueError(f"{problem[0]}: {problem[1]}")
         return dataclasses.replace(self, control=control, overrides=overrides)
@@ -81,7 +83,7 @@ class RigConfig:
         """Plain-data view of the whole resolved configuration."""
         out = {"control": dataclasses.asdict(self.control), "plant": dataclasses.asdict(self.plant),
                "sim": dataclasses.asdict(self.sim), "can": dataclasses.asdict(self.layout.spec),
-               "hardware": self.hardware}
+               "hardware": self.hardware, "encoder": dataclasses.asdict(self.encoder)}
         if self.plant_source is not None:      # absent for rig.yaml's own plant (as every older session)
             out["plant_source"] = self.plant_source.record()
         return out
@@ -101,6 +103,20 @@ def amplitude_check(control: ControlFile) -> tuple[str, str] | None:
     if not control.trajectory.amplitude < control.safety.angle_limit:
         return "trajectory.amplitude", (f"{control.trajectory.amplitude:g} rad reaches safety.angle_limit "
                                         f"{control.safety.angle_limit:g} rad: the run would stop by design")
+    return None
+
+
+def direction_check_limits(control: ControlFile) -> tuple[str, str] | None:
+    """The bring-up direction check moves the pendulum open-loop: inside the safety limits."""
+    dc, s = control.direction_check, control.safety
+    if not dc.enabled:
+        return None                  # (`rig probe --direction` turns it on, and is checked then)
+    if dc.amplitude > s.voltage_limit:
+        return "direction_check.amplitude", (f"{dc.amplitude:g} V exceeds safety.voltage_limit "
+                                             f"{s.voltage_limit:g} V")
+    if not dc.max_motion < s.angle_limit:
+        return "direction_check.max_motion", (f"{dc.max_motion:g} rad must be below safety.angle_limit "
+                                              f"{s.angle_limit:g} rad")
     return None
 
 
@@ -170,10 +186,15 @@ def _load(files: ConfigFiles, data: dict[str, dict[str, Any]], gains_required: b
     control = load_dataclass(ControlFile, data["control.yaml"], str(control_path))
     resolved_plant = resolve_plant(data["rig.yaml"], str(d / "rig.yaml"))
     plant = resolved_plant.params
+    encoder_data = data["rig.yaml"].get("encoder", {})
+    if not isinstance(encoder_data, dict):
+        raise ConfigError(str(d / "rig.yaml"), "encoder", f"expected a mapping, got {short(encoder_data)}")
+    encoder = load_dataclass(EncoderConfig, encoder_data, str(d / "rig.yaml"), "encoder")
     layout = layout_from(data["can.yaml"], str(d / "can.yaml"))
     sim = load_dataclass(SimConfig, data["sim.yaml"], str(d / "sim.yaml"))
     defaults = tuple(f"control.yaml: {f}" for f in defaulted_fields(control, data["control.yaml"])) + \
         tuple(f"rig.yaml: {f}" for f in resolved_plant.defaulted) + \
+        tuple(f"rig.yaml: {f}" for f in defaulted_fields(encoder, encoder_data, "encoder")) + \
         tuple(f"{name}: {f}" for name, obj, section in (("can.yaml", layout.spec, data["can.yaml"]),
                                                        ("sim.yaml", sim, data["sim.yaml"]))
               for f in defaulted_fields(obj, section))
@@ -183,7 +204,8 @@ def _load(files: ConfigFiles, data: dict[str, dict[str, Any]], gains_required: b
     if options is None or all((control.sensing.scheme, f.name) in MOVED for f in dataclasses.fields(options)):
         # no part of the run reads it (its moved options are the section's own fields)
         defaults = tuple(d for d in defaults if d != "control.yaml: sensing.options")
-    problem = cross_check(control, layout) or (file_check(control) if check_file else None)
+    problem = cross_check(control, layout) or direction_check_limits(control) or \
+        (file_check(control) if check_file else None)
     if problem:
         raise ConfigError(str(control_path), *problem)
     problem = sim_check(control, sim)
@@ -198,7 +220,7 @@ def _load(files: ConfigFiles, data: dict[str, dict[str, Any]], gains_required: b
     src = resolved_plant.source
     if src is not None and resolved_plant.relative is not None:
         texts[resolved_plant.relative] = src.text      # carried by the session (rig replay --rerun)
-    cfg = RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=texts,
+    cfg = RigConfig(control=control, plant=plant, layout=layout, sim=sim, config_dir=d, files=texts, encoder=encoder,
                     hardware_config=layout, defaults=defaults, origin=files, gains_required=gains_required,
                     plant_source=src)
     rig_path = d / "rig.yaml"

@@ -9,13 +9,14 @@ value written into the file. Which file a path refers to follows from its first 
 - ``plant.*`` → rig.yaml: the plant of the rig's model *and* of the simulator (``plant.J``);
   ``plant.from`` points the model at an identified plant.yaml (path relative to rig.yaml's
   folder), which then replaces the file's m, J and b (its Ra, Ki, Kb, g, l stay the given
-  values, rig.config_io.plant_source); ``hardware`` → rig.yaml's device profile
+  values, rig.config_io.plant_source); ``hardware`` → rig.yaml's device profile;
+  ``encoder.*`` → rig.yaml's encoder section (the rig's reading of the encoder, ``encoder.direction``)
 - ``sim.*`` → sim.yaml's top-level keys (``sim.faults.seed``, ``sim.nonlinear``)
 - ``sim.plant.*`` → sim.yaml's ``plant:`` section: the simulated physics only, the rig's
   model stays rig.yaml's (model-mismatch studies)
 - ``can.*`` → can.yaml's top-level keys (``can.encoder_counts_per_rev``)
 
-Every path is unique: the first part is a control.yaml section, ``plant``, ``hardware``, ``sim`` or ``can``,
+Every path is unique: the first part is a control.yaml section, ``plant``, ``hardware``, ``encoder``, ``sim`` or ``can``,
 and no name is used twice. Values are YAML scalars or lists (``yaml.safe_load`` of the text
 after ``=``).
 """
@@ -31,7 +32,7 @@ from typing import Any, Iterable, Mapping, Union, get_args, get_origin, get_type
 import yaml
 
 from rig.config.files import ConfigFiles, plain_copy
-from rig.config.schema import MOVED, ControlFile
+from rig.config.schema import MOVED, ControlFile, EncoderConfig
 from rig.config_io.plant_source import GIVEN_BESIDE
 from rig.config_io.strict_yaml import ConfigError, short
 from rig.drivers.profiles.rig_nodes.protocol import LayoutSpec
@@ -65,6 +66,7 @@ _OLD_PATHS = {f"sensing.options.{scheme}.{name}": f"sensing.{old}" for (scheme, 
 _SECTIONS: dict[str, tuple[str, Any, bool]] = {
     **{name: ("control.yaml", tp, True) for name, tp in get_type_hints(ControlFile).items()},
     "plant": ("rig.yaml", PendulumParams, True), "hardware": ("rig.yaml", str, True),
+    "encoder": ("rig.yaml", EncoderConfig, True),
     "sim": ("sim.yaml", SimConfig, False), "can": ("can.yaml", LayoutSpec, False)}
 _hints = functools.lru_cache(maxsize=None)(get_type_hints)     # a dataclass's fields' types, Annotated stripped
 

@@ -21,6 +21,7 @@ from rig.drivers.bus import bus_error_text
 from rig.drivers.system import DriveStatus, FrameStats, HardwareFault, SystemInterface, SystemTiming
 
 from rig.config.load import RigConfig
+from rig.control.direction import DirectionCheck, DirectionResult
 from rig.control.law import ControlLaw
 from rig.control.hardware import make_system
 from rig.control.pacing import LockstepPacer, RealTimePacer
@@ -60,6 +61,7 @@ class RunResult:
     realtime: str = ""             # what the OS granted for the run (rig.control.realtime), if set up
     hardware: dict[str, Any] = field(default_factory=dict)   # what the profile found at bring-up
     sync_stamps: Any = None        # kernel SYNC: each tick's SYNC kernel receive time (s), else None
+    direction_check: dict[str, Any] | None = None   # the bring-up direction check's result, if it ran
 
 
 class _Observer:
@@ -118,6 +120,7 @@ class ControlLoop:
         self.kernel_sync = timing.kernel_sync
         self.pacer = LockstepPacer(self.period) if lockstep or self.kernel_sync else \
             RealTimePacer(self.period, c.loop.spin_us)
+        self.direction: DirectionResult | None = None   # the bring-up direction check's, if it ran
         self.k = 0                       # current tick, read by the status thread
         self.last_error = float("nan")   # read by the status thread
 
@@ -134,13 +137,20 @@ class ControlLoop:
         if self.safety.pending is not None:
             raise self.safety.pending
 
-    def run(self) -> RunResult:
+    def run(self, direction_only: bool = False) -> RunResult:
+        """The run: bring-up, the direction check (if on), the loop, the stop. ``direction_only``:
+        bring-up, the direction check (whatever control.yaml's enabled says) and the stop, no loop
+        (`rig probe --direction`)."""
         c = self.cfg.control
         wall0 = time.perf_counter()
         reason, code = "completed", EXIT_OK
         try:
             self.system.configure()
             self.system.activate()
+            if c.direction_check.enabled or direction_only:
+                self.direction_check()
+            if direction_only:
+                raise StopRun("direction check only", EXIT_OK)
             self.event("start", scheme=self.scheme, clock=c.loop.clock)
             # no garbage collection inside the loop: a collection of what earlier work left (another
             # run's cycles) costs milliseconds at a random tick; the loop itself makes no cycles
@@ -173,7 +183,16 @@ class ControlLoop:
         return RunResult(self.records, self.counters, reason, code, self.scheme, c.loop.clock, self.period,
                          time.perf_counter() - wall0, self.events, shutdown, ok,
                          hardware=self.system.describe(),
-                         sync_stamps=None if stamps is None else stamps[:self.counters.ticks])
+                         sync_stamps=None if stamps is None else stamps[:self.counters.ticks],
+                         direction_check=None if self.direction is None else self.direction.describe())
+
+    def direction_check(self) -> DirectionResult:
+        """The bring-up direction check (rig.control.direction) on the activated system; raises
+        StopRun on a refusal (the caller's stop path shuts the drive down). Its result is kept for
+        the run's result and session either way."""
+        check = DirectionCheck(self.cfg, self.system, self.counters, self.event)
+        self.direction = check.result
+        return check.run()
 
     def _loop(self) -> None:
         T = self.period

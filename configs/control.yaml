@@ -62,3 +62,9 @@ safety:
   applied_tolerance: 0.05       # V
   applied_mismatch_ticks: 10    # ticks in a row off by more than applied_tolerance before a safe stop
   drive_silent_ticks: 20        # ticks without any drive status before a safe stop
+identify:                 # the excitation of `rig identify` (docs/identify.md)
+  band_hz: [0.2, 3.0]     # Hz: the chirp's sweep, prbs's fastest switching, steps' slowest hold; top <= Nyquist/2
+  voltage_limit: null     # V: the excitation's peak command; null: safety.voltage_limit (never above it)
+  angle_margin: 0.6       # the motion stays below this share of safety.angle_limit (less one encoder count)
+  min_counts: 50          # the motion is large enough at this many counts (or half the window, if more)
+  start_amplitude: 0.2    # V: the first trial's peak command, raised until the motion is large enough

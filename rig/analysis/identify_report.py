@@ -81,6 +81,7 @@ def write_report(ident: Identification, y: np.ndarray, u: np.ndarray, mode: str,
              f"Model θ̈ = −a1 θ − a2 θ̇ + b0 u − c·sign(θ̇), u in {mode} mode; output-error fit of "
              f"{n0} samples ({n0 * dt:g} s), validation on the last {len(measured)} samples.", "",
              f"Excitation: {run.get('excitation')}" + (f", {run['amplitude_v']:.3g} V peak" if 'amplitude_v' in run else "")
+             + (f", {run['loop']}" if run.get('loop') else "")
              + (f", session {run['session']}" if run.get('session') else ""), "",
              f"Standard errors: {ident.replicates.shape[0]} bootstrap replicates, "
              + ("each the fitted angle re-quantised with the encoder's zero at a random fraction of a count "

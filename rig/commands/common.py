@@ -122,6 +122,8 @@ def cli_overrides(args: argparse.Namespace) -> dict[str, dict]:
     if getattr(args, "sensing", None):
         sensing["scheme"] = args.sensing
     out: dict = {k: v for k, v in (("loop", loop), ("sensing", sensing)) if v}
+    if getattr(args, "band", None) is not None:         # rig identify --band
+        out["identify"] = {"band_hz": list(args.band)}
     if getattr(args, "hardware", None):
         out["hardware"] = args.hardware
     return out

@@ -21,17 +21,17 @@ from rig.output import check_folder, make_folder, write_bytes
 from rig.commands.common import add_run_arguments, cli_overrides, cli_settings, resolve_config
 
 DEFAULT_DURATION = 16.0        # s: issue 25's property test identifies from ≤ 20 s
-ANGLE_MARGIN = 0.6             # the excitation's motion stays below this share of safety.angle_limit
-MIN_COUNTS = 50                # ... and reaches at least this many counts (or half the window, if more)
-START_AMPLITUDE = 0.2          # V: the first trial's peak command
+# the band, the voltage and angle limits and the start amplitude: control.yaml's identify section
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_run_arguments(p)
     from rig.analysis.identify import EXCITATIONS
     p.add_argument("--excitation", choices=EXCITATIONS, default="chirp", help="input shape (default chirp)")
-    p.add_argument("--band", type=float, nargs=2, default=(0.2, 3.0), metavar=("LO", "HI"),
-                   help="excitation band, Hz (default 0.2 3.0: around the ~1.1 Hz resonance)")
+    p.add_argument("--band", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                   help="excitation band, Hz: sets identify.band_hz (control.yaml; default 0.2 3.0)")
+    p.add_argument("--nonlinear", action="store_true",
+                   help="fit the gravity term −a1 sin θ instead of −a1 θ (large swings; RK4-integrated)")
     p.add_argument("--seed", type=int, default=0, help="seed of the prbs/steps sequence and the bootstrap")
     p.add_argument("--boot", type=int, default=20, metavar="N", help="bootstrap replicates (default 20)")
     p.add_argument("--given", action="append", default=[], metavar="NAME=VALUE",
@@ -77,30 +77,38 @@ def _excite(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, float, st
     cfg = resolve_config(args)
     c = cfg.control
     period, rpc = c.loop.period, cfg.rad_per_count
+    ident = c.identify
     try:
-        shape = excitation(args.excitation, c.loop.duration, period, 1.0, tuple(args.band), args.seed)
+        shape = excitation(args.excitation, c.loop.duration, period, 1.0, tuple(ident.band_hz), args.seed)
     except ValueError as exc:
-        raise UserError(f"command line: {exc}") from None
-    limit_v = c.safety.voltage_limit
-    max_counts = ANGLE_MARGIN * c.safety.angle_limit / rpc
-    min_counts = max(MIN_COUNTS, 0.5 * max_counts)
+        raise UserError(f"control.yaml identify: {exc}") from None
+    limit_v = ident.peak_voltage(c.safety)
+    limit_rad = ident.angle_margin * c.safety.angle_limit
+    # floor or round, the true angle lies within one count of the encoder's: one count in reserve
+    max_counts = limit_rad / rpc - 1.0
+    min_counts = max(ident.min_counts, 0.5 * max_counts)
+    if not min_counts < max_counts:
+        raise UserError(f"control.yaml identify.min_counts: {ident.min_counts:g} counts do not fit below the "
+                        f"angle window of {max_counts:.0f} counts (identify.angle_margin × safety.angle_limit, less "
+                        f"one count)", code=1)
     mode = _mode(cfg)
     scheme = f"identify-{args.excitation}-{mode}"
 
     def peak_counts(amplitude: float) -> float:
-        result = execute(cfg, args.iface, True, None, law=ExcitationLaw(cfg, (amplitude * shape).tolist(), scheme))
+        result = execute(cfg, args.iface, True, None,
+                         law=ExcitationLaw(cfg, (amplitude * shape).tolist(), scheme, limit_v))
         raw = result.records.columns["theta_raw"][:result.records.n]
         if result.exit_code != 0:
             if "angle" in result.reason:
                 return math.inf             # past the angle limit: far too large
             raise UserError(f"identify: the trial at {amplitude:.3g} V stopped: {result.reason}", code=1)
-        counts = float(np.nanmax(np.abs(raw - raw[0]))) / rpc
+        # from the encoder's zero, as the safety stop and the limit measure it (the rest is there)
+        counts = float(np.nanmax(np.abs(raw))) / rpc
         _say(args, f"identify: trial {amplitude:.3g} V → {counts:.0f} counts (window {min_counts:.0f}..{max_counts:.0f})")
         return counts
 
     try:
-        amplitude, trials = adapt_amplitude(peak_counts, min(START_AMPLITUDE, limit_v), limit_v, min_counts,
-                                            max_counts)
+        amplitude, trials = adapt_amplitude(peak_counts, ident.start_amplitude, limit_v, min_counts, max_counts)
     except ValueError as exc:
         raise UserError(str(exc), code=1) from None
     writer = None
@@ -108,7 +116,7 @@ def _excite(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, float, st
         with deferred_signals():
             writer = open_session(cfg, default_session_path(scheme), args.iface, cli_overrides(args),
                                   settings=cli_settings(args))
-        law = ExcitationLaw(cfg, (amplitude * shape).tolist(), scheme)
+        law = ExcitationLaw(cfg, (amplitude * shape).tolist(), scheme, limit_v)
         result = execute(cfg, args.iface, args.quiet, writer, law=law)
     finally:
         line = close_session(writer) if writer is not None else None
@@ -120,10 +128,21 @@ def _excite(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, float, st
     cols = result.records.columns
     if not np.all(np.isfinite(cols["theta_raw"][:n])):
         raise UserError("identify: the excitation has ticks without an encoder sample; cannot fit it", code=1)
-    run = {"excitation": args.excitation, "amplitude_v": amplitude, "band_hz": list(args.band), "seed": args.seed,
-           "trials": [[a, cnt] for a, cnt in trials], "clock": c.loop.clock, "loop": "open (feedback and "
-           "feed-forward off)", "session": str(writer.path) if writer is not None and writer.path else None}
+    peak = float(np.max(np.abs(cols["theta_raw"][:n])))
+    if peak + rpc > limit_rad:       # a real clock's run need not repeat its trial exactly
+        raise UserError(f"identify: the excitation reached {peak:.4g} rad, past the limit {limit_rad:.4g} rad "
+                        f"(identify.angle_margin × safety.angle_limit); its session is not fitted", code=1)
+    run = {"excitation": args.excitation, "amplitude_v": amplitude, "band_hz": list(ident.band_hz),
+           "voltage_limit_v": limit_v, "angle_limit_rad": limit_rad, "angle_margin": ident.angle_margin,
+           "min_counts": ident.min_counts, "start_amplitude_v": ident.start_amplitude, "seed": args.seed,
+           "trials": [[a, cnt] for a, cnt in trials], "clock": c.loop.clock, "loop": LOOP,
+           "session": str(writer.path) if writer is not None and writer.path else None}
+    _say(args, f"identify: excitation {LOOP}, peak {amplitude:.3g} V, {peak / rpc:.0f} counts")
     return cols["theta_raw"][:n].copy(), _input(cols["v_a"][:n], mode, cfg.plant.Ki, cfg.plant.Ra), period, mode, run
+
+
+# how the excitation is applied: closed loop on low gains (issue 25's fallback) is not built
+LOOP = "open loop (feedback and feed-forward off)"
 
 
 def _mode(cfg: Any) -> str:

@@ -112,6 +112,9 @@ def cross_check(control: ControlFile, layout: CanLayout) -> tuple[str, str] | No
                         ("sensing.velocity_cutoff_hz", control.sensing.velocity_cutoff_hz)):
         if not value < nyquist:
             return name, f"{value:g} Hz must be below the Nyquist frequency {nyquist:g} Hz of loop.period"
+    problem = identify_check(control)
+    if problem:
+        return problem
     cmd = layout.amplifier_command
     step = cmd.scales[cmd.field_names.index("voltage")]
     v_max = 0x7FFF * step
@@ -123,6 +126,24 @@ def cross_check(control: ControlFile, layout: CanLayout) -> tuple[str, str] | No
                                         f"amplifier_command.voltage scale) is coarser than "
                                         f"{MAX_COMMAND_STEP_FRACTION:g} of the {control.safety.voltage_limit:g} V "
                                         f"limit: commands would round to a few steps")
+    return None
+
+
+def identify_check(control: ControlFile) -> tuple[str, str] | None:
+    """The identify section against the loop and safety sections: a band the 1 kHz samples
+    resolve (its top at most half the Nyquist frequency, so each period of the fastest component
+    has at least four samples) and limits inside the safety stop's."""
+    ident, safety = control.identify, control.safety
+    top = 0.25 / control.loop.period
+    if not ident.band_hz[1] <= top:
+        return "identify.band_hz", (f"its top {ident.band_hz[1]:g} Hz must be at most half the Nyquist frequency, "
+                                    f"{top:g} Hz of loop.period")
+    if ident.voltage_limit is not None and not ident.voltage_limit <= safety.voltage_limit:
+        return "identify.voltage_limit", (f"{ident.voltage_limit:g} V exceeds safety.voltage_limit "
+                                          f"{safety.voltage_limit:g} V")
+    if not ident.start_amplitude <= ident.peak_voltage(safety):
+        return "identify.start_amplitude", (f"{ident.start_amplitude:g} V exceeds the excitation's voltage limit "
+                                            f"{ident.peak_voltage(safety):g} V")
     return None
 
 

@@ -161,12 +161,43 @@ class SensingSection:
         return VelocityConfig(cutoff_hz=self.velocity_cutoff_hz, source=self.velocity_source)
 
 
+Hz = Annotated[float, Field(gt=0, le=1e5)]
+
+
+@dataclass(frozen=True)
+class IdentifyConfig:
+    """The excitation of ``rig identify`` (rig.commands.identify): its band and the limits its
+    adaptive amplitude keeps to, inside the safety section's so that an identification never
+    reaches a safety stop by design. The rules against other sections: rig.config.load.identify_check."""
+
+    band_hz: tuple[Hz, Hz] = (0.2, 3.0)        # [lo, hi] Hz: around the ~1.1 Hz resonance
+    # peak command, V; None: safety.voltage_limit (which it may not exceed)
+    voltage_limit: Annotated[float, Field(gt=0, le=1000)] | None = None
+    # the motion stays below this share of safety.angle_limit (one encoder count of it in reserve)
+    angle_margin: Annotated[float, Field(gt=0, lt=1)] = 0.6
+    # the motion is large enough at this many counts (or half the window, if more)
+    min_counts: Annotated[float, Field(gt=0, le=1e9)] = 50.0
+    start_amplitude: Annotated[float, Field(gt=0, le=1000)] = 0.2   # V: the first trial's peak command
+
+    def __post_init__(self) -> None:
+        """The band must rise."""
+        lo, hi = self.band_hz
+        if not lo < hi:
+            raise ValueError(f"band_hz: [{lo:g}, {hi:g}] Hz must rise (lo < hi)")
+
+    def peak_voltage(self, safety: SafetyConfig) -> float:
+        """The excitation's voltage limit: its own, else the safety section's."""
+        return safety.voltage_limit if self.voltage_limit is None else self.voltage_limit
+
+
 @dataclass(frozen=True)
 class ControlFile:
-    """Every section is required: a missing ``controller:`` must not become K = (0, 0)."""
+    """Every section is required (a missing ``controller:`` must not become K = (0, 0)) but
+    ``identify``, which only ``rig identify`` reads: older control files and sessions still load."""
 
     loop: LoopConfig
     controller: ControllerConfig
     sensing: SensingSection
     trajectory: Trajectory
     safety: SafetyConfig
+    identify: IdentifyConfig = IdentifyConfig()

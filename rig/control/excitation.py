@@ -3,7 +3,8 @@
 It stands in for ControlLaw in the ControlLoop (same attributes the loop and recorder read), so
 an identification run is an ordinary run - the same bring-up, safety checks (angle limit, drive
 status, applied-voltage check) and session log - with feedback and feed-forward off: θ_d is the
-hanging rest (0), and the command is the excitation, clamped to safety.voltage_limit.
+hanging rest (0), and the command is the excitation, clamped to its voltage limit
+(control.yaml identify.voltage_limit, at most safety.voltage_limit).
 """
 from __future__ import annotations
 
@@ -18,11 +19,13 @@ class ExcitationLaw:
 
     observer = None                     # no model-based sensing: the loop need not report commands
 
-    def __init__(self, cfg: RigConfig, inputs: list[float], scheme: str) -> None:
+    def __init__(self, cfg: RigConfig, inputs: list[float], scheme: str, voltage_limit: float | None = None) -> None:
         self.period = cfg.control.loop.period
         self.scheme = scheme
         self.inputs = inputs
-        self.voltage_limit = cfg.control.safety.voltage_limit
+        # the excitation's own limit (control.yaml identify.voltage_limit), never above the safety one
+        safety = cfg.control.safety.voltage_limit
+        self.voltage_limit = safety if voltage_limit is None else min(voltage_limit, safety)
         self.gains = (0.0, 0.0)
         self.trajectory = None
         self._raw_prev = self._raw_last = math.nan

@@ -37,7 +37,7 @@ from rig.sim_device.friction import FrictionPlant
 
 __all__ = ["EXCITATIONS", "Fit", "Identification", "Model", "PARAMETERS", "UNITS", "adapt_amplitude",
            "derive_physical", "excitation", "fit", "fit_percent", "identify", "initial_guess",
-           "quantisation_step", "simulate"]
+           "quantisation_step", "simulate", "simulate_nonlinear"]
 
 Mode = Literal["voltage", "torque"]
 PARAMETERS = ("a1", "a2", "b0", "coulomb")
@@ -136,10 +136,53 @@ def adapt_amplitude(peak_counts: Callable[[float], float], start: float, limit_v
                      + ", ".join(f"{x:.3g} V → {c:.0f}" for x, c in trials) + ")")
 
 
-def simulate(model: Model, theta0: float, omega0: float, u: np.ndarray, dt: float) -> np.ndarray:
-    """θ at the sample instants under ``u[k]`` held over sample k, from (θ0, θ̇0)."""
+def simulate(model: Model, theta0: float, omega0: float, u: np.ndarray, dt: float,
+             nonlinear: bool = False) -> np.ndarray:
+    """θ at the sample instants under ``u[k]`` held over sample k, from (θ0, θ̇0); ``nonlinear``:
+    with the gravity term −a1 sin θ (:func:`simulate_nonlinear`)."""
+    if nonlinear:
+        return simulate_nonlinear(model, theta0, omega0, u, dt)
     plant = FrictionPlant(model.a1, model.a2, model.b0, model.coulomb)
     return np.asarray(plant.simulate(float(theta0), float(omega0), u.tolist(), dt))
+
+
+def simulate_nonlinear(model: Model, theta0: float, omega0: float, u: np.ndarray, dt: float) -> np.ndarray:
+    """θ̈ = −a1 sin θ − a2 θ̇ + b0 u − c·sign(θ̇) at the sample instants, one classical RK4 step per
+    sample (u held over it). sin θ has no closed-form step; at 1 kHz and the pendulum's ~1 Hz the
+    RK4 step's error is of order (ω·dt)⁵ per step (tests/test_identify_nonlinear.py: within 1e-9 rad of
+    scipy's DOP853 over a 4 s frictionless excitation of 0.45 rad swings). Friction takes θ̇'s sign at
+    the step's start; a step in which θ̇ reverses ends stuck (θ̇ = 0) when the net drive
+    |b0 u − a1 sin θ| cannot overcome c (the simulator's stick rule), else it keeps the old sign for
+    the rest of that step: first order at each reversal, so with friction the fit is that
+    approximation (the simulator has no nonlinear friction plant to compare it with)."""
+    a1, a2, b0, c = (float(x) for x in (model.a1, model.a2, model.b0, model.coulomb))
+    th, om = float(theta0), float(omega0)
+    h, h2, h6 = dt, 0.5 * dt, dt / 6.0
+    sin = math.sin
+    out = [0.0] * len(u)
+    for k, v in enumerate(u.tolist()):
+        out[k] = th
+        bu = b0 * v
+        s = (om > 0.0) - (om < 0.0)
+        if s == 0:
+            net = bu - a1 * sin(th)
+            if abs(net) <= c:
+                continue                      # stuck: friction holds it
+            s = 1 if net > 0.0 else -1
+        f = bu - c * s
+        k1 = f - a1 * sin(th) - a2 * om
+        o2 = om + h2 * k1
+        k2 = f - a1 * sin(th + h2 * om) - a2 * o2
+        o3 = om + h2 * k2
+        k3 = f - a1 * sin(th + h2 * o2) - a2 * o3
+        o4 = om + h * k3
+        k4 = f - a1 * sin(th + h * o3) - a2 * o4
+        th_new = th + h6 * (om + 2.0 * o2 + 2.0 * o3 + o4)
+        om = om + h6 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        th = th_new
+        if c > 0.0 and om * s < 0.0 and abs(bu - a1 * sin(th)) <= c:
+            om = 0.0
+    return np.asarray(out)
 
 
 def fit_percent(y: np.ndarray, y_hat: np.ndarray) -> float:
@@ -166,7 +209,7 @@ class Fit:
         return np.array([m.a1, m.a2, m.b0, m.coulomb, self.theta0, self.omega0])
 
 
-def initial_guess(y: np.ndarray, u: np.ndarray, dt: float) -> tuple[Model, float, float]:
+def initial_guess(y: np.ndarray, u: np.ndarray, dt: float, nonlinear: bool = False) -> tuple[Model, float, float]:
     """An equation-error estimate: θ̈ regressed on θ, θ̇, u, sign(θ̇) and a constant (the offset
     times a1), with the derivatives from a Savitzky-Golay fit over about 41 ms. Biased by the
     smoothing, but near enough the optimum that the output-error search converges."""
@@ -180,7 +223,8 @@ def initial_guess(y: np.ndarray, u: np.ndarray, dt: float) -> tuple[Model, float
     keep = slice(window, len(y) - window)
     speed = np.abs(om[keep])
     moving = speed > 0.05 * float(np.max(speed)) if speed.size else speed
-    regressors = np.column_stack([-th, -om, us, -np.sign(om), np.ones_like(th)])[keep][moving]
+    gravity = np.sin(th) if nonlinear else th     # (the offset's constant is then approximate)
+    regressors = np.column_stack([-gravity, -om, us, -np.sign(om), np.ones_like(th)])[keep][moving]
     coef, *_ = np.linalg.lstsq(regressors, acc[keep][moving], rcond=None)
     a1, a2, b0, c, k = (float(x) for x in coef)
     a1, b0 = max(a1, 1e-3), max(b0, 1e-6)
@@ -188,11 +232,11 @@ def initial_guess(y: np.ndarray, u: np.ndarray, dt: float) -> tuple[Model, float
     return Model(a1, max(a2, 0.0), b0, max(c, 0.0)), float(th[0] - offset), float(om[0])
 
 
-def _residual_fn(y: np.ndarray, u: np.ndarray, dt: float):
+def _residual_fn(y: np.ndarray, u: np.ndarray, dt: float, nonlinear: bool = False):
     """The output-error residual as a function of (a1, a2, b0, c, θ0, θ̇0); the offset is
     projected out (the mean residual), being linear."""
     def residual(p: np.ndarray) -> np.ndarray:
-        theta = simulate(Model(*p[:4]), p[4], p[5], u, dt)
+        theta = simulate(Model(*p[:4]), p[4], p[5], u, dt, nonlinear)
         r = y - theta
         return r - r.mean()
     return residual
@@ -202,14 +246,15 @@ _LOWER = np.array([1e-6, 0.0, 1e-9, 0.0, -np.inf, -np.inf])
 _RESTARTS = 4
 
 
-def fit(y: np.ndarray, u: np.ndarray, dt: float, start: np.ndarray | None = None) -> Fit:
-    """Output-error least squares of the model on measured angle ``y`` under input ``u``."""
+def fit(y: np.ndarray, u: np.ndarray, dt: float, start: np.ndarray | None = None, nonlinear: bool = False) -> Fit:
+    """Output-error least squares of the model on measured angle ``y`` under input ``u``
+    (``nonlinear``: gravity −a1 sin θ)."""
     y, u = np.asarray(y, float), np.asarray(u, float)
     if start is None:
-        m0, th0, om0 = initial_guess(y, u, dt)
+        m0, th0, om0 = initial_guess(y, u, dt, nonlinear)
         start = np.array([m0.a1, m0.a2, m0.b0, m0.coulomb, th0, om0])
     start = np.maximum(start, _LOWER)
-    residual = _residual_fn(y, u, dt)
+    residual = _residual_fn(y, u, dt, nonlinear)
     def solve(x0: np.ndarray):
         return least_squares(residual, x0, bounds=(_LOWER, np.inf), x_scale="jac", method="trf",
                              xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=400)
@@ -227,7 +272,7 @@ def fit(y: np.ndarray, u: np.ndarray, dt: float, start: np.ndarray | None = None
         sol = again
     p = sol.x
     model = Model(*(float(x) for x in p[:4]))
-    theta = simulate(model, p[4], p[5], u, dt)
+    theta = simulate(model, p[4], p[5], u, dt, nonlinear)
     offset = float(np.mean(y - theta))
     return Fit(model, float(p[4]), float(p[5]), offset, theta + offset, float(sol.cost), nfev)
 
@@ -245,6 +290,7 @@ class Identification:
     dt: float
     bootstrap: str = "block"         # "quantisation" (the count re-drawn) or "block" (residual blocks)
     step: float | None = None        # the encoder's step found in the record (rad), if it is quantised
+    nonlinear: bool = False          # fitted with the gravity term −a1 sin θ
 
 
 def quantisation_step(y: np.ndarray) -> float | None:
@@ -272,7 +318,7 @@ def _block_resample(r: np.ndarray, block: int, rng: np.random.Generator) -> np.n
 
 
 def identify(y: np.ndarray, u: np.ndarray, dt: float, holdout: float = 0.25, n_boot: int = 20,
-             block_s: float = 0.5, seed: int = 0) -> Identification:
+             block_s: float = 0.5, seed: int = 0, nonlinear: bool = False) -> Identification:
     """Fit the first (1 − ``holdout``) of the record, bootstrap it ``n_boot`` times, and score the
     rest as MATLAB's compare does.
 
@@ -293,8 +339,8 @@ def identify(y: np.ndarray, u: np.ndarray, dt: float, holdout: float = 0.25, n_b
     n_est = int(round(len(y) * (1.0 - holdout)))
     if n_est < int(round(2.0 / dt)):
         raise ValueError("identify: the estimation part is under 2 s of samples")
-    best = fit(y[:n_est], u[:n_est], dt)
-    theta = simulate(best.model, best.theta0, best.omega0, u, dt) + best.offset
+    best = fit(y[:n_est], u[:n_est], dt, nonlinear=nonlinear)
+    theta = simulate(best.model, best.theta0, best.omega0, u, dt, nonlinear) + best.offset
     y_val_hat = theta[n_est:]
     score = fit_percent(y[n_est:], y_val_hat)
     residuals = y[:n_est] - best.y_hat
@@ -309,11 +355,11 @@ def identify(y: np.ndarray, u: np.ndarray, dt: float, holdout: float = 0.25, n_b
             y_star = step * np.floor((best.y_hat + rng.uniform(0.0, step)) / step)
         else:
             y_star = best.y_hat + _block_resample(residuals, block, rng)
-        reps[i] = fit(y_star, u[:n_est], dt, start=best.vector).vector[:4]
+        reps[i] = fit(y_star, u[:n_est], dt, start=best.vector, nonlinear=nonlinear).vector[:4]
     stderr = {k: float(np.std(reps[:, j], ddof=1)) if n_boot > 1 else math.nan
               for j, k in enumerate(PARAMETERS)}
     return Identification(best, stderr, score, n_est, y_val_hat, reps, dt,
-                          "quantisation" if quantised else "block", step)
+                          "quantisation" if quantised else "block", step, nonlinear)
 
 
 GIVEN_NAMES = ("Ra", "Ki", "J")

@@ -206,12 +206,13 @@ def main(args: argparse.Namespace) -> int:
     # model built from this plant.yaml needs them (rig.config_io.plant_source)
     conversion = {k: model[k] for k in ("Ki", "Kb", "Ra")} if mode == "torque" else None
     try:
-        ident = identify(y, u, period, n_boot=args.boot, seed=args.seed)
+        ident = identify(y, u, period, n_boot=args.boot, seed=args.seed, nonlinear=args.nonlinear)
         back_emf = conversion["Kb"] * conversion["Ki"] / conversion["Ra"] if conversion is not None else 0.0
         derived = derive_physical(ident.fit.model, mode, g, given, back_emf) if given or mode == "torque" \
             else None
     except ValueError as exc:
         raise UserError(str(exc)) from None
+    run = {**run, "gravity": "−a1 sin θ (--nonlinear)" if args.nonlinear else "−a1 θ (linear)"}
     text = plant_yaml(ident, mode, derived, run, conversion)
     print(text, end="")
     if args.out is not None:

@@ -1,7 +1,7 @@
 """``rig identify --nonlinear``: the gravity term −a1 sin θ, integrated by RK4 (no closed-form
 step), against the truth of the simulator's ``sim.nonlinear: true`` plant and of scipy's DOP853.
 
-On a large-amplitude excitation (0.45 rad swings, sin θ/θ down to 0.97) the linear fit's a1
+On a large-amplitude excitation (0.39 rad swings in a 0.45 rad window, sin θ/θ down to 0.975) the linear fit's a1
 is biased past issue 25's 1 % and the nonlinear fit recovers it within the tolerances."""
 from __future__ import annotations
 

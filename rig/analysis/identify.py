@@ -14,6 +14,8 @@ that angle and voltage data can tell apart, and c is the friction torque over J 
   discretisation of the linear part with the friction as a piecewise-constant extra input between
   the zeros of θ̇: the simulator's own integration (rig.sim_device.friction), so the fit and the
   simulated bench obey one rule. Velocity is not measured; the encoder's quantisation is the noise.
+  With ``nonlinear`` the gravity term is −a1 sin θ, which has no closed-form step: the simulation is
+  then RK4, one step a sample (:func:`simulate_nonlinear`, its error stated there).
 * **Start.** Output error has local minima for a wrong natural frequency, so the search starts from
   an equation-error regression on Savitzky-Golay derivatives of the angle.
 * **Uncertainty.** Standard errors from a bootstrap that reproduces the noise: for a record whose
@@ -149,8 +151,8 @@ def simulate(model: Model, theta0: float, omega0: float, u: np.ndarray, dt: floa
 def simulate_nonlinear(model: Model, theta0: float, omega0: float, u: np.ndarray, dt: float) -> np.ndarray:
     """θ̈ = −a1 sin θ − a2 θ̇ + b0 u − c·sign(θ̇) at the sample instants, one classical RK4 step per
     sample (u held over it). sin θ has no closed-form step; at 1 kHz and the pendulum's ~1 Hz the
-    RK4 step's error is of order (ω·dt)⁵ per step (tests/test_identify_nonlinear.py: within 1e-9 rad of
-    scipy's DOP853 over a 4 s frictionless excitation of 0.45 rad swings). Friction takes θ̇'s sign at
+    RK4 step's error is of order (ω·dt)⁵ per step (tests/test_identify_nonlinear.py: within 1e-10 rad of
+    scipy's DOP853 over a 4 s frictionless excitation of 0.39 rad swings). Friction takes θ̇'s sign at
     the step's start; a step in which θ̇ reverses ends stuck (θ̇ = 0) when the net drive
     |b0 u − a1 sin θ| cannot overcome c (the simulator's stick rule), else it keeps the old sign for
     the rest of that step: first order at each reversal, so with friction the fit is that

@@ -4,7 +4,9 @@ Coulomb friction (rig.analysis.identify), write DIR/plant.yaml and DIR/identify.
 The excitation runs as an ordinary session (every safety check on, logged): feedback and
 feed-forward off, the excitation as the command (rig.control.excitation). Its amplitude is found
 on the plant: unlogged trial runs from a small start, raised until the motion reaches the window
-below the angle limit. ``--from SESSION.mcap`` refits a logged excitation: the same samples give
+below the angle limit. The band, the voltage and angle limits and the start are control.yaml's
+``identify`` section (rig.config.schema.IdentifyConfig); the excitation is always open loop.
+``--nonlinear`` fits the gravity term −a1 sin θ. ``--from SESSION.mcap`` refits a logged excitation: the same samples give
 the same numbers (the bootstrap's seed is fixed).
 """
 from __future__ import annotations

@@ -88,7 +88,7 @@ def _excite(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, float, st
     limit_rad = ident.angle_margin * c.safety.angle_limit
     # floor or round, the true angle lies within one count of the encoder's: one count in reserve
     max_counts = limit_rad / rpc - 1.0
-    min_counts = max(ident.min_counts, 0.5 * max_counts)
+    min_counts = max(ident.min_counts, 0.5 * limit_rad / rpc)
     if not min_counts < max_counts:
         raise UserError(f"control.yaml identify.min_counts: {ident.min_counts:g} counts do not fit below the "
                         f"angle window of {max_counts:.0f} counts (identify.angle_margin × safety.angle_limit, less "

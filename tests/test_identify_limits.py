@@ -66,6 +66,11 @@ def _run(tmp, capsys, plant_seed: int, band: tuple[float, float], vlim: float, m
     doc = yaml.safe_load((out / "plant.yaml").read_text())
     s = load_session(doc["excitation"]["session"])
     cols = {k: np.asarray(s.ticks[k], float) for k in ("v_a", "theta_raw", "theta_true")}
+    # plant.yaml and the session record the settings used
+    run = doc["excitation"]
+    assert (run["band_hz"], run["voltage_limit_v"], run["angle_margin"]) == ([band[0], band[1]], vlim, margin)
+    assert s.config["control"]["identify"]["voltage_limit"] == vlim
+    assert list(s.config["control"]["identify"]["band_hz"]) == [band[0], band[1]]
     return code, err, cols
 
 

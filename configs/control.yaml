@@ -78,3 +78,9 @@ direction_check:
   still_time: 0.5         # s the count must stay within still_counts, before the pulse and after it
   still_counts: 1         # counts the reading may wander and be still (a floor quantiser at an edge toggles)
   settle_timeout: 10.0    # s to wait for still (before and after) before giving up, exit 1
+identify:                 # the excitation of `rig identify` (docs/identify.md)
+  band_hz: [0.2, 3.0]     # Hz: the chirp's sweep, prbs's fastest switching, steps' slowest hold; top <= Nyquist/2
+  voltage_limit: null     # V: the excitation's peak command; null: safety.voltage_limit (never above it)
+  angle_margin: 0.6       # the motion stays below this share of safety.angle_limit (less one encoder count)
+  min_counts: 50          # the motion is large enough at this many counts (or half the window, if more)
+  start_amplitude: 0.2    # V: the first trial's peak command, raised until the motion is large enough

@@ -211,15 +211,23 @@ def test_a_refusing_drive_is_exit_1_within_startup_timeout_naming_its_state(tmp_
     assert dev.stop() == 0, dev.output
 
 
-def test_a_silent_drive_is_exit_1(tmp_path, device) -> None:
+@pytest.mark.parametrize("check, line", [
+    # the bring-up direction check (on by default) stops it before the loop's first tick
+    ("true", "no motion: the encoder counted +0 (fewer than 3) within 0.1 s of a +2 V pulse; the drive reports "
+             "+0.000 V applied: the drive is not applying the voltage"),
+    # without it, the loop's applied-voltage check does
+    ("false", "drive does not apply the command: it reports +0.000 V"),
+])
+def test_a_silent_drive_is_exit_1(tmp_path, device, check: str, line: str) -> None:
     config = _config(tmp_path, simulated={"behaviour": "silent"})
     dev = device("sim", config)
     rig = ForkedRig(["run", "--iface", IFACE, "--hardware", "cia402", "--clock", "sim", "--duration", "3",
-                     "--config", str(config), "--quiet", "--no-log"], tmp_path)
+                     "--config", str(config), "--quiet", "--no-log", "--set", f"direction_check.enabled={check}"],
+                    tmp_path)
     code = rig.wait()
     out = rig.stdout + rig.stderr
     assert code == 1, out
-    assert "drive does not apply the command: it reports +0.000 V" in out, out
+    assert line in out, out
     assert dev.stop() == 0, dev.output
 
 

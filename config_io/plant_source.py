@@ -197,7 +197,7 @@ def _from_file(section: dict[str, Any], source: str, mode: str | None) -> Resolv
             raise ConfigError(source, f"plant.{name}", f"{short(beside[name])}, but {written}'s derived set "
                                                        f"(from rig identify --given) says {from_file:g}: set one")
         if from_file is not None:
-            given[name], origin[name] = float(from_file), f"{written} derived"
+            given[name], origin[name] = float(from_file), "plant.yaml derived"   # not its path: a rerun reads a copy
         elif name in beside:
             given[name], origin[name] = float(getattr(checked, name)), "rig.yaml"
         elif name == "Kb":

@@ -125,7 +125,7 @@ def test_every_declared_field_resolves_and_loads_back_with_its_own_value() -> No
     """The path walker (declared types) and the loader agree: every field the dataclasses declare,
     set in or left out of a file, is a path, and setting all of them to their values changes nothing."""
     cfg = load_config()
-    leaves = [*_declared_leaves(cfg.control, ""), *_declared_leaves(cfg.plant, "plant"),
+    leaves = [*_declared_leaves(cfg.control, ""), *_declared_leaves(cfg.plant, "plant"), *_declared_leaves(cfg.encoder, "encoder"),
               *_declared_leaves(cfg.sim, "sim"), *_declared_leaves(cfg.layout.spec, "can")]
     sections = {p for p, v in leaves if isinstance(v, dict) or p == "sensing.options"}
     assert sections == {"sensing.options", "can.frames"}            # free-form mappings: no leaf of their own

@@ -78,7 +78,8 @@ def write_report(ident: Identification, y: np.ndarray, u: np.ndarray, mode: str,
     units = _units(mode)
     m = ident.fit.model.as_dict()
     lines = ["# Identification", "",
-             f"Model θ̈ = −a1 θ − a2 θ̇ + b0 u − c·sign(θ̇), u in {mode} mode; output-error fit of "
+             f"Model θ̈ = {'−a1 sin θ' if ident.nonlinear else '−a1 θ'} − a2 θ̇ + b0 u − c·sign(θ̇), u in {mode} mode; "
+             f"output-error fit of "
              f"{n0} samples ({n0 * dt:g} s), validation on the last {len(measured)} samples.", "",
              f"Excitation: {run.get('excitation')}" + (f", {run['amplitude_v']:.3g} V peak" if 'amplitude_v' in run else "")
              + (f", {run['loop']}" if run.get('loop') else "")

@@ -71,6 +71,8 @@ def main(args: argparse.Namespace) -> int:
         overrides = {"loop": {"clock": exp.resolved_clock(), "duration": exp.duration}, "sensing": {"scheme": scheme}}
         if args.hardware:
             overrides["hardware"] = args.hardware
+        if exp.iface is None:       # the embedded device replays the paper, whose runs start from rest (as rig study)
+            overrides["direction_check"] = {"enabled": False}
         try:
             cfg = base.replace(**overrides)
         except ValueError as exc:

@@ -154,7 +154,7 @@ def direction(args: argparse.Namespace, cfg) -> int:
     direction check, the safe stop; no control loop. Exit 0: θ grows with the voltage; 1: not."""
     from rig.cli import UserError
     from rig.control.loop import ControlLoop
-    from rig.runner import rig_bus
+    from rig.runner import is_external, rig_bus
     try:
         cfg = cfg.replace(direction_check={"enabled": True})     # whatever control.yaml says for runs
     except ValueError as exc:
@@ -166,7 +166,7 @@ def direction(args: argparse.Namespace, cfg) -> int:
           f"{dc.max_motion:g} rad; control.yaml direction_check), and brings the drive up as rig run does",
           flush=True)
     with rig_bus(cfg, args.iface) as bus:
-        result = ControlLoop(cfg, bus).run(direction_only=True)
+        result = ControlLoop(cfg, bus, external_bus=is_external(args.iface)).run(direction_only=True)
     found = result.direction_check or {}
     ok = found.get("outcome") == "expected" and result.exit_code == 0
     print(found.get("reason") if ok else result.reason)

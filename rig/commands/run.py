@@ -117,11 +117,6 @@ def rig_bus(cfg: RigConfig, iface: str | None):
     return open_rig_bus(cfg, iface)
 
 
-def is_external(iface: str | None) -> bool:
-    from rig.runner import is_external as external
-    return external(iface)
-
-
 def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, label: str = "",
             tuning=None, law=None) -> "RunResult":
     """One run; a sink with attach()/set_result() (the session writer) gets the records and the result.
@@ -129,6 +124,7 @@ def execute(cfg: RigConfig, iface: str | None, quiet: bool = False, sink=None, l
     ``law``: the loop's law instead of the configured ControlLaw (`rig identify`'s excitation)."""
     from rig.control.loop import ControlLoop
     from rig.control.realtime import RealtimeSetup, loop_cpu
+    from rig.runner import is_external
     lc = cfg.control.loop
     wait_for_client = getattr(sink, "wait_for_client", None)
     if wait_for_client is not None:           # --live-wait, where Ctrl-C interrupts it (run set-up's handlers)

@@ -280,6 +280,21 @@ def test_gains_and_run_use_an_identified_plant(tmp_path, capsys, monkeypatch) ->
         assert "identical" in capsys.readouterr().out
 
 
+def test_a_session_on_a_plant_with_a_derived_set_reruns_after_the_file_moved(tmp_path, capsys) -> None:
+    """Ra and Ki from plant.yaml's derived set: the session records where they came from without
+    the file's path, so the rerun (which reads the recorded copy elsewhere) reproduces its config."""
+    derived = {"J": 0.005, "b": 0.004, "ml": 0.04, "Ki": 0.06, "Kb": 0.06, "Ra": 0.06 / (3.5 * 0.005),
+               "friction_torque": 0.004, "note": "derived"}
+    d = _config(tmp_path / "a", {"from": "plant.yaml"}, derived=derived)
+    session = tmp_path / "s.mcap"
+    assert main(["run", "--config", str(d), "--clock", "sim", "--duration", "0.3", "--quiet", "--out",
+                 str(session)]) == 0
+    capsys.readouterr()
+    (d / "plant.yaml").rename(d / "moved.yaml")
+    assert main(["replay", str(session), "--rerun"]) == 0
+    assert "identical" in capsys.readouterr().out
+
+
 def test_torque_mode_identification_gives_back_the_simulated_bench(tmp_path, capsys, monkeypatch) -> None:
     """cia402 in torque mode on the embedded device (whose torque drive has no back-EMF: the
     profile's V-equivalent takes Kb·ω̂ out, so the bench seen from the command is Table 1): the

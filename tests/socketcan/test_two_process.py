@@ -551,8 +551,9 @@ def test_link_down_mid_run_is_a_clean_stop(tmp_path, sim_device, private_vcan) -
     cfg = load_config(config)
     dev = sim_device(private_vcan, "sim", config)
     mon = open_bus(private_vcan, can_filters=_ids(cfg, "sync"))
+    # the direction check off: the link goes down after 200 SYNCs of the loop itself, not of the check
     argv = ["run", "--iface", private_vcan, "--clock", "sim", "--duration", "600", "--config", str(config),
-            "--quiet"]
+            "--quiet", "--set", "direction_check.enabled=false"]
     session = tmp_path / "session.mcap"
     with_session = _rig_has_out_option()
     if with_session:

@@ -43,5 +43,8 @@ def test_a_lockstep_run_slower_than_real_time_keeps_a_wall_time_consumer(tmp_pat
     assert "500 ticks (0.500 s of 0.500 s)" in first and "completed" in first, first
     wall = float(re.search(r" in ([0-9.]+) s wall", first).group(1))
     assert wall > 5.0, first                      # 500 SYNCs × 20 ms: slower than real time
-    assert "0x8130" not in dev.output, dev.output
+    # the drive never lost the master during the run: an EMCY 0x8130 would have stopped it (exit 1). Its
+    # consumer does trip 300 ms after the rig has gone, as a real drive's does (CiA 301: the consumer
+    # watches in every NMT state), so the device's own output is not read for it.
+    assert "0x8130" not in proc.stdout + proc.stderr, proc.stdout + proc.stderr
     assert dev.stop() == 0, dev.output
